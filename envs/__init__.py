@@ -1,0 +1,40 @@
+"""Scenarios as per-vehicle PettingZoo environments, on highway-env and SUMO, with queryable experts."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+from envs.base import Expert, RoadmimicEnv
+from envs.records import KINEMATIC_FIELDS, KinematicRecord
+from envs.scenario import Scenario, ScenarioError, iter_scenarios, load_scenario, scenario_files
+
+__all__ = ["KINEMATIC_FIELDS", "Expert", "KinematicRecord", "RoadmimicEnv", "Scenario",
+           "ScenarioError", "expert_for", "iter_scenarios", "load_scenario", "make",
+           "scenario_files"]
+
+
+def make(name_or_path: str | Path | Scenario, split: str = "train", seed: int | None = None,
+         render_mode: str | None = None, **overrides: Any) -> RoadmimicEnv:
+    """A scenario split as a ``pettingzoo.ParallelEnv``.
+
+    ``overrides`` are nested mappings merged into the scenario before validation, e.g.
+    ``make("highway", timing={"horizon": 10})``.
+    """
+    if isinstance(name_or_path, Scenario) and not overrides:
+        scenario = name_or_path
+    else:
+        source = name_or_path.file if isinstance(name_or_path, Scenario) else name_or_path
+        scenario = load_scenario(source, **overrides)
+    cfg = scenario.config(split)
+    if cfg["backend"] == "highway":
+        from envs.highway import HighwayBackend as backend_cls
+    else:
+        from envs.sumo import SumoBackend as backend_cls
+    backend = backend_cls(cfg, scenario, render_mode=render_mode)
+    return RoadmimicEnv(scenario, split, backend, seed=seed, render_mode=render_mode)
+
+
+def expert_for(env: RoadmimicEnv) -> Expert:
+    """The expert oracle of ``env``: labels the env's current state for every live agent."""
+    return Expert(env)

@@ -1,0 +1,202 @@
+"""The per-vehicle PettingZoo ParallelEnv shared by both simulators, and the backend contract.
+
+A backend (``envs/highway``, ``envs/sumo``) owns one simulation and speaks in simulator vehicle ids
+and *commands* (``envs.actions``). This class turns that into the PettingZoo API: controlled vehicles
+become agents ``agent_0, agent_1, ...`` in order of appearance, actions are decoded into commands,
+observations are built from the backend's ``Snapshot`` (``envs.observation``), each agent's ``info``
+carries its kinematic record, and agents leave on collision, leaving the road, arriving, or at the
+horizon.
+"""
+
+from __future__ import annotations
+
+import functools
+from abc import ABC, abstractmethod
+from typing import Any
+
+import numpy as np
+from gymnasium import spaces
+from pettingzoo import ParallelEnv
+
+from envs.actions import ActionCodec, Command
+from envs.observation import ObservationBuilder, Snapshot
+from envs.scenario import Scenario
+
+
+class Backend(ABC):
+    """One simulation of one resolved scenario split. All ids are simulator vehicle ids."""
+
+    def __init__(self, cfg: dict[str, Any], scenario: Scenario):
+        self.cfg = cfg
+        self.scenario = scenario
+
+    @abstractmethod
+    def reset(self, seed: int) -> None:
+        """Build a fresh episode from ``seed``; at least one controlled vehicle must exist after."""
+
+    @abstractmethod
+    def controlled(self) -> list[str]:
+        """Controlled vehicles in the simulation now, in a deterministic order."""
+
+    @abstractmethod
+    def step(self, commands: dict[str, Command]) -> dict[str, str]:
+        """Execute one policy step; return ``{id: reason}`` for controlled vehicles that ended
+        (reason in ``collision``, ``off_road``, ``arrived``). Ended vehicles stop being controlled."""
+
+    @abstractmethod
+    def snapshot(self, ended: tuple[str, ...] = ()) -> Snapshot:
+        """State for observations and records: every visible vehicle, with records, lane heading
+        and side lanes for ``controlled()`` and for ``ended`` (last-known state)."""
+
+    @abstractmethod
+    def expert_commands(self, ids: list[str]) -> dict[str, Command]:
+        """What the expert would do now for each of ``ids``; must not change the simulation."""
+
+    def render(self) -> np.ndarray | None:
+        return None
+
+    def close(self) -> None:
+        """Release the simulation."""
+
+
+class RoadmimicEnv(ParallelEnv):
+    """A scenario split as a per-vehicle ``pettingzoo.ParallelEnv`` (see module docstring)."""
+
+    metadata = {"render_modes": ["rgb_array"], "is_parallelizable": True}
+
+    def __init__(self, scenario: Scenario, split: str, backend: Backend, seed: int | None,
+                 render_mode: str | None = None):
+        self.scenario = scenario
+        self.split = split
+        self.cfg = backend.cfg
+        self.backend = backend
+        self.render_mode = render_mode
+        self.metadata = {**self.metadata, "name": f"roadmimic/{scenario.name}-v"
+                                                  f"{self.cfg['version']}"}
+        self.codec = ActionCodec(self.cfg["action"])
+        self.observer = ObservationBuilder(self.cfg["observation"], self.codec.accel_range)
+        timing = self.cfg["timing"]
+        self.max_steps = int(round(timing["horizon"] / timing["policy_step"]))
+        self.possible_agents = [f"agent_{i}" for i in range(self.cfg["controlled"]["max_agents"])]
+        self.agents: list[str] = []
+        self._seeds = np.random.default_rng(seed)
+        self._agent_of: dict[str, str] = {}  # simulator id -> agent id
+        self._sim_of: dict[str, str] = {}  # agent id -> simulator id
+        self._ended: set[str] = set()
+        self.steps = 0
+        self.episode_seed: int | None = None
+
+    # --- spaces (one object per scenario, as PettingZoo requires) ---------------------------
+
+    @functools.lru_cache(maxsize=None)  # noqa: B019 - spaces must be the same object per agent
+    def observation_space(self, agent: str) -> spaces.Box:
+        return self.observer.space
+
+    @functools.lru_cache(maxsize=None)  # noqa: B019
+    def action_space(self, agent: str) -> spaces.Space:
+        return self.codec.space
+
+    # --- episode ------------------------------------------------------------------------------
+
+    def reset(self, seed: int | None = None, options: dict | None = None):
+        if seed is not None:
+            self._seeds = np.random.default_rng(seed)
+        self.episode_seed = int(self._seeds.integers(2**31 - 1))
+        self.backend.reset(self.episode_seed)
+        self._agent_of, self._sim_of, self._ended = {}, {}, set()
+        self.steps = 0
+        self.agents = self._admit(self.backend.controlled())
+        snap = self.backend.snapshot()
+        obs = self._observe(snap, self.agents)
+        infos = {a: self._info(snap, a) for a in self.agents}
+        return obs, infos
+
+    def step(self, actions: dict[str, Any]):
+        commands = {}
+        for agent in self.agents:
+            action = actions.get(agent)
+            if action is None:  # a live agent without an action holds its speed and lane
+                action = self.codec.constant_velocity()
+            commands[self._sim_of[agent]] = self.codec.decode(action)
+        ended = self.backend.step(commands)
+        self.steps += 1
+        before = list(self.agents)
+        ended_agents = [self._agent_of[s] for s in ended if s in self._agent_of]
+        arrivals = [a for a in self._admit(self.backend.controlled()) if a not in before]
+        snap = self.backend.snapshot(ended=tuple(self._sim_of[a] for a in ended_agents))
+        current = before + arrivals
+        obs = self._observe(snap, current)
+        infos = {a: self._info(snap, a) for a in current}
+        rewards = {a: self._reward(infos[a]["record"]) for a in current}
+        terminations = {a: a in ended_agents for a in current}
+        for a in ended_agents:
+            infos[a]["end"] = ended[self._sim_of[a]]
+        horizon = self.steps >= self.max_steps
+        truncations = {a: horizon and not terminations[a] for a in current}
+        self._ended.update(ended_agents)
+        self.agents = [] if horizon else [a for a in current if not terminations[a]]
+        return obs, rewards, terminations, truncations, infos
+
+    def _admit(self, sim_ids: list[str]) -> list[str]:
+        """Agent ids for controlled vehicles, naming newcomers in order of appearance."""
+        agents = []
+        for sid in sim_ids:
+            if sid not in self._agent_of:
+                if len(self._agent_of) >= len(self.possible_agents):
+                    continue  # over the cap: the backend should not have offered it
+                agent = self.possible_agents[len(self._agent_of)]
+                self._agent_of[sid], self._sim_of[agent] = agent, sid
+            agent = self._agent_of[sid]
+            if agent not in self._ended:
+                agents.append(agent)
+        return agents
+
+    def _observe(self, snap: Snapshot, agents: list[str]) -> dict[str, np.ndarray]:
+        arr = self.observer.build(snap, [self._sim_of[a] for a in agents])
+        return {a: arr[i] for i, a in enumerate(agents)}
+
+    def _info(self, snap: Snapshot, agent: str) -> dict[str, Any]:
+        sid = self._sim_of[agent]
+        return {"record": dict(snap.records[sid]), "vehicle_id": sid}
+
+    def _reward(self, record: dict[str, Any]) -> float:
+        r = self.cfg["reward"]
+        value = r["speed_weight"] * record["speed"] / self.cfg["road"]["speed_limit"]
+        value -= r["collision_penalty"] * record["collided"] + r["off_road_penalty"] * record[
+            "off_road"]
+        return float(value)
+
+    # --- the rest of the API ------------------------------------------------------------------
+
+    def sim_id(self, agent: str) -> str:
+        return self._sim_of[agent]
+
+    def render(self) -> np.ndarray | None:
+        return self.backend.render()
+
+    def close(self) -> None:
+        self.backend.close()
+
+    def state(self) -> np.ndarray:
+        raise NotImplementedError("roadmimic envs expose per-agent observations only")
+
+
+class Expert:
+    """The scenario's rule-based expert as a queryable oracle (DESIGN: ``envs.expert_for``).
+
+    ``label()`` returns, for live agents, the action the expert would take in the env's *current*
+    state, without changing it. Every labelled agent-state counts as one expert query.
+    """
+
+    def __init__(self, env: RoadmimicEnv):
+        self.env = env
+        self.queries = 0
+
+    def label(self, agents: list[str] | None = None) -> dict[str, np.ndarray]:
+        agents = list(self.env.agents if agents is None else agents)
+        sims = [self.env.sim_id(a) for a in agents]
+        commands = self.env.backend.expert_commands(sims)
+        self.queries += len(agents)
+        return {a: self.env.codec.encode(commands[s]) for a, s in zip(agents, sims)}
+
+    __call__ = label

@@ -1,0 +1,32 @@
+"""The uniform kinematic record: one per agent per step, the same fields and SI units on both backends.
+
+Frame: right-handed, x along the road at the start, y to the left, heading counter-clockwise [rad].
+``lane_index`` counts from the rightmost lane (0), as SUMO does. ``gap`` is bumper-to-bumper distance
+to ``leader_id`` in the same lane ahead (``nan`` and ``""`` when there is none). Metrics read only
+these fields, so their numbers mean the same on highway-env and SUMO.
+"""
+
+from __future__ import annotations
+
+from typing import TypedDict
+
+LANE_WIDTH = 4.0  # [m] highway-env's StraightLane.DEFAULT_WIDTH and SUMO's default lane width
+
+
+class KinematicRecord(TypedDict):
+    x: float
+    y: float
+    heading: float
+    speed: float
+    accel: float
+    lane_index: int
+    lane_offset: float
+    length: float
+    width: float
+    leader_id: str
+    gap: float
+    collided: bool
+    off_road: bool
+
+
+KINEMATIC_FIELDS: tuple[str, ...] = tuple(KinematicRecord.__annotations__)

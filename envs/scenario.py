@@ -1,0 +1,540 @@
+"""Scenario files: a strict schema, a safe YAML loader that keeps line numbers, splits, content hash.
+
+A scenario is one YAML document under ``envs/scenarios/``. ``load_scenario`` validates it against
+``SCHEMA`` and resolves every split (``train`` plus shift splits that override parts of the base) into
+a plain nested ``dict``; the backends read only those resolved dicts. Every problem is reported as a
+``ScenarioError`` naming the file, the field path (``traffic.density``) and the line.
+"""
+
+from __future__ import annotations
+
+import copy
+import difflib
+import hashlib
+import json
+import math
+from collections.abc import Iterator, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+SCENARIO_DIR = Path(__file__).parent / "scenarios"
+BACKENDS = ("highway", "sumo")
+ACTION_MODES = ("accel_lane", "accel_steer")
+MAX_YAML_NODES = 20_000  # alias expansion beyond this is refused ("billion laughs")
+MAX_FILE_BYTES = 1_000_000
+
+
+class ScenarioError(ValueError):
+    """One or more problems in a scenario file; each problem is one line ``file:line: path: what``."""
+
+    def __init__(self, problems: list[str]):
+        self.problems = problems
+        super().__init__("\n".join(problems))
+
+
+@dataclass(frozen=True)
+class Field:
+    """One key of the schema: its type, bounds and default, and which backends accept it."""
+
+    kind: type | tuple[type, ...]
+    doc: str
+    default: Any = None
+    required: bool = False
+    min: float | None = None
+    max: float | None = None
+    choices: tuple[Any, ...] | None = None
+    schema: dict[str, Field] | None = None  # for nested mappings
+    items: Field | None = None  # for lists
+    length: int | None = None  # exact list length
+    backends: tuple[str, ...] = BACKENDS
+
+
+def _num(doc: str, default: float | None = None, lo: float | None = None,
+         hi: float | None = None, **kw: Any) -> Field:
+    return Field((int, float), doc, default=default, min=lo, max=hi, **kw)
+
+
+def _int(doc: str, default: int | None = None, lo: int | None = None,
+         hi: int | None = None, **kw: Any) -> Field:
+    return Field(int, doc, default=default, min=lo, max=hi, **kw)
+
+
+# Driver parameters shared by the expert and the background driver types. highway-env maps them onto
+# IDMVehicle's class constants (per vehicle); SUMO onto vType attributes.
+DRIVER = {
+    "target_speed": _num("desired speed [m/s] (SUMO: vType maxSpeed)", 25.0, 1, 60),
+    "time_gap": _num("desired time headway [s] (IDM T; SUMO tau)", 1.5, 0.1, 5),
+    "min_gap": _num("standstill gap [m] (IDM s0; SUMO minGap)", 5.0, 0.5, 20),
+    "accel_max": _num("maximum acceleration [m/s^2] (IDM a; SUMO accel)", 3.0, 0.1, 10),
+    "decel_comfort": _num("comfortable deceleration [m/s^2] (IDM b; SUMO decel)", 5.0, 0.1, 10),
+    "delta": _num("IDM acceleration exponent", 4.0, 1, 8),
+    "politeness": _num("MOBIL politeness p", 0.1, 0, 1),
+    "lane_change_threshold": _num("MOBIL threshold a_th [m/s^2]", 0.2, 0, 3),
+    "sigma": _num("SUMO driver imperfection (dawdling); 0 = deterministic", 0.0, 0, 1,
+                  backends=("sumo",)),
+    "model": Field(str, "SUMO car-following model", "IDM", choices=("IDM", "Krauss"),
+                   backends=("sumo",)),
+}
+
+DRIVER_TYPE = {
+    "name": Field(str, "driver type name", required=True),
+    "share": _num("fraction of background vehicles of this type", required=True, lo=0, hi=1),
+    "params": Field(dict, "driver parameters (as for expert)", schema=DRIVER, default={}),
+}
+
+EGO_FEATURES = ("speed", "accel", "heading", "lane_offset", "left_lane", "right_lane")
+NEIGHBOUR_FEATURES = ("present", "dx", "dy", "dvx", "dvy", "heading")
+
+SCHEMA: dict[str, Field] = {
+    "name": Field(str, "scenario id", required=True),
+    "version": _int("behaviour version; bump when the simulation changes", 1, 1),
+    "description": Field(str, "one-line summary", ""),
+    "backend": Field(str, "simulator", required=True, choices=BACKENDS),
+    "road": Field(dict, "road or network", required=True, schema={
+        "type": Field(str, "highway: highway|merge|roundabout|intersection; "
+                           "sumo: ring|onramp|grid", required=True),
+        "lanes": _int("lanes per direction", 2, 1, 6),
+        "length": _num("road length / ring circumference [m]", None, 50, 20_000),
+        "speed_limit": _num("speed limit [m/s]", 30.0, 5, 60),
+        "ramp_length": _num("on-ramp length [m]", 200.0, 50, 2000, backends=("sumo",)),
+        "grid_size": _int("intersections per side", 3, 2, 6, backends=("sumo",)),
+        "block_length": _num("distance between intersections [m]", 150.0, 50, 1000,
+                             backends=("sumo",)),
+        "signal_cycle": _num("traffic-light cycle [s]", 60.0, 10, 240, backends=("sumo",)),
+    }),
+    "traffic": Field(dict, "background traffic", required=True, schema={
+        "vehicles": _int("background vehicles at reset (highway) / on the ring (sumo)", 20, 0, 400),
+        "density": _num("highway-env vehicles_density", 1.0, 0.1, 5, backends=("highway",)),
+        "flow": _num("main-road demand [veh/h]", 1800.0, 0, 10_000, backends=("sumo",)),
+        "ramp_flow": _num("on-ramp demand [veh/h]", 600.0, 0, 5000, backends=("sumo",)),
+        "drivers": Field(list, "mix of background driver types (shares sum to 1)", required=True,
+                         items=Field(dict, "driver type", schema=DRIVER_TYPE)),
+    }),
+    "controlled": Field(dict, "which vehicles are agents", required=True, schema={
+        "count": _int("controlled vehicles (highway: at reset; sumo: first to depart)", None, 1,
+                      200),
+        "fraction": _num("probability a departing vehicle is controlled (sumo)", None, 0, 1,
+                         backends=("sumo",)),
+        "max_agents": _int("cap on controlled vehicles per episode", None, 1, 500),
+    }),
+    "expert": Field(dict, "the rule-based expert's parameters", schema=DRIVER, default={}),
+    "observation": Field(dict, "ego-centric observation", default={}, schema={
+        "neighbours": _int("K nearest vehicles observed", 6, 0, 16),
+        "radius": _num("perception radius [m]", 80.0, 10, 300),
+        "ego_features": Field(list, "ego features", list(EGO_FEATURES),
+                              items=Field(str, "feature", choices=EGO_FEATURES)),
+        "neighbour_features": Field(list, "per-neighbour features", list(NEIGHBOUR_FEATURES),
+                                    items=Field(str, "feature", choices=NEIGHBOUR_FEATURES)),
+        "distance_scale": _num("metres per unit in the observation", 50.0, 1, 500),
+        "speed_scale": _num("m/s per unit in the observation", 30.0, 1, 100),
+    }),
+    "action": Field(dict, "action space", required=True, schema={
+        "mode": Field(str, "accel_lane (both simulators) or accel_steer (highway only)",
+                      required=True, choices=ACTION_MODES),
+        "accel_bins": _int("acceleration bins (accel_lane)", 9, 2, 41),
+        "accel_range": Field(list, "[min, max] acceleration [m/s^2]", [-6.0, 3.0],
+                             items=_num("bound", lo=-10, hi=10), length=2),
+        "steer_max": _num("max |steering| [rad] (accel_steer)", 0.3, 0.01, 1.0,
+                          backends=("highway",)),
+    }),
+    "timing": Field(dict, "clocks", required=True, schema={
+        "sim_step": _num("simulation step [s]", 0.1, 0.01, 1),
+        "policy_step": _num("policy step [s]; a multiple of sim_step", 0.5, 0.01, 5),
+        "horizon": _num("episode length [s]; a multiple of policy_step", 40.0, 1, 3600),
+    }),
+    "reward": Field(dict, "per-agent task reward", default={}, schema={
+        "speed_weight": _num("reward per unit of speed / speed_limit", 1.0, 0, 10),
+        "collision_penalty": _num("penalty on collision", 10.0, 0, 1000),
+        "off_road_penalty": _num("penalty on leaving the road", 10.0, 0, 1000),
+    }),
+    "splits": Field(dict, "train plus shift splits: overrides of the fields above", required=True),
+}
+
+ROAD_TYPES = {"highway": ("highway", "merge", "roundabout", "intersection"),
+              "sumo": ("ring", "onramp", "grid")}
+SPLIT_FIXED = ("name", "backend", "splits", "version")  # a split may not change these
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A validated scenario: the resolved configuration of every split and a content hash."""
+
+    name: str
+    file: Path
+    backend: str
+    hash: str
+    splits: dict[str, dict[str, Any]] = field(repr=False)
+
+    def config(self, split: str = "train") -> dict[str, Any]:
+        """The resolved configuration of ``split`` (a fresh deep copy)."""
+        if split not in self.splits:
+            raise ScenarioError([f"{self.file}: splits: unknown split {split!r}; "
+                                 f"have {', '.join(self.splits)}"])
+        return copy.deepcopy(self.splits[split])
+
+    @property
+    def action_mode(self) -> str:
+        return self.splits["train"]["action"]["mode"]
+
+    @property
+    def max_agents(self) -> int:
+        return max(cfg["controlled"]["max_agents"] for cfg in self.splits.values())
+
+    @property
+    def description(self) -> str:
+        return self.splits["train"]["description"]
+
+
+# --- YAML with line numbers -------------------------------------------------------------------
+
+
+class _Checked:
+    """A YAML node tree turned into Python values while recording the line of every field path."""
+
+    def __init__(self, file: Path):
+        self.file = file
+        self.lines: dict[str, int] = {}
+        self.problems: list[str] = []
+        self.nodes = 0
+
+    def value(self, node: yaml.Node, path: str) -> Any:
+        self.nodes += 1
+        if self.nodes > MAX_YAML_NODES:
+            raise ScenarioError([f"{self.file}:{node.start_mark.line + 1}: {path or '<root>'}: "
+                                 f"document expands to more than {MAX_YAML_NODES} nodes "
+                                 "(alias bomb?)"])
+        self.lines.setdefault(path, node.start_mark.line + 1)
+        if isinstance(node, yaml.MappingNode):
+            out: dict[str, Any] = {}
+            for key_node, value_node in node.value:
+                key = key_node.value if isinstance(key_node, yaml.ScalarNode) else None
+                if key_node.tag == "tag:yaml.org,2002:merge":
+                    self._problem(path, key_node, "YAML merge keys (<<) are not supported")
+                    continue
+                if not isinstance(key, str) or key_node.tag != "tag:yaml.org,2002:str":
+                    self._problem(path, key_node, f"keys must be strings, got {key!r}")
+                    continue
+                sub = f"{path}.{key}" if path else key
+                if key in out:
+                    self._problem(sub, key_node, "duplicate key")
+                out[key] = self.value(value_node, sub)
+            return out
+        if isinstance(node, yaml.SequenceNode):
+            return [self.value(item, f"{path}[{i}]") for i, item in enumerate(node.value)]
+        return yaml.SafeLoader("").construct_object(node, deep=True)
+
+    def _problem(self, path: str, node: yaml.Node, what: str) -> None:
+        self.problems.append(f"{self.file}:{node.start_mark.line + 1}: {path or '<root>'}: {what}")
+
+
+def _check_tags(node: yaml.Node, file: Path, seen: set[int] | None = None) -> None:
+    """Refuse any non-standard tag (``!!python/object``, ``!foo``) before anything is built."""
+    seen = seen if seen is not None else set()
+    if id(node) in seen:
+        return
+    seen.add(id(node))
+    if not node.tag.startswith("tag:yaml.org,2002:") or "python/" in node.tag:
+        raise ScenarioError([f"{file}:{node.start_mark.line + 1}: <root>: tag {node.tag!r} is not "
+                             "allowed (plain YAML only)"])
+    children: list[yaml.Node] = []
+    if isinstance(node, yaml.MappingNode):
+        children = [n for pair in node.value for n in pair]
+    elif isinstance(node, yaml.SequenceNode):
+        children = list(node.value)
+    for child in children:
+        _check_tags(child, file, seen)
+
+
+def _read_yaml(file: Path) -> tuple[Any, dict[str, int]]:
+    try:
+        size = file.stat().st_size
+    except OSError as exc:
+        raise ScenarioError([f"{file}: cannot read: {exc.strerror}"]) from None
+    if size > MAX_FILE_BYTES:
+        raise ScenarioError([f"{file}: file is {size} bytes, more than {MAX_FILE_BYTES}"])
+    try:
+        text = file.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ScenarioError([f"{file}: cannot read as UTF-8 text: {exc}"]) from None
+    try:
+        nodes = list(yaml.compose_all(text, Loader=yaml.SafeLoader))
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        where = f":{mark.line + 1}" if mark else ""
+        what = getattr(exc, "problem", None) or str(exc).splitlines()[0]
+        raise ScenarioError([f"{file}{where}: <root>: YAML syntax error: {what}"]) from None
+    if len(nodes) != 1 or nodes[0] is None:
+        raise ScenarioError([f"{file}: <root>: expected exactly one YAML document, "
+                             f"found {len(nodes)}"])
+    root = nodes[0]
+    _check_tags(root, file)
+    if not isinstance(root, yaml.MappingNode):
+        raise ScenarioError([f"{file}:{root.start_mark.line + 1}: <root>: the document must be a "
+                             "mapping of fields, not a " + _yaml_kind(root)])
+    checked = _Checked(file)
+    try:
+        data = checked.value(root, "")
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        where = f":{mark.line + 1}" if mark else ""
+        raise ScenarioError([f"{file}{where}: <root>: {getattr(exc, 'problem', exc)}"]) from None
+    if checked.problems:
+        raise ScenarioError(checked.problems)
+    return data, checked.lines
+
+
+def _yaml_kind(node: yaml.Node) -> str:
+    return "list" if isinstance(node, yaml.SequenceNode) else "scalar value"
+
+
+# --- validation -------------------------------------------------------------------------------
+
+
+class _Validator:
+    def __init__(self, file: Path, lines: Mapping[str, int], backend: str | None):
+        self.file, self.lines, self.backend = file, lines, backend
+        self.problems: list[str] = []
+
+    def problem(self, path: str, what: str) -> None:
+        line = self._line(path)
+        where = f"{self.file}:{line}" if line else f"{self.file}"
+        self.problems.append(f"{where}: {path or '<root>'}: {what}")
+
+    def _line(self, path: str) -> int | None:
+        while path:
+            if path in self.lines:
+                return self.lines[path]
+            path = path.rpartition(".")[0]
+        return None
+
+    def mapping(self, data: Any, schema: Mapping[str, Field], path: str, partial: bool) -> None:
+        if not isinstance(data, dict):
+            self.problem(path, f"expected a mapping, got {_type_name(data)}")
+            return
+        for key, value in data.items():
+            sub = f"{path}.{key}" if path else key
+            spec = schema.get(key)
+            if spec is None:
+                close = difflib.get_close_matches(key, list(schema), n=1)
+                hint = f"; did you mean {close[0]!r}?" if close else ""
+                self.problem(sub, f"unknown field {key!r}{hint}")
+                continue
+            if self.backend and self.backend not in spec.backends:
+                self.problem(sub, f"not used by the {self.backend} backend "
+                                  f"(only {', '.join(spec.backends)})")
+                continue
+            self.value(value, spec, sub, partial)
+        if not partial:
+            for key, spec in schema.items():
+                if spec.required and key not in data:
+                    sub = f"{path}.{key}" if path else key
+                    self.problem(sub, f"missing required field ({spec.doc})")
+
+    def value(self, value: Any, spec: Field, path: str, partial: bool = False) -> None:
+        kinds = spec.kind if isinstance(spec.kind, tuple) else (spec.kind,)
+        if value is None and not spec.required:
+            return
+        # bool is an int in Python; a YAML `yes` must not pass as a number.
+        if isinstance(value, bool) and bool not in kinds or not isinstance(value, kinds):
+            self.problem(path, f"expected {_kinds_name(kinds)}, got {_type_name(value)} "
+                               f"{_short(value)}")
+            return
+        if isinstance(value, float) and not math.isfinite(value):
+            self.problem(path, f"must be a finite number, got {value}")
+            return
+        if spec.choices is not None and value not in spec.choices:
+            close = difflib.get_close_matches(str(value), [str(c) for c in spec.choices], n=1)
+            hint = f"; did you mean {close[0]!r}?" if close else ""
+            self.problem(path, f"{value!r} is not one of {', '.join(map(str, spec.choices))}{hint}")
+        if spec.min is not None and isinstance(value, int | float) and value < spec.min:
+            self.problem(path, f"must be >= {spec.min}, got {value}")
+        if spec.max is not None and isinstance(value, int | float) and value > spec.max:
+            self.problem(path, f"must be <= {spec.max}, got {value}")
+        if spec.schema is not None and isinstance(value, dict):
+            self.mapping(value, spec.schema, path, partial)
+        if spec.items is not None and isinstance(value, list):
+            if spec.length is not None and len(value) != spec.length:
+                self.problem(path, f"expected {spec.length} items, got {len(value)}")
+            for i, item in enumerate(value):
+                self.value(item, spec.items, f"{path}[{i}]", partial)
+
+
+def _type_name(value: Any) -> str:
+    return {dict: "a mapping", list: "a list", str: "a string", bool: "a boolean", int: "an integer",
+            float: "a number", type(None): "nothing"}.get(type(value), type(value).__name__)
+
+
+def _kinds_name(kinds: tuple[type, ...]) -> str:
+    if set(kinds) == {int, float}:
+        return "a number"
+    return " or ".join(_type_name(k()) for k in kinds)
+
+
+def _short(value: Any) -> str:
+    text = repr(value)
+    return f"({text[:40]}...)" if len(text) > 40 else f"({text})"
+
+
+def _defaults(schema: Mapping[str, Field], data: Mapping[str, Any],
+              backend: str) -> dict[str, Any]:
+    """``data`` with every missing optional field of ``backend`` filled from the schema."""
+    out: dict[str, Any] = {}
+    for key, spec in schema.items():
+        if backend not in spec.backends:
+            continue
+        if key in data and data[key] is not None:
+            value = copy.deepcopy(data[key])
+        elif spec.default is not None:
+            value = copy.deepcopy(spec.default)
+        else:
+            out[key] = None
+            continue
+        if spec.schema is not None and isinstance(value, dict):
+            value = _defaults(spec.schema, value, backend)
+        if spec.items is not None and spec.items.schema is not None and isinstance(value, list):
+            value = [_defaults(spec.items.schema, v, backend) for v in value]
+        out[key] = value
+    return out
+
+
+def _deep_merge(base: dict[str, Any], override: Mapping[str, Any]) -> dict[str, Any]:
+    out = copy.deepcopy(base)
+    for key, value in override.items():
+        if isinstance(value, Mapping) and isinstance(out.get(key), dict):
+            out[key] = _deep_merge(out[key], value)
+        else:
+            out[key] = copy.deepcopy(value)
+    return out
+
+
+def _check_resolved(cfg: dict[str, Any], v: _Validator, prefix: str) -> None:
+    """Constraints across fields, on a resolved configuration (``prefix`` locates a split)."""
+
+    def at(path: str) -> str:
+        return f"{prefix}.{path}" if prefix else path
+
+    backend = cfg["backend"]
+    road = cfg["road"]["type"]
+    if road not in ROAD_TYPES[backend]:
+        v.problem(at("road.type"), f"{road!r} is not a {backend} road; use one of "
+                                   f"{', '.join(ROAD_TYPES[backend])}")
+    if backend == "sumo" and cfg["action"]["mode"] == "accel_steer":
+        v.problem(at("action.mode"), "accel_steer needs highway-env; SUMO scenarios use accel_lane")
+    lo, hi = cfg["action"]["accel_range"]
+    if not lo < 0 < hi:
+        v.problem(at("action.accel_range"), f"needs min < 0 < max, got [{lo}, {hi}]")
+    timing = cfg["timing"]
+    for big, small in (("policy_step", "sim_step"), ("horizon", "policy_step")):
+        ratio = timing[big] / timing[small]
+        if ratio < 1 - 1e-9 or abs(ratio - round(ratio)) > 1e-6:
+            v.problem(at(f"timing.{big}"), f"must be a whole multiple of timing.{small} "
+                                           f"({timing[small]}), got {timing[big]}")
+    drivers = cfg["traffic"]["drivers"]
+    if not drivers:
+        v.problem(at("traffic.drivers"), "needs at least one driver type")
+    elif abs(sum(d["share"] for d in drivers) - 1.0) > 1e-6:
+        v.problem(at("traffic.drivers"), "shares must sum to 1, got "
+                                         f"{sum(d['share'] for d in drivers):g}")
+    names = [d["name"] for d in drivers]
+    if len(set(names)) != len(names):
+        v.problem(at("traffic.drivers"), "driver type names must be unique")
+    ctl = cfg["controlled"]
+    if (ctl["count"] is None) == (ctl["fraction"] is None):
+        v.problem(at("controlled"), "give exactly one of count or fraction")
+    if ctl["max_agents"] is None:
+        if ctl["count"] is None:
+            v.problem(at("controlled.max_agents"), "required with fraction")
+        else:
+            ctl["max_agents"] = ctl["count"]
+    elif ctl["count"] is not None and ctl["max_agents"] < ctl["count"]:
+        v.problem(at("controlled.max_agents"), f"must be >= controlled.count ({ctl['count']})")
+    if backend == "highway" and road != "highway" and cfg["road"]["length"] is not None:
+        v.problem(at("road.length"), f"the highway-env {road} road has a fixed layout")
+
+
+def _validate(data: dict[str, Any], file: Path, lines: Mapping[str, int]) -> dict[str, dict]:
+    backend = data.get("backend") if data.get("backend") in BACKENDS else None
+    v = _Validator(file, lines, backend)
+    base = {k: val for k, val in data.items() if k != "splits"}
+    v.mapping(data, SCHEMA, "", partial=False)
+    splits = data.get("splits")
+    if v.problems:
+        raise ScenarioError(v.problems)
+    if not isinstance(splits, dict) or "train" not in splits:
+        v.problem("splits", "needs a 'train' split (and at least one shift split)")
+        raise ScenarioError(v.problems)
+    if len(splits) < 2:
+        v.problem("splits", "needs at least one shift split besides 'train'")
+    split_schema = {k: f for k, f in SCHEMA.items() if k not in SPLIT_FIXED}
+    resolved: dict[str, dict] = {}
+    for split, override in splits.items():
+        path = f"splits.{split}"
+        if override is None:
+            override = {}
+        if not isinstance(override, dict):
+            v.problem(path, f"expected a mapping of overrides, got {_type_name(override)}")
+            continue
+        for key in SPLIT_FIXED:
+            if key in override:
+                v.problem(f"{path}.{key}", "a split cannot change this field")
+        before = len(v.problems)
+        v.mapping({k: o for k, o in override.items() if k not in SPLIT_FIXED}, split_schema,
+                  path, partial=True)
+        if len(v.problems) > before:
+            continue
+        cfg = _defaults(SCHEMA, _deep_merge(base, override), data["backend"])
+        cfg["splits"] = None
+        _check_resolved(cfg, v, path if split != "train" else "")
+        del cfg["splits"]
+        cfg["split"] = split
+        resolved[split] = cfg
+    if v.problems:
+        raise ScenarioError(list(dict.fromkeys(v.problems)))
+    return resolved
+
+
+# --- public API -------------------------------------------------------------------------------
+
+
+def scenario_files() -> list[Path]:
+    """The default suite's scenario files, sorted by name."""
+    return sorted(SCENARIO_DIR.glob("*.yaml"))
+
+
+def resolve_path(name_or_path: str | Path) -> Path:
+    text = str(name_or_path)
+    path = Path(text)
+    if path.suffix in (".yaml", ".yml") or path.exists() or "/" in text:
+        return path
+    candidate = SCENARIO_DIR / f"{text}.yaml"
+    if candidate.exists():
+        return candidate
+    known = [p.stem for p in scenario_files()]
+    close = difflib.get_close_matches(text, known, n=1)
+    hint = f"; did you mean {close[0]!r}?" if close else ""
+    raise ScenarioError([f"{text}: unknown scenario{hint} (known: {', '.join(known)})"])
+
+
+def load_scenario(name_or_path: str | Path, **overrides: Any) -> Scenario:
+    """Load and validate a scenario by suite name (``"highway"``) or by path to a YAML file.
+
+    ``overrides`` are nested mappings merged into every split, e.g. ``traffic={"vehicles": 10}``,
+    and validated like the file itself.
+    """
+    file = resolve_path(name_or_path)
+    data, lines = _read_yaml(file)
+    if overrides:
+        data = _deep_merge(data, overrides)
+    splits = _validate(data, file, lines)
+    canonical = json.dumps(splits, sort_keys=True, separators=(",", ":"))
+    digest = hashlib.sha256(canonical.encode()).hexdigest()[:16]
+    return Scenario(name=data["name"], file=file, backend=data["backend"], hash=digest,
+                    splits=splits)
+
+
+def iter_scenarios() -> Iterator[Scenario]:
+    for file in scenario_files():
+        yield load_scenario(file)
