@@ -442,7 +442,7 @@ def _check_resolved(cfg: dict[str, Any], v: _Validator, prefix: str) -> None:
     if len(set(names)) != len(names):
         v.problem(at("traffic.drivers"), "driver type names must be unique")
     ctl = cfg["controlled"]
-    if (ctl["count"] is None) == (ctl["fraction"] is None):
+    if (ctl.get("count") is None) == (ctl.get("fraction") is None):
         v.problem(at("controlled"), "give exactly one of count or fraction")
     if ctl["max_agents"] is None:
         if ctl["count"] is None:
