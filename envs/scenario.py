@@ -94,8 +94,8 @@ SCHEMA: dict[str, Field] = {
     "description": Field(str, "one-line summary", ""),
     "backend": Field(str, "simulator", required=True, choices=BACKENDS),
     "road": Field(dict, "road or network", required=True, schema={
-        "type": Field(str, "highway: highway|merge|roundabout|intersection; "
-                           "sumo: ring|onramp|grid", required=True),
+        "type": Field(str, "highway: highway, merge, roundabout, intersection; "
+                           "sumo: ring, onramp, grid", required=True),
         "lanes": _int("lanes per direction", 2, 1, 6),
         "length": _num("road length / ring circumference [m]", None, 50, 20_000),
         "speed_limit": _num("speed limit [m/s]", 30.0, 5, 60),
@@ -134,10 +134,10 @@ SCHEMA: dict[str, Field] = {
     "action": Field(dict, "action space", required=True, schema={
         "mode": Field(str, "accel_lane (both simulators) or accel_steer (highway only)",
                       required=True, choices=ACTION_MODES),
-        "accel_bins": _int("acceleration bins (accel_lane)", 9, 2, 41),
+        "accel_bins": _int("acceleration bins, evenly spaced over accel_range (accel_lane)", 10, 2, 41),
         "accel_range": Field(list, "[min, max] acceleration [m/s^2]", [-6.0, 3.0],
                              items=_num("bound", lo=-10, hi=10), length=2),
-        "steer_max": _num("max |steering| [rad] (accel_steer)", 0.3, 0.01, 1.0,
+        "steer_max": _num("largest absolute steering angle [rad] (accel_steer)", 0.3, 0.01, 1.0,
                           backends=("highway",)),
     }),
     "timing": Field(dict, "clocks", required=True, schema={
@@ -304,11 +304,12 @@ class _Validator:
         self.problems.append(f"{where}: {path or '<root>'}: {what}")
 
     def _line(self, path: str) -> int | None:
+        """The line of ``path``, or of its closest parent present in the file."""
         while path:
             if path in self.lines:
                 return self.lines[path]
             path = path.rpartition(".")[0]
-        return None
+        return self.lines.get("")
 
     def mapping(self, data: Any, schema: Mapping[str, Field], path: str, partial: bool) -> None:
         if not isinstance(data, dict):
@@ -396,8 +397,17 @@ def _defaults(schema: Mapping[str, Field], data: Mapping[str, Any],
             value = _defaults(spec.schema, value, backend)
         if spec.items is not None and spec.items.schema is not None and isinstance(value, list):
             value = [_defaults(spec.items.schema, v, backend) for v in value]
-        out[key] = value
+        out[key] = _as_float(spec.items if isinstance(value, list) else spec, value)
     return out
+
+
+def _as_float(spec: Field | None, value: Any) -> Any:
+    """Numbers as floats, so ``60`` and ``60.0`` resolve (and hash) the same."""
+    if spec is None or spec.kind != (int, float):
+        return value
+    if isinstance(value, list):
+        return [float(v) for v in value]
+    return float(value)
 
 
 def _deep_merge(base: dict[str, Any], override: Mapping[str, Any]) -> dict[str, Any]:
@@ -538,3 +548,37 @@ def load_scenario(name_or_path: str | Path, **overrides: Any) -> Scenario:
 def iter_scenarios() -> Iterator[Scenario]:
     for file in scenario_files():
         yield load_scenario(file)
+
+
+def schema_markdown() -> str:
+    """The field reference table of ``envs/scenarios/README.md``, generated from ``SCHEMA``."""
+
+    def kind(spec: Field) -> str:
+        kinds = spec.kind if isinstance(spec.kind, tuple) else (spec.kind,)
+        return "number" if set(kinds) == {int, float} else _type_name(kinds[0]()).split()[-1]
+
+    def allowed(spec: Field) -> str:
+        parts = []
+        if spec.choices:
+            parts.append(", ".join(map(str, spec.choices)))
+        if spec.min is not None and spec.max is not None:
+            parts.append(f"{spec.min:g} to {spec.max:g}")
+        elif spec.min is not None:
+            parts.append(f">= {spec.min:g}")
+        if spec.items is not None and spec.items.choices:
+            parts.append("any of " + ", ".join(spec.items.choices))
+        return "; ".join(parts)
+
+    def rows(schema: Mapping[str, Field], prefix: str = "") -> Iterator[str]:
+        for key, spec in schema.items():
+            default = "required" if spec.required else (
+                "" if spec.default is None else f"`{json.dumps(spec.default)}`")
+            only = "" if set(spec.backends) == set(BACKENDS) else f" ({spec.backends[0]} only)"
+            yield f"| `{prefix}{key}` | {kind(spec)} | {default} | {allowed(spec)} | {spec.doc}{only} |"
+            if spec.schema:
+                yield from rows(spec.schema, f"{prefix}{key}.")
+            if spec.items is not None and spec.items.schema:
+                yield from rows(spec.items.schema, f"{prefix}{key}[].")
+
+    head = ["| field | type | default | allowed | meaning |", "|---|---|---|---|---|"]
+    return "\n".join(head + list(rows(SCHEMA))) + "\n"

@@ -1,0 +1,269 @@
+"""The ``roadmimic`` command line.
+
+Exit codes: 0 success; 2 bad input (scenario files, dataset directories, arguments), one line per
+problem on stderr and no traceback; 1 a bug (with its traceback).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import envs
+from bench import datasets
+from envs.scenario import ScenarioError
+
+
+class UsageError(ValueError):
+    """Bad command-line input; the message is the one line shown."""
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str) -> None:  # one line, exit 2 (argparse prints usage too)
+        raise UsageError(f"{self.prog}: {message}")
+
+
+def _positive(name: str):
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{name} must be a whole number, got {text!r}") from None
+        if value < 1:
+            raise argparse.ArgumentTypeError(f"{name} must be >= 1, got {value}")
+        return value
+    return parse
+
+
+def _seed(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--seed must be a whole number, got {text!r}") from None
+    if not 0 <= value < 2**31:
+        raise argparse.ArgumentTypeError(f"--seed must be in [0, 2^31), got {value}")
+    return value
+
+
+def _split(scenario: envs.Scenario, split: str) -> str:
+    if split not in scenario.splits:
+        raise UsageError(f"--split: scenario {scenario.name} has no split {split!r} "
+                         f"(have {', '.join(scenario.splits)})")
+    return split
+
+
+def _print_json(data: Any) -> None:
+    print(json.dumps(data, indent=2, sort_keys=True))
+
+
+# --- scenarios --------------------------------------------------------------------------------
+
+
+def cmd_scenarios_list(args: argparse.Namespace) -> int:
+    rows = [{"name": s.name, "backend": s.backend, "splits": list(s.splits),
+             "action": s.action_mode, "max_agents": s.max_agents, "file": str(s.file),
+             "hash": s.hash, "description": s.description} for s in envs.iter_scenarios()]
+    if args.json:
+        _print_json(rows)
+        return 0
+    print(f"{'name':<14}{'backend':<9}{'action':<13}{'agents':>6}  splits")
+    for r in rows:
+        print(f"{r['name']:<14}{r['backend']:<9}{r['action']:<13}{r['max_agents']:>6}  "
+              f"{', '.join(r['splits'])}")
+    return 0
+
+
+def cmd_scenarios_validate(args: argparse.Namespace) -> int:
+    problems: list[str] = []
+    for file in args.files:
+        try:
+            scenario = envs.load_scenario(Path(file))
+        except ScenarioError as exc:
+            problems.extend(exc.problems)
+        else:
+            print(f"{file}: ok ({scenario.name}, {scenario.backend}, splits "
+                  f"{', '.join(scenario.splits)}, hash {scenario.hash})")
+    if problems:
+        raise ScenarioError(problems)
+    return 0
+
+
+def cmd_scenarios_show(args: argparse.Namespace) -> int:
+    scenario = envs.load_scenario(args.name)
+    cfg = scenario.config(_split(scenario, args.split))
+    cfg["hash"] = scenario.hash
+    if args.json:
+        _print_json(cfg)
+    else:
+        import yaml
+
+        print(yaml.safe_dump(cfg, sort_keys=False), end="")
+    return 0
+
+
+def cmd_scenarios_preview(args: argparse.Namespace) -> int:
+    from bench.preview import preview
+
+    scenario = envs.load_scenario(args.name)
+    if Path(args.out).suffix.lower() != ".gif":
+        raise UsageError(f"--out: expected a .gif file name, got {args.out}")
+    frames = preview(args.name, Path(args.out), split=_split(scenario, args.split),
+                     steps=args.steps, seed=args.seed)
+    print(f"wrote {args.out} ({frames} frames)")
+    return 0
+
+
+# --- demonstrations ---------------------------------------------------------------------------
+
+
+def cmd_demos_generate(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    scenario = envs.load_scenario(args.name)
+    split = _split(scenario, args.split)
+
+    def progress(it):
+        return tqdm(it, desc=f"{scenario.name}/{split}", unit="episode", file=sys.stderr,
+                    disable=None)
+
+    result = datasets.generate(args.name, split=split, episodes=args.episodes, seed=args.seed,
+                               out=Path(args.out), policy=args.policy, force=args.force,
+                               progress=progress)
+    _summary_line(result.path, result.metadata)
+    return 0
+
+
+def _summary_line(path: Path, meta: dict[str, Any]) -> None:
+    c, s = meta["counts"], meta.get("summary", {})
+    print(f"{path}: {meta['scenario']['name']}/{meta['split']} {meta['policy']}: "
+          f"{c['episodes']} episodes, {c['transitions']} transitions, {c['agents']} agents, "
+          f"collision rate {s.get('collision_rate', float('nan')):.3f}, "
+          f"mean speed {s.get('mean_speed', float('nan')):.2f} m/s")
+
+
+def cmd_demos_check(args: argparse.Namespace) -> int:
+    problems = []
+    results = []
+    for directory in args.dirs:
+        try:
+            meta = datasets.check(Path(directory))
+            entry = {"path": directory, "ok": True, "counts": meta["counts"],
+                     "summary": meta.get("summary", {})}
+            if args.relabel:
+                entry["relabel"] = datasets.relabel(Path(directory), episodes=args.relabel)
+        except datasets.DatasetError as exc:
+            problems.append(str(exc))
+            continue
+        results.append(entry)
+        if not args.json:
+            _summary_line(Path(directory), meta)
+            if args.relabel:
+                r = entry["relabel"]
+                print(f"  relabel: {r['exact']:.4f} exact over {r['states']} states, "
+                      f"max |diff| {r['max_abs_diff']:.2e}")
+    if args.json:
+        _print_json(results)
+    if problems:
+        raise datasets.DatasetError("\n".join(problems))
+    return 0
+
+
+# --- performance ------------------------------------------------------------------------------
+
+
+def cmd_perf_env(args: argparse.Namespace) -> int:
+    from bench.perf import measure_env
+
+    scenario = envs.load_scenario(args.name)
+    result = measure_env(args.name, split=_split(scenario, args.split), steps=args.steps,
+                         seed=args.seed)
+    if args.json:
+        _print_json(result)
+    else:
+        print(f"{result['scenario']}: wrapper {result['wrapper_agent_steps_per_s']:.0f} "
+              f"agent-steps/s, raw {result['raw_agent_steps_per_s']:.0f} agent-steps/s, "
+              f"ratio raw/wrapper {result['ratio']:.2f}")
+    return 0
+
+
+# --- parser -----------------------------------------------------------------------------------
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(prog="roadmimic", description=__doc__.splitlines()[0])
+    top = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+
+    sc = top.add_parser("scenarios", help="list, validate, show and preview scenarios")
+    sc_sub = sc.add_subparsers(dest="action", required=True, parser_class=_Parser)
+    p = sc_sub.add_parser("list", help="the default suite")
+    p.add_argument("--json", action="store_true", help="machine-readable output")
+    p.set_defaults(func=cmd_scenarios_list)
+    p = sc_sub.add_parser("validate", help="check scenario files; exit 2 naming every problem")
+    p.add_argument("files", nargs="+", metavar="FILE")
+    p.set_defaults(func=cmd_scenarios_validate)
+    p = sc_sub.add_parser("show", help="print the resolved configuration of a split")
+    p.add_argument("name", metavar="NAME")
+    p.add_argument("--split", default="train")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=cmd_scenarios_show)
+    p = sc_sub.add_parser("preview", help="render a short expert rollout to a GIF")
+    p.add_argument("name", metavar="NAME")
+    p.add_argument("--split", default="train")
+    p.add_argument("--out", required=True, metavar="FILE.gif")
+    p.add_argument("--steps", type=_positive("--steps"), default=40, help="policy steps")
+    p.add_argument("--seed", type=_seed, default=0)
+    p.set_defaults(func=cmd_scenarios_preview)
+
+    de = top.add_parser("demos", help="expert demonstration datasets")
+    de_sub = de.add_subparsers(dest="action", required=True, parser_class=_Parser)
+    p = de_sub.add_parser("generate", help="roll out the expert and write a dataset directory")
+    p.add_argument("name", metavar="NAME")
+    p.add_argument("--split", default="train")
+    p.add_argument("--episodes", type=_positive("--episodes"), required=True)
+    p.add_argument("--seed", type=_seed, required=True)
+    p.add_argument("--out", required=True, metavar="DIR")
+    p.add_argument("--policy", default="expert",
+                   choices=("expert", "random", "constant_velocity"),
+                   help="who drives the controlled vehicles (default: the expert)")
+    p.add_argument("--force", action="store_true", help="replace an existing dataset")
+    p.set_defaults(func=cmd_demos_generate)
+    p = de_sub.add_parser("check", help="verify datasets (checksums, schema, counts)")
+    p.add_argument("dirs", nargs="+", metavar="DIR")
+    p.add_argument("--relabel", type=_positive("--relabel"), metavar="EPISODES", default=None,
+                   help="also replay this many episodes and compare expert labels")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=cmd_demos_check)
+
+    pe = top.add_parser("perf", help="throughput figures against the raw simulator")
+    pe_sub = pe.add_subparsers(dest="action", required=True, parser_class=_Parser)
+    p = pe_sub.add_parser("env", help="env agent-steps/s vs the raw simulator, same run")
+    p.add_argument("name", metavar="NAME")
+    p.add_argument("--split", default="train")
+    p.add_argument("--steps", type=_positive("--steps"), default=200, help="policy steps")
+    p.add_argument("--seed", type=_seed, default=0)
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=cmd_perf_env)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    try:
+        args = build_parser().parse_args(argv)
+        return args.func(args)
+    except (UsageError, ScenarioError, datasets.DatasetError) as exc:
+        for line in str(exc).splitlines():
+            print(f"roadmimic: error: {line}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("roadmimic: interrupted", file=sys.stderr)
+        return 130
+    except BrokenPipeError:
+        return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

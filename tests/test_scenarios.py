@@ -1,0 +1,182 @@
+"""Scenario files: the default suite loads, and bad files are refused naming file, field and line."""
+
+from __future__ import annotations
+
+import json
+import textwrap
+from pathlib import Path
+
+import pytest
+
+import envs
+from bench.cli import main
+from envs.scenario import SCENARIO_DIR
+
+SUITE = {"highway": "highway", "merge": "highway", "roundabout": "highway",
+         "intersection": "highway", "ring": "sumo", "onramp": "sumo", "grid": "sumo"}
+
+
+def test_default_suite_is_complete_and_valid():
+    scenarios = {s.name: s for s in envs.iter_scenarios()}
+    assert {n: s.backend for n, s in scenarios.items()} == SUITE
+    for s in scenarios.values():
+        assert "train" in s.splits and len(s.splits) >= 2, s.name
+    assert any(s.action_mode == "accel_steer" for s in scenarios.values() if s.backend == "highway")
+    assert all(s.action_mode == "accel_lane" for s in scenarios.values() if s.backend == "sumo")
+
+
+def test_hash_ignores_formatting_but_not_content(tmp_path):
+    text = (SCENARIO_DIR / "ring.yaml").read_text()
+    reformatted = tmp_path / "ring.yaml"
+    reformatted.write_text("# a comment\n" + text.replace("horizon: 60", "horizon:   60.0"))
+    assert envs.load_scenario(reformatted).hash == envs.load_scenario("ring").hash
+    changed = tmp_path / "ring2.yaml"
+    changed.write_text(text.replace("horizon: 60", "horizon: 50"))
+    assert envs.load_scenario(changed).hash != envs.load_scenario("ring").hash
+
+
+def test_splits_override_and_keep_the_rest():
+    s = envs.load_scenario("highway")
+    train, dense = s.config("train"), s.config("dense")
+    assert dense["traffic"]["vehicles"] > train["traffic"]["vehicles"]
+    assert dense["traffic"]["drivers"] == train["traffic"]["drivers"]
+    assert dense["timing"] == train["timing"]
+    with pytest.raises(envs.ScenarioError, match="unknown split 'nope'"):
+        s.config("nope")
+
+
+def test_overrides_are_validated():
+    s = envs.load_scenario("ring", timing={"horizon": 5})
+    assert s.config("train")["timing"]["horizon"] == 5
+    with pytest.raises(envs.ScenarioError, match=r"timing\.horizon: must be >= 1"):
+        envs.load_scenario("ring", timing={"horizon": 0})
+
+
+def test_unknown_scenario_suggests_a_name():
+    with pytest.raises(envs.ScenarioError, match="did you mean 'highway'"):
+        envs.load_scenario("higway")
+
+
+BASE = (SCENARIO_DIR / "ring.yaml").read_text()
+
+# (name, transformation of the valid ring file, the field path the error must name, text in it)
+BAD = [
+    ("unknown key", lambda t: t.replace("  lanes: 1", "  lane: 1"), "road.lane", "did you mean 'lanes'"),
+    ("unknown top-level key", lambda t: t + "extra: 1\n", "extra", "unknown field"),
+    ("wrong type", lambda t: t.replace("vehicles: 18", "vehicles: many"), "traffic.vehicles",
+     "expected an integer"),
+    ("bool is not a number", lambda t: t.replace("horizon: 60", "horizon: yes"), "timing.horizon",
+     "expected a number"),
+    ("out of range", lambda t: t.replace("length: 260", "length: 5"), "road.length", ">= 50"),
+    ("unknown backend", lambda t: t.replace("backend: sumo", "backend: carla"), "backend",
+     "not one of"),
+    ("missing required", lambda t: t.replace("backend: sumo\n", ""), "backend",
+     "missing required field"),
+    ("missing train split", lambda t: t.replace("  train: {}\n", ""), "splits", "train"),
+    ("wrong road for backend", lambda t: t.replace("type: ring", "type: roundabout"), "road.type",
+     "not a sumo road"),
+    ("accel_steer on sumo", lambda t: t.replace("mode: accel_lane", "mode: accel_steer"),
+     "action.mode", "accel_steer needs highway-env"),
+    ("highway-only field on sumo", lambda t: t.replace("  vehicles: 18", "  vehicles: 18\n  density: 2"),
+     "traffic.density", "not used by the sumo backend"),
+    ("shares do not sum to 1", lambda t: t.replace("share: 0.5, params: {model: IDM", "share: 0.3, params: {model: IDM"),
+     "traffic.drivers", "sum to 1"),
+    ("policy step not a multiple", lambda t: t.replace("policy_step: 0.5", "policy_step: 0.25"),
+     "timing.policy_step", "whole multiple"),
+    ("bad split override", lambda t: t.replace("traffic: {vehicles: 24}", "traffic: {vehicle: 24}"),
+     "splits.crowded.traffic.vehicle", "did you mean 'vehicles'"),
+    ("split out of range", lambda t: t.replace("traffic: {vehicles: 24}", "traffic: {vehicles: -3}"),
+     "splits.crowded.traffic.vehicles", ">= 0"),
+    ("split changes backend", lambda t: t.replace("  train: {}", "  train: {backend: highway}"),
+     "splits.train.backend", "cannot change"),
+    ("count and fraction", lambda t: t.replace("  count: 4", "  count: 4\n  fraction: 0.5"),
+     "controlled", "exactly one of count or fraction"),
+    ("duplicate key", lambda t: t.replace("  lanes: 1", "  lanes: 1\n  lanes: 2"), "road.lanes",
+     "duplicate key"),
+    ("accel range sign", lambda t: t.replace("accel_range: [-6, 3]", "accel_range: [1, 3]"),
+     "action.accel_range", "min < 0 < max"),
+]
+
+
+@pytest.mark.parametrize("name,transform,path,text", BAD, ids=[b[0] for b in BAD])
+def test_bad_field_is_named_with_file_and_line(tmp_path, name, transform, path, text):
+    bad = transform(BASE)
+    assert bad != BASE, "the transformation must change the file"
+    file = tmp_path / "bad.yaml"
+    file.write_text(bad)
+    with pytest.raises(envs.ScenarioError) as info:
+        envs.load_scenario(file)
+    message = str(info.value)
+    line = next(p for p in info.value.problems if f": {path}: " in p)
+    assert line.startswith(f"{file}:"), line
+    assert text in message, message
+    assert line.split(":")[1].isdigit(), f"no line number in {line!r}"
+
+
+@pytest.mark.parametrize("text,what", [
+    ("name: [unclosed\n", "YAML syntax error"),
+    ("- just\n- a list\n", "must be a mapping"),
+    ("!!python/object/apply:os.system ['echo pwned']\n", "not allowed"),
+    ("name: x\nbackend: !!python/name:os.system\n", "not allowed"),
+    ("a: &a [1,1,1,1,1,1,1,1,1]\nb: &b [*a,*a,*a,*a,*a,*a,*a,*a,*a]\nc: &c [*b,*b,*b,*b,*b,*b,*b,*b,*b]\n"
+     "d: &d [*c,*c,*c,*c,*c,*c,*c,*c,*c]\ne: &e [*d,*d,*d,*d,*d,*d,*d,*d,*d]\n", "alias bomb"),
+    ("", "exactly one YAML document"),
+    ("a: 1\n---\nb: 2\n", "exactly one YAML document"),
+])
+def test_unsafe_or_malformed_yaml_is_refused(tmp_path, text, what):
+    file = tmp_path / "bad.yaml"
+    file.write_text(text)
+    with pytest.raises(envs.ScenarioError, match=what) as info:
+        envs.load_scenario(file)
+    assert str(file) in str(info.value)
+
+
+def test_cli_validate_exits_2_with_one_line_per_problem(tmp_path, capsys):
+    file = tmp_path / "bad.yaml"
+    file.write_text(BASE.replace("  lanes: 1", "  lane: 1").replace("vehicles: 18", "vehicles: x"))
+    good = SCENARIO_DIR / "ring.yaml"
+    assert main(["scenarios", "validate", str(good), str(file)]) == 2
+    out, err = capsys.readouterr()
+    assert "ring.yaml: ok" in out
+    lines = err.strip().splitlines()
+    assert len(lines) == 2 and all(line.startswith("roadmimic: error: ") for line in lines)
+    assert "Traceback" not in err
+    assert any("road.lane" in line for line in lines)
+    assert any("traffic.vehicles" in line for line in lines)
+
+
+def test_cli_list_json_fields(capsys):
+    assert main(["scenarios", "list", "--json"]) == 0
+    rows = json.loads(capsys.readouterr().out)
+    assert {r["name"] for r in rows} == set(SUITE)
+    for r in rows:
+        assert {"name", "backend", "splits", "action", "max_agents", "file"} <= set(r)
+        assert r["backend"] in ("highway", "sumo") and Path(r["file"]).exists()
+
+
+def test_cli_show_resolves_split(capsys):
+    assert main(["scenarios", "show", "ring", "--split", "crowded", "--json"]) == 0
+    cfg = json.loads(capsys.readouterr().out)
+    assert cfg["traffic"]["vehicles"] == 24 and cfg["split"] == "crowded"
+
+
+@pytest.mark.parametrize("argv,needle", [
+    (["scenarios", "show", "nope"], "unknown scenario"),
+    (["scenarios", "show", "ring", "--split", "x"], "--split"),
+    (["demos", "generate", "ring", "--episodes", "0", "--seed", "1", "--out", "x"], "--episodes"),
+    (["demos", "generate", "ring", "--episodes", "2", "--seed", "-1", "--out", "x"], "--seed"),
+    (["scenarios", "preview", "ring", "--out", "x.png"], ".gif"),
+    (["frobnicate"], "invalid choice"),
+])
+def test_cli_bad_arguments_exit_2_without_traceback(argv, needle, capsys):
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert needle in err and "Traceback" not in err and len(err.strip().splitlines()) == 1
+
+
+def test_scenario_readme_field_reference_is_current():
+    from envs.scenario import schema_markdown
+
+    readme = (SCENARIO_DIR / "README.md").read_text()
+    block = readme.split("<!-- schema:start -->\n")[1].split("<!-- schema:end -->")[0]
+    assert block == schema_markdown(), "run scripts/schema-doc"
