@@ -32,7 +32,8 @@ def _positive(name: str):
         try:
             value = int(text)
         except ValueError:
-            raise argparse.ArgumentTypeError(f"{name} must be a whole number, got {text!r}") from None
+            message = f"{name} must be a whole number, got {text!r}"
+            raise argparse.ArgumentTypeError(message) from None
         if value < 1:
             raise argparse.ArgumentTypeError(f"{name} must be >= 1, got {value}")
         return value

@@ -103,7 +103,7 @@ class GenerateResult:
     metadata: dict[str, Any]
 
 
-def generate(scenario_name: str, *, split: str, episodes: int, seed: int, out: Path,
+def generate(scenario_name: str | Path, *, split: str, episodes: int, seed: int, out: Path,
              policy: str = "expert", force: bool = False,
              progress: Callable[[Iterable], Iterable] | None = None) -> GenerateResult:
     """Roll out ``policy`` (default: the expert) for ``episodes`` episodes and write a dataset."""
@@ -167,7 +167,7 @@ def generate(scenario_name: str, *, split: str, episodes: int, seed: int, out: P
         meta = {
             "schema_version": SCHEMA_VERSION,
             "kind": "roadmimic.demonstrations",
-            "scenario": {"name": scenario.name, "hash": scenario.hash,
+            "scenario": {"name": scenario.name, "hash": scenario.hash, "file": str(scenario.file),
                          "version": scenario.splits[split]["version"],
                          "backend": scenario.backend, "action_mode": scenario.action_mode},
             "split": split,
@@ -279,15 +279,24 @@ def check(path: Path, *, scenario_hash: bool = True) -> dict[str, Any]:
         raise DatasetError(f"{file}: {parquet.metadata.num_row_groups} episodes, metadata says "
                            f"{counts.get('episodes')}")
     if scenario_hash:
-        try:
-            scenario = envs.load_scenario(meta["scenario"]["name"])
-        except envs.ScenarioError:
-            scenario = None
-        if scenario is not None and scenario.hash != meta["scenario"]["hash"]:
-            raise DatasetError(f"{path / META_FILE}: made from scenario "
-                               f"{meta['scenario']['name']} {meta['scenario']['hash']}, but the "
-                               f"current file hashes to {scenario.hash} (regenerate)")
+        scenario_of(meta, path)
     return meta
+
+
+def scenario_of(meta: dict[str, Any], path: Path) -> envs.Scenario:
+    """The scenario a dataset was made from (its file if still there, else the suite's by name),
+    refused when its content hash no longer matches the dataset's."""
+    info = meta["scenario"]
+    source = info.get("file") if Path(info.get("file", "")).is_file() else info["name"]
+    try:
+        scenario = envs.load_scenario(source)
+    except envs.ScenarioError as exc:
+        raise DatasetError(f"{path / META_FILE}: its scenario no longer loads: "
+                           f"{exc.problems[0]}") from None
+    if scenario.hash != info["hash"]:
+        raise DatasetError(f"{path / META_FILE}: made from scenario {info['name']} {info['hash']}, "
+                           f"but {scenario.file} now hashes to {scenario.hash} (regenerate)")
+    return scenario
 
 
 @dataclass
@@ -340,7 +349,8 @@ def load(path: Path, *, split: str | None = None, episodes: Iterable[int] | None
         episode=table.column("episode").to_numpy(),
         step=table.column("step").to_numpy(),
         agent=np.asarray(table.column("agent").to_pylist(), dtype=object),
-        obs=fixed("obs", obs_size), actions=fixed("action", 2), next_obs=fixed("next_obs", obs_size),
+        obs=fixed("obs", obs_size), actions=fixed("action", 2),
+        next_obs=fixed("next_obs", obs_size),
         terminated=table.column("terminated").to_numpy(zero_copy_only=False),
         truncated=table.column("truncated").to_numpy(zero_copy_only=False),
         rewards=table.column("reward").to_numpy(),
@@ -353,7 +363,7 @@ def relabel(path: Path, *, episodes: int | None = None) -> dict[str, float]:
     visited state; compare with the stored actions (DESIGN: relabelling reproduces the demo)."""
     demos = load(path)
     meta = demos.metadata
-    env = envs.make(meta["scenario"]["name"], split=meta["split"])
+    env = envs.make(scenario_of(meta, Path(path)), split=meta["split"])
     expert = envs.expert_for(env)
     n_ep = meta["counts"]["episodes"] if episodes is None else min(episodes,
                                                                     meta["counts"]["episodes"])

@@ -1,4 +1,4 @@
-"""Scenarios as per-vehicle PettingZoo environments, on highway-env and SUMO, with queryable experts."""
+"""Scenarios as per-vehicle PettingZoo envs on highway-env and SUMO, with queryable experts."""
 
 from __future__ import annotations
 

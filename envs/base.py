@@ -1,10 +1,10 @@
 """The per-vehicle PettingZoo ParallelEnv shared by both simulators, and the backend contract.
 
-A backend (``envs/highway``, ``envs/sumo``) owns one simulation and speaks in simulator vehicle ids
-and *commands* (``envs.actions``). This class turns that into the PettingZoo API: controlled vehicles
-become agents ``agent_0, agent_1, ...`` in order of appearance, actions are decoded into commands,
-observations are built from the backend's ``Snapshot`` (``envs.observation``), each agent's ``info``
-carries its kinematic record, and agents leave on collision, leaving the road, arriving, or at the
+A backend (``envs/highway``, ``envs/sumo``) owns one simulation and speaks in simulator vehicle
+ids and *commands* (``envs.actions``). This class turns that into the PettingZoo API: controlled
+vehicles become agents ``agent_0, agent_1, ...`` in order of appearance, actions are decoded into
+commands, observations are built from the backend's ``Snapshot`` (``envs.observation``), each
+agent's ``info`` carries its kinematic record, and agents leave on collision, leaving the road, arriving, or at the
 horizon.
 """
 
@@ -41,7 +41,7 @@ class Backend(ABC):
     @abstractmethod
     def step(self, commands: dict[str, Command]) -> dict[str, str]:
         """Execute one policy step; return ``{id: reason}`` for controlled vehicles that ended
-        (reason in ``collision``, ``off_road``, ``arrived``). Ended vehicles stop being controlled."""
+        (``collision``, ``off_road``, ``arrived``). Ended vehicles stop being controlled."""
 
     @abstractmethod
     def snapshot(self, ended: tuple[str, ...] = ()) -> Snapshot:
@@ -88,11 +88,11 @@ class RoadmimicEnv(ParallelEnv):
 
     # --- spaces (one object per scenario, as PettingZoo requires) ---------------------------
 
-    @functools.lru_cache(maxsize=None)  # noqa: B019 - spaces must be the same object per agent
+    @functools.cache  # noqa: B019 - spaces must be the same object per agent
     def observation_space(self, agent: str) -> spaces.Box:
         return self.observer.space
 
-    @functools.lru_cache(maxsize=None)  # noqa: B019
+    @functools.cache  # noqa: B019
     def action_space(self, agent: str) -> spaces.Space:
         return self.codec.space
 

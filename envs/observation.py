@@ -2,9 +2,9 @@
 
 Each agent sees its own features (``observation.ego_features``) followed by the K nearest vehicles
 within ``observation.radius`` (``observation.neighbour_features`` each), nearest first, in the ego
-frame (x forward, y left). Absent neighbour slots are zeros with ``present = 0``. Positions are divided
-by ``distance_scale``, speeds by ``speed_scale``, lane offset by the lane width, angles by pi; the
-result is clipped to the observation box. All agents are computed in one vectorised pass.
+frame (x forward, y left). Absent neighbour slots are zeros with ``present = 0``. Positions are
+divided by ``distance_scale``, speeds by ``speed_scale``, lane offset by the lane width, angles by
+pi; the result is clipped to the observation box. All agents are computed in one vectorised pass.
 """
 
 from __future__ import annotations
@@ -24,8 +24,8 @@ OBS_BOUND = 10.0
 class Snapshot:
     """The state a backend exposes after reset or a policy step.
 
-    ``xy``, ``heading``, ``speed`` hold one row per vehicle that can be seen (``visible``) plus, for
-    agents whose vehicle has just left the simulation, a last-known row that is not visible to others.
+    ``xy``, ``heading``, ``speed`` hold one row per vehicle that can be seen (``visible``) plus,
+    for agents whose vehicle has just left the simulation, a last-known row invisible to others.
     """
 
     ids: list[str]

@@ -1,9 +1,9 @@
-"""Scenario files: a strict schema, a safe YAML loader that keeps line numbers, splits, content hash.
+"""Scenario files: a strict schema, a safe YAML loader keeping line numbers, splits, content hash.
 
 A scenario is one YAML document under ``envs/scenarios/``. ``load_scenario`` validates it against
-``SCHEMA`` and resolves every split (``train`` plus shift splits that override parts of the base) into
-a plain nested ``dict``; the backends read only those resolved dicts. Every problem is reported as a
-``ScenarioError`` naming the file, the field path (``traffic.density``) and the line.
+``SCHEMA`` and resolves every split (``train`` plus shift splits that override parts of the base)
+into a plain nested ``dict``; the backends read only those resolved dicts. Every problem is reported
+as a ``ScenarioError`` naming the file, the field path (``traffic.density``) and the line.
 """
 
 from __future__ import annotations
@@ -28,7 +28,7 @@ MAX_FILE_BYTES = 1_000_000
 
 
 class ScenarioError(ValueError):
-    """One or more problems in a scenario file; each problem is one line ``file:line: path: what``."""
+    """Problems in a scenario file, each one line ``file:line: path: what``."""
 
     def __init__(self, problems: list[str]):
         self.problems = problems
@@ -134,7 +134,8 @@ SCHEMA: dict[str, Field] = {
     "action": Field(dict, "action space", required=True, schema={
         "mode": Field(str, "accel_lane (both simulators) or accel_steer (highway only)",
                       required=True, choices=ACTION_MODES),
-        "accel_bins": _int("acceleration bins, evenly spaced over accel_range (accel_lane)", 10, 2, 41),
+        "accel_bins": _int("acceleration bins, evenly spaced over accel_range (accel_lane)", 10,
+                           2, 41),
         "accel_range": Field(list, "[min, max] acceleration [m/s^2]", [-6.0, 3.0],
                              items=_num("bound", lo=-10, hi=10), length=2),
         "steer_max": _num("largest absolute steering angle [rad] (accel_steer)", 0.3, 0.01, 1.0,
@@ -364,8 +365,9 @@ class _Validator:
 
 
 def _type_name(value: Any) -> str:
-    return {dict: "a mapping", list: "a list", str: "a string", bool: "a boolean", int: "an integer",
-            float: "a number", type(None): "nothing"}.get(type(value), type(value).__name__)
+    names = {dict: "a mapping", list: "a list", str: "a string", bool: "a boolean",
+             int: "an integer", float: "a number", type(None): "nothing"}
+    return names.get(type(value), type(value).__name__)
 
 
 def _kinds_name(kinds: tuple[type, ...]) -> str:
@@ -574,7 +576,8 @@ def schema_markdown() -> str:
             default = "required" if spec.required else (
                 "" if spec.default is None else f"`{json.dumps(spec.default)}`")
             only = "" if set(spec.backends) == set(BACKENDS) else f" ({spec.backends[0]} only)"
-            yield f"| `{prefix}{key}` | {kind(spec)} | {default} | {allowed(spec)} | {spec.doc}{only} |"
+            cells = [f"`{prefix}{key}`", kind(spec), default, allowed(spec), spec.doc + only]
+            yield "| " + " | ".join(cells) + " |"
             if spec.schema:
                 yield from rows(spec.schema, f"{prefix}{key}.")
             if spec.items is not None and spec.items.schema:

@@ -1,9 +1,8 @@
-"""Scenario files: the default suite loads, and bad files are refused naming file, field and line."""
+"""Scenario files: the suite loads; bad files are refused naming file, field and line."""
 
 from __future__ import annotations
 
 import json
-import textwrap
 from pathlib import Path
 
 import pytest
