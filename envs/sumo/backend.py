@@ -1,0 +1,283 @@
+"""``SumoBackend``: one libsumo simulation of a resolved scenario split (``envs.base.Backend``).
+
+libsumo runs SUMO inside this process, and SUMO allows exactly one simulation per process: the
+first reset calls ``libsumo.start``, later resets ``libsumo.load``, ``close`` ends it, and a second
+backend that would run at the same time is refused (use subprocesses to run SUMO envs in parallel).
+
+Controlled vehicles have SUMO's safety checks switched off (``vehicle.setSpeedMode(id, 32)``: no
+safe speed, no acceleration bounds, no right of way, no red lights; ``setLaneChangeMode(id, 0)``: no
+own lane changes, requested ones done regardless of others) and collisions are detected
+(``--collision.action remove --collision.check-junctions``), so a bad policy really crashes. SUMO
+keeps vehicles on lanes, so ``off_road`` is always False and no vehicle ends with ``off_road``.
+
+A command ``(acceleration, lane change)`` is held for one policy step: ``vehicle.setAcceleration``
+for ``policy_step`` seconds (SUMO ramps the speed linearly and never below 0) and, for a lane change
+that exists, ``vehicle.changeLane``. The policy step runs as one ``simulation.step(t)`` call (all
+SUMO steps in C++); departures, arrivals and collisions of every SUMO step in between come from the
+simulation subscription, and vehicle states from ``vehicle.getAllSubscriptionResults``.
+"""
+
+from __future__ import annotations
+
+import math
+import shutil
+import tempfile
+from pathlib import Path
+from typing import Any
+
+import libsumo
+import numpy as np
+
+from envs.actions import Command
+from envs.base import Backend
+from envs.observation import Snapshot
+from envs.records import KinematicRecord
+from envs.scenario import Scenario
+from envs.sumo.demand import VEHICLE_LENGTH, VEHICLE_WIDTH, Demand, generate
+from envs.sumo.network import Network, build_network
+
+# SUMO speed mode 32 = only bit 5 set: every safety check off, and right of way inside
+# intersections disregarded too (SUMO docs, "speed mode").
+UNSAFE_SPEED_MODE = 32
+POS, ANGLE, SPEED = libsumo.VAR_POSITION, libsumo.VAR_ANGLE, libsumo.VAR_SPEED
+ACCEL, LANE_ID, LANE_INDEX = libsumo.VAR_ACCELERATION, libsumo.VAR_LANE_ID, libsumo.VAR_LANE_INDEX
+LANE_POS, LANE_LAT, LEADER = (libsumo.VAR_LANEPOSITION, libsumo.VAR_LANEPOSITION_LAT,
+                              libsumo.VAR_LEADER)
+TYPE = libsumo.VAR_TYPE
+BACKGROUND_VARS = (POS, ANGLE, SPEED)
+CONTROLLED_VARS = (POS, ANGLE, SPEED, ACCEL, LANE_ID, LANE_INDEX, LANE_POS, LANE_LAT, LEADER, TYPE)
+SIM_VARS = (libsumo.VAR_DEPARTED_VEHICLES_IDS, libsumo.VAR_ARRIVED_VEHICLES_IDS,
+            libsumo.VAR_COLLIDING_VEHICLES_IDS)
+
+_active: SumoBackend | None = None  # the one backend allowed to own libsumo in this process
+
+
+def claim_libsumo(owner: Any) -> None:
+    """Register ``owner`` as this process's libsumo user or raise the one-simulation error."""
+    global _active
+    if _active is not None and _active is not owner:
+        raise RuntimeError(
+            "libsumo allows one simulation per process and another SumoBackend here is still open; "
+            "close it first, or run each SUMO env in its own process (e.g. SB3 SubprocVecEnv, "
+            "multiprocessing, Ray workers)")
+    _active = owner
+
+
+def release_libsumo(owner: Any) -> None:
+    global _active
+    if _active is owner:
+        _active = None
+
+
+def sumo_args(net: Network, demand: Demand, cfg: dict[str, Any], seed: int) -> list[str]:
+    """The SUMO command line (without the binary) shared by the backend and ``raw_benchmark``."""
+    return ["-n", str(net.net_file), "-r", str(demand.route_file),
+            "--step-length", str(cfg["timing"]["sim_step"]), "--seed", str(seed),
+            "--collision.action", "remove", "--collision.check-junctions",
+            "--time-to-teleport", "-1",  # a jam stays a jam; no vehicle jumps ahead
+            "--default.action-step-length", str(cfg["timing"]["sim_step"]),
+            "--no-step-log", "--no-warnings", "--duration-log.disable"]
+
+
+class SumoBackend(Backend):
+    """A scenario split on SUMO through libsumo (see the module docstring for the semantics)."""
+
+    def __init__(self, cfg: dict[str, Any], scenario: Scenario, render_mode: str | None = None):
+        super().__init__(cfg, scenario)
+        claim_libsumo(self)
+        self.render_mode = render_mode
+        self.net = build_network(cfg["road"])
+        self.sim_step = float(cfg["timing"]["sim_step"])
+        self.policy_step = float(cfg["timing"]["policy_step"])
+        self.lookahead = max(100.0, float(cfg["observation"]["radius"]))
+        self._tmp = Path(tempfile.mkdtemp(prefix="roadmimic-sumo-"))
+        self._started = False
+        self._closed = False
+        self._lane_cache: dict[str, tuple[np.ndarray, np.ndarray, float, int, int]] = {}
+        self._renderer: Any = None
+        self.demand: Demand | None = None
+        self._reset_state()
+
+    def _reset_state(self) -> None:
+        self._controlled: list[str] = []  # live controlled vehicles, in order of departure
+        self._is_controlled: set[str] = set()
+        self._records: dict[str, KinematicRecord] = {}  # last-known, for controlled vehicles
+        self._lane_info: dict[str, tuple[str, float, int]] = {}  # lane id, heading, lanes left
+        self._results: dict[str, dict[int, Any]] = {}
+
+    # --- episode ------------------------------------------------------------------------------
+
+    def reset(self, seed: int) -> None:
+        if self._closed:
+            raise RuntimeError("this SumoBackend is closed")
+        claim_libsumo(self)
+        self.demand = generate(self.net, self.cfg, seed, self._tmp / "episode.rou.xml")
+        args = sumo_args(self.net, self.demand, self.cfg, seed)
+        if self._started and libsumo.simulation.isLoaded():
+            libsumo.load(args)
+        else:
+            libsumo.start(["sumo", *args])
+            self._started = True
+        self._reset_state()
+        self._is_controlled = set(self.demand.controlled)
+        libsumo.simulation.subscribe(list(SIM_VARS))
+        # warm up in whole policy steps until a controlled vehicle is driving
+        limit = self.demand.warmup + self.cfg["timing"]["horizon"] + 600.0
+        while not self._controlled:
+            self._advance()
+            if libsumo.simulation.getTime() > limit:
+                raise RuntimeError(f"{self.scenario.name}: no controlled vehicle departed within "
+                                   f"{limit:.0f} s of simulated time")
+
+    def controlled(self) -> list[str]:
+        return list(self._controlled)
+
+    def step(self, commands: dict[str, Command]) -> dict[str, str]:
+        for vid, (accel, lateral) in commands.items():
+            if vid not in self._records:
+                continue
+            libsumo.vehicle.setAcceleration(vid, float(accel), self.policy_step)
+            delta = int(np.sign(lateral))
+            if delta:
+                rec = self._records[vid]
+                lane_id, _, n_lanes = self._lane_info[vid]
+                target = rec["lane_index"] + delta
+                # impossible changes (no such lane, inside a junction) are ignored
+                if not lane_id.startswith(":") and 0 <= target < n_lanes:
+                    libsumo.vehicle.changeLane(vid, target, self.sim_step)
+        return self._advance()
+
+    def _advance(self) -> dict[str, str]:
+        """One policy step of simulated time; returns ended controlled vehicles and reasons."""
+        libsumo.simulationStep(libsumo.simulation.getTime() + self.policy_step)
+        sim = libsumo.simulation.getSubscriptionResults()
+        departed, arrived, colliding = (sim[v] for v in SIM_VARS)
+        ended: dict[str, str] = {}
+        collided = set(colliding)
+        # with --collision.action remove a collided vehicle also leaves: collision wins
+        for vid in self._controlled:
+            if vid in collided:
+                ended[vid] = "collision"
+            elif vid in arrived:
+                ended[vid] = "arrived"
+        gone = set(arrived)
+        for vid in departed:
+            if vid in gone:
+                continue  # departed and left within the same policy step
+            if vid in self._is_controlled:
+                libsumo.vehicle.subscribe(vid, list(CONTROLLED_VARS), parameters={
+                    LEADER: self.lookahead})
+                libsumo.vehicle.setSpeedMode(vid, UNSAFE_SPEED_MODE)
+                libsumo.vehicle.setLaneChangeMode(vid, 0)
+                self._controlled.append(vid)
+            else:
+                libsumo.vehicle.subscribe(vid, list(BACKGROUND_VARS))
+        if ended:
+            self._controlled = [v for v in self._controlled if v not in ended]
+            for vid, reason in ended.items():
+                self._records[vid]["collided"] = reason == "collision"
+        self._results = libsumo.vehicle.getAllSubscriptionResults()
+        self._update_records()
+        return ended
+
+    # --- state --------------------------------------------------------------------------------
+
+    def _lane(self, lane_id: str) -> tuple[np.ndarray, np.ndarray, float, int, int]:
+        """Cumulative shape lengths, segment headings, length scale, lane count, lane index."""
+        info = self._lane_cache.get(lane_id)
+        if info is None:
+            shape = np.asarray(libsumo.lane.getShape(lane_id), dtype=float)
+            seg = np.diff(shape, axis=0)
+            cum = np.concatenate([[0.0], np.cumsum(np.hypot(seg[:, 0], seg[:, 1]))])
+            headings = np.arctan2(seg[:, 1], seg[:, 0])
+            # positions along the lane are in lane lengths, which may differ from the drawn shape
+            scale = cum[-1] / max(libsumo.lane.getLength(lane_id), 1e-9)
+            edge = libsumo.lane.getEdgeID(lane_id)
+            n_lanes = 1 if lane_id.startswith(":") else libsumo.edge.getLaneNumber(edge)
+            info = (cum, headings, scale, n_lanes, int(lane_id.rsplit("_", 1)[1]))
+            self._lane_cache[lane_id] = info
+        return info
+
+    def _update_records(self) -> None:
+        """Records of live controlled vehicles from their subscriptions (``KinematicRecord``)."""
+        res = self._results
+        for vid in self._controlled:
+            r = res[vid]
+            heading = math.radians(90.0 - r[ANGLE])  # SUMO: compass degrees, clockwise from north
+            fx, fy = r[POS]  # SUMO reports the front bumper; records use the vehicle centre
+            half = 0.5 * VEHICLE_LENGTH
+            leader, dist = r[LEADER] if r[LEADER] else ("", -1.0)
+            lane_id = r[LANE_ID]
+            cum, headings, scale, n_lanes, _ = self._lane(lane_id)
+            seg = min(int(np.searchsorted(cum, r[LANE_POS] * scale, side="right")) - 1,
+                      len(headings) - 1)
+            self._lane_info[vid] = (lane_id, float(headings[max(seg, 0)]), n_lanes)
+            min_gap = self.demand.min_gap[r[TYPE]]
+            self._records[vid] = {
+                "x": fx - half * math.cos(heading), "y": fy - half * math.sin(heading),
+                "heading": heading, "speed": r[SPEED], "accel": r[ACCEL],
+                "lane_index": r[LANE_INDEX], "lane_offset": r[LANE_LAT],
+                "length": VEHICLE_LENGTH, "width": VEHICLE_WIDTH,
+                # getLeader's distance excludes the ego's minGap; records want bumper to bumper
+                "leader_id": leader, "gap": dist + min_gap if leader else math.nan,
+                "collided": False, "off_road": False,
+            }
+
+    def snapshot(self, ended: tuple[str, ...] = ()) -> Snapshot:
+        res = self._results
+        ids = list(res)
+        n = len(ids)
+        xy = np.empty((n + len(ended), 2))
+        angle = np.empty(n + len(ended))
+        speed = np.empty(n + len(ended))
+        for i, r in enumerate(res.values()):
+            xy[i] = r[POS]
+            angle[i] = r[ANGLE]
+            speed[i] = r[SPEED]
+        heading = np.radians(90.0 - angle)
+        xy[:n, 0] -= 0.5 * VEHICLE_LENGTH * np.cos(heading[:n])
+        xy[:n, 1] -= 0.5 * VEHICLE_LENGTH * np.sin(heading[:n])
+        for j, vid in enumerate(ended):
+            rec = self._records[vid]
+            xy[n + j] = rec["x"], rec["y"]
+            heading[n + j], speed[n + j] = rec["heading"], rec["speed"]
+        visible = np.zeros(n + len(ended), dtype=bool)
+        visible[:n] = True
+        who = self._controlled + [v for v in ended if v not in self._controlled]
+        records = {v: self._records[v] for v in who}
+        lane_heading = {v: self._lane_info[v][1] for v in who}
+        side_lanes = {}
+        for v in who:
+            lane_id, _, n_lanes = self._lane_info[v]
+            idx = records[v]["lane_index"]
+            inside = not lane_id.startswith(":")
+            side_lanes[v] = (inside and idx + 1 < n_lanes, inside and idx > 0)
+        return Snapshot(ids=ids + list(ended), xy=xy, heading=heading, speed=speed,
+                        visible=visible, records=records, lane_heading=lane_heading,
+                        side_lanes=side_lanes)
+
+    # --- expert, rendering, closing -----------------------------------------------------------
+
+    def expert_commands(self, ids: list[str]) -> dict[str, Command]:
+        from envs.sumo.expert import expert_commands
+
+        return expert_commands(self, ids)
+
+    def render(self) -> np.ndarray | None:
+        if self.render_mode != "rgb_array":
+            return None
+        from envs.sumo.render import Renderer
+
+        if self._renderer is None:
+            self._renderer = Renderer(self.net)
+        return self._renderer.draw(self._results, set(self._controlled))
+
+    def close(self) -> None:
+        if self._closed:
+            return
+        self._closed = True
+        if self._started and _active is self:
+            libsumo.close()
+        self._started = False
+        release_libsumo(self)
+        shutil.rmtree(self._tmp, ignore_errors=True)

@@ -1,0 +1,173 @@
+"""Per-episode demand: vehicle types and vehicles drawn from the reset seed, written as a route file.
+
+Every random choice (departure times, lanes, driver types, trips, which vehicles are controlled) comes
+from ``numpy.random.default_rng(seed)``, and SUMO itself runs with ``--seed seed``, so one seed gives
+one episode. Controlled vehicles have ids ``c.<k>`` and the ``expert`` vType; background vehicles
+``b.<k>`` and one vType per ``traffic.drivers`` entry (drawn per vehicle with the given shares).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+from xml.sax.saxutils import quoteattr
+
+import numpy as np
+
+from envs.sumo.network import Network
+
+CONTROLLED_PREFIX = "c."
+EXPERT_TYPE = "expert"
+VEHICLE_LENGTH = 5.0  # [m] SUMO's passenger default, stated explicitly so records can use it
+VEHICLE_WIDTH = 1.8
+
+
+@dataclass
+class Demand:
+    route_file: Path
+    warmup: float  # [s] background-only fill time before controlled vehicles depart
+    controlled: list[str]  # in planned departure order
+    min_gap: dict[str, float] = field(default_factory=dict)  # by vType id
+    decel: dict[str, float] = field(default_factory=dict)  # by vType id
+
+
+def vtype_xml(type_id: str, params: dict[str, Any]) -> str:
+    """A ``<vType>`` from roadmimic driver parameters (``envs.scenario.DRIVER``)."""
+    attrs = {
+        "id": type_id, "length": VEHICLE_LENGTH, "width": VEHICLE_WIDTH,
+        "carFollowModel": params["model"], "maxSpeed": params["target_speed"],
+        "tau": params["time_gap"], "minGap": params["min_gap"], "accel": params["accel_max"],
+        "decel": params["decel_comfort"], "sigma": params["sigma"],
+        # desired speed = maxSpeed, not a random factor of the lane speed
+        "speedFactor": 1.0, "speedDev": 0.0,
+    }
+    if params["model"] == "IDM":
+        attrs["delta"] = params["delta"]
+    return "<vType " + " ".join(f"{k}={quoteattr(str(v))}" for k, v in attrs.items()) + "/>"
+
+
+def warmup_time(road: dict[str, Any]) -> float:
+    """Background-only fill time so controlled vehicles meet traffic; 0 on the closed ring."""
+    if road["type"] == "ring":
+        return 0.0
+    if road["type"] == "onramp":
+        extent = 0.6 * road["length"]
+    else:
+        extent = 0.5 * (road["grid_size"] + 1) * road["block_length"]
+    return float(min(60.0, round(extent / road["speed_limit"])))
+
+
+def generate(net: Network, cfg: dict[str, Any], seed: int, out: Path) -> Demand:
+    """Write ``out`` (a route file) for one episode of ``cfg`` and describe it."""
+    rng = np.random.default_rng(seed)
+    road, traffic, ctl = cfg["road"], cfg["traffic"], cfg["controlled"]
+    drivers = traffic["drivers"]
+    shares = np.array([d["share"] for d in drivers], dtype=float)
+    shares /= shares.sum()
+    types = [vtype_xml(EXPERT_TYPE, cfg["expert"])]
+    types += [vtype_xml(f"bg_{d['name']}", d["params"]) for d in drivers]
+    demand = Demand(route_file=out, warmup=warmup_time(road), controlled=[])
+    demand.min_gap[EXPERT_TYPE] = float(cfg["expert"]["min_gap"])
+    demand.decel[EXPERT_TYPE] = float(cfg["expert"]["decel_comfort"])
+    for d in drivers:
+        demand.min_gap[f"bg_{d['name']}"] = float(d["params"]["min_gap"])
+        demand.decel[f"bg_{d['name']}"] = float(d["params"]["decel_comfort"])
+    end = demand.warmup + cfg["timing"]["horizon"] + 10.0
+
+    def bg_type() -> str:
+        return f"bg_{drivers[int(rng.choice(len(drivers), p=shares))]['name']}"
+
+    chooser = _Chooser(ctl, rng, demand)
+    routes: list[str] = []
+    vehicles: list[tuple[float, str]] = []
+    if road["type"] == "ring":
+        for name, edges in net.meta["routes"].items():
+            # repeat: the route loops around the ring for the whole episode
+            routes.append(f'<route id="r_{name}" edges="{" ".join(edges)}" repeat="100000"/>')
+        half = net.meta["edge_lengths"]["top"]
+        total_len = half + net.meta["edge_lengths"]["bottom"]
+        n_ctl = int(ctl["count"] or max(1, round(ctl["fraction"] * traffic["vehicles"])))
+        n_ctl = min(n_ctl, ctl["max_agents"])
+        total = traffic["vehicles"] + n_ctl
+        spacing = total_len / total
+        start = rng.uniform(0, total_len)
+        offset = int(rng.integers(total))
+        chosen = {(offset + round(i * total / n_ctl)) % total for i in range(n_ctl)}
+        for i in range(total):
+            pos = (start + i * spacing + rng.uniform(-0.1, 0.1) * spacing) % total_len
+            edge = "top" if pos < half - 1.0 else "bottom"
+            pos = min(pos if edge == "top" else pos - half, net.meta["edge_lengths"][edge] - 1.0)
+            pos = max(pos, VEHICLE_LENGTH)  # the front bumper is placed; keep the car on the edge
+            lane = int(rng.integers(road["lanes"]))
+            if i in chosen:
+                vid, vtype = chooser.controlled_id(), EXPERT_TYPE
+            else:
+                vid, vtype = chooser.background_id(), bg_type()
+            vehicles.append((0.0, f'<vehicle id="{vid}" type="{vtype}" route="r_{edge}" '
+                                  f'depart="0" departPos="{pos:.2f}" departLane="{lane}" '
+                                  'departSpeed="0"/>'))
+    elif road["type"] == "onramp":
+        for name, edges in net.meta["routes"].items():
+            routes.append(f'<route id="r_{name}" edges="{" ".join(edges)}"/>')
+        arrivals = [(t, "main") for t in _poisson(rng, traffic["flow"], end)]
+        arrivals += [(t, "ramp") for t in _poisson(rng, traffic["ramp_flow"], end)]
+        for t, route in sorted(arrivals):
+            lane = int(rng.integers(net.meta["main_lanes"])) if route == "main" else 0
+            vid, vtype = chooser.draw(t, bg_type)
+            vehicles.append((t, f'<vehicle id="{vid}" type="{vtype}" route="r_{route}" '
+                                f'depart="{t:.2f}" departLane="{lane}" departSpeed="max"/>'))
+    else:
+        entries, exits = net.meta["entries"], net.meta["exits"]
+        for t in _poisson(rng, traffic["flow"], end):
+            i = int(rng.integers(len(entries)))
+            # any exit but straight back out where the vehicle came in (no U-turns)
+            j = int(rng.choice([k for k in range(len(exits)) if k != i]))
+            vid, vtype = chooser.draw(t, bg_type)
+            vehicles.append((t, f'<trip id="{vid}" type="{vtype}" from="{entries[i]}" '
+                                f'to="{exits[j]}" depart="{t:.2f}" departLane="best" '
+                                'departSpeed="max"/>'))
+    body = "\n".join(types + routes + [v for _, v in sorted(vehicles, key=lambda x: x[0])])
+    out.write_text(f"<routes>\n{body}\n</routes>\n")
+    return demand
+
+
+def _poisson(rng: np.random.Generator, per_hour: float, end: float) -> list[float]:
+    """Departure times of a Poisson process of ``per_hour`` vehicles per hour on [0, end)."""
+    if per_hour <= 0:
+        return []
+    n = int(rng.poisson(per_hour * end / 3600.0))
+    # rounded to the 0.01 s printed in the route file, so sorting matches SUMO's order
+    return sorted(float(round(t, 2)) for t in rng.uniform(0.0, end, n))
+
+
+class _Chooser:
+    """Decides which departing vehicles are controlled: ``count`` -> the first N departing after
+    warm-up; ``fraction`` -> each with that probability (the first one always, so an episode has an
+    agent), at most ``max_agents`` per episode."""
+
+    def __init__(self, ctl: dict[str, Any], rng: np.random.Generator, demand: Demand):
+        self.ctl, self.rng, self.demand = ctl, rng, demand
+        self.n_bg = 0
+
+    def controlled_id(self) -> str:
+        vid = f"{CONTROLLED_PREFIX}{len(self.demand.controlled)}"
+        self.demand.controlled.append(vid)
+        return vid
+
+    def background_id(self) -> str:
+        self.n_bg += 1
+        return f"b.{self.n_bg - 1}"
+
+    def draw(self, t: float, bg_type: Any) -> tuple[str, str]:
+        u = self.rng.uniform()  # drawn for every vehicle so the stream does not depend on the cap
+        n = len(self.demand.controlled)
+        if t >= self.demand.warmup and n < self.ctl["max_agents"]:
+            if self.ctl["count"] is not None:
+                take = n < self.ctl["count"]
+            else:
+                take = n == 0 or u < self.ctl["fraction"]
+            if take:
+                return self.controlled_id(), EXPERT_TYPE
+        return self.background_id(), bg_type()
+
