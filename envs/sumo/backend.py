@@ -104,6 +104,7 @@ class SumoBackend(Backend):
         self._records: dict[str, KinematicRecord] = {}  # last-known, for controlled vehicles
         self._lane_info: dict[str, tuple[str, float, int]] = {}  # lane id, heading, lanes left
         self._results: dict[str, dict[int, Any]] = {}
+        self._expert: Any = None  # envs.sumo.expert.SumoExpert, rebuilt per episode
 
     # --- episode ------------------------------------------------------------------------------
 
@@ -276,6 +277,8 @@ class SumoBackend(Backend):
         if self._closed:
             return
         self._closed = True
+        if self._renderer is not None:
+            self._renderer.close()
         if self._started and _active is self:
             libsumo.close()
         self._started = False

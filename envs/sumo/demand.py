@@ -8,6 +8,8 @@ one episode. Controlled vehicles have ids ``c.<k>`` and the ``expert`` vType; ba
 
 from __future__ import annotations
 
+import math
+
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -82,11 +84,15 @@ def generate(net: Network, cfg: dict[str, Any], seed: int, out: Path) -> Demand:
     routes: list[str] = []
     vehicles: list[tuple[float, str]] = []
     if road["type"] == "ring":
+        # the route repeats around the ring for longer than the episode can last (a literal
+        # "forever" would make SUMO expand and scan a huge route)
+        laps = int(math.ceil(end * road["speed_limit"] / road["length"])) + 2
         for name, edges in net.meta["routes"].items():
-            # repeat: the route loops around the ring for the whole episode
-            routes.append(f'<route id="r_{name}" edges="{" ".join(edges)}" repeat="100000"/>')
-        half = net.meta["edge_lengths"]["top"]
-        total_len = half + net.meta["edge_lengths"]["bottom"]
+            routes.append(f'<route id="r_{name}" edges="{" ".join(edges)}" repeat="{laps}"/>')
+        # front bumpers are placed on [length, edge end] of each half, so no car straddles a
+        # junction at insertion; positions are spread evenly over that usable length
+        usable = {e: net.meta["edge_lengths"][e] - VEHICLE_LENGTH - 0.5 for e in ("top", "bottom")}
+        total_len = usable["top"] + usable["bottom"]
         n_ctl = int(ctl["count"] or max(1, round(ctl["fraction"] * traffic["vehicles"])))
         n_ctl = min(n_ctl, ctl["max_agents"])
         total = traffic["vehicles"] + n_ctl
@@ -96,9 +102,8 @@ def generate(net: Network, cfg: dict[str, Any], seed: int, out: Path) -> Demand:
         chosen = {(offset + round(i * total / n_ctl)) % total for i in range(n_ctl)}
         for i in range(total):
             pos = (start + i * spacing + rng.uniform(-0.1, 0.1) * spacing) % total_len
-            edge = "top" if pos < half - 1.0 else "bottom"
-            pos = min(pos if edge == "top" else pos - half, net.meta["edge_lengths"][edge] - 1.0)
-            pos = max(pos, VEHICLE_LENGTH)  # the front bumper is placed; keep the car on the edge
+            edge = "top" if pos < usable["top"] else "bottom"
+            pos = VEHICLE_LENGTH + (pos if edge == "top" else pos - usable["top"])
             lane = int(rng.integers(road["lanes"]))
             if i in chosen:
                 vid, vtype = chooser.controlled_id(), EXPERT_TYPE
