@@ -1,15 +1,15 @@
-"""Per-episode demand: vehicle types and vehicles drawn from the reset seed, written as a route file.
+"""Per-episode demand: vehicle types and vehicles drawn from the reset seed, as a route file.
 
-Every random choice (departure times, lanes, driver types, trips, which vehicles are controlled) comes
-from ``numpy.random.default_rng(seed)``, and SUMO itself runs with ``--seed seed``, so one seed gives
-one episode. Controlled vehicles have ids ``c.<k>`` and the ``expert`` vType; background vehicles
-``b.<k>`` and one vType per ``traffic.drivers`` entry (drawn per vehicle with the given shares).
+Every random choice (departure times, lanes, driver types, trips, which vehicles are controlled)
+comes from ``numpy.random.default_rng(seed)``, and SUMO itself runs with ``--seed seed``, so one
+seed gives one episode. Controlled vehicles have ids ``c.<k>`` and the ``expert`` vType;
+background vehicles ``b.<k>`` and one vType per ``traffic.drivers`` entry (drawn per vehicle with
+the given shares).
 """
 
 from __future__ import annotations
 
 import math
-
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
