@@ -36,9 +36,11 @@ class ActionCodec:
     def decode(self, action: Any) -> Command:
         a = np.asarray(action)
         if self.mode == "accel_lane":
-            if a.shape != (2,) or not self.space.contains(a.astype(np.int64)):
+            # the bounds check by hand: MultiDiscrete.contains costs ~20 us per agent per step
+            i, j = (int(v) for v in a.astype(np.int64)) if a.shape == (2,) else (-1, -1)
+            if not (0 <= i < len(self.accel_values) and 0 <= j < 3):
                 raise ValueError(f"action {action!r} is not in {self.space}")
-            return float(self.accel_values[int(a[0])]), float(_LANE_DELTA[int(a[1])])
+            return float(self.accel_values[i]), float(_LANE_DELTA[j])
         a = np.clip(a.astype(np.float64).reshape(2), -1.0, 1.0)
         lo, hi = self.accel_range
         return float(lo + (a[0] + 1.0) * 0.5 * (hi - lo)), float(a[1] * self.steer_max)

@@ -22,6 +22,7 @@ from __future__ import annotations
 import math
 import shutil
 import tempfile
+from bisect import bisect_right
 from pathlib import Path
 from typing import Any
 
@@ -40,12 +41,13 @@ from envs.sumo.network import Network, build_network
 # intersections disregarded too (SUMO docs, "speed mode").
 UNSAFE_SPEED_MODE = 32
 POS, ANGLE, SPEED = libsumo.VAR_POSITION, libsumo.VAR_ANGLE, libsumo.VAR_SPEED
-ACCEL, LANE_ID, LANE_INDEX = libsumo.VAR_ACCELERATION, libsumo.VAR_LANE_ID, libsumo.VAR_LANE_INDEX
+ACCEL, LANE_ID = libsumo.VAR_ACCELERATION, libsumo.VAR_LANE_ID
 LANE_POS, LANE_LAT, LEADER = (libsumo.VAR_LANEPOSITION, libsumo.VAR_LANEPOSITION_LAT,
                               libsumo.VAR_LEADER)
-TYPE = libsumo.VAR_TYPE
 BACKGROUND_VARS = (POS, ANGLE, SPEED)
-CONTROLLED_VARS = (POS, ANGLE, SPEED, ACCEL, LANE_ID, LANE_INDEX, LANE_POS, LANE_LAT, LEADER, TYPE)
+# lane index and lane count come from the lane id (cached); all controlled share the expert vType
+CONTROLLED_VARS = (POS, ANGLE, SPEED, ACCEL, LANE_ID, LANE_POS, LANE_LAT, LEADER)
+DEG = math.pi / 180.0
 SIM_VARS = (libsumo.VAR_DEPARTED_VEHICLES_IDS, libsumo.VAR_ARRIVED_VEHICLES_IDS,
             libsumo.VAR_COLLIDING_VEHICLES_IDS)
 
@@ -93,7 +95,8 @@ class SumoBackend(Backend):
         self._tmp = Path(tempfile.mkdtemp(prefix="roadmimic-sumo-"))
         self._started = False
         self._closed = False
-        self._lane_cache: dict[str, tuple[np.ndarray, np.ndarray, float, int, int]] = {}
+        self._lane_cache: dict[str, tuple[list[float], list[float], int, int]] = {}
+        self.min_gap = float(cfg["expert"]["min_gap"])  # controlled vehicles use the expert vType
         self._renderer: Any = None
         self.demand: Demand | None = None
         self._reset_state()
@@ -138,11 +141,10 @@ class SumoBackend(Backend):
             if vid not in self._records:
                 continue
             libsumo.vehicle.setAcceleration(vid, float(accel), self.policy_step)
-            delta = int(np.sign(lateral))
-            if delta:
+            if lateral:
                 rec = self._records[vid]
                 lane_id, _, n_lanes = self._lane_info[vid]
-                target = rec["lane_index"] + delta
+                target = rec["lane_index"] + (1 if lateral > 0 else -1)
                 # impossible changes (no such lane, inside a junction) are ignored
                 if not lane_id.startswith(":") and 0 <= target < n_lanes:
                     libsumo.vehicle.changeLane(vid, target, self.sim_step)
@@ -183,75 +185,74 @@ class SumoBackend(Backend):
 
     # --- state --------------------------------------------------------------------------------
 
-    def _lane(self, lane_id: str) -> tuple[np.ndarray, np.ndarray, float, int, int]:
-        """Cumulative shape lengths, segment headings, length scale, lane count, lane index."""
+    def _lane(self, lane_id: str) -> tuple[list[float], list[float], int, int]:
+        """Cumulative shape lengths (in lane-position units), segment headings, lane count of
+        the edge and lane index, from ``lane.getShape`` / ``getLength`` / ``edge.getLaneNumber``."""
         info = self._lane_cache.get(lane_id)
         if info is None:
             shape = np.asarray(libsumo.lane.getShape(lane_id), dtype=float)
             seg = np.diff(shape, axis=0)
             cum = np.concatenate([[0.0], np.cumsum(np.hypot(seg[:, 0], seg[:, 1]))])
+            # lane positions are in lane lengths, which may differ from the drawn shape
+            cum *= libsumo.lane.getLength(lane_id) / max(cum[-1], 1e-9)
             headings = np.arctan2(seg[:, 1], seg[:, 0])
-            # positions along the lane are in lane lengths, which may differ from the drawn shape
-            scale = cum[-1] / max(libsumo.lane.getLength(lane_id), 1e-9)
             edge = libsumo.lane.getEdgeID(lane_id)
             n_lanes = 1 if lane_id.startswith(":") else libsumo.edge.getLaneNumber(edge)
-            info = (cum, headings, scale, n_lanes, int(lane_id.rsplit("_", 1)[1]))
+            info = (cum[1:-1].tolist(), headings.tolist(), n_lanes,
+                    int(lane_id.rsplit("_", 1)[1]))
             self._lane_cache[lane_id] = info
         return info
 
     def _update_records(self) -> None:
         """Records of live controlled vehicles from their subscriptions (``KinematicRecord``)."""
         res = self._results
+        half = 0.5 * VEHICLE_LENGTH
+        min_gap = self.min_gap
+        cos, sin = math.cos, math.sin
         for vid in self._controlled:
             r = res[vid]
-            heading = math.radians(90.0 - r[ANGLE])  # SUMO: compass degrees, clockwise from north
+            heading = (90.0 - r[ANGLE]) * DEG  # SUMO: compass degrees, clockwise from north
             fx, fy = r[POS]  # SUMO reports the front bumper; records use the vehicle centre
-            half = 0.5 * VEHICLE_LENGTH
-            leader, dist = r[LEADER] if r[LEADER] else ("", -1.0)
+            leader = r[LEADER]
             lane_id = r[LANE_ID]
-            cum, headings, scale, n_lanes, _ = self._lane(lane_id)
-            seg = min(int(np.searchsorted(cum, r[LANE_POS] * scale, side="right")) - 1,
-                      len(headings) - 1)
-            self._lane_info[vid] = (lane_id, float(headings[max(seg, 0)]), n_lanes)
-            min_gap = self.demand.min_gap[r[TYPE]]
+            cuts, headings, n_lanes, index = self._lane(lane_id)
+            self._lane_info[vid] = (lane_id, headings[bisect_right(cuts, r[LANE_POS])], n_lanes)
             self._records[vid] = {
-                "x": fx - half * math.cos(heading), "y": fy - half * math.sin(heading),
+                "x": fx - half * cos(heading), "y": fy - half * sin(heading),
                 "heading": heading, "speed": r[SPEED], "accel": r[ACCEL],
-                "lane_index": r[LANE_INDEX], "lane_offset": r[LANE_LAT],
+                "lane_index": index, "lane_offset": r[LANE_LAT],
                 "length": VEHICLE_LENGTH, "width": VEHICLE_WIDTH,
                 # getLeader's distance excludes the ego's minGap; records want bumper to bumper
-                "leader_id": leader, "gap": dist + min_gap if leader else math.nan,
+                "leader_id": leader[0] if leader else "",
+                "gap": leader[1] + min_gap if leader and leader[0] else math.nan,
                 "collided": False, "off_road": False,
             }
 
     def snapshot(self, ended: tuple[str, ...] = ()) -> Snapshot:
         res = self._results
         ids = list(res)
+        gone = [self._records[v] for v in ended]
         n = len(ids)
-        xy = np.empty((n + len(ended), 2))
-        angle = np.empty(n + len(ended))
-        speed = np.empty(n + len(ended))
-        for i, r in enumerate(res.values()):
-            xy[i] = r[POS]
-            angle[i] = r[ANGLE]
-            speed[i] = r[SPEED]
-        heading = np.radians(90.0 - angle)
-        xy[:n, 0] -= 0.5 * VEHICLE_LENGTH * np.cos(heading[:n])
-        xy[:n, 1] -= 0.5 * VEHICLE_LENGTH * np.sin(heading[:n])
-        for j, vid in enumerate(ended):
-            rec = self._records[vid]
-            xy[n + j] = rec["x"], rec["y"]
-            heading[n + j], speed[n + j] = rec["heading"], rec["speed"]
-        visible = np.zeros(n + len(ended), dtype=bool)
+        # one array from one comprehension: per-vehicle numpy writes would dominate the cost
+        state = np.array([(*r[POS], r[ANGLE], r[SPEED]) for r in res.values()],
+                         dtype=float).reshape(n, 4)
+        heading = (90.0 - state[:, 2]) * DEG
+        xy = state[:, :2] - (0.5 * VEHICLE_LENGTH) * np.stack([np.cos(heading),
+                                                               np.sin(heading)], axis=1)
+        speed = state[:, 3]
+        if gone:
+            xy = np.concatenate([xy, [(g["x"], g["y"]) for g in gone]])
+            heading = np.concatenate([heading, [g["heading"] for g in gone]])
+            speed = np.concatenate([speed, [g["speed"] for g in gone]])
+        visible = np.zeros(len(xy), dtype=bool)
         visible[:n] = True
-        who = self._controlled + [v for v in ended if v not in self._controlled]
-        records = {v: self._records[v] for v in who}
-        lane_heading = {v: self._lane_info[v][1] for v in who}
-        side_lanes = {}
+        records = {v: self._records[v] for v in (*self._controlled, *ended)}
+        who = list(records)
+        lane_heading, side_lanes = {}, {}
         for v in who:
-            lane_id, _, n_lanes = self._lane_info[v]
+            lane_id, lane_heading[v], n_lanes = self._lane_info[v]
             idx = records[v]["lane_index"]
-            inside = not lane_id.startswith(":")
+            inside = lane_id[0] != ":"
             side_lanes[v] = (inside and idx + 1 < n_lanes, inside and idx > 0)
         return Snapshot(ids=ids + list(ended), xy=xy, heading=heading, speed=speed,
                         visible=visible, records=records, lane_heading=lane_heading,
