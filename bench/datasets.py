@@ -321,7 +321,7 @@ class Demonstrations:
     def as_tensors(self) -> dict[str, Any]:
         import torch
 
-        return {k: torch.from_numpy(np.ascontiguousarray(getattr(self, k)))
+        return {k: torch.from_numpy(np.array(getattr(self, k)))
                 for k in ("obs", "actions", "next_obs", "terminated", "truncated", "rewards")}
 
 
@@ -342,7 +342,8 @@ def load(path: Path, *, split: str | None = None, episodes: Iterable[int] | None
 
     def fixed(name: str, width: int) -> np.ndarray:
         col = table.column(name).combine_chunks()
-        return col.values.to_numpy(zero_copy_only=False).reshape(-1, width)
+        # a writable copy: Arrow buffers are read-only, and torch.from_numpy warns on those
+        return np.array(col.values.to_numpy(zero_copy_only=False)).reshape(-1, width)
 
     return Demonstrations(
         metadata=meta,
