@@ -11,7 +11,7 @@ road:
   speed_limit: 14
   signal_cycle: 60
 traffic:
-  flow: 900
+  flow: 1400
   drivers:
     - {name: car, share: 0.8, params: {model: IDM, target_speed: 14, time_gap: 1.2, min_gap: 2.5}}
     - {name: dawdler, share: 0.2, params: {model: Krauss, sigma: 0.5, target_speed: 12, time_gap: 1.5}}
@@ -37,6 +37,6 @@ timing:
 splits:
   train: {}
   rush:
-    traffic: {flow: 1500}
+    traffic: {flow: 2000}
   short_cycle:
     road: {signal_cycle: 30}

@@ -1,4 +1,5 @@
-# Sugiyama-style single-lane ring: 22 vehicles on 260 m; imperfect drivers make stop-and-go waves.
+# Sugiyama-style single-lane ring: 22 vehicles on 260 m; dawdling Krauss drivers (sigma, re-drawn
+# every second: vType sigmaStep 1) make stop-and-go waves.
 name: ring
 version: 1
 description: Single-lane ring road where stop-and-go waves emerge (SUMO)
@@ -11,8 +12,8 @@ road:
 traffic:
   vehicles: 18
   drivers:
-    - {name: dawdler, share: 0.5, params: {model: Krauss, sigma: 0.6, target_speed: 30, accel_max: 1.0, decel_comfort: 1.5, min_gap: 2.5, time_gap: 1.0}}
-    - {name: smooth, share: 0.5, params: {model: IDM, target_speed: 30, accel_max: 1.0, decel_comfort: 1.5, min_gap: 2.0, time_gap: 1.0}}
+    - {name: dawdler, share: 0.7, params: {model: Krauss, sigma: 0.9, target_speed: 30, accel_max: 1.5, decel_comfort: 3.0, min_gap: 2.5, time_gap: 1.0}}
+    - {name: smooth, share: 0.3, params: {model: IDM, target_speed: 30, accel_max: 1.0, decel_comfort: 1.5, min_gap: 2.0, time_gap: 1.0}}
 controlled:
   count: 4
 expert:
@@ -40,4 +41,4 @@ splits:
   dawdlers:
     traffic:
       drivers:
-        - {name: dawdler, share: 1.0, params: {model: Krauss, sigma: 0.9, target_speed: 30, accel_max: 1.0, decel_comfort: 1.5, min_gap: 2.5}}
+        - {name: dawdler, share: 1.0, params: {model: Krauss, sigma: 1.0, target_speed: 30, accel_max: 1.5, decel_comfort: 3.0, min_gap: 2.5, time_gap: 1.0}}

@@ -42,7 +42,7 @@ def vtype_xml(type_id: str, params: dict[str, Any]) -> str:
         "tau": params["time_gap"], "minGap": params["min_gap"], "accel": params["accel_max"],
         "decel": params["decel_comfort"], "sigma": params["sigma"],
         # desired speed = maxSpeed, not a random factor of the lane speed
-        "speedFactor": 1.0, "speedDev": 0.0,
+        "speedFactor": 1.0, "speedDev": 0.0, "sigmaStep": 1.0,
     }
     if params["model"] == "IDM":
         attrs["delta"] = params["delta"]
