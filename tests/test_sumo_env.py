@@ -178,6 +178,34 @@ def test_records_are_kinematic_and_in_frame():
         env.close()
 
 
+def test_lane_change_commands_are_executed_and_impossible_ones_ignored():
+    env = short("onramp", horizon=15.0)
+    try:
+        env.reset(seed=0)
+        left = env.codec.encode((0.0, 1))
+        done = tried = ignored = 0
+        while env.agents:
+            snap = env.backend.snapshot()
+            expect = {}
+            for a in env.agents:
+                sid = env.sim_id(a)
+                # a left lane that exists is reached within the policy step; a missing one is
+                # ignored (the vehicle stays in its lane)
+                expect[a] = (snap.records[sid]["lane_index"] + snap.side_lanes[sid][0],
+                             snap.side_lanes[sid][0])
+            _, _, term, _, infos = env.step({a: left for a in env.agents})
+            for a, (idx, exists) in expect.items():
+                if not term[a]:
+                    got = infos[a]["record"]["lane_index"]
+                    tried += exists
+                    done += exists and got == idx
+                    ignored += not exists and got == idx
+    finally:
+        env.close()
+    assert tried > 0 and done == tried
+    assert ignored > 0
+
+
 def test_network_cache_reuses_and_rebuilds(tmp_path, monkeypatch):
     monkeypatch.setenv("ROADMIMIC_CACHE", str(tmp_path))
     road = envs.load_scenario("ring").config()["road"]
@@ -198,14 +226,19 @@ def test_second_simulation_in_one_process_is_refused():
         scenario = envs.load_scenario("ring")
         with pytest.raises(RuntimeError, match="one simulation per process"):
             SumoBackend(scenario.config(), scenario)
+        with pytest.raises(RuntimeError, match="one simulation per process"):
+            raw_benchmark(scenario.config(), scenario, steps=1, seed=0)
     finally:
         env.close()
+    # an env that is built but never reset holds nothing: another one may run meanwhile
+    idle = short("ring")
     env = short("ring")  # after closing, a new one may start
     try:
         env.reset(seed=0)
         assert env.agents
     finally:
         env.close()
+        idle.close()
 
 
 def test_render_and_raw_benchmark():

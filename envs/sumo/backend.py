@@ -54,14 +54,19 @@ SIM_VARS = (libsumo.VAR_DEPARTED_VEHICLES_IDS, libsumo.VAR_ARRIVED_VEHICLES_IDS,
 _active: SumoBackend | None = None  # the one backend allowed to own libsumo in this process
 
 
-def claim_libsumo(owner: Any) -> None:
-    """Register ``owner`` as this process's libsumo user or raise the one-simulation error."""
-    global _active
+def ensure_libsumo_free(owner: Any) -> None:
+    """Raise the one-simulation error if a backend other than ``owner`` runs in this process."""
     if _active is not None and _active is not owner:
         raise RuntimeError(
             "libsumo allows one simulation per process and another SumoBackend here is still open; "
             "close it first, or run each SUMO env in its own process (e.g. SB3 SubprocVecEnv, "
             "multiprocessing, Ray workers)")
+
+
+def claim_libsumo(owner: Any) -> None:
+    """Register ``owner`` as this process's libsumo user (or raise, see above)."""
+    global _active
+    ensure_libsumo_free(owner)
     _active = owner
 
 
@@ -86,7 +91,9 @@ class SumoBackend(Backend):
 
     def __init__(self, cfg: dict[str, Any], scenario: Scenario, render_mode: str | None = None):
         super().__init__(cfg, scenario)
-        claim_libsumo(self)
+        # refuse early if another backend is running; the claim itself happens on reset, so envs
+        # that are only built (e.g. to read their spaces) do not block each other
+        ensure_libsumo_free(self)
         self.render_mode = render_mode
         self.net = build_network(cfg["road"])
         self.sim_step = float(cfg["timing"]["sim_step"])

@@ -33,9 +33,15 @@ NETWORK_FORMAT = 1  # bump when the generated geometry changes for the same road
 
 
 def sumo_version() -> str:
-    from importlib.metadata import version
+    """The SUMO release building the networks (part of the cache key)."""
+    from importlib.metadata import PackageNotFoundError, version
 
-    return version("eclipse-sumo")
+    try:
+        return version("eclipse-sumo")
+    except PackageNotFoundError:  # a SUMO installed outside pip: ask the binary
+        out = subprocess.run([sumo_binary("netconvert"), "--version"], capture_output=True,
+                             text=True).stdout
+        return out.splitlines()[0] if out else "unknown"
 
 
 def sumo_binary(name: str) -> str:
@@ -43,6 +49,8 @@ def sumo_binary(name: str) -> str:
 
 
 def cache_root() -> Path:
+    """``$ROADMIMIC_CACHE/sumo`` (the variable names roadmimic's cache root), else
+    ``~/.cache/roadmimic/sumo``."""
     return Path(os.environ.get("ROADMIMIC_CACHE", Path.home() / ".cache" / "roadmimic")) / "sumo"
 
 
