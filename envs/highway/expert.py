@@ -1,0 +1,155 @@
+"""The highway-env expert: IDM for acceleration and MOBIL for lanes, evaluated read-only.
+
+This is ``IDMVehicle.act`` / ``IDMVehicle.change_lane_policy`` with every side effect removed, so it
+can label any state (DAgger, relabelling) without changing it: no ``follow_road()`` (it pops the
+route), no lane-change timer, no target lane written. The vehicle's own IDM/MOBIL constants are the
+expert's parameters (``CommandVehicle.configure``).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from highway_env.road.road import LaneIndex
+from highway_env.vehicle.controller import ControlledVehicle
+
+from envs.actions import Command
+from envs.highway.vehicles import CommandVehicle
+
+MIN_LANE_CHANGE_SPEED = 1.0  # [m/s] change_lane_policy: only change lane when moving
+
+
+def mobil_lane(vehicle: CommandVehicle) -> LaneIndex | None:
+    """The side lane MOBIL recommends from the current lane, if any (``IDMVehicle.mobil`` on each
+    reachable side lane; when both qualify the last one wins, as in ``change_lane_policy``)."""
+    if abs(vehicle.speed) < MIN_LANE_CHANGE_SPEED:
+        return None
+    network = vehicle.road.network
+    chosen = None
+    for lane_index in network.side_lanes(vehicle.lane_index):
+        if network.get_lane(lane_index).is_reachable_from(vehicle.position) and vehicle.mobil(
+                lane_index):
+            chosen = lane_index
+    return chosen
+
+
+def should_abort(vehicle: CommandVehicle) -> bool:
+    """``change_lane_policy``'s abort test: someone else is changing into our target lane, close
+    ahead within their desired gap."""
+    target = vehicle.target_lane_index
+    if vehicle.lane_index[:2] != target[:2]:
+        return False
+    for other in vehicle.road.vehicles:
+        if (other is not vehicle and other.lane_index != target
+                and isinstance(other, ControlledVehicle) and other.target_lane_index == target):
+            d = vehicle.lane_distance_to(other)
+            if 0 < d < vehicle.desired_gap(vehicle, other):
+                return True
+    return False
+
+
+def idm_acceleration(vehicle: CommandVehicle, target: LaneIndex) -> float:
+    """``IDMVehicle.acceleration`` behind the current lane's leader, and while changing lanes the
+    minimum with the target lane's leader (as ``IDMVehicle.act``)."""
+    road = vehicle.road
+    front, rear = road.neighbour_vehicles(vehicle, vehicle.lane_index)
+    accel = vehicle.acceleration(ego_vehicle=vehicle, front_vehicle=front, rear_vehicle=rear)
+    if target != vehicle.lane_index:
+        front, rear = road.neighbour_vehicles(vehicle, target)
+        accel = min(accel, vehicle.acceleration(ego_vehicle=vehicle, front_vehicle=front,
+                                                rear_vehicle=rear))
+    return float(accel)
+
+
+def _roads_into(graph: dict, node: str) -> list[tuple[str, str]]:
+    return [(x, node) for x, tos in graph.items() if node in tos]
+
+
+def yield_acceleration(vehicle: CommandVehicle) -> float | None:
+    """Gap acceptance where a road of higher priority joins ours (a roundabout entry, a turn onto a
+    priority road): if a priority vehicle reaches the junction node inside the window around our own
+    arrival, the IDM acceleration toward a stopped virtual leader at the node; else ``None``.
+
+    Complements ``RegulatedRoad``, whose constant-speed conflict prediction misses a vehicle that
+    pulls away from a stop. Looks at our lane and the next road of the route; priority vehicles on
+    the roads into the node and on the roads before those.
+    """
+    network, road = vehicle.road.network, vehicle.road
+    graph = network.graph
+    _from, _to, _ = vehicle.lane_index
+    lane = vehicle.lane
+    ahead = lane.length - lane.local_coordinates(vehicle.position)[0]
+    roads = [(_from, _to)]
+    nxt = next((r[:2] for r in (vehicle.route or []) if r[0] == _to), None)
+    if nxt is not None:
+        roads.append(nxt)
+    for k, (a, b) in enumerate(roads):
+        dist = ahead + (network.get_lane((a, b, 0)).length if k else 0.0)
+        own = network.get_lane((a, b, 0)).priority
+        feeders = [r for r in _roads_into(graph, b)
+                   if r[0] != a and graph[r[0]][r[1]][0].priority > own]
+        if not feeders:
+            continue
+        before = {r: network.get_lane((*r, 0)).length for r in feeders}
+        for r in feeders:
+            for back in _roads_into(graph, r[0]):
+                before.setdefault(back, network.get_lane((*back, 0)).length + before[r])
+        a_max = vehicle.COMFORT_ACC_MAX
+        v = max(vehicle.speed, 0.0)
+        t_ego = (-v + np.sqrt(v * v + 2 * a_max * max(dist, 0.0))) / a_max
+        for other in road.vehicles:
+            key = other.lane_index[:2]
+            if other is vehicle or key not in before:
+                continue
+            s = other.lane.local_coordinates(other.position)[0]
+            d_other = before[key] - s
+            t_other = d_other / max(other.speed, 0.1)
+            if d_other < YIELD_OCCUPIED or t_ego - YIELD_BEFORE < t_other < t_ego + YIELD_AFTER:
+                return _idm_to_stop(vehicle, dist)
+    return None
+
+
+YIELD_OCCUPIED = 8.0  # [m] a priority vehicle this close to the node is in the way already
+YIELD_BEFORE = 2.0  # [s] a priority vehicle arriving this much earlier than us has cleared
+YIELD_AFTER = 3.0  # [s] ...and one arriving this much later is far enough behind
+
+
+def _idm_to_stop(vehicle: CommandVehicle, dist: float) -> float:
+    """``IDMVehicle.acceleration`` behind a stationary leader ``dist`` ahead (centre to centre)."""
+    v = max(vehicle.speed, 0.0)
+    v0 = max(min(vehicle.target_speed, vehicle.lane.speed_limit or np.inf), 1e-2)
+    free = vehicle.COMFORT_ACC_MAX * (1 - np.power(v / v0, vehicle.DELTA))
+    ab = -vehicle.COMFORT_ACC_MAX * vehicle.COMFORT_ACC_MIN
+    gap = vehicle.DISTANCE_WANTED + v * vehicle.TIME_WANTED + v * v / (2 * np.sqrt(ab))
+    return float(free - vehicle.COMFORT_ACC_MAX * (gap / max(dist, 1e-2)) ** 2)
+
+
+def _with_yield(vehicle: CommandVehicle, accel: float) -> float:
+    stop = yield_acceleration(vehicle)
+    return accel if stop is None else min(accel, stop)
+
+
+def expert_command(vehicle: CommandVehicle, accel_range: tuple[float, float]) -> Command:
+    """The expert's command for ``vehicle`` now, in our frame (lateral +1 / steering > 0 = left)."""
+    if vehicle.crashed:
+        return 0.0, 0.0
+    lane_index, target = vehicle.lane_index, vehicle.target_lane_index
+    if vehicle.mode == "accel_lane":
+        lateral = 0.0
+        if lane_index != target:  # a lane change is in progress: keep it, unless it must abort
+            if should_abort(vehicle):
+                lateral = float(np.sign(target[2] - lane_index[2]))  # back toward our lane
+                target = lane_index
+        else:
+            chosen = mobil_lane(vehicle)
+            if chosen is not None:
+                lateral = float(np.sign(lane_index[2] - chosen[2]))  # ids grow to the right
+                target = chosen
+        accel = _with_yield(vehicle, idm_acceleration(vehicle, target))
+        return float(np.clip(accel, *accel_range)), lateral
+    # accel_steer: steer toward the current lane or the one MOBIL picks (no memory, no timer).
+    base = lane_index if lane_index[:2] == target[:2] else target
+    chosen = mobil_lane(vehicle) if base == lane_index else None
+    target = chosen if chosen is not None else base
+    accel = _with_yield(vehicle, idm_acceleration(vehicle, target))
+    steering = -vehicle.steering_control(target)
+    return float(np.clip(accel, *accel_range)), float(steering)
