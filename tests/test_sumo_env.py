@@ -78,7 +78,7 @@ def test_seed_determinism(name):
 @pytest.mark.parametrize("name", SCENARIOS)
 def test_expert_relabel_consistency(name):
     """Replaying the expert's own actions from the same seed, the expert labels them again."""
-    env = short(name, horizon=25.0)
+    env = short(name, horizon=40.0)
     try:
         expert = envs.expert_for(env)
         env.reset(seed=11)
@@ -103,11 +103,11 @@ def test_expert_relabel_consistency(name):
 
 @pytest.mark.parametrize("name", SCENARIOS)
 def test_expert_is_collision_free(name):
-    env = short(name, horizon=40.0)
+    env = short(name, horizon=60.0)
     try:
         expert = envs.expert_for(env)
         ends = []
-        for seed in (0, 1):
+        for seed in (0, 1, 2):
             env.reset(seed=seed)
             while env.agents:
                 _, _, term, _, infos = env.step(expert.label())

@@ -4,7 +4,8 @@ Acceleration. The desired next-step speed is the minimum of (all hypothetical-st
 which change the simulation):
 - ``vehicle.getFollowSpeed(id, v, gap, vLeader, bLeader, leaderID)`` - the controlled vType's model
   (IDM or Krauss) behind the leader from ``getLeader``, or with a free road when there is none;
-- ``v + accel * dt`` and ``vehicle.getAllowedSpeed`` - acceleration bound and speed limit;
+- ``v + accel * dt``, ``vehicle.getAllowedSpeed`` and ``getMaxSpeed`` - acceleration bound, speed
+  limit and desired speed;
 - ``vehicle.getStopSpeed(id, v, dist)`` before a red light (``getNextTLS``; yellow only when it can
   stop comfortably) and before the end of a lane that does not continue (``getBestLanes``).
 That speed, turned into an acceleration ``(v_next - v) / sim_step``, is quantised to the action bins
@@ -77,8 +78,10 @@ class SumoExpert:
                                                 self.decel(leader), leader)
         else:
             vn = libsumo.vehicle.getFollowSpeed(vid, v, FREE_GAP, v, self.decel(vid), "")
+        # Krauss's follow speed is only the safe speed: bound it by acceleration, the lane's
+        # allowed speed and the driver's own desired speed (vType maxSpeed)
         vn = min(vn, v + float(libsumo.vehicle.getAccel(vid)) * self.dt,
-                 libsumo.vehicle.getAllowedSpeed(vid))
+                 libsumo.vehicle.getAllowedSpeed(vid), libsumo.vehicle.getMaxSpeed(vid))
         return (max(vn, 0.0) - v) / self.dt
 
     # --- acceleration -------------------------------------------------------------------------
