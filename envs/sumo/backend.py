@@ -7,8 +7,9 @@ backend that would run at the same time is refused (use subprocesses to run SUMO
 Controlled vehicles have SUMO's safety checks switched off (``vehicle.setSpeedMode(id, 32)``: no
 safe speed, no acceleration bounds, no right of way, no red lights; ``setLaneChangeMode(id, 0)``: no
 own lane changes, requested ones done regardless of others) and collisions are detected
-(``--collision.action remove --collision.check-junctions``), so a bad policy really crashes. SUMO
-keeps vehicles on lanes, so ``off_road`` is always False and no vehicle ends with ``off_road``.
+(``--collision.action remove --collision.check-junctions --collision.mingap-factor 0``: physical
+contact, on lanes and in junctions), so a bad policy really crashes. SUMO keeps vehicles on
+lanes, so ``off_road`` is always False and no vehicle ends with ``off_road``.
 
 A command ``(acceleration, lane change)`` is held for one policy step: ``vehicle.setAcceleration``
 for ``policy_step`` seconds (SUMO ramps the speed linearly and never below 0) and, for a lane change
@@ -80,7 +81,10 @@ def sumo_args(net: Network, demand: Demand, cfg: dict[str, Any], seed: int) -> l
     """The SUMO command line (without the binary) shared by the backend and ``raw_benchmark``."""
     return ["-n", str(net.net_file), "-r", str(demand.route_file),
             "--step-length", str(cfg["timing"]["sim_step"]), "--seed", str(seed),
+            # physical contact only (SUMO's default also flags gaps below minGap), on lanes and
+            # inside junctions; both participants leave the simulation
             "--collision.action", "remove", "--collision.check-junctions",
+            "--collision.mingap-factor", "0",
             "--time-to-teleport", "-1",  # a jam stays a jam; no vehicle jumps ahead
             "--default.action-step-length", str(cfg["timing"]["sim_step"]),
             "--no-step-log", "--no-warnings", "--duration-log.disable"]
@@ -112,7 +116,7 @@ class SumoBackend(Backend):
         self._controlled: list[str] = []  # live controlled vehicles, in order of departure
         self._is_controlled: set[str] = set()
         self._records: dict[str, KinematicRecord] = {}  # last-known, for controlled vehicles
-        self._lane_info: dict[str, tuple[str, float, int]] = {}  # lane id, heading, lanes left
+        self._lane_info: dict[str, tuple[str, float, int]] = {}  # lane id, heading, lane count
         self._results: dict[str, dict[int, Any]] = {}
         self._expert: Any = None  # envs.sumo.expert.SumoExpert, rebuilt per episode
 
