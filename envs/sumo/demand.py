@@ -100,8 +100,12 @@ def generate(net: Network, cfg: dict[str, Any], seed: int, out: Path) -> Demand:
         start = rng.uniform(0, total_len)
         offset = int(rng.integers(total))
         chosen = {(offset + round(i * total / n_ctl)) % total for i in range(n_ctl)}
+        # jitter the even spacing, but never below a car length plus the largest minGap (SUMO
+        # would refuse to insert such a car at t = 0)
+        needed = VEHICLE_LENGTH + max(demand.min_gap.values()) + 0.5
+        jitter = max(0.0, min(0.1 * spacing, 0.5 * (spacing - needed)))
         for i in range(total):
-            pos = (start + i * spacing + rng.uniform(-0.1, 0.1) * spacing) % total_len
+            pos = (start + i * spacing + rng.uniform(-jitter, jitter)) % total_len
             edge = "top" if pos < usable["top"] else "bottom"
             pos = VEHICLE_LENGTH + (pos if edge == "top" else pos - usable["top"])
             lane = int(rng.integers(road["lanes"]))
