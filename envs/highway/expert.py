@@ -8,7 +8,10 @@ expert's parameters (``CommandVehicle.configure``).
 
 from __future__ import annotations
 
+import copy
+
 import numpy as np
+from highway_env.road.regulation import RegulatedRoad
 from highway_env.road.road import LaneIndex
 from highway_env.vehicle.controller import ControlledVehicle
 
@@ -113,6 +116,42 @@ YIELD_BEFORE = 2.0  # [s] a priority vehicle arriving this much earlier than us 
 YIELD_AFTER = 3.0  # [s] ...and one arriving this much later is far enough behind
 
 
+def crossing_acceleration(vehicle: CommandVehicle) -> float | None:
+    """Gap acceptance before an unsignalised crossing (a node with three or more roads out): on the
+    approach, stop at the line if ``RegulatedRoad.is_conflict_possible`` predicts a conflict, for
+    us pulling away at ``PROBE_SPEED_SHARE`` of our desired speed, with a vehicle inside the
+    crossing or with one approaching it on a road of higher priority than our path through it.
+    Once we could no longer stop comfortably before the line we commit; ``None`` when not
+    concerned.
+    """
+    road, graph = vehicle.road, vehicle.road.network.graph
+    _from, _to, _ = vehicle.lane_index
+    if len(graph.get(_to, {})) < 3:
+        return None
+    dist = vehicle.lane.length - vehicle.lane.local_coordinates(vehicle.position)[0]
+    if dist > CROSSING_LOOKAHEAD or vehicle.speed ** 2 / (2 * CROSSING_DECEL) > dist:
+        return None
+    path = next((r for r in (vehicle.route or []) if r[0] == _to), None)
+    own = (road.network.get_lane((path[0], path[1], 0)) if path else vehicle.lane).priority
+    probe = copy.copy(vehicle)  # a shallow copy: only its speed differs, nothing is written back
+    probe.speed = max(vehicle.speed, PROBE_SPEED_SHARE * vehicle.desired_speed)
+    for other in road.vehicles:
+        if other is vehicle or not isinstance(other, ControlledVehicle):
+            continue
+        o_from, o_to, _ = other.lane_index
+        inside = len(graph.get(o_from, {})) >= 3
+        priority = len(graph.get(o_to, {})) >= 3 and other.lane.priority > own
+        if (inside or priority) and RegulatedRoad.is_conflict_possible(probe, other):
+            return _idm_to_stop(vehicle, dist + vehicle.DISTANCE_WANTED - STOP_BACK)
+    return None
+
+
+CROSSING_LOOKAHEAD = 40.0  # [m] before the line
+CROSSING_DECEL = 6.0  # [m/s^2] hardest braking we would still use to stop at the line
+PROBE_SPEED_SHARE = 0.5
+STOP_BACK = 3.0  # [m] stop with the centre this far before the line
+
+
 def _idm_to_stop(vehicle: CommandVehicle, dist: float) -> float:
     """``IDMVehicle.acceleration`` behind a stationary leader ``dist`` ahead (centre to centre)."""
     v = max(vehicle.speed, 0.0)
@@ -124,8 +163,10 @@ def _idm_to_stop(vehicle: CommandVehicle, dist: float) -> float:
 
 
 def _with_yield(vehicle: CommandVehicle, accel: float) -> float:
-    stop = yield_acceleration(vehicle)
-    return accel if stop is None else min(accel, stop)
+    for stop in (yield_acceleration(vehicle), crossing_acceleration(vehicle)):
+        if stop is not None:
+            accel = min(accel, stop)
+    return accel
 
 
 def expert_command(vehicle: CommandVehicle, accel_range: tuple[float, float]) -> Command:
