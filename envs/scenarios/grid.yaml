@@ -39,4 +39,4 @@ splits:
   rush:
     traffic: {flow: 2000}
   short_cycle:
-    road: {signal_cycle: 30}
+    road: {signal_cycle: 40}

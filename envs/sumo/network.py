@@ -29,7 +29,8 @@ import sumo
 from envs.records import LANE_WIDTH
 
 SUMO_HOME = Path(sumo.SUMO_HOME)
-NETWORK_FORMAT = 1  # bump when the generated geometry changes for the same road config
+NETWORK_FORMAT = 2  # bump when the generated network changes for the same road config
+YELLOW, ALL_RED, MIN_GREEN = 3, 2, 5  # [s] grid signal timing
 
 
 def sumo_version() -> str:
@@ -188,15 +189,20 @@ def _onramp(road: dict[str, Any], out: Path) -> dict[str, Any]:
 def _grid(road: dict[str, Any], out: Path) -> dict[str, Any]:
     """``netgenerate --grid`` of ``grid_size``^2 junctions with fringe edges attached; every
     interior junction gets a static signal with one green phase per approach
-    (``--tls.layout incoming``), so no two conflicting streams ever have green together."""
+    (``--tls.layout incoming``), so no two conflicting streams ever have green together. The
+    cycle is ``4 * (green + 3 s yellow + 2 s all-red)``, greens at least 5 s."""
     n, block = road["grid_size"], road["block_length"]
+    # four phases of green + yellow + all-red make one cycle; netgenerate's --tls.cycle.time
+    # silently falls back to 31 s greens when the cycle is too short, so set greens directly
+    green = max(MIN_GREEN, int(round(road["signal_cycle"] / 4 - YELLOW - ALL_RED)))
     letters = [chr(ord("A") + i) for i in range(n)]
     interior = [f"{c}{j}" for c in letters for j in range(n)]
     _run([sumo_binary("netgenerate"), "--grid", "--grid.number", str(n),
           "--grid.length", str(block), "--grid.attach-length", str(block),
           "--default.lanenumber", str(road["lanes"]), "--default.speed", str(road["speed_limit"]),
           "--tls.set", ",".join(interior), "--tls.layout", "incoming",
-          "--tls.cycle.time", str(int(road["signal_cycle"])), "--tls.allred.time", "2",
+          "--tls.green.time", str(green), "--tls.yellow.time", str(YELLOW),
+          "--tls.allred.time", str(ALL_RED),
           "-o", "net.net.xml", *_COMMON], out)
     fringe = ([f"left{j}" for j in range(n)] + [f"right{j}" for j in range(n)]
               + [f"bottom{i}" for i in range(n)] + [f"top{i}" for i in range(n)])
