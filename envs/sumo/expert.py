@@ -118,7 +118,7 @@ class SumoExpert:
         if tls:
             _, _, dist, state = tls[0]
             comfortable = v * v / (2 * float(self.params["decel_comfort"]))
-            if state in "rRu" or (state in "yY" and dist >= comfortable):
+            if state and (state in "rRu" or (state in "yY" and dist >= comfortable)):
                 stops.append(dist - STOP_MARGIN)
         lane_id = self.b._lane_info[vid][0]
         if not lane_id.startswith(":"):
