@@ -244,13 +244,16 @@ class SumoBackend(Backend):
         ids = list(res)
         gone = [self._records[v] for v in ended]
         n = len(ids)
-        # one array from one comprehension: per-vehicle numpy writes would dominate the cost
-        state = np.array([(*r[POS], r[ANGLE], r[SPEED]) for r in res.values()],
-                         dtype=float).reshape(n, 4)
-        heading = (90.0 - state[:, 2]) * DEG
-        xy = state[:, :2] - (0.5 * VEHICLE_LENGTH) * np.stack([np.cos(heading),
-                                                               np.sin(heading)], axis=1)
-        speed = state[:, 3]
+        # per-vehicle scalar math and one array: cheaper than numpy on a few dozen rows
+        half = 0.5 * VEHICLE_LENGTH
+        cos, sin = math.cos, math.sin
+        rows = []
+        for r in res.values():
+            x, y = r[POS]
+            h = (90.0 - r[ANGLE]) * DEG
+            rows.append((x - half * cos(h), y - half * sin(h), h, r[SPEED]))
+        state = np.array(rows, dtype=float).reshape(n, 4)
+        xy, heading, speed = state[:, :2], state[:, 2], state[:, 3]
         if gone:
             xy = np.concatenate([xy, [(g["x"], g["y"]) for g in gone]])
             heading = np.concatenate([heading, [g["heading"] for g in gone]])
