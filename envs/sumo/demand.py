@@ -31,7 +31,6 @@ class Demand:
     warmup: float  # [s] background-only fill time before controlled vehicles depart
     controlled: list[str]  # in planned departure order
     min_gap: dict[str, float] = field(default_factory=dict)  # by vType id
-    decel: dict[str, float] = field(default_factory=dict)  # by vType id
 
 
 def vtype_xml(type_id: str, params: dict[str, Any]) -> str:
@@ -71,10 +70,8 @@ def generate(net: Network, cfg: dict[str, Any], seed: int, out: Path) -> Demand:
     types += [vtype_xml(f"bg_{d['name']}", d["params"]) for d in drivers]
     demand = Demand(route_file=out, warmup=warmup_time(road), controlled=[])
     demand.min_gap[EXPERT_TYPE] = float(cfg["expert"]["min_gap"])
-    demand.decel[EXPERT_TYPE] = float(cfg["expert"]["decel_comfort"])
     for d in drivers:
         demand.min_gap[f"bg_{d['name']}"] = float(d["params"]["min_gap"])
-        demand.decel[f"bg_{d['name']}"] = float(d["params"]["decel_comfort"])
     end = demand.warmup + cfg["timing"]["horizon"] + 10.0
 
     def bg_type() -> str:

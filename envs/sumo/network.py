@@ -63,10 +63,6 @@ class Network:
     road: dict[str, Any]
     meta: dict[str, Any]  # routes / entry and exit edges, written by the builder
 
-    @property
-    def key(self) -> str:
-        return self.net_file.parent.name
-
 
 def network_key(road: dict[str, Any]) -> str:
     text = json.dumps({"road": road, "sumo": sumo_version(), "format": NETWORK_FORMAT},
