@@ -102,7 +102,12 @@ class SumoBackend(Backend):
         self.net = build_network(cfg["road"])
         self.sim_step = float(cfg["timing"]["sim_step"])
         self.policy_step = float(cfg["timing"]["policy_step"])
-        self.lookahead = max(100.0, float(cfg["observation"]["radius"]))
+        # leaders are searched (getLeader) as far as the expert needs to stop behind a standing
+        # car from top speed with its hardest braking, and at least the perception radius
+        v_top = max(float(cfg["road"]["speed_limit"]), float(cfg["expert"]["target_speed"]))
+        b_max = -float(cfg["action"]["accel_range"][0])
+        self.lookahead = max(float(cfg["observation"]["radius"]),
+                             v_top ** 2 / (2 * b_max) + v_top * self.policy_step + 20.0)
         self._tmp = Path(tempfile.mkdtemp(prefix="roadmimic-sumo-"))
         self._started = False
         self._closed = False
