@@ -226,8 +226,9 @@ def test_second_simulation_in_one_process_is_refused():
         scenario = envs.load_scenario("ring")
         with pytest.raises(RuntimeError, match="one simulation per process"):
             SumoBackend(scenario.config(), scenario)
-        with pytest.raises(RuntimeError, match="one simulation per process"):
-            raw_benchmark(scenario.config(), scenario, steps=1, seed=0)
+        # the raw reference moves itself to a fresh process instead
+        raw = raw_benchmark(scenario.config(), scenario, steps=2, seed=0)
+        assert raw["agent_steps"] == 2 * scenario.config()["controlled"]["count"]
     finally:
         env.close()
     # an env that is built but never reset holds nothing: another one may run meanwhile

@@ -71,6 +71,11 @@ def claim_libsumo(owner: Any) -> None:
     _active = owner
 
 
+def libsumo_busy() -> bool:
+    """Whether a simulation owned by roadmimic runs in this process."""
+    return _active is not None
+
+
 def release_libsumo(owner: Any) -> None:
     global _active
     if _active is owner:

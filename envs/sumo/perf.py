@@ -2,16 +2,18 @@
 
 from __future__ import annotations
 
+import multiprocessing
 import shutil
 import tempfile
 import time
+from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from typing import Any
 
 import libsumo
 
 from envs.scenario import Scenario
-from envs.sumo.backend import claim_libsumo, release_libsumo, sumo_args
+from envs.sumo.backend import claim_libsumo, libsumo_busy, release_libsumo, sumo_args
 from envs.sumo.demand import generate
 from envs.sumo.network import build_network
 
@@ -21,7 +23,18 @@ def raw_benchmark(cfg: dict[str, Any], scenario: Scenario, steps: int, seed: int
     for ``steps`` policy steps: SUMO drives every vehicle; no subscriptions, observations or
     experts. Agent-steps count the vehicles that would be controlled, present at each policy step.
     The same warm-up as the backend (until a controlled vehicle drives) is run before the clock
-    starts, so ``seconds`` covers only the ``steps`` policy steps."""
+    starts, so ``seconds`` covers only the ``steps`` policy steps.
+
+    If a SUMO env is running in this process (libsumo allows one simulation per process), the
+    benchmark runs in a fresh spawned process instead."""
+    if libsumo_busy():
+        ctx = multiprocessing.get_context("spawn")
+        with ProcessPoolExecutor(max_workers=1, mp_context=ctx) as pool:
+            return pool.submit(_raw_benchmark, cfg, scenario, steps, seed).result()
+    return _raw_benchmark(cfg, scenario, steps, seed)
+
+
+def _raw_benchmark(cfg: dict[str, Any], scenario: Scenario, steps: int, seed: int) -> dict:
     owner = object()
     claim_libsumo(owner)
     tmp = Path(tempfile.mkdtemp(prefix="roadmimic-raw-"))
