@@ -14,6 +14,7 @@ import numpy as np
 from highway_env.road.regulation import RegulatedRoad
 from highway_env.road.road import LaneIndex
 from highway_env.vehicle.controller import ControlledVehicle
+from highway_env.vehicle.objects import Obstacle
 
 from envs.actions import Command
 from envs.highway.vehicles import CommandVehicle
@@ -24,15 +25,34 @@ MIN_LANE_CHANGE_SPEED = 1.0  # [m/s] change_lane_policy: only change lane when m
 def mobil_lane(vehicle: CommandVehicle) -> LaneIndex | None:
     """The side lane MOBIL recommends from the current lane, if any (``IDMVehicle.mobil`` on each
     reachable side lane; when both qualify the last one wins, as in ``change_lane_policy``)."""
-    if abs(vehicle.speed) < MIN_LANE_CHANGE_SPEED:
-        return None
     network = vehicle.road.network
+    front, _ = vehicle.road.neighbour_vehicles(vehicle, vehicle.lane_index)
+    if abs(vehicle.speed) < MIN_LANE_CHANGE_SPEED and not isinstance(front, Obstacle):
+        return None  # but a vehicle stopped at the end of its lane may still merge
     chosen = None
     for lane_index in network.side_lanes(vehicle.lane_index):
         if network.get_lane(lane_index).is_reachable_from(vehicle.position) and vehicle.mobil(
                 lane_index):
             chosen = lane_index
     return chosen
+
+
+def changing_to(vehicle: CommandVehicle) -> LaneIndex | None:
+    """The side lane a freely steered vehicle is changing to: it is more than ``LANE_CHANGE_COMMIT``
+    off its lane centre and heading further that way (highway-env: lateral > 0 is right)."""
+    lane = vehicle.lane
+    s, lateral = lane.local_coordinates(vehicle.position)
+    angle = lane.local_angle(vehicle.heading, s)
+    if abs(lateral) < LANE_CHANGE_COMMIT or lateral * angle <= 0:
+        return None
+    _from, _to, _id = vehicle.lane_index
+    side = _id + int(np.sign(lateral))
+    if not 0 <= side < len(vehicle.road.network.graph[_from][_to]):
+        return None
+    return _from, _to, side
+
+
+LANE_CHANGE_COMMIT = 0.2  # [m]
 
 
 def should_abort(vehicle: CommandVehicle) -> bool:
@@ -50,12 +70,40 @@ def should_abort(vehicle: CommandVehicle) -> bool:
     return False
 
 
+def _merge_lane(vehicle: CommandVehicle) -> LaneIndex | None:
+    network = vehicle.road.network
+    return next((lane for lane in network.side_lanes(vehicle.lane_index)
+                 if network.get_lane(lane).is_reachable_from(vehicle.position)), None)
+
+
+def _lane_end_acceleration(vehicle: CommandVehicle, end: Obstacle, accel: float) -> float:
+    """On a lane that ends (an obstacle ahead, as on MergeEnv's ramp): keep with the traffic of
+    the lane to merge into and brake for the end only once a stop needs ``LANE_END_BRAKING`` of the
+    comfortable deceleration; IDM's own gap to a standing obstacle would crawl from afar."""
+    side = _merge_lane(vehicle)
+    if side is None:
+        return accel
+    front, rear = vehicle.road.neighbour_vehicles(vehicle, side)
+    flow = vehicle.acceleration(ego_vehicle=vehicle, front_vehicle=front, rear_vehicle=rear)
+    room = (vehicle.lane_distance_to(end) - (vehicle.LENGTH + end.LENGTH) / 2
+            - (vehicle.DISTANCE_WANTED - vehicle.LENGTH))
+    needed = vehicle.speed ** 2 / (2 * max(room, 0.1))
+    if needed > -LANE_END_BRAKING * vehicle.COMFORT_ACC_MIN or room <= 0:
+        return min(flow, -needed)
+    return flow
+
+
+LANE_END_BRAKING = 0.8
+
+
 def idm_acceleration(vehicle: CommandVehicle, target: LaneIndex) -> float:
     """``IDMVehicle.acceleration`` behind the current lane's leader, and while changing lanes the
     minimum with the target lane's leader (as ``IDMVehicle.act``)."""
     road = vehicle.road
     front, rear = road.neighbour_vehicles(vehicle, vehicle.lane_index)
     accel = vehicle.acceleration(ego_vehicle=vehicle, front_vehicle=front, rear_vehicle=rear)
+    if isinstance(front, Obstacle):
+        accel = _lane_end_acceleration(vehicle, front, accel)
     if target != vehicle.lane_index:
         front, rear = road.neighbour_vehicles(vehicle, target)
         accel = min(accel, vehicle.acceleration(ego_vehicle=vehicle, front_vehicle=front,
@@ -133,6 +181,8 @@ def crossing_acceleration(vehicle: CommandVehicle) -> float | None:
         return None
     path = next((r for r in (vehicle.route or []) if r[0] == _to), None)
     own = (road.network.get_lane((path[0], path[1], 0)) if path else vehicle.lane).priority
+    # The road's own conflict test (PriorityRoad's horizon), RegulatedRoad's on a plain Road.
+    conflict = getattr(road, "is_conflict_possible", RegulatedRoad.is_conflict_possible)
     probe = copy.copy(vehicle)  # a shallow copy: only its speed differs, nothing is written back
     probe.speed = max(vehicle.speed, PROBE_SPEED_SHARE * vehicle.desired_speed)
     for other in road.vehicles:
@@ -141,7 +191,7 @@ def crossing_acceleration(vehicle: CommandVehicle) -> float | None:
         o_from, o_to, _ = other.lane_index
         inside = len(graph.get(o_from, {})) >= 3
         priority = len(graph.get(o_to, {})) >= 3 and other.lane.priority > own
-        if (inside or priority) and RegulatedRoad.is_conflict_possible(probe, other):
+        if (inside or priority) and conflict(probe, other):
             return _idm_to_stop(vehicle, dist + vehicle.DISTANCE_WANTED - STOP_BACK)
     return None
 
@@ -187,9 +237,14 @@ def expert_command(vehicle: CommandVehicle, accel_range: tuple[float, float]) ->
                 target = chosen
         accel = _with_yield(vehicle, idm_acceleration(vehicle, target))
         return float(np.clip(accel, *accel_range)), lateral
-    # accel_steer: steer toward the current lane or the one MOBIL picks (no memory, no timer).
+    # accel_steer: steer toward the current lane or the one MOBIL picks (no memory, no timer);
+    # a vehicle already moving off-centre toward a side lane is mid-change and keeps going.
     base = lane_index if lane_index[:2] == target[:2] else target
-    chosen = mobil_lane(vehicle) if base == lane_index else None
+    chosen = None
+    if base == lane_index:
+        chosen = changing_to(vehicle)
+        if chosen is None:
+            chosen = mobil_lane(vehicle)
     target = chosen if chosen is not None else base
     accel = _with_yield(vehicle, idm_acceleration(vehicle, target))
     steering = -vehicle.steering_control(target)

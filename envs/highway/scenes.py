@@ -70,6 +70,10 @@ class Scene:
     road_class: type[Road] = Road
     SPAWN_CLEARANCE = 15.0  # [m] as MergeGenericEnv / IntersectionEnv._spawn_vehicle
     EXIT_DISTANCE = 25.0  # [m] along the exit road, as IntersectionEnv.has_arrived
+    # highway-env >= 1.12 can search leaders on the next lane segments too: needed where segments
+    # are short (roundabout, intersection). It pairs lanes by id, which on the merge road would
+    # make the ramp follow the far highway lane, so roads with long segments keep it off.
+    CONNECTED_LANES = False
 
     def __init__(self, cfg: dict[str, Any], env: AbstractEnv):
         self.cfg = cfg
@@ -81,12 +85,11 @@ class Scene:
         return self._wrap(self.env.road, road_class)
 
     def _wrap(self, made: Road, road_class: type[Road]) -> Road:
-        # Positional: Road and RegulatedRoad name their third argument differently. Connected-lane
-        # neighbour search (highway-env >= 1.12) lets IDM see leaders past a lane segment's end.
+        # Positional: Road and RegulatedRoad name their third argument differently.
         network = RouteNetwork()
         network.graph = made.network.graph
-        road = road_class(network, None, made.objects, self.env.np_random,
-                          record_history=False, neighbour_vehicles_connected_lanes=True)
+        road = road_class(network, None, made.objects, self.env.np_random, record_history=False,
+                          neighbour_vehicles_connected_lanes=self.CONNECTED_LANES)
         for obj in road.objects:
             obj.road = road
         limit = float(self.cfg["road"]["speed_limit"])
@@ -153,10 +156,11 @@ class MergeScene(Scene):
     """``MergeEnv``: two-lane highway with an on-ramp ending at an obstacle.
 
     Agents alternate between the rightmost highway lane and the ramp (as MergeEnv's ego and merging
-    vehicle); background vehicles take random clear spots, one in five on the ramp.
+    vehicle); background vehicles take random clear spots, one in ``RAMP_EVERY`` on the ramp.
     """
 
     env_class = MergeEnv
+    RAMP_EVERY = 8
     END_X = 370.0  # MergeEnv._is_terminated: the access ramp has been passed
 
     def populate(self, road, n_agents, n_background, agent_cls, background_cls):
@@ -165,9 +169,9 @@ class MergeScene(Scene):
         agents, background = [], []
         for i in range(n_agents):
             if i % 2 == 0:
-                lane_index, s, speed = ("a", "b", 1), 30.0 + 45.0 * (i // 2), 30.0
+                lane_index, s, speed = ("a", "b", 1), 30.0 + 60.0 * (i // 2), 30.0
             else:
-                lane_index, s, speed = ("j", "k", 0), 110.0 - 40.0 * (i // 2), 20.0
+                lane_index, s, speed = ("j", "k", 0), 110.0 - 60.0 * (i // 2), 20.0
             s += rng.uniform(-5.0, 5.0)
             agent = agent_cls.make_on_lane(road, lane_index, s, speed=speed)
             taken.setdefault(lane_index, []).append(s)
@@ -175,7 +179,7 @@ class MergeScene(Scene):
             agents.append(agent)
         for k in range(n_background):
             for _ in range(10):  # MergeGenericEnv: ten tries for a clear spot
-                if k % 5 == 4:
+                if k % self.RAMP_EVERY == self.RAMP_EVERY - 1:
                     lane_index, s = ("j", "k", 0), rng.uniform(0.0, 150.0)
                 else:
                     lane_index, s = ("a", "b", int(rng.integers(2))), rng.uniform(0.0, 230.0)
@@ -205,6 +209,7 @@ class RoundaboutScene(Scene):
 
     env_class = RoundaboutEnv
     road_class = PriorityRoad
+    CONNECTED_LANES = True
     CORNERS = ("s", "e", "n", "w")
     RING = ("se", "ex", "ee", "nx", "ne", "wx", "we", "sx")
     ENTRY_SPEED = 8.0  # [m/s] on the entries, RoundaboutEnv's ego speed; faster leaves the sine
@@ -274,6 +279,7 @@ class IntersectionScene(Scene):
 
     env_class = IntersectionEnv
     road_class = PriorityRoad
+    CONNECTED_LANES = True
     WARMUP = 3.0  # [s]
 
     def populate(self, road, n_agents, n_background, agent_cls, background_cls):
