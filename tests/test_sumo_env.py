@@ -61,7 +61,7 @@ def same(a, b) -> bool:
     return type(a) is type(b) and a == b
 
 
-@pytest.mark.parametrize("name", ["ring", "onramp"])
+@pytest.mark.parametrize("name", SCENARIOS)
 def test_seed_determinism(name):
     """pettingzoo's parallel_seed_test, sequentially: two simultaneous envs are impossible."""
     runs = []
@@ -136,6 +136,26 @@ def test_expert_queries_do_not_change_the_simulation():
         finally:
             env.close()
     assert same(records[0], records[1])
+
+
+def test_stop_and_go_waves_emerge_on_the_ring():
+    """Dawdling Krauss drivers (sigma) turn the ring's uniform start into waves: every vehicle
+    keeps changing speed, over a wide range."""
+    import libsumo
+
+    env = short("ring", horizon=90.0)
+    try:
+        expert = envs.expert_for(env)
+        env.reset(seed=0)
+        speeds = []
+        while env.agents:
+            env.step(expert.label())
+            speeds.append([r[libsumo.VAR_SPEED] for r in env.backend._results.values()])
+    finally:
+        env.close()
+    later = np.array(speeds)[60:]  # after 30 s
+    assert later.std(axis=0).mean() > 0.6
+    assert later.min() < 1.5 and later.max() > 5.0
 
 
 def test_bad_learner_really_collides():

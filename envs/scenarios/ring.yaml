@@ -12,7 +12,7 @@ road:
 traffic:
   vehicles: 18
   drivers:
-    - {name: dawdler, share: 0.5, params: {model: Krauss, sigma: 0.9, target_speed: 30, accel_max: 1.5, decel_comfort: 3.0, min_gap: 2.5, time_gap: 1.0}}
+    - {name: dawdler, share: 0.5, params: {model: Krauss, sigma: 1.0, target_speed: 30, accel_max: 1.5, decel_comfort: 3.0, min_gap: 2.5, time_gap: 1.0}}
     - {name: smooth, share: 0.5, params: {model: IDM, target_speed: 30, accel_max: 1.0, decel_comfort: 1.5, min_gap: 2.0, time_gap: 1.0}}
 controlled:
   count: 4
