@@ -60,61 +60,70 @@ class ObservationBuilder:
 
     def build(self, snap: Snapshot, sim_ids: list[str]) -> np.ndarray:
         """Observations for ``sim_ids`` as an array (len(sim_ids), size)."""
-        n_a = len(sim_ids)
-        out = np.zeros((n_a, self.size), dtype=np.float32)
-        if n_a == 0:
+        out = np.zeros((len(sim_ids), self.size), dtype=np.float32)
+        if not sim_ids:
             return out
-        recs = [snap.records[s] for s in sim_ids]
-        ego = {
-            "speed": np.array([r["speed"] for r in recs]) / self.vscale,
-            "accel": np.array([r["accel"] for r in recs]) / self.ascale,
-            "heading": wrap_angle(np.array([r["heading"] - snap.lane_heading[s]
-                                            for r, s in zip(recs, sim_ids)])) / np.pi,
-            "lane_offset": np.array([r["lane_offset"] for r in recs]) / LANE_WIDTH,
-            "left_lane": np.array([snap.side_lanes[s][0] for s in sim_ids], dtype=float),
-            "right_lane": np.array([snap.side_lanes[s][1] for s in sim_ids], dtype=float),
-        }
+        # One array of everything the agents contribute; columns as in _EGO_COLUMNS.
+        ego = np.array([(r["x"], r["y"], r["heading"], r["speed"], r["accel"], r["lane_offset"],
+                         snap.lane_heading[s], *snap.side_lanes[s])
+                        for r, s in ((snap.records[s], s) for s in sim_ids)], dtype=float)
         for j, name in enumerate(self.ego_features):
-            out[:, j] = ego[name]
+            out[:, j] = self._ego_feature(name, ego)
         if self.k and len(snap.ids):
-            self._neighbours(snap, sim_ids, recs, out[:, len(self.ego_features):])
+            self._neighbours(snap, sim_ids, ego, out[:, len(self.ego_features):])
         np.clip(out, -OBS_BOUND, OBS_BOUND, out=out)
         return out
 
-    def _neighbours(self, snap: Snapshot, sim_ids: list[str], recs: list[KinematicRecord],
+    def _ego_feature(self, name: str, ego: np.ndarray) -> np.ndarray:
+        if name == "speed":
+            return ego[:, 3] / self.vscale
+        if name == "accel":
+            return ego[:, 4] / self.ascale
+        if name == "heading":
+            return wrap_angle(ego[:, 2] - ego[:, 6]) / np.pi
+        if name == "lane_offset":
+            return ego[:, 5] / LANE_WIDTH
+        return ego[:, 7] if name == "left_lane" else ego[:, 8]
+
+    def _neighbours(self, snap: Snapshot, sim_ids: list[str], ego: np.ndarray,
                     out: np.ndarray) -> None:
-        ex = np.array([[r["x"], r["y"]] for r in recs])
-        eh = np.array([r["heading"] for r in recs])
-        ev = np.array([r["speed"] for r in recs])
-        c, s = np.cos(eh)[:, None], np.sin(eh)[:, None]
-        rel = snap.xy[None, :, :] - ex[:, None, :]
-        dx = c * rel[..., 0] + s * rel[..., 1]
-        dy = -s * rel[..., 0] + c * rel[..., 1]
-        vx = snap.speed * np.cos(snap.heading)
-        vy = snap.speed * np.sin(snap.heading)
-        rvx = vx[None, :] - (ev * np.cos(eh))[:, None]
-        rvy = vy[None, :] - (ev * np.sin(eh))[:, None]
-        dvx = c * rvx + s * rvy
-        dvy = -s * rvx + c * rvy
-        dist = np.hypot(dx, dy)
+        # Few, small array operations (this runs every step): pick the K nearest by distance in the
+        # world frame, then rotate only those K into the ego frame.
+        rel = snap.xy[None, :, :] - ego[:, None, :2]
+        d2 = np.einsum("ijk,ijk->ij", rel, rel)
+        if not snap.visible.all():
+            d2[:, ~snap.visible] = np.inf
+        d2[d2 > self.radius ** 2] = np.inf
         row_of = {sid: i for i, sid in enumerate(snap.ids)}
-        own = np.array([row_of.get(sid, -1) for sid in sim_ids])
-        mask = ~snap.visible[None, :] | (dist > self.radius)
-        has_row = own >= 0
-        mask[np.nonzero(has_row)[0], own[has_row]] = True
-        dist = np.where(mask, np.inf, dist)
-        k = min(self.k, dist.shape[1])
-        order = np.argsort(dist, axis=1, kind="stable")[:, :k]
+        for i, sid in enumerate(sim_ids):  # an agent is not its own neighbour
+            if sid in row_of:
+                d2[i, row_of[sid]] = np.inf
+        k = min(self.k, d2.shape[1])
+        order = np.argsort(d2, axis=1, kind="stable")[:, :k]
         rows = np.arange(len(sim_ids))[:, None]
-        present = np.isfinite(dist[rows, order])
-        feats = {
-            "present": present.astype(float),
-            "dx": dx[rows, order] / self.dscale,
-            "dy": dy[rows, order] / self.dscale,
-            "dvx": dvx[rows, order] / self.vscale,
-            "dvy": dvy[rows, order] / self.vscale,
-            "heading": wrap_angle(snap.heading[order] - eh[:, None]) / np.pi,
-        }
-        width = len(self.neighbour_features)
-        for j, name in enumerate(self.neighbour_features):
-            out[:, j:k * width:width] = np.where(present, feats[name], 0.0)
+        present = np.isfinite(d2[rows, order])
+        cos, sin = np.cos(ego[:, 2:3]), np.sin(ego[:, 2:3])
+        names = self.neighbour_features
+        feats = np.empty((len(sim_ids), k, len(names)))
+        if "dx" in names or "dy" in names:
+            near = rel[rows, order]
+            rx, ry = near[..., 0], near[..., 1]
+            if "dx" in names:
+                feats[..., names.index("dx")] = (cos * rx + sin * ry) / self.dscale
+            if "dy" in names:
+                feats[..., names.index("dy")] = (cos * ry - sin * rx) / self.dscale
+        if "dvx" in names or "dvy" in names:
+            speed, heading = snap.speed[order], snap.heading[order]
+            rvx = speed * np.cos(heading) - ego[:, 3:4] * cos
+            rvy = speed * np.sin(heading) - ego[:, 3:4] * sin
+            if "dvx" in names:
+                feats[..., names.index("dvx")] = (cos * rvx + sin * rvy) / self.vscale
+            if "dvy" in names:
+                feats[..., names.index("dvy")] = (cos * rvy - sin * rvx) / self.vscale
+        if "heading" in names:
+            feats[..., names.index("heading")] = wrap_angle(
+                snap.heading[order] - ego[:, 2:3]) / np.pi
+        if "present" in names:
+            feats[..., names.index("present")] = present
+        feats *= present[..., None]
+        out[:, :k * len(names)] = feats.reshape(len(sim_ids), -1)
