@@ -179,3 +179,22 @@ def test_scenario_readme_field_reference_is_current():
     readme = (SCENARIO_DIR / "README.md").read_text()
     block = readme.split("<!-- schema:start -->\n")[1].split("<!-- schema:end -->")[0]
     assert block == schema_markdown(), "run scripts/schema-doc"
+
+
+def test_accel_lane_scenarios_share_spaces_across_simulators():
+    """A policy trained on one simulator can be run on the other: same observation and action
+    spaces for every accel_lane scenario of the suite."""
+    from envs.actions import ActionCodec
+    from envs.observation import ObservationBuilder
+
+    spaces = {}
+    for s in envs.iter_scenarios():
+        if s.action_mode == "accel_lane":
+            cfg = s.config("train")
+            codec = ActionCodec(cfg["action"])
+            observer = ObservationBuilder(cfg["observation"], codec.accel_range)
+            spaces[s.name] = (observer.space, codec.space, observer.feature_names())
+    assert {"highway", "ring"} <= set(spaces)
+    first = next(iter(spaces.values()))
+    for name, value in spaces.items():
+        assert value[0] == first[0] and value[1] == first[1] and value[2] == first[2], name

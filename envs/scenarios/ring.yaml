@@ -24,7 +24,7 @@ expert:
   min_gap: 2.0
   time_gap: 1.0
 observation:
-  neighbours: 4
+  neighbours: 6
   radius: 80
 action:
   mode: accel_lane
