@@ -31,10 +31,25 @@ def mobil_lane(vehicle: CommandVehicle) -> LaneIndex | None:
         return None  # but a vehicle stopped at the end of its lane may still merge
     chosen = None
     for lane_index in network.side_lanes(vehicle.lane_index):
-        if network.get_lane(lane_index).is_reachable_from(vehicle.position) and vehicle.mobil(
-                lane_index):
+        if (network.get_lane(lane_index).is_reachable_from(vehicle.position)
+                and not _contested(vehicle, lane_index) and vehicle.mobil(lane_index)):
             chosen = lane_index
     return chosen
+
+
+def _contested(vehicle: CommandVehicle, lane_index: LaneIndex) -> bool:
+    """Someone else is changing into ``lane_index`` within their desired gap of us, ahead or
+    behind: ``change_lane_policy``'s abort test, applied before starting (MOBIL only looks at
+    vehicles already in the lane)."""
+    for other in vehicle.road.vehicles:
+        if (other is not vehicle and isinstance(other, ControlledVehicle)
+                and other.lane_index != lane_index and other.target_lane_index == lane_index):
+            d = vehicle.lane_distance_to(other)
+            gap = vehicle.desired_gap(vehicle, other) if d > 0 else vehicle.desired_gap(other,
+                                                                                      vehicle)
+            if abs(d) < gap:
+                return True
+    return False
 
 
 def changing_to(vehicle: CommandVehicle) -> LaneIndex | None:
@@ -53,6 +68,7 @@ def changing_to(vehicle: CommandVehicle) -> LaneIndex | None:
 
 
 LANE_CHANGE_COMMIT = 0.2  # [m]
+LANE_CENTRED = 0.5  # [m]
 
 
 def should_abort(vehicle: CommandVehicle) -> bool:
@@ -68,6 +84,21 @@ def should_abort(vehicle: CommandVehicle) -> bool:
             if 0 < d < vehicle.desired_gap(vehicle, other):
                 return True
     return False
+
+
+def _cutting_in(vehicle: CommandVehicle) -> ControlledVehicle | None:
+    """The nearest vehicle ahead changing into our lane: it will be our leader before IDM's
+    neighbour search (by closest lane) sees it there, so we follow it already."""
+    lane_index = vehicle.lane_index
+    best, best_d = None, np.inf
+    for other in vehicle.road.vehicles:
+        if (other is vehicle or not isinstance(other, ControlledVehicle)
+                or other.target_lane_index != lane_index or other.lane_index == lane_index):
+            continue
+        d = vehicle.lane_distance_to(other)
+        if 0 < d < best_d:
+            best, best_d = other, d
+    return best
 
 
 def _merge_lane(vehicle: CommandVehicle) -> LaneIndex | None:
@@ -104,6 +135,9 @@ def idm_acceleration(vehicle: CommandVehicle, target: LaneIndex) -> float:
     accel = vehicle.acceleration(ego_vehicle=vehicle, front_vehicle=front, rear_vehicle=rear)
     if isinstance(front, Obstacle):
         accel = _lane_end_acceleration(vehicle, front, accel)
+    cutting_in = _cutting_in(vehicle)
+    if cutting_in is not None:
+        accel = min(accel, vehicle.acceleration(ego_vehicle=vehicle, front_vehicle=cutting_in))
     if target != vehicle.lane_index:
         front, rear = road.neighbour_vehicles(vehicle, target)
         accel = min(accel, vehicle.acceleration(ego_vehicle=vehicle, front_vehicle=front,
@@ -230,7 +264,9 @@ def expert_command(vehicle: CommandVehicle, accel_range: tuple[float, float]) ->
             if should_abort(vehicle):
                 lateral = float(np.sign(target[2] - lane_index[2]))  # back toward our lane
                 target = lane_index
-        else:
+        elif abs(vehicle.lane.local_coordinates(vehicle.position)[1]) <= LANE_CENTRED:
+            # MOBIL only once centred: the stateless stand-in for change_lane_policy's timer,
+            # which otherwise lets a vehicle turn back right after crossing the line
             chosen = mobil_lane(vehicle)
             if chosen is not None:
                 lateral = float(np.sign(lane_index[2] - chosen[2]))  # ids grow to the right

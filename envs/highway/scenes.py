@@ -22,6 +22,7 @@ from highway_env.road.regulation import RegulatedRoad
 from highway_env.road.road import Road, RoadNetwork
 from highway_env.utils import near_split
 from highway_env.vehicle.kinematics import Vehicle
+from highway_env.vehicle.objects import Landmark
 
 MakeVehicle = Callable[..., Vehicle]  # cls-like: (road, position, heading, speed) -> Vehicle
 
@@ -50,7 +51,80 @@ class RouteNetwork(RoadNetwork):
         return lane.position(longitudinal, lateral), lane.heading_at(longitudinal)
 
 
-class PriorityRoad(RegulatedRoad):
+class JoinedLanesRoad(Road):
+    """``Road`` whose neighbour search follows the lanes that physically continue each other.
+
+    highway-env (>= 1.12, ``neighbour_vehicles_connected_lanes``) also searches the next and
+    previous lane segments, pairing them by lane id; where roads of different lane counts meet that
+    pairs the wrong lanes (MergeEnv's ramp continues into the far highway lane, the highway's
+    previous segment becomes the ramp). Here lane A continues into lane B when B is the lane of its
+    road nearest to A's end and A the lane of its road nearest to B's start, within ``JOIN``.
+    Links are computed once per road.
+    """
+
+    JOIN = 5.0  # [m]
+
+    def _links(self, lane_index) -> list:
+        cache = self.__dict__.setdefault("_lane_links", {})
+        if lane_index not in cache:
+            cache[lane_index] = self._find_links(lane_index)
+        return cache[lane_index]
+
+    def _nearest(self, road: tuple[str, str], point: np.ndarray, at_end: bool):
+        lanes = self.network.graph[road[0]][road[1]]
+        dists = [np.linalg.norm(lane.position(lane.length if at_end else 0.0, 0.0) - point)
+                 for lane in lanes]
+        k = int(np.argmin(dists))
+        return k, dists[k]
+
+    def _find_links(self, lane_index) -> list:
+        graph = self.network.graph
+        _from, _to, _id = lane_index
+        lane = self.network.get_lane(lane_index)
+        start, end = lane.position(0.0, 0.0), lane.position(lane.length, 0.0)
+        links = [(lane, 0.0)]
+        for nxt in graph.get(_to, {}):
+            k, d = self._nearest((_to, nxt), end, at_end=False)
+            nxt_lane = graph[_to][nxt][k]
+            if d <= self.JOIN and self._nearest((_from, _to), nxt_lane.position(0.0, 0.0),
+                                                at_end=True)[0] == _id:
+                links.append((nxt_lane, lane.length))
+        for prev, tos in graph.items():
+            if _from not in tos:
+                continue
+            k, d = self._nearest((prev, _from), start, at_end=True)
+            prev_lane = tos[_from][k]
+            prev_end = prev_lane.position(prev_lane.length, 0.0)
+            if d <= self.JOIN and self._nearest((_from, _to), prev_end, at_end=False)[0] == _id:
+                links.append((prev_lane, -prev_lane.length))
+        return links
+
+    def neighbour_vehicles(self, vehicle, lane_index=None):
+        """As ``Road.neighbour_vehicles`` (front and rear on a lane), over the joined lanes."""
+        lane_index = lane_index or vehicle.lane_index
+        if not lane_index:
+            return None, None
+        links = self._links(lane_index)
+        s = links[0][0].local_coordinates(vehicle.position)[0]
+        s_front = s_rear = None
+        v_front = v_rear = None
+        for v in self.vehicles + self.objects:
+            if v is vehicle or isinstance(v, Landmark):
+                continue
+            for lane, offset in links:
+                s_v, lat_v = lane.local_coordinates(v.position)
+                if not lane.on_lane(v.position, s_v, lat_v, margin=1):
+                    continue
+                s_v += offset
+                if s <= s_v and (s_front is None or s_v <= s_front):
+                    s_front, v_front = s_v, v
+                if s_v < s and (s_rear is None or s_v > s_rear):
+                    s_rear, v_rear = s_v, v
+                break
+        return v_front, v_rear
+
+
+class PriorityRoad(JoinedLanesRoad, RegulatedRoad):
     """``RegulatedRoad`` (conflicts resolved by lane priority, the vehicle behind yields) looking
     ``CONFLICT_HORIZON`` seconds ahead instead of 3: vehicles that start from a stop accelerate,
     which the constant-speed prediction of ``is_conflict_possible`` does not foresee."""
@@ -67,13 +141,9 @@ class Scene:
     """One road type. ``populate`` returns (agents, background) already added to ``road``."""
 
     env_class: type[AbstractEnv]
-    road_class: type[Road] = Road
+    road_class: type[Road] = JoinedLanesRoad
     SPAWN_CLEARANCE = 15.0  # [m] as MergeGenericEnv / IntersectionEnv._spawn_vehicle
     EXIT_DISTANCE = 25.0  # [m] along the exit road, as IntersectionEnv.has_arrived
-    # highway-env >= 1.12 can search leaders on the next lane segments too: needed where segments
-    # are short (roundabout, intersection). It pairs lanes by id, which on the merge road would
-    # make the ramp follow the far highway lane, so roads with long segments keep it off.
-    CONNECTED_LANES = False
 
     def __init__(self, cfg: dict[str, Any], env: AbstractEnv):
         self.cfg = cfg
@@ -88,8 +158,9 @@ class Scene:
         # Positional: Road and RegulatedRoad name their third argument differently.
         network = RouteNetwork()
         network.graph = made.network.graph
+        # Neighbours on the joined lane segments too: IDM sees leaders past a segment's end.
         road = road_class(network, None, made.objects, self.env.np_random, record_history=False,
-                          neighbour_vehicles_connected_lanes=self.CONNECTED_LANES)
+                          neighbour_vehicles_connected_lanes=True)
         for obj in road.objects:
             obj.road = road
         limit = float(self.cfg["road"]["speed_limit"])
@@ -209,7 +280,6 @@ class RoundaboutScene(Scene):
 
     env_class = RoundaboutEnv
     road_class = PriorityRoad
-    CONNECTED_LANES = True
     CORNERS = ("s", "e", "n", "w")
     RING = ("se", "ex", "ee", "nx", "ne", "wx", "we", "sx")
     ENTRY_SPEED = 8.0  # [m/s] on the entries, RoundaboutEnv's ego speed; faster leaves the sine
@@ -279,7 +349,6 @@ class IntersectionScene(Scene):
 
     env_class = IntersectionEnv
     road_class = PriorityRoad
-    CONNECTED_LANES = True
     WARMUP = 3.0  # [s]
 
     def populate(self, road, n_agents, n_background, agent_cls, background_cls):

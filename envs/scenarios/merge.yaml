@@ -24,7 +24,7 @@ action:
   steer_max: 0.3
 timing:
   sim_step: 0.1
-  policy_step: 0.2
+  policy_step: 0.1
   horizon: 20
 splits:
   train: {}
