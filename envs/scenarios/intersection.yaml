@@ -26,7 +26,7 @@ action:
 timing:
   sim_step: 0.1
   policy_step: 0.5
-  horizon: 15
+  horizon: 20
 splits:
   train: {}
   busy:
