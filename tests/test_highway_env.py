@@ -177,8 +177,11 @@ def test_ended_agents_carry_their_last_record_and_reason():
     ended = ends(steps)
     assert "arrived" in ended.values()
     last = {a: infos[a] for _, _, infos, terms in steps for a in infos if terms.get(a)}
-    for agent, info in last.items():
+    assert set(last) == set(ended)
+    for info in last.values():
+        assert info["end"] == "arrived"
         assert info["record"]["x"] > 370.0  # MergeEnv: the access ramp has been passed
+        assert not info["record"]["collided"] and not info["record"]["off_road"]
 
 
 # --- the expert oracle ------------------------------------------------------------------------
