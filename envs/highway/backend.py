@@ -44,9 +44,9 @@ _State = tuple[KinematicRecord, np.ndarray, float, float, tuple[bool, bool]]
 class HighwayBackend(Backend):
     """A scenario split on highway-env (see module docstring).
 
-    ``agent_class``, ``background_class`` and ``road_class`` (``None``: the scene's own, ``Road`` or
-    ``RegulatedRoad``) are class attributes so that a faster engine can be injected by subclassing,
-    without patching highway-env.
+    ``agent_class``, ``background_class`` and ``road_class`` (``None``: the scene's own,
+    ``JoinedLanesRoad`` or ``PriorityRoad``) are class attributes so that a faster engine can be
+    injected by subclassing, without patching highway-env.
     """
 
     agent_class: type[CommandVehicle] = CommandVehicle
@@ -115,7 +115,9 @@ class HighwayBackend(Backend):
 
     def step(self, commands: dict[str, Command]) -> dict[str, str]:
         """Apply the commands, run ``policy_step / sim_step`` frames of ``road.act(); road.step``
-        (``AbstractEnv._simulate``), then end agents that crashed, arrived or left the road."""
+        (``AbstractEnv._simulate``), then end agents that crashed, arrived or left the road.
+        Crashed agents stay on the road as obstacles; arrived and off-road ones are removed, and so
+        are background vehicles leaving the map (``Scene.leaving``)."""
         for sid, command in commands.items():
             self._by_id[sid].set_command(command)
         road, dt = self.road, self.dt

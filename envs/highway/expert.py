@@ -1,9 +1,17 @@
 """The highway-env expert: IDM for acceleration and MOBIL for lanes, evaluated read-only.
 
-This is ``IDMVehicle.act`` / ``IDMVehicle.change_lane_policy`` with every side effect removed, so it
-can label any state (DAgger, relabelling) without changing it: no ``follow_road()`` (it pops the
-route), no lane-change timer, no target lane written. The vehicle's own IDM/MOBIL constants are the
-expert's parameters (``CommandVehicle.configure``).
+The core is ``IDMVehicle.act`` / ``IDMVehicle.change_lane_policy`` with every side effect removed,
+so it can label any state (DAgger, relabelling) without changing it: no ``follow_road()`` (it pops
+the route), no lane-change timer, no target lane written. The vehicle's own IDM/MOBIL constants are
+the expert's parameters (``CommandVehicle.configure``). It is stateless: what highway-env keeps in
+timers and targets is read from the state instead (a change is in progress while the vehicle is
+off-centre or its target lane differs).
+
+Stock IDM + MOBIL collide regularly on highway-env's roads, so the expert adds defensive rules,
+each documented where defined: no lane change into a lane someone else is changing into
+(``_contested``), following a vehicle that is cutting in (``_cutting_in``), keeping with traffic
+at a lane end (``_lane_end_acceleration``), and gap acceptance where a priority road joins
+(``yield_acceleration``) and before crossings (``crossing_acceleration``).
 """
 
 from __future__ import annotations
