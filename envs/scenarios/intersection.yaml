@@ -26,7 +26,7 @@ action:
 timing:
   sim_step: 0.1
   policy_step: 0.5
-  horizon: 20
+  horizon: 20            # room to yield and still cross
 splits:
   train: {}
   busy:
