@@ -10,8 +10,9 @@ off-centre or its target lane differs).
 Stock IDM + MOBIL collide regularly on highway-env's roads, so the expert adds defensive rules,
 each documented where defined: no lane change into a lane someone else is changing into
 (``_contested``), following a vehicle that is cutting in (``_cutting_in``), keeping with traffic
-at a lane end (``_lane_end_acceleration``), and gap acceptance where a priority road joins
-(``yield_acceleration``) and before crossings (``crossing_acceleration``).
+at a lane end (``_lane_end_acceleration``), gap acceptance where a priority road joins
+(``yield_acceleration``) and before crossings (``crossing_acceleration``), and watching paths, not
+lanes, inside crossings (``in_crossing_acceleration``).
 """
 
 from __future__ import annotations
@@ -254,8 +255,26 @@ def _idm_to_stop(vehicle: CommandVehicle, dist: float) -> float:
     return float(free - vehicle.COMFORT_ACC_MAX * (gap / max(dist, 1e-2)) ** 2)
 
 
+def in_crossing_acceleration(vehicle: CommandVehicle) -> float | None:
+    """Inside a crossing, follow (``IDMVehicle.acceleration``) any vehicle ahead whose predicted
+    path meets ours (``RegulatedRoad.is_conflict_possible``): one stopped across our path is in no
+    lane of ours, so IDM's neighbour search would not see it."""
+    road, graph = vehicle.road, vehicle.road.network.graph
+    if len(graph.get(vehicle.lane_index[0], {})) < 3:
+        return None
+    conflict = getattr(road, "is_conflict_possible", RegulatedRoad.is_conflict_possible)
+    accel = None
+    for other in road.vehicles:
+        if (other is not vehicle and vehicle.front_distance_to(other) > 0
+                and conflict(vehicle, other)):
+            a = vehicle.acceleration(ego_vehicle=vehicle, front_vehicle=other)
+            accel = a if accel is None else min(accel, a)
+    return accel
+
+
 def _with_yield(vehicle: CommandVehicle, accel: float) -> float:
-    for stop in (yield_acceleration(vehicle), crossing_acceleration(vehicle)):
+    for stop in (yield_acceleration(vehicle), crossing_acceleration(vehicle),
+                 in_crossing_acceleration(vehicle)):
         if stop is not None:
             accel = min(accel, stop)
     return accel
