@@ -2,8 +2,9 @@
 
 Frame: right-handed, x along the road at the start, y to the left, heading counter-clockwise [rad].
 ``lane_index`` counts from the rightmost lane (0), as SUMO does. ``gap`` is the bumper-to-bumper
-distance to ``leader_id`` in the same lane ahead (``nan`` and ``""`` when there is none). Metrics
-read only these fields, so their numbers mean the same on highway-env and SUMO.
+distance to ``leader_id`` in the same lane ahead (``inf`` and ``""`` when there is none, so
+records compare equal with ``==``). Metrics read only these fields, so their numbers mean the
+same on highway-env and SUMO.
 """
 
 from __future__ import annotations

@@ -43,13 +43,6 @@ def ends(steps) -> dict[str, str]:
             if terms.get(a)}
 
 
-def records_equal(r1: dict, r2: dict) -> bool:
-    """Equal field by field, NaN equal to NaN (``gap`` without a leader)."""
-    return r1.keys() == r2.keys() and all(
-        r1[k] == r2[k] or (isinstance(r1[k], float) and math.isnan(r1[k]) and math.isnan(r2[k]))
-        for k in r1)
-
-
 # --- PettingZoo conformance -------------------------------------------------------------------
 
 
@@ -60,33 +53,9 @@ def test_parallel_api(name):
     env.close()
 
 
-class _NanFreeInfos:
-    """``parallel_seed_test`` compares infos with ``==``; a record's ``gap`` is NaN without a
-    leader (envs.records), and NaN != NaN. Map NaN to ``inf`` for that comparison only."""
-
-    def __init__(self, env):
-        self.env = env
-
-    def __getattr__(self, name):
-        return getattr(self.env, name)
-
-    @staticmethod
-    def _clean(infos):
-        return {a: {**i, "record": {k: (math.inf if isinstance(v, float) and math.isnan(v) else v)
-                                    for k, v in i["record"].items()}} for a, i in infos.items()}
-
-    def reset(self, seed=None, options=None):
-        obs, infos = self.env.reset(seed=seed, options=options)
-        return obs, self._clean(infos)
-
-    def step(self, actions):
-        obs, rew, term, trunc, infos = self.env.step(actions)
-        return obs, rew, term, trunc, self._clean(infos)
-
-
 @pytest.mark.parametrize("name", ["highway", "merge"])
 def test_parallel_seed(name):
-    parallel_seed_test(lambda: _NanFreeInfos(envs.make(name, **SHORT[name])))
+    parallel_seed_test(lambda: envs.make(name, **SHORT[name]))
 
 
 @pytest.mark.parametrize("name", SCENARIOS)
@@ -96,7 +65,7 @@ def test_same_seed_same_episode_bit_for_bit(name):
     for (a1, _, i1, t1), (a2, _, i2, t2) in zip(*runs):
         assert a1.keys() == a2.keys() and all(np.array_equal(a1[k], a2[k]) for k in a1)
         assert t1 == t2
-        assert all(records_equal(i1[a]["record"], i2[a]["record"]) for a in i1)
+        assert all(i1[a]["record"] == i2[a]["record"] for a in i1)
     other = rollout(envs.make(name, **SHORT[name]), 8, expert_policy)
     assert other[0][2]["agent_0"]["record"] != runs[0][0][2]["agent_0"]["record"]
 
@@ -116,7 +85,7 @@ def test_observations_in_space_and_full_records(name):
             assert tuple(record) == KINEMATIC_FIELDS
             assert isinstance(record["lane_index"], int) and isinstance(record["leader_id"], str)
             assert record["speed"] >= 0.0
-            assert (record["leader_id"] == "") == math.isnan(record["gap"])
+            assert (record["leader_id"] == "") == math.isinf(record["gap"])
         obs, _, _, _, infos = env.step(envs.expert_for(env).label())
         infos = {a: infos[a] for a in env.agents}
         obs = {a: obs[a] for a in env.agents}
@@ -228,7 +197,7 @@ def test_expert_queries_do_not_change_the_simulation():
     queried = rollout(env, 5, fixed, label=True)
     assert len(quiet) == len(queried)
     for (_, _, i1, _), (_, _, i2, _) in zip(quiet, queried):
-        assert all(records_equal(i1[a]["record"], i2[a]["record"]) for a in i1)
+        assert all(i1[a]["record"] == i2[a]["record"] for a in i1)
 
 
 @pytest.mark.parametrize("name,episodes,overrides", [

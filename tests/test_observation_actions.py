@@ -16,7 +16,7 @@ OBS_CFG = {"neighbours": 2, "radius": 50.0, "ego_features": ["speed", "lane_offs
 def record(x, y, heading, speed, lane_offset=0.0):
     return {"x": x, "y": y, "heading": heading, "speed": speed, "accel": 0.0, "lane_index": 0,
             "lane_offset": lane_offset, "length": 5.0, "width": 2.0, "leader_id": "",
-            "gap": float("nan"), "collided": False, "off_road": False}
+            "gap": float("inf"), "collided": False, "off_road": False}
 
 
 def snapshot(rows, visible=None):

@@ -51,13 +51,13 @@ def rollout(env: envs.RoadmimicEnv, seed: int, steps: int = 30) -> list:
 
 
 def same(a, b) -> bool:
-    """Exact equality of nested env outputs, NaN equal to NaN (``gap`` without a leader)."""
+    """Exact equality of nested env outputs, types included."""
     if isinstance(a, dict):
         return isinstance(b, dict) and a.keys() == b.keys() and all(same(a[k], b[k]) for k in a)
     if isinstance(a, list | tuple):
         return type(a) is type(b) and len(a) == len(b) and all(map(same, a, b))
     if isinstance(a, np.ndarray | float):
-        return np.array_equal(a, b, equal_nan=True) and np.asarray(a).dtype == np.asarray(b).dtype
+        return np.array_equal(a, b) and np.asarray(a).dtype == np.asarray(b).dtype
     return type(a) is type(b) and a == b
 
 
@@ -193,7 +193,7 @@ def test_records_are_kinematic_and_in_frame():
             if r["leader_id"]:
                 assert r["gap"] > 0
             else:
-                assert np.isnan(r["gap"])
+                assert np.isinf(r["gap"])
     finally:
         env.close()
 

@@ -159,7 +159,7 @@ class HighwayBackend(Backend):
         n_lanes = len(network.graph[lane_index[0]][lane_index[1]])
         front, _ = self.road.neighbour_vehicles(v, lane_index)
         if front is None:
-            leader, gap = "", math.nan
+            leader, gap = "", math.inf
         else:  # IDMVehicle.acceleration's distance, minus half of each length
             leader = getattr(front, "roadmimic_id", "")
             gap = float(v.lane_distance_to(front) - (v.LENGTH + front.LENGTH) / 2)

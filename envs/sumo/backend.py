@@ -245,7 +245,7 @@ class SumoBackend(Backend):
                 "length": VEHICLE_LENGTH, "width": VEHICLE_WIDTH,
                 # getLeader's distance excludes the ego's minGap; records want bumper to bumper
                 "leader_id": leader[0] if leader else "",
-                "gap": leader[1] + min_gap if leader and leader[0] else math.nan,
+                "gap": leader[1] + min_gap if leader and leader[0] else math.inf,
                 "collided": False, "off_road": False,
             }
 
