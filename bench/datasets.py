@@ -119,7 +119,10 @@ def generate(scenario_name: str | Path, *, split: str, episodes: int, seed: int,
     schema = _arrow_schema(obs_size, scenario.action_mode)
     tmp = out.parent / f".{out.name}.tmp-{os.getpid()}"
     shutil.rmtree(tmp, ignore_errors=True)
-    (tmp).mkdir(parents=True)
+    try:
+        tmp.mkdir(parents=True)
+    except OSError as exc:
+        raise DatasetError(f"{out}: cannot write there: {exc.strerror}") from None
     counts = {"episodes": 0, "transitions": 0, "agents": 0, "expert_queries": 0}
     ends: dict[str, int] = {}
     speed_sum = 0.0

@@ -250,6 +250,8 @@ def _check_tags(node: yaml.Node, file: Path, seen: set[int] | None = None) -> No
 
 
 def _read_yaml(file: Path) -> tuple[Any, dict[str, int]]:
+    if file.is_dir():
+        raise ScenarioError([f"{file}: is a directory, not a YAML file"])
     try:
         size = file.stat().st_size
     except OSError as exc:

@@ -157,6 +157,14 @@ def test_cli_generate_refuses_to_overwrite(ring_demos, capsys):
     assert (out / datasets.DATA_FILE).read_bytes() == before
 
 
+def test_cli_generate_into_an_unwritable_place_exits_2(capsys):
+    argv = ["demos", "generate", "ring", "--episodes", "1", "--seed", "0",
+            "--out", "/proc/no-such-dir/demos"]
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert "cannot write there" in err and "Traceback" not in err
+
+
 def test_cli_generate_and_check(short_scenario, tmp_path, capsys):
     scenario = short_scenario("ring", 5)
     out = tmp_path / "d"
