@@ -112,6 +112,8 @@ def generate(scenario_name: str | Path, *, split: str, episodes: int, seed: int,
     out = Path(out)
     if out.exists() and not force:
         raise DatasetError(f"{out}: already exists; pass --force to replace it")
+    if out.exists() and not (out / META_FILE).is_file():
+        raise DatasetError(f"{out}: exists and is not a dataset; refusing to replace it")
     scenario = envs.load_scenario(scenario_name)
     env = envs.make(scenario, split=split)
     seeds = episode_seeds(seed, episodes)

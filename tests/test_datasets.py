@@ -157,6 +157,17 @@ def test_cli_generate_refuses_to_overwrite(ring_demos, capsys):
     assert (out / datasets.DATA_FILE).read_bytes() == before
 
 
+def test_force_never_replaces_something_that_is_not_a_dataset(tmp_path, capsys):
+    precious = tmp_path / "notes"
+    precious.mkdir()
+    (precious / "thesis.tex").write_text("years of work")
+    argv = ["demos", "generate", "ring", "--episodes", "1", "--seed", "0", "--out", str(precious),
+            "--force"]
+    assert main(argv) == 2
+    assert "is not a dataset" in capsys.readouterr().err
+    assert (precious / "thesis.tex").read_text() == "years of work"
+
+
 def test_cli_generate_into_an_unwritable_place_exits_2(capsys):
     argv = ["demos", "generate", "ring", "--episodes", "1", "--seed", "0",
             "--out", "/proc/no-such-dir/demos"]
