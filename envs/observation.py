@@ -4,11 +4,12 @@ Each agent sees its own features (``observation.ego_features``) followed by the 
 within ``observation.radius`` (``observation.neighbour_features`` each), nearest first, in the ego
 frame (x forward, y left). Absent neighbour slots are zeros with ``present = 0``. Positions are
 divided by ``distance_scale``, speeds by ``speed_scale``, lane offset by the lane width, angles by
-pi; the result is clipped to the observation box. All agents are computed in one vectorised pass.
+pi; the result is clipped to the observation box.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -18,6 +19,7 @@ from gymnasium import spaces
 from envs.records import LANE_WIDTH, KinematicRecord
 
 OBS_BOUND = 10.0
+NEIGHBOUR_FEATURES = ("dx", "dy", "dvx", "dvy", "heading", "present")
 
 
 @dataclass
@@ -51,6 +53,7 @@ class ObservationBuilder:
         self.dscale = float(obs_cfg["distance_scale"])
         self.vscale = float(obs_cfg["speed_scale"])
         self.ascale = float(max(abs(accel_range[0]), abs(accel_range[1])))
+        self._columns = [NEIGHBOUR_FEATURES.index(f) for f in self.neighbour_features]
         self.size = len(self.ego_features) + self.k * len(self.neighbour_features)
         self.space = spaces.Box(-OBS_BOUND, OBS_BOUND, shape=(self.size,), dtype=np.float32)
 
@@ -60,70 +63,75 @@ class ObservationBuilder:
 
     def build(self, snap: Snapshot, sim_ids: list[str]) -> np.ndarray:
         """Observations for ``sim_ids`` as an array (len(sim_ids), size)."""
-        out = np.zeros((len(sim_ids), self.size), dtype=np.float32)
         if not sim_ids:
-            return out
-        # One array of everything the agents contribute; columns as in _EGO_COLUMNS.
-        ego = np.array([(r["x"], r["y"], r["heading"], r["speed"], r["accel"], r["lane_offset"],
-                         snap.lane_heading[s], *snap.side_lanes[s])
-                        for r, s in ((snap.records[s], s) for s in sim_ids)], dtype=float)
-        for j, name in enumerate(self.ego_features):
-            out[:, j] = self._ego_feature(name, ego)
-        if self.k and len(snap.ids):
-            self._neighbours(snap, sim_ids, ego, out[:, len(self.ego_features):])
+            return np.zeros((0, self.size), dtype=np.float32)
+        # Plain Python floats per agent, one array at the end: with a few agents and a few dozen
+        # vehicles, each numpy call costs more than the arithmetic it does. math.cos/sin/% give
+        # the same doubles as numpy's, so the values are those of the vectorised formulation.
+        xs, ys = snap.xy[:, 0].tolist(), snap.xy[:, 1].tolist()
+        headings, speeds = snap.heading.tolist(), snap.speed.tolist()
+        hidden = [j for j, v in enumerate(snap.visible.tolist()) if not v]
+        row_of = {sid: j for j, sid in enumerate(snap.ids)}
+        rows = []
+        for sid in sim_ids:
+            r = snap.records[sid]
+            row = self._ego(r, snap.lane_heading[sid], snap.side_lanes[sid])
+            if self.k and xs:
+                row += self._neighbours(r, row_of.get(sid), hidden, xs, ys, headings, speeds)
+            rows.append(row)
+        out = np.zeros((len(sim_ids), self.size), dtype=np.float32)
+        out[:, :len(rows[0])] = rows
         np.clip(out, -OBS_BOUND, OBS_BOUND, out=out)
         return out
 
-    def _ego_feature(self, name: str, ego: np.ndarray) -> np.ndarray:
-        if name == "speed":
-            return ego[:, 3] / self.vscale
-        if name == "accel":
-            return ego[:, 4] / self.ascale
-        if name == "heading":
-            return wrap_angle(ego[:, 2] - ego[:, 6]) / np.pi
-        if name == "lane_offset":
-            return ego[:, 5] / LANE_WIDTH
-        return ego[:, 7] if name == "left_lane" else ego[:, 8]
+    def _ego(self, r: KinematicRecord, lane_heading: float, side: tuple[bool, bool]
+             ) -> list[float]:
+        values = []
+        for name in self.ego_features:
+            if name == "speed":
+                values.append(r["speed"] / self.vscale)
+            elif name == "accel":
+                values.append(r["accel"] / self.ascale)
+            elif name == "heading":
+                values.append(_wrap(r["heading"] - lane_heading) / math.pi)
+            elif name == "lane_offset":
+                values.append(r["lane_offset"] / LANE_WIDTH)
+            else:
+                values.append(float(side[0] if name == "left_lane" else side[1]))
+        return values
 
-    def _neighbours(self, snap: Snapshot, sim_ids: list[str], ego: np.ndarray,
-                    out: np.ndarray) -> None:
-        # Few, small array operations (this runs every step): pick the K nearest by distance in the
-        # world frame, then rotate only those K into the ego frame.
-        rel = snap.xy[None, :, :] - ego[:, None, :2]
-        d2 = np.einsum("ijk,ijk->ij", rel, rel)
-        if not snap.visible.all():
-            d2[:, ~snap.visible] = np.inf
-        d2[d2 > self.radius ** 2] = np.inf
-        row_of = {sid: i for i, sid in enumerate(snap.ids)}
-        for i, sid in enumerate(sim_ids):  # an agent is not its own neighbour
-            if sid in row_of:
-                d2[i, row_of[sid]] = np.inf
-        k = min(self.k, d2.shape[1])
-        order = np.argsort(d2, axis=1, kind="stable")[:, :k]
-        rows = np.arange(len(sim_ids))[:, None]
-        present = np.isfinite(d2[rows, order])
-        cos, sin = np.cos(ego[:, 2:3]), np.sin(ego[:, 2:3])
-        names = self.neighbour_features
-        feats = np.empty((len(sim_ids), k, len(names)))
-        if "dx" in names or "dy" in names:
-            near = rel[rows, order]
-            rx, ry = near[..., 0], near[..., 1]
-            if "dx" in names:
-                feats[..., names.index("dx")] = (cos * rx + sin * ry) / self.dscale
-            if "dy" in names:
-                feats[..., names.index("dy")] = (cos * ry - sin * rx) / self.dscale
-        if "dvx" in names or "dvy" in names:
-            speed, heading = snap.speed[order], snap.heading[order]
-            rvx = speed * np.cos(heading) - ego[:, 3:4] * cos
-            rvy = speed * np.sin(heading) - ego[:, 3:4] * sin
-            if "dvx" in names:
-                feats[..., names.index("dvx")] = (cos * rvx + sin * rvy) / self.vscale
-            if "dvy" in names:
-                feats[..., names.index("dvy")] = (cos * rvy - sin * rvx) / self.vscale
-        if "heading" in names:
-            feats[..., names.index("heading")] = wrap_angle(
-                snap.heading[order] - ego[:, 2:3]) / np.pi
-        if "present" in names:
-            feats[..., names.index("present")] = present
-        feats *= present[..., None]
-        out[:, :k * len(names)] = feats.reshape(len(sim_ids), -1)
+    def _neighbours(self, r: KinematicRecord, own: int | None, hidden: list[int],
+                    xs: list[float], ys: list[float], headings: list[float],
+                    speeds: list[float]) -> list[float]:
+        """The K nearest vehicles' features, flattened (``neighbour_features`` per vehicle)."""
+        ex, ey, eh, ev = r["x"], r["y"], r["heading"], r["speed"]
+        r2 = self.radius ** 2
+        d2 = [dx * dx + dy * dy for dx, dy in zip([x - ex for x in xs], [y - ey for y in ys])]
+        skip = {*hidden, own}  # last-known rows of vehicles that just left; the agent itself
+        near = sorted((j for j, d in enumerate(d2) if d <= r2 and j not in skip),
+                      key=d2.__getitem__)[:self.k]  # stable: ties by index
+        # Slots beyond the vehicles in range take the next vehicles by index, times present = 0,
+        # as in a stable argsort of distances with out-of-range ones at inf: same signed zeros.
+        n_present = len(near)
+        if n_present < self.k:
+            taken = set(near)
+            near += [j for j in range(len(d2)) if j not in taken][:self.k - n_present]
+        cos, sin = math.cos(eh), math.sin(eh)
+        vx, vy = ev * cos, ev * sin
+        dscale, vscale = self.dscale, self.vscale
+        values: list[float] = []
+        for slot, j in enumerate(near):
+            present = 1.0 if slot < n_present else 0.0
+            rx, ry = xs[j] - ex, ys[j] - ey
+            h, v = headings[j], speeds[j]
+            rvx, rvy = v * math.cos(h) - vx, v * math.sin(h) - vy
+            features = ((cos * rx + sin * ry) / dscale, (cos * ry - sin * rx) / dscale,
+                        (cos * rvx + sin * rvy) / vscale, (cos * rvy - sin * rvx) / vscale,
+                        _wrap(h - eh) / math.pi, present)
+            values.extend([features[c] * present for c in self._columns])
+        return values
+
+
+def _wrap(a: float) -> float:
+    """``wrap_angle`` for one float (Python's % rounds like numpy's remainder)."""
+    return (a + math.pi) % (2 * math.pi) - math.pi
