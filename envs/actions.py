@@ -28,6 +28,7 @@ class ActionCodec:
         self.accel_range = (lo, hi)
         if self.mode == "accel_lane":
             self.accel_values = np.linspace(lo, hi, int(action_cfg["accel_bins"]))
+            self._accel_list: list[float] = self.accel_values.tolist()
             self.space: spaces.Space = spaces.MultiDiscrete([len(self.accel_values), 3])
         else:
             self.steer_max = float(action_cfg["steer_max"])
@@ -37,10 +38,15 @@ class ActionCodec:
         a = np.asarray(action)
         if self.mode == "accel_lane":
             # the bounds check by hand: MultiDiscrete.contains costs ~20 us per agent per step
-            i, j = (int(v) for v in a.astype(np.int64)) if a.shape == (2,) else (-1, -1)
-            if not (0 <= i < len(self.accel_values) and 0 <= j < 3):
+            if a.shape != (2,):
+                i = j = -1
+            elif a.dtype.kind in "iu":  # the usual case, e.g. the expert's labels: no copy
+                i, j = a.tolist()
+            else:
+                i, j = a.astype(np.int64).tolist()
+            if not (0 <= i < len(self._accel_list) and 0 <= j < 3):
                 raise ValueError(f"action {action!r} is not in {self.space}")
-            return float(self.accel_values[i]), float(_LANE_DELTA[j])
+            return self._accel_list[i], float(_LANE_DELTA[j])
         a = np.clip(a.astype(np.float64).reshape(2), -1.0, 1.0)
         lo, hi = self.accel_range
         return float(lo + (a[0] + 1.0) * 0.5 * (hi - lo)), float(a[1] * self.steer_max)

@@ -75,6 +75,7 @@ class RoadmimicEnv(ParallelEnv):
                                                   f"{self.cfg['version']}"}
         self.codec = ActionCodec(self.cfg["action"])
         self.observer = ObservationBuilder(self.cfg["observation"], self.codec.accel_range)
+        self._hold = self.codec.decode(self.codec.constant_velocity())  # the missing-action command
         timing = self.cfg["timing"]
         self.max_steps = int(round(timing["horizon"] / timing["policy_step"]))
         self.possible_agents = [f"agent_{i}" for i in range(self.cfg["controlled"]["max_agents"])]
@@ -112,27 +113,33 @@ class RoadmimicEnv(ParallelEnv):
         return obs, infos
 
     def step(self, actions: dict[str, Any]):
+        decode, sim_of = self.codec.decode, self._sim_of
         commands = {}
         for agent in self.agents:
             action = actions.get(agent)
-            if action is None:  # a live agent without an action holds its speed and lane
-                action = self.codec.constant_velocity()
-            commands[self._sim_of[agent]] = self.codec.decode(action)
+            # a live agent without an action holds its speed and lane
+            commands[sim_of[agent]] = self._hold if action is None else decode(action)
         ended = self.backend.step(commands)
         self.steps += 1
-        before = list(self.agents)
-        ended_agents = [self._agent_of[s] for s in ended if s in self._agent_of]
-        arrivals = [a for a in self._admit(self.backend.controlled()) if a not in before]
-        snap = self.backend.snapshot(ended=tuple(self._sim_of[a] for a in ended_agents))
+        before = self.agents
+        ended_agents = {self._agent_of[s]: reason for s, reason in ended.items()
+                        if s in self._agent_of}
+        known = set(before)
+        arrivals = [a for a in self._admit(self.backend.controlled()) if a not in known]
+        snap = self.backend.snapshot(ended=tuple(sim_of[a] for a in ended_agents))
         current = before + arrivals
         obs = self._observe(snap, current)
-        infos = {a: self._info(snap, a) for a in current}
-        rewards = {a: self._reward(infos[a]["record"]) for a in current}
-        terminations = {a: a in ended_agents for a in current}
-        for a in ended_agents:
-            infos[a]["end"] = ended[self._sim_of[a]]
         horizon = self.steps >= self.max_steps
-        truncations = {a: horizon and not terminations[a] for a in current}
+        # one pass over the agents for everything else they get
+        rewards, terminations, truncations, infos = {}, {}, {}, {}
+        for a in current:
+            info = infos[a] = self._info(snap, a)
+            rewards[a] = self._reward(info["record"])
+            reason = ended_agents.get(a)
+            terminations[a] = reason is not None
+            truncations[a] = horizon and reason is None
+            if reason is not None:
+                info["end"] = reason
         self._ended.update(ended_agents)
         self.agents = [] if horizon else [a for a in current if not terminations[a]]
         return obs, rewards, terminations, truncations, infos
