@@ -105,10 +105,13 @@ class ObservationBuilder:
                     speeds: list[float]) -> list[float]:
         """The K nearest vehicles' features, flattened (``neighbour_features`` per vehicle)."""
         ex, ey, eh, ev = r["x"], r["y"], r["heading"], r["speed"]
-        r2 = self.radius ** 2
-        d2 = [dx * dx + dy * dy for dx, dy in zip([x - ex for x in xs], [y - ey for y in ys])]
-        skip = {*hidden, own}  # last-known rows of vehicles that just left; the agent itself
-        near = sorted((j for j, d in enumerate(d2) if d <= r2 and j not in skip),
+        r2, inf = self.radius ** 2, math.inf
+        d2 = [(x - ex) * (x - ex) + (y - ey) * (y - ey) for x, y in zip(xs, ys)]
+        for j in hidden:  # last-known rows of vehicles that just left
+            d2[j] = inf
+        if own is not None:  # an agent is not its own neighbour
+            d2[own] = inf
+        near = sorted([j for j, d in enumerate(d2) if d <= r2],
                       key=d2.__getitem__)[:self.k]  # stable: ties by index
         # Slots beyond the vehicles in range take the next vehicles by index, times present = 0,
         # as in a stable argsort of distances with out-of-range ones at inf: same signed zeros.
@@ -118,7 +121,8 @@ class ObservationBuilder:
             near += [j for j in range(len(d2)) if j not in taken][:self.k - n_present]
         cos, sin = math.cos(eh), math.sin(eh)
         vx, vy = ev * cos, ev * sin
-        dscale, vscale = self.dscale, self.vscale
+        dscale, vscale, columns = self.dscale, self.vscale, self._columns
+        pi, two_pi = math.pi, 2 * math.pi
         values: list[float] = []
         for slot, j in enumerate(near):
             present = 1.0 if slot < n_present else 0.0
@@ -127,8 +131,8 @@ class ObservationBuilder:
             rvx, rvy = v * math.cos(h) - vx, v * math.sin(h) - vy
             features = ((cos * rx + sin * ry) / dscale, (cos * ry - sin * rx) / dscale,
                         (cos * rvx + sin * rvy) / vscale, (cos * rvy - sin * rvx) / vscale,
-                        _wrap(h - eh) / math.pi, present)
-            values.extend([features[c] * present for c in self._columns])
+                        ((h - eh + pi) % two_pi - pi) / pi, present)  # heading: _wrap inline
+            values += [features[c] * present for c in columns]
         return values
 
 
