@@ -10,6 +10,8 @@ pi; the result is clipped to the observation box.
 from __future__ import annotations
 
 import math
+import operator
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -19,6 +21,8 @@ from gymnasium import spaces
 from envs.records import LANE_WIDTH, KinematicRecord
 
 OBS_BOUND = 10.0
+# the order in which _ego / _neighbours compute all features; configs pick from these
+EGO_FEATURES = ("speed", "accel", "heading", "lane_offset", "left_lane", "right_lane")
 NEIGHBOUR_FEATURES = ("dx", "dy", "dvx", "dvy", "heading", "present")
 
 
@@ -53,7 +57,8 @@ class ObservationBuilder:
         self.dscale = float(obs_cfg["distance_scale"])
         self.vscale = float(obs_cfg["speed_scale"])
         self.ascale = float(max(abs(accel_range[0]), abs(accel_range[1])))
-        self._columns = [NEIGHBOUR_FEATURES.index(f) for f in self.neighbour_features]
+        self._pick_ego = _picker([EGO_FEATURES.index(f) for f in self.ego_features])
+        self._pick = _picker([NEIGHBOUR_FEATURES.index(f) for f in self.neighbour_features])
         self.size = len(self.ego_features) + self.k * len(self.neighbour_features)
         self.space = spaces.Box(-OBS_BOUND, OBS_BOUND, shape=(self.size,), dtype=np.float32)
 
@@ -86,19 +91,10 @@ class ObservationBuilder:
 
     def _ego(self, r: KinematicRecord, lane_heading: float, side: tuple[bool, bool]
              ) -> list[float]:
-        values = []
-        for name in self.ego_features:
-            if name == "speed":
-                values.append(r["speed"] / self.vscale)
-            elif name == "accel":
-                values.append(r["accel"] / self.ascale)
-            elif name == "heading":
-                values.append(_wrap(r["heading"] - lane_heading) / math.pi)
-            elif name == "lane_offset":
-                values.append(r["lane_offset"] / LANE_WIDTH)
-            else:
-                values.append(float(side[0] if name == "left_lane" else side[1]))
-        return values
+        return list(self._pick_ego((
+            r["speed"] / self.vscale, r["accel"] / self.ascale,
+            _wrap(r["heading"] - lane_heading) / math.pi, r["lane_offset"] / LANE_WIDTH,
+            float(side[0]), float(side[1]))))
 
     def _neighbours(self, r: KinematicRecord, own: int | None, hidden: list[int],
                     xs: list[float], ys: list[float], headings: list[float],
@@ -121,7 +117,7 @@ class ObservationBuilder:
             near += [j for j in range(len(d2)) if j not in taken][:self.k - n_present]
         cos, sin = math.cos(eh), math.sin(eh)
         vx, vy = ev * cos, ev * sin
-        dscale, vscale, columns = self.dscale, self.vscale, self._columns
+        dscale, vscale, pick = self.dscale, self.vscale, self._pick
         pi, two_pi = math.pi, 2 * math.pi
         values: list[float] = []
         for slot, j in enumerate(near):
@@ -132,10 +128,20 @@ class ObservationBuilder:
             features = ((cos * rx + sin * ry) / dscale, (cos * ry - sin * rx) / dscale,
                         (cos * rvx + sin * rvy) / vscale, (cos * rvy - sin * rvx) / vscale,
                         ((h - eh + pi) % two_pi - pi) / pi, present)  # heading: _wrap inline
-            values += [features[c] * present for c in columns]
+            # times present, as the vectorised version did: x * 1.0 is x, absent slots keep
+            # the signs of their zeros
+            values += pick(features) if present else [f * 0.0 for f in pick(features)]
         return values
 
 
 def _wrap(a: float) -> float:
     """``wrap_angle`` for one float (Python's % rounds like numpy's remainder)."""
     return (a + math.pi) % (2 * math.pi) - math.pi
+
+
+def _picker(columns: list[int]) -> Callable[[tuple[float, ...]], tuple[float, ...]]:
+    """``columns`` of a tuple, as a tuple (``operator.itemgetter``, which returns a bare item for
+    a single column)."""
+    if len(columns) > 1:
+        return operator.itemgetter(*columns)
+    return lambda t: tuple(t[c] for c in columns)
