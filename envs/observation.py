@@ -19,11 +19,9 @@ import numpy as np
 from gymnasium import spaces
 
 from envs.records import LANE_WIDTH, KinematicRecord
+from envs.scenario import EGO_FEATURES, NEIGHBOUR_FEATURES
 
 OBS_BOUND = 10.0
-# the order in which _ego / _neighbours compute all features; configs pick from these
-EGO_FEATURES = ("speed", "accel", "heading", "lane_offset", "left_lane", "right_lane")
-NEIGHBOUR_FEATURES = ("dx", "dy", "dvx", "dvy", "heading", "present")
 
 
 @dataclass
@@ -107,30 +105,21 @@ class ObservationBuilder:
             d2[j] = inf
         if own is not None:  # an agent is not its own neighbour
             d2[own] = inf
-        near = sorted([j for j, d in enumerate(d2) if d <= r2],
-                      key=d2.__getitem__)[:self.k]  # stable: ties by index
-        # Slots beyond the vehicles in range take the next vehicles by index, times present = 0,
-        # as in a stable argsort of distances with out-of-range ones at inf: same signed zeros.
-        n_present = len(near)
-        if n_present < self.k:
-            taken = set(near)
-            near += [j for j in range(len(d2)) if j not in taken][:self.k - n_present]
+        # nearest first; sorted() is stable, so ties go by row
+        near = sorted((j for j, d in enumerate(d2) if d <= r2), key=d2.__getitem__)[:self.k]
         cos, sin = math.cos(eh), math.sin(eh)
         vx, vy = ev * cos, ev * sin
         dscale, vscale, pick = self.dscale, self.vscale, self._pick
-        pi, two_pi = math.pi, 2 * math.pi
         values: list[float] = []
-        for slot, j in enumerate(near):
-            present = 1.0 if slot < n_present else 0.0
+        for j in near:
             rx, ry = xs[j] - ex, ys[j] - ey
             h, v = headings[j], speeds[j]
             rvx, rvy = v * math.cos(h) - vx, v * math.sin(h) - vy
-            features = ((cos * rx + sin * ry) / dscale, (cos * ry - sin * rx) / dscale,
-                        (cos * rvx + sin * rvy) / vscale, (cos * rvy - sin * rvx) / vscale,
-                        ((h - eh + pi) % two_pi - pi) / pi, present)  # heading: _wrap inline
-            # times present, as the vectorised version did: x * 1.0 is x, absent slots keep
-            # the signs of their zeros
-            values += pick(features) if present else [f * 0.0 for f in pick(features)]
+            values += pick((1.0,  # in NEIGHBOUR_FEATURES order: present, dx, dy, dvx, dvy, heading
+                            (cos * rx + sin * ry) / dscale, (cos * ry - sin * rx) / dscale,
+                            (cos * rvx + sin * rvy) / vscale, (cos * rvy - sin * rvx) / vscale,
+                            _wrap(h - eh) / math.pi))
+        values += [0.0] * (len(self.neighbour_features) * (self.k - len(near)))  # absent slots
         return values
 
 
