@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Any
 
 import envs
+from agents.baselines import BASELINES
 from bench import datasets
 from envs.scenario import ScenarioError
 
@@ -227,8 +228,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--episodes", type=_positive("--episodes"), required=True)
     p.add_argument("--seed", type=_seed, required=True)
     p.add_argument("--out", required=True, metavar="DIR")
-    p.add_argument("--policy", default="expert",
-                   choices=("expert", "random", "constant_velocity"),
+    p.add_argument("--policy", default="expert", choices=sorted(BASELINES),
                    help="who drives the controlled vehicles (default: the expert)")
     p.add_argument("--force", action="store_true", help="replace an existing dataset")
     p.set_defaults(func=cmd_demos_generate)

@@ -128,6 +128,7 @@ def generate(scenario_name: str | Path, *, split: str, episodes: int, seed: int,
     counts = {"episodes": 0, "transitions": 0, "agents": 0, "expert_queries": 0}
     ends: dict[str, int] = {}
     speed_sum = 0.0
+    writer = None
     try:
         driver = BASELINES[policy](env, seed=seed)
         writer = pq.ParquetWriter(tmp / DATA_FILE, schema, compression="zstd",
@@ -195,6 +196,8 @@ def generate(scenario_name: str | Path, *, split: str, episodes: int, seed: int,
         (tmp / META_FILE).write_text(json.dumps(meta, indent=2, sort_keys=True) + "\n")
         _swap_into_place(tmp, out)
     except BaseException:
+        if writer is not None:
+            writer.close()
         env.close()
         shutil.rmtree(tmp, ignore_errors=True)
         raise

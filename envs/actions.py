@@ -15,8 +15,7 @@ import numpy as np
 from gymnasium import spaces
 
 Command = tuple[float, float]
-LANE_ACTIONS = ("left", "keep", "right")  # second component of an accel_lane action
-_LANE_DELTA = {0: 1, 1: 0, 2: -1}
+_LANE_DELTA = {0: 1, 1: 0, 2: -1}  # accel_lane's second component: 0 left, 1 keep, 2 right
 
 
 class ActionCodec:

@@ -184,9 +184,6 @@ class RoadmimicEnv(ParallelEnv):
     def close(self) -> None:
         self.backend.close()
 
-    def state(self) -> np.ndarray:
-        raise NotImplementedError("roadmimic envs expose per-agent observations only")
-
 
 class Expert:
     """The scenario's rule-based expert as a queryable oracle (DESIGN: ``envs.expert_for``).
@@ -205,5 +202,3 @@ class Expert:
         commands = self.env.backend.expert_commands(sims)
         self.queries += len(agents)
         return {a: self.env.codec.encode(commands[s]) for a, s in zip(agents, sims)}
-
-    __call__ = label

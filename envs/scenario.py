@@ -200,6 +200,7 @@ class _Checked:
         self.lines: dict[str, int] = {}
         self.problems: list[str] = []
         self.nodes = 0
+        self._scalars = yaml.SafeLoader("")  # builds plain scalars (tags were checked already)
 
     def value(self, node: yaml.Node, path: str) -> Any:
         self.nodes += 1
@@ -225,7 +226,7 @@ class _Checked:
             return out
         if isinstance(node, yaml.SequenceNode):
             return [self.value(item, f"{path}[{i}]") for i, item in enumerate(node.value)]
-        return yaml.SafeLoader("").construct_object(node, deep=True)
+        return self._scalars.construct_object(node, deep=True)
 
     def _problem(self, path: str, node: yaml.Node, what: str) -> None:
         self.problems.append(f"{self.file}:{node.start_mark.line + 1}: {path or '<root>'}: {what}")
