@@ -1,5 +1,81 @@
-"""Imitation agents and calibration baselines, one shared policy for all vehicles."""
+"""Imitation agents behind one API (``agents.api``), one shared policy for all vehicles.
 
-from agents.baselines import BASELINES, ConstantVelocityPolicy, ExpertPolicy, RandomPolicy
+``METHODS`` maps each method name (``roadmimic methods list``) to its ``Agent`` class: the
+learners (``bc``, ``dagger``, ``apprenticeship``, ``airl``, ``gail``, ``gaifo``) and the
+calibration baselines (``expert``, ``random``, ``constant_velocity``).
+"""
 
-__all__ = ["BASELINES", "ConstantVelocityPolicy", "ExpertPolicy", "RandomPolicy"]
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from agents.airl import AIRL
+from agents.api import (
+    CONFIG_FILE,
+    WEIGHTS_FILE,
+    Agent,
+    AgentFileError,
+    Budget,
+    BudgetExceeded,
+    NeedNotDeclared,
+    Task,
+    Usage,
+)
+from agents.apprenticeship import Apprenticeship
+from agents.baselines import (
+    BASELINE_AGENTS,
+    BASELINES,
+    ConstantVelocityPolicy,
+    ExpertPolicy,
+    RandomPolicy,
+)
+from agents.bc import BC
+from agents.dagger import DAgger
+from agents.gaifo import GAIfO
+from agents.gail import GAIL
+
+METHODS: dict[str, type[Agent]] = {
+    cls.name: cls for cls in (BC, DAgger, Apprenticeship, AIRL, GAIL, GAIfO)}
+METHODS.update(BASELINE_AGENTS)
+
+__all__ = ["AIRL", "BASELINES", "BC", "METHODS", "Agent", "AgentFileError", "Apprenticeship",
+           "Budget", "BudgetExceeded", "ConstantVelocityPolicy", "DAgger", "ExpertPolicy", "GAIL",
+           "GAIfO", "NeedNotDeclared", "RandomPolicy", "Task", "Usage", "load_agent",
+           "make_agent"]
+
+
+def make_agent(method: str, *, seed: int = 0, **settings) -> Agent:
+    if method not in METHODS:
+        raise ValueError(f"unknown method {method!r} (known: {', '.join(sorted(METHODS))})")
+    return METHODS[method](seed=seed, **settings)
+
+
+def load_agent(directory: str | Path) -> Agent:
+    """Rebuild a saved agent from ``config.json`` + ``weights.safetensors`` (no unpickling)."""
+    directory = Path(directory)
+    config_file = directory / CONFIG_FILE
+    if not config_file.is_file():
+        raise AgentFileError(f"{directory}: no {CONFIG_FILE} (not a policy directory)")
+    try:
+        saved = json.loads(config_file.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as err:
+        raise AgentFileError(f"{config_file}: not valid JSON ({err})") from None
+    if not isinstance(saved, dict) or saved.get("method") not in METHODS:
+        method = saved.get("method") if isinstance(saved, dict) else None
+        raise AgentFileError(f"{config_file}: method: unknown method {method!r}")
+    for key in ("observation_space", "action_space"):
+        if not isinstance(saved.get(key), dict):
+            raise AgentFileError(f"{config_file}: {key}: missing or not an object")
+    try:
+        agent = METHODS[saved["method"]].from_config(saved)
+    except (TypeError, ValueError, KeyError) as err:
+        raise AgentFileError(f"{config_file}: config: {err}") from None
+    if agent.modules():
+        if not (directory / WEIGHTS_FILE).is_file():
+            raise AgentFileError(f"{directory}: no {WEIGHTS_FILE}")
+        try:
+            agent.load_weights(directory)
+        except Exception as err:  # safetensors raises its own error types
+            raise AgentFileError(f"{directory / WEIGHTS_FILE}: {err}") from None
+    return agent

@@ -16,6 +16,7 @@ from typing import Any
 import envs
 from agents.baselines import BASELINES
 from bench import datasets
+from bench.training import TrainingError
 from envs.scenario import ScenarioError
 
 
@@ -192,6 +193,70 @@ def cmd_perf_env(args: argparse.Namespace) -> int:
     return 0
 
 
+# --- methods, training, evaluation -------------------------------------------------------------
+
+
+def cmd_methods_list(args: argparse.Namespace) -> int:
+    import agents
+
+    rows = [{"name": name, "needs": sorted(cls.needs), "action_modes": list(cls.action_modes),
+             "summary": cls.summary} for name, cls in agents.METHODS.items()]
+    if args.json:
+        _print_json(rows)
+    else:
+        for r in rows:
+            print(f"{r['name']:18} needs {', '.join(r['needs']) or 'nothing':45} {r['summary']}")
+    return 0
+
+
+def cmd_train(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    import agents
+    from bench import training
+
+    if args.method not in agents.METHODS:
+        raise UsageError(f"METHOD: unknown method {args.method!r} "
+                         f"(known: {', '.join(agents.METHODS)})")
+    scenario = envs.load_scenario(args.name)
+    split = _split(scenario, args.split)
+    settings = training.parse_assignments(args.set, "--set")
+    budget = training.parse_budget(args.budget)
+    bar = tqdm(desc=f"{args.method} on {scenario.name}", unit="epoch", file=sys.stderr,
+               disable=None)
+
+    def progress(row: dict[str, float]) -> None:
+        bar.update(1)
+        bar.set_postfix({k: f"{v:.3g}" for k, v in row.items() if k not in ("epoch", "round")})
+
+    try:
+        agent = training.train(args.method, args.name, demos=Path(args.demos), out=Path(args.out),
+                               seed=args.seed, split=split, settings=settings, budget=budget,
+                               force=args.force, progress=progress)
+    finally:
+        bar.close()
+    u = agent.usage
+    print(f"{args.out}: {agent.name} on {scenario.name}/{split}: {len(agent.curve)} epochs/rounds, "
+          f"{u.demo_transitions} demo transitions, {u.env_steps} env agent-steps, "
+          f"{u.expert_queries} expert queries, {u.wall_seconds:.1f} s")
+    return 0
+
+
+def cmd_evaluate(args: argparse.Namespace) -> int:
+    from bench import training
+
+    scenario = envs.load_scenario(args.name)
+    result = training.evaluate(Path(args.policy_dir), args.name, split=_split(scenario, args.split),
+                               episodes=args.episodes, seed=args.seed)
+    training.write_json(Path(args.out), result)
+    m = result["metrics"]
+    print(f"{args.out}: {result['method']} on {scenario.name}/{args.split}: collision rate "
+          f"{m['collision_rate']:.3f}, off-road {m['off_road_rate']:.3f}, progress "
+          f"{m['progress']:.3f}, agreement on own states {m['agreement_on_policy']:.3f}, "
+          f"on expert states {m['agreement_expert_states']:.3f}")
+    return 0
+
+
 # --- parser -----------------------------------------------------------------------------------
 
 
@@ -239,6 +304,35 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_demos_check)
 
+    me = top.add_parser("methods", help="the imitation methods and baselines")
+    me_sub = me.add_subparsers(dest="action", required=True, parser_class=_Parser)
+    p = me_sub.add_parser("list", help="name, needs, action modes and a one-line summary")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=cmd_methods_list)
+
+    p = top.add_parser("train", help="fit a method on demonstrations; write a policy directory")
+    p.add_argument("method", metavar="METHOD")
+    p.add_argument("name", metavar="NAME", help="scenario name or file")
+    p.add_argument("--demos", required=True, metavar="DIR")
+    p.add_argument("--out", required=True, metavar="DIR")
+    p.add_argument("--seed", type=_seed, required=True)
+    p.add_argument("--split", default="train")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="a method setting (see the method's docstring), repeatable")
+    p.add_argument("--budget", action="append", default=[], metavar="KEY=VALUE",
+                   help="demo_transitions, env_steps or expert_queries, repeatable")
+    p.add_argument("--force", action="store_true", help="replace an existing policy directory")
+    p.set_defaults(func=cmd_train)
+
+    p = top.add_parser("evaluate", help="run a policy closed-loop; write metrics JSON")
+    p.add_argument("policy_dir", metavar="POLICY_DIR")
+    p.add_argument("name", metavar="NAME", help="scenario name or file")
+    p.add_argument("--split", default="train")
+    p.add_argument("--episodes", type=_positive("--episodes"), required=True)
+    p.add_argument("--seed", type=_seed, required=True)
+    p.add_argument("--out", required=True, metavar="FILE.json")
+    p.set_defaults(func=cmd_evaluate)
+
     pe = top.add_parser("perf", help="throughput figures against the raw simulator")
     pe_sub = pe.add_subparsers(dest="action", required=True, parser_class=_Parser)
     p = pe_sub.add_parser("env", help="env agent-steps/s vs the raw simulator, same run")
@@ -255,7 +349,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         args = build_parser().parse_args(argv)
         return args.func(args)
-    except (UsageError, ScenarioError, datasets.DatasetError) as exc:
+    except (UsageError, ScenarioError, datasets.DatasetError, TrainingError) as exc:
         for line in str(exc).splitlines():
             print(f"roadmimic: error: {line}", file=sys.stderr)
         return 2

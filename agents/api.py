@@ -1,0 +1,302 @@
+"""The agent API (DESIGN: interfaces): what a method needs, the task it is fitted on, its budget.
+
+An ``Agent`` declares ``needs`` — any of ``demonstrations``, ``env_access``, ``expert_queries`` —
+and ``fit(task)`` receives a ``Task`` that hands out only those: asking for anything else raises
+``NeedNotDeclared``, so behavioural cloning cannot peek at the simulator. The task's envs and expert
+oracle count what they are used for (agent-steps, labelled agent-states) and refuse, with
+``BudgetExceeded``, to go past the ``Budget``; the counts are saved with the trained policy.
+
+One policy acts for every vehicle: ``act({agent: obs}) -> {agent: action}`` is one batched forward
+pass. ``save(dir)`` writes ``config.json`` and ``weights.safetensors``; ``load(dir)`` rebuilds the
+agent from those two files and never unpickles anything.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import time
+from abc import ABC, abstractmethod
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any, ClassVar
+
+import numpy as np
+import torch
+from gymnasium import spaces
+from safetensors.torch import load_file, save_file
+
+from agents.data import Transitions
+from agents.spaces import space_from_json, space_to_json
+
+NEEDS = ("demonstrations", "env_access", "expert_queries")
+CONFIG_FILE = "config.json"
+WEIGHTS_FILE = "weights.safetensors"
+
+
+class NeedNotDeclared(PermissionError):
+    """A method asked its task for something it did not declare in ``needs``."""
+
+
+class BudgetExceeded(RuntimeError):
+    """A method tried to use more of a resource than its budget allows."""
+
+
+class AgentFileError(ValueError):
+    """A policy directory that cannot be loaded (missing or malformed file)."""
+
+
+@dataclasses.dataclass
+class Budget:
+    """Resources a method may use in ``fit``; ``None`` means unlimited.
+
+    ``env_steps`` counts agent-steps (one vehicle for one policy step) in the task's envs,
+    ``expert_queries`` one labelled agent-state each, ``demo_transitions`` rows of demonstrations.
+    """
+
+    demo_transitions: int | None = None
+    env_steps: int | None = None
+    expert_queries: int | None = None
+
+    def remaining(self, usage: Usage, resource: str) -> float:
+        limit = getattr(self, resource)
+        return float("inf") if limit is None else limit - getattr(usage, resource)
+
+
+@dataclasses.dataclass
+class Usage:
+    """What ``fit`` actually used: reported with the trained policy."""
+
+    demo_transitions: int = 0
+    env_steps: int = 0
+    expert_queries: int = 0
+    wall_seconds: float = 0.0
+
+
+class Task:
+    """Everything one ``fit`` may use, handed out according to the agent's declared needs.
+
+    ``env_factory(seed)`` makes a fresh ``pettingzoo.ParallelEnv``; ``oracle_factory(env)`` the
+    expert oracle labelling that env's current state (``label(agents) -> {agent: action}``).
+    """
+
+    def __init__(self, *, name: str, observation_space: spaces.Space, action_space: spaces.Space,
+                 seed: int, budget: Budget | None = None, demonstrations: Any = None,
+                 env_factory: Callable[[int], Any] | None = None,
+                 oracle_factory: Callable[[Any], Any] | None = None,
+                 needs: frozenset[str] = frozenset(NEEDS)):
+        self.name = name
+        self.observation_space = observation_space
+        self.action_space = action_space
+        self.seed = seed
+        self.rng = np.random.default_rng(seed)
+        self.budget = budget or Budget()
+        self.usage = Usage()
+        self.needs = frozenset(needs)
+        if demonstrations is not None and not isinstance(demonstrations, Transitions):
+            demonstrations = Transitions.from_demonstrations(demonstrations)
+        self._demonstrations = demonstrations
+        self._env_factory = env_factory
+        self._oracle_factory = oracle_factory
+        self._envs_made = 0
+
+    def for_agent(self, agent: Agent) -> Task:
+        """The same task restricted to what ``agent`` declared (usage is shared)."""
+        view = object.__new__(Task)
+        view.__dict__.update(self.__dict__)
+        view.needs = frozenset(agent.needs)
+        return view
+
+    def _require(self, need: str) -> None:
+        if need not in self.needs:
+            raise NeedNotDeclared(f"{self.name}: the method did not declare {need!r} in its needs")
+
+    # --- demonstrations -------------------------------------------------------------------------
+
+    def demonstrations(self) -> Transitions:
+        """The expert demonstrations as ``Transitions``, cut to ``budget.demo_transitions``
+        (whole rows, in order)."""
+        self._require("demonstrations")
+        if self._demonstrations is None:
+            raise NeedNotDeclared(f"{self.name}: this task has no demonstrations")
+        demos = self._demonstrations
+        limit = self.budget.demo_transitions
+        if limit is not None and len(demos) > limit:
+            demos = demos.head(limit)
+        self.usage.demo_transitions = max(self.usage.demo_transitions, len(demos))
+        return demos
+
+    # --- the simulator and the expert -----------------------------------------------------------
+
+    def make_env(self) -> CountedEnv:
+        """A fresh env (seeded from the task seed) whose steps count against ``env_steps``."""
+        self._require("env_access")
+        if self._env_factory is None:
+            raise NeedNotDeclared(f"{self.name}: this task has no environment")
+        self._envs_made += 1
+        seed = int(np.random.default_rng([self.seed, self._envs_made]).integers(2**31 - 1))
+        return CountedEnv(self._env_factory(seed), self)
+
+    def expert(self, env: Any) -> CountedOracle:
+        """The expert oracle for ``env`` (from ``make_env``); each label counts as one query."""
+        self._require("expert_queries")
+        if self._oracle_factory is None:
+            raise NeedNotDeclared(f"{self.name}: this task has no expert oracle")
+        raw = env.env if isinstance(env, CountedEnv) else env
+        return CountedOracle(self._oracle_factory(raw), raw, self)
+
+    def charge(self, resource: str, amount: int) -> None:
+        """Count ``amount`` of ``resource``; refuse if that would go past the budget."""
+        if amount > self.budget.remaining(self.usage, resource):
+            raise BudgetExceeded(
+                f"{self.name}: {resource} budget of {getattr(self.budget, resource)} exceeded "
+                f"({getattr(self.usage, resource)} used, {amount} more asked)")
+        setattr(self.usage, resource, getattr(self.usage, resource) + amount)
+
+
+class CountedEnv:
+    """A ParallelEnv that charges every live agent's step to the task's ``env_steps``."""
+
+    def __init__(self, env: Any, task: Task):
+        self.env = env
+        self.task = task
+
+    def step(self, actions: dict[str, Any]):
+        self.task.charge("env_steps", len(self.env.agents))
+        return self.env.step(actions)
+
+    def __getattr__(self, name: str) -> Any:  # everything else is the env's own
+        return getattr(self.env, name)
+
+
+class CountedOracle:
+    """An expert oracle charging each labelled agent-state to the task's ``expert_queries``."""
+
+    def __init__(self, oracle: Any, env: Any, task: Task):
+        self.oracle = oracle
+        self.env = env
+        self.task = task
+
+    def label(self, agents: list[str] | None = None) -> dict[str, np.ndarray]:
+        agents = list(self.env.agents if agents is None else agents)
+        self.task.charge("expert_queries", len(agents))
+        return self.oracle.label(agents)
+
+
+class Agent(ABC):
+    """One imitation method with one policy shared by all vehicles (see module docstring).
+
+    Subclasses set ``name``, ``needs``, ``summary`` and a ``Config`` dataclass (its fields are the
+    method's settings, ``--set key=value`` on the CLI), and implement ``fit``, ``act`` and
+    ``_build`` (make the modules for given spaces, so ``load`` can fill them with weights).
+    """
+
+    name: ClassVar[str]
+    needs: ClassVar[frozenset[str]]
+    summary: ClassVar[str]
+    action_modes: ClassVar[tuple[str, ...]] = ("accel_lane", "accel_steer")
+    Config: ClassVar[type]
+
+    def __init__(self, config: Any = None, *, seed: int = 0, **settings: Any):
+        self.config = config if config is not None else make_config(self.Config, settings)
+        self.seed = int(seed)
+        self.observation_space: spaces.Space | None = None
+        self.action_space: spaces.Space | None = None
+        self.curve: list[dict[str, float]] = []  # the training curve, one row per epoch/round
+        self.usage = Usage()
+        self.extra: dict[str, Any] = {}  # method-specific results saved in config.json
+
+    # --- fitting --------------------------------------------------------------------------------
+
+    def train(self, task: Task, progress: Callable[[dict[str, float]], None] | None = None
+              ) -> Agent:
+        """Fit on ``task`` (restricted to the declared needs) and record resources used."""
+        view = task.for_agent(self)
+        self.observation_space, self.action_space = task.observation_space, task.action_space
+        torch.manual_seed(self.seed)
+        self._progress = progress
+        start = time.perf_counter()
+        try:
+            self.fit(view)
+        finally:
+            task.usage.wall_seconds += time.perf_counter() - start
+            self.usage = dataclasses.replace(task.usage)
+        return self
+
+    @abstractmethod
+    def fit(self, task: Task) -> None:
+        """Learn from what ``task`` hands out; append rows to ``self.curve``."""
+
+    def log(self, **row: float) -> None:
+        self.curve.append({k: float(v) for k, v in row.items()})
+        if getattr(self, "_progress", None) is not None:
+            self._progress(self.curve[-1])
+
+    # --- acting ---------------------------------------------------------------------------------
+
+    @abstractmethod
+    def act(self, observations: dict[str, np.ndarray], deterministic: bool = True
+            ) -> dict[str, np.ndarray]:
+        """Actions for every agent in ``observations``, in one batched forward pass."""
+
+    def reset(self) -> None:
+        """Forget per-episode state (observation history); called at every env reset."""
+
+    def bind(self, env: Any) -> None:
+        """Called with each env before the agent acts in it (the expert baseline reads it)."""
+
+    # --- persistence ----------------------------------------------------------------------------
+
+    @abstractmethod
+    def _build(self) -> None:
+        """Create the modules for ``self.observation_space`` / ``self.action_space``."""
+
+    def modules(self) -> dict[str, torch.nn.Module]:
+        """The modules whose weights ``save`` writes (``name.param`` keys)."""
+        return {}
+
+    def save(self, directory: str | Path) -> Path:
+        directory = Path(directory)
+        directory.mkdir(parents=True, exist_ok=True)
+        tensors = {f"{m}.{k}": v.detach().contiguous().clone()
+                   for m, module in self.modules().items()
+                   for k, v in module.state_dict().items()}
+        config = {
+            "method": self.name, "seed": self.seed,
+            "config": dataclasses.asdict(self.config),
+            "observation_space": space_to_json(self.observation_space),
+            "action_space": space_to_json(self.action_space),
+            "usage": dataclasses.asdict(self.usage), "curve": self.curve, "extra": self.extra,
+        }
+        tmp = directory / f".{WEIGHTS_FILE}.tmp"
+        save_file(tensors, str(tmp))
+        tmp.replace(directory / WEIGHTS_FILE)
+        (directory / CONFIG_FILE).write_text(json.dumps(config, indent=2, default=float) + "\n")
+        return directory
+
+    @classmethod
+    def from_config(cls, saved: dict[str, Any]) -> Agent:
+        agent = cls(make_config(cls.Config, saved.get("config", {})), seed=saved.get("seed", 0))
+        agent.observation_space = space_from_json(saved["observation_space"])
+        agent.action_space = space_from_json(saved["action_space"])
+        agent.usage = Usage(**saved.get("usage", {}))
+        agent.curve = list(saved.get("curve", []))
+        agent.extra = dict(saved.get("extra", {}))
+        agent._build()
+        return agent
+
+    def load_weights(self, directory: Path) -> None:
+        tensors = load_file(str(directory / WEIGHTS_FILE))
+        for m, module in self.modules().items():
+            prefix = f"{m}."
+            state = {k[len(prefix):]: v for k, v in tensors.items() if k.startswith(prefix)}
+            module.load_state_dict(state)
+
+
+def make_config(config_cls: type, settings: dict[str, Any]) -> Any:
+    """``config_cls(**settings)``, refusing unknown keys with a message naming them."""
+    fields = {f.name for f in dataclasses.fields(config_cls)}
+    unknown = sorted(set(settings) - fields)
+    if unknown:
+        raise ValueError(f"unknown setting {unknown[0]!r} (known: {', '.join(sorted(fields))})")
+    return config_cls(**settings)

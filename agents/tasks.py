@@ -1,0 +1,52 @@
+"""Tasks to fit agents on: a roadmimic scenario with its demonstrations, or a Gymnasium env with a
+scripted expert (the classic-control check of every method)."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+
+from agents.adapters import GymParallelEnv, oracle_for
+from agents.api import Budget, Task
+from agents.rollout import collect
+
+
+def scenario_task(scenario: Any, *, split: str = "train", demonstrations: Any = None,
+                  seed: int = 0, budget: Budget | None = None) -> Task:
+    """A task on a roadmimic scenario (name, path or ``envs.Scenario``); ``demonstrations`` is a
+    dataset directory or already-loaded ``bench.datasets`` demonstrations."""
+    import envs
+    from bench import datasets
+
+    scenario = scenario if isinstance(scenario, envs.Scenario) else envs.load_scenario(scenario)
+    if isinstance(demonstrations, (str, Path)):
+        demonstrations = datasets.load(Path(demonstrations))
+    probe = envs.make(scenario, split=split, seed=seed)
+    agent0 = probe.possible_agents[0]
+    obs_space, act_space = probe.observation_space(agent0), probe.action_space(agent0)
+    probe.close()  # SUMO: one simulation per process, so no env may stay open here
+    return Task(name=f"{scenario.name}/{split}", observation_space=obs_space,
+                action_space=act_space, seed=seed, budget=budget, demonstrations=demonstrations,
+                env_factory=lambda s: envs.make(scenario, split=split, seed=s),
+                oracle_factory=oracle_for)
+
+
+def gym_task(env_id: str, expert: Callable[[Any], Any], *, demo_episodes: int = 10,
+             seed: int = 0, budget: Budget | None = None) -> Task:
+    """A task on a single-agent Gymnasium env (through ``GymParallelEnv``) whose demonstrations
+    are ``demo_episodes`` episodes of ``expert``."""
+    def make(s: int) -> GymParallelEnv:
+        return GymParallelEnv(gym.make(env_id), expert=expert)
+
+    env = make(seed)
+    oracle = env.oracle()
+    demos = collect(env, lambda obs, labels: labels, episodes=demo_episodes, seed=seed + 10_000,
+                    oracle=oracle).transitions
+    space = env.action_space("agent_0"), env.observation_space("agent_0")
+    env.close()
+    return Task(name=env_id, observation_space=space[1], action_space=space[0], seed=seed,
+                budget=budget, demonstrations=demos, env_factory=make,
+                oracle_factory=oracle_for)
