@@ -3,7 +3,11 @@
 The discriminator has the structure D = exp(f) / (exp(f) + pi(a|s)) with
 f(s, a, s') = g(s) + gamma * h(s') - h(s): g is the reward (state-only, the "disentangled" form
 that transfers across dynamics) and h a potential that absorbs shaping. Its logit is
-f - log pi(a|s), which is also the generator's reward (an entropy-regularised RL objective).
+f - log pi(a|s). The paper's generator reward is that logit (log D - log(1 - D)); it is often
+negative, and with episodes that end (a pole falls, a car crashes) a negative per-step reward pays
+the policy to end them early — the termination bias of Kostrikov et al. (2019). The default
+``reward_form: softplus`` uses -log(1 - D) = softplus(logit) instead, positive like GAIL's;
+``logit`` gives the paper's form.
 After training, ``reward(obs, action, next_obs)`` returns f — the learned, shaped reward — and
 ``state_reward(obs)`` the unshaped g.
 """
@@ -14,6 +18,7 @@ import dataclasses
 
 import numpy as np
 import torch
+from torch.nn import functional as F
 
 from agents.adversarial import AdversarialConfig, AdversarialImitation
 from agents.data import Transitions
@@ -23,6 +28,7 @@ from agents.nets import Discriminator
 @dataclasses.dataclass
 class AIRLConfig(AdversarialConfig):
     ent_coef: float = 0.0  # the -log pi term in the reward already is the entropy bonus
+    reward_form: str = "softplus"  # softplus: -log(1 - D); logit: log D - log(1 - D)
 
 
 class AIRL(AdversarialImitation):
@@ -59,8 +65,12 @@ class AIRL(AdversarialImitation):
         return self.shaped_reward(data) - log_pi
 
     def training_reward(self, obs, actions, next_obs) -> np.ndarray:
+        if self.config.reward_form not in ("softplus", "logit"):
+            raise ValueError(f"reward_form must be softplus or logit, "
+                             f"not {self.config.reward_form!r}")
         with torch.no_grad():
-            return self.logits(self._batch(obs, actions, next_obs)).numpy()
+            logit = self.logits(self._batch(obs, actions, next_obs))
+        return (F.softplus(logit) if self.config.reward_form == "softplus" else logit).numpy()
 
     def reward(self, obs, actions, next_obs) -> np.ndarray:
         with torch.no_grad():

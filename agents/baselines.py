@@ -42,6 +42,8 @@ class RandomPolicy:
         for agent in observations:
             if hasattr(self.space, "nvec"):
                 out[agent] = self.rng.integers(0, self.space.nvec).astype(np.int64)
+            elif hasattr(self.space, "n"):  # Discrete, e.g. classic control
+                out[agent] = np.int64(self.rng.integers(0, self.space.n))
             else:
                 out[agent] = self.rng.uniform(self.space.low, self.space.high).astype(np.float32)
         return out

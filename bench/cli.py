@@ -348,6 +348,12 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     try:
         args = build_parser().parse_args(argv)
+        if args.command in ("train", "evaluate"):
+            import torch
+
+            # the networks are small: extra threads only add overhead, and on a shared
+            # machine they oversubscribe the cores
+            torch.set_num_threads(1)
         return args.func(args)
     except (UsageError, ScenarioError, datasets.DatasetError, TrainingError) as exc:
         for line in str(exc).splitlines():

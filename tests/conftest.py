@@ -7,11 +7,14 @@ import re
 from pathlib import Path
 
 import pytest
+import torch
 
 from envs.scenario import SCENARIO_DIR
 
 os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
 os.environ.setdefault("MPLBACKEND", "Agg")
+# Small MLPs: one thread per worker is fastest, and two xdist workers must not fight over cores.
+torch.set_num_threads(1)
 
 
 def short_copy(directory: Path, name: str, horizon: float) -> Path:

@@ -1,0 +1,98 @@
+"""``check_agent``: the public conformance check every method — and every submitted agent — passes.
+
+In the spirit of PettingZoo's ``parallel_api_test`` and SB3's test set, it trains the agent twice
+on fresh tasks and checks:
+
+- declared needs are honoured: resources it did not declare stay unused (the task refuses them);
+- it acts validly: in an episode of the task's env, ``act`` returns exactly one action per live
+  agent, each inside the action space, in one call per step;
+- seeded determinism: the two trainings give identical weights and identical actions;
+- save/load equivalence: the reloaded policy (safetensors + JSON only) acts identically.
+
+Actions are compared over whole seeded episodes, replayed for each copy of the agent, so agents
+that read the simulator (the expert baseline) are checked the same way as learned ones.
+"""
+
+from __future__ import annotations
+
+import tempfile
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+import torch
+
+from agents.api import Agent, Task
+from agents.rollout import episode_seeds
+
+
+def _weights(agent: Agent) -> dict[str, torch.Tensor]:
+    return {f"{m}.{k}": v.detach().clone() for m, mod in agent.modules().items()
+            for k, v in mod.state_dict().items()}
+
+
+def _episode(agent: Agent, env: Any, seed: int, max_steps: int
+             ) -> list[tuple[dict[str, np.ndarray], dict[str, Any]]]:
+    """(observations, actions) at each step of one episode driven by ``agent``."""
+    space = env.action_space(env.possible_agents[0])
+    obs, _ = env.reset(seed=seed)
+    agent.bind(env)
+    agent.reset()
+    steps = []
+    while env.agents and len(steps) < max_steps:
+        live = {a: obs[a] for a in env.agents}
+        actions = agent.act(live)
+        if set(actions) != set(live):
+            raise AssertionError(f"{agent.name}: act() answered for {sorted(actions)}, "
+                                 f"the live agents are {sorted(live)}")
+        for a, action in actions.items():
+            if not space.contains(np.asarray(action, dtype=space.dtype)):
+                raise AssertionError(f"{agent.name}: action {action!r} for {a} is not in {space}")
+        steps.append((live, actions))
+        obs, *_ = env.step(actions)
+    return steps
+
+
+def _same_actions(a: list[dict], b: list[dict]) -> bool:
+    return all(x.keys() == y.keys() and all(np.array_equal(np.asarray(x[k]), np.asarray(y[k]))
+                                            for k in x) for x, y in zip(a, b))
+
+
+def check_agent(make_agent: Callable[[], Agent], make_task: Callable[[], Task], *,
+                seed: int = 0, max_steps: int = 200) -> dict[str, Any]:
+    """Run the conformance check; raise ``AssertionError`` naming the first failure.
+
+    ``make_agent()`` must return an untrained agent with a fixed seed, ``make_task()`` a fresh
+    task (with env access and an expert, so undeclared needs can be shown unused).
+    """
+    first, second = make_agent(), make_agent()
+    task_a, task_b = make_task(), make_task()
+    first.train(task_a)
+    second.train(task_b)
+    for resource, need in (("env_steps", "env_access"), ("expert_queries", "expert_queries"),
+                           ("demo_transitions", "demonstrations")):
+        if need not in first.needs and getattr(first.usage, resource):
+            raise AssertionError(f"{first.name}: used {resource} without declaring {need!r}")
+    wa, wb = _weights(first), _weights(second)
+    if wa.keys() != wb.keys() or not all(torch.equal(wa[k], wb[k]) for k in wa):
+        raise AssertionError(f"{first.name}: two trainings with the same seed differ in weights")
+
+    env = task_a._env_factory(episode_seeds(seed, 1)[0])  # acting is not training: uncounted
+    try:
+        steps = _episode(first, env, seed, max_steps)
+        actions = [acts for _, acts in steps]
+        if not _same_actions([acts for _, acts in _episode(second, env, seed, max_steps)],
+                             actions):
+            raise AssertionError(f"{first.name}: same seed, different actions")
+        with tempfile.TemporaryDirectory() as tmp:
+            from agents import load_agent
+
+            first.save(tmp)
+            reloaded = load_agent(tmp)
+            again = [acts for _, acts in _episode(reloaded, env, seed, max_steps)]
+            if not _same_actions(again, actions):
+                raise AssertionError(f"{first.name}: the reloaded policy acts differently")
+    finally:
+        env.close()
+    return {"method": first.name, "needs": sorted(first.needs), "steps_checked": len(steps),
+            "usage": first.usage}

@@ -1,0 +1,174 @@
+"""The agent API and the methods, on CartPole through the one-agent adapter and on SUMO's ring."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+from pettingzoo.test import parallel_api_test
+
+import agents
+from agents import METHODS, Budget, BudgetExceeded, NeedNotDeclared, load_agent, make_agent
+from agents.adapters import GymParallelEnv, cartpole_expert
+from agents.rollout import collect
+from agents.tasks import gym_task, scenario_task
+from agents.testing import check_agent
+from agents.vec import LearnedReward, SlotVecEnv, make_ppo
+
+TINY_RL = {"env_steps": 512, "rollout_steps": 256, "batch_size": 64, "n_epochs": 2}
+TINY = {"bc": {"epochs": 3, "hidden": (32, 32)},
+        "dagger": {"epochs": 3, "rounds": 2, "episodes_per_round": 1, "hidden": (32, 32)}}
+
+
+def cartpole_task(seed: int = 0, budget: Budget | None = None, episodes: int = 4):
+    return gym_task("CartPole-v1", cartpole_expert, demo_episodes=episodes, seed=seed,
+                    budget=budget)
+
+
+def mean_return(agent, episodes: int = 10) -> float:
+    env = GymParallelEnv(gym.make("CartPole-v1"))
+    roll = collect(env, lambda obs, labels: agent.act(obs), episodes=episodes, seed=777,
+                   on_reset=agent.reset)
+    return float(np.mean(roll.returns))
+
+
+def test_one_agent_adapter_passes_pettingzoo_api_test():
+    parallel_api_test(GymParallelEnv(gym.make("CartPole-v1")), num_cycles=200)
+
+
+def test_scripted_cartpole_expert_is_perfect():
+    env = GymParallelEnv(gym.make("CartPole-v1"), expert=cartpole_expert)
+    oracle = env.oracle()
+    roll = collect(env, lambda obs, labels: labels, episodes=5, seed=3, oracle=oracle)
+    assert roll.returns == [500.0] * 5
+
+
+@pytest.mark.parametrize("method", ["bc", "dagger"])
+def test_bc_and_dagger_solve_cartpole(method):
+    settings = {"rounds": 4, "episodes_per_round": 2} if method == "dagger" else {}
+    agent = make_agent(method, seed=0, hidden=(64, 64), **settings).train(cartpole_task())
+    assert mean_return(agent) >= 475
+    assert agent.curve and "val_loss" in agent.curve[-1]
+
+
+@pytest.mark.parametrize("method", sorted(METHODS))
+def test_every_method_passes_the_conformance_check(method):
+    if method in ("expert", "constant_velocity"):
+        pytest.skip("needs a roadmimic env (checked on the ring below)")
+    settings = TINY.get(method, TINY_RL if method not in ("random",) else {})
+    report = check_agent(lambda: make_agent(method, seed=3, **settings),
+                         lambda: cartpole_task(seed=1))
+    assert report["steps_checked"] > 5
+
+
+@pytest.mark.parametrize("method", ["expert", "constant_velocity", "bc"])
+def test_conformance_on_the_sumo_ring(method, short_scenario):
+    path = short_scenario("ring", horizon=8)
+    from bench import datasets
+
+    def task():
+        return scenario_task(path, demonstrations=demos, seed=0)
+
+    demos_dir = path.parent / "demos"
+    if not demos_dir.exists():
+        datasets.generate(path, split="train", episodes=2, seed=0, out=demos_dir)
+    demos = datasets.load(demos_dir)
+    report = check_agent(lambda: make_agent(method, seed=1, **TINY.get(method, {})), task)
+    assert 5 < report["steps_checked"] <= 16  # 8 s at 0.5 s per policy step
+
+
+def test_bc_gets_no_simulator_and_dagger_counts_its_queries():
+    task = cartpole_task()
+    view = task.for_agent(make_agent("bc"))
+    with pytest.raises(NeedNotDeclared, match="env_access"):
+        view.make_env()
+    with pytest.raises(NeedNotDeclared, match="expert_queries"):
+        view.expert(None)
+    dagger = make_agent("dagger", seed=0, **TINY["dagger"]).train(task)
+    assert dagger.usage.expert_queries == dagger.usage.env_steps > 0
+
+
+def test_budgets_stop_methods():
+    # The env and the oracle refuse to go past the budget ...
+    task = cartpole_task(budget=Budget(env_steps=10, expert_queries=3))
+    env = task.make_env()
+    env.reset(seed=0)
+    oracle = task.expert(env)
+    oracle.label()
+    oracle.label()
+    oracle.label()
+    with pytest.raises(BudgetExceeded, match="expert_queries budget of 3"):
+        oracle.label()
+    for _ in range(10):
+        env.step({"agent_0": 0} if env.agents else {})
+        if not env.agents:
+            env.reset()
+    with pytest.raises(BudgetExceeded, match="env_steps budget of 10"):
+        env.step({"agent_0": 0})
+    # ... and methods stop within it.
+    dagger = make_agent("dagger", seed=0, **{**TINY["dagger"], "rounds": 10})
+    dagger.train(cartpole_task(budget=Budget(expert_queries=300)))
+    assert dagger.usage.expert_queries <= 300
+    gail = make_agent("gail", seed=0, **{**TINY_RL, "env_steps": 10**6})
+    gail.train(cartpole_task(budget=Budget(env_steps=700)))
+    assert 0 < gail.usage.env_steps <= 700
+    bc = make_agent("bc", seed=0, **TINY["bc"]).train(cartpole_task(budget=Budget(
+        demo_transitions=120)))
+    assert bc.usage.demo_transitions == 120
+
+
+def test_gaifo_never_uses_expert_actions():
+    def train(scramble: bool):
+        task = cartpole_task(seed=2)
+        if scramble:
+            demos = task._demonstrations
+            task._demonstrations = dataclasses.replace(demos, actions=1 - demos.actions)
+        return make_agent("gaifo", seed=0, **TINY_RL).train(task)
+
+    a, b = train(False), train(True)
+    for key, value in a.discriminator.state_dict().items():
+        assert torch.equal(value, b.discriminator.state_dict()[key])
+
+
+def test_learned_rewards_are_queryable_and_saved(tmp_path):
+    obs = np.zeros((3, 4), np.float32)
+    airl = make_agent("airl", seed=0, **TINY_RL).train(cartpole_task())
+    r = airl.reward(obs, np.array([0, 1, 0]), obs)
+    assert r.shape == (3,) and np.isfinite(r).all()
+    appr = make_agent("apprenticeship", seed=0, **TINY_RL).train(cartpole_task())
+    appr.save(tmp_path / "appr")
+    again = load_agent(tmp_path / "appr")
+    assert np.array_equal(again.reward_weights(), appr.reward_weights())
+    assert again.extra["margins"] == appr.extra["margins"]
+    assert np.allclose(again.reward(obs, None, obs), appr.reward(obs, None, obs))
+
+
+def test_absent_vehicles_never_reach_the_ppo_update(short_scenario):
+    import envs
+
+    path = short_scenario("onramp", horizon=20)  # 40 slots, vehicles arrive and leave
+    env = envs.make(path, seed=0)
+    slots = SlotVecEnv([env], seed=0)
+    venv = LearnedReward(slots, lambda o, a, n: np.ones(len(o), np.float32))
+    ppo = make_ppo(venv, slots, seed=0, n_steps=64, batch_size=512, n_epochs=1,
+                   learning_rate=1e-4, gamma=0.99, gae_lambda=0.95, ent_coef=0.0,
+                   net_arch=(16,))
+    ppo.learn(64 * slots.num_envs)
+    buffer = ppo.rollout_buffer
+    live = int(buffer.valid.sum())
+    assert 0 < live < buffer.valid.size  # some slots were empty
+    assert sum(len(batch.observations) for batch in buffer.get(512)) == live
+    rows = np.flatnonzero(buffer.valid.reshape(-1, order="F"))
+    assert (buffer.observations[rows] != 0).any(axis=1).all()  # live rows hold real observations
+    assert len(venv.take()) == live
+    venv.close()
+
+
+def test_methods_are_registered_with_their_needs():
+    assert {"bc", "dagger", "apprenticeship", "airl", "gail", "gaifo", "expert", "random",
+            "constant_velocity"} <= set(METHODS)
+    assert agents.BC.needs == {"demonstrations"}
+    assert "expert_queries" not in agents.GAIL.needs | agents.GAIfO.needs | agents.AIRL.needs
