@@ -30,6 +30,10 @@ class AIRLConfig(AdversarialConfig):
     ent_coef: float = 0.0  # the -log pi term in the reward already is the entropy bonus
     reward_form: str = "softplus"  # softplus: -log(1 - D); logit: log D - log(1 - D)
 
+    def __post_init__(self):
+        if self.reward_form not in ("softplus", "logit"):
+            raise ValueError(f"reward_form must be softplus or logit, not {self.reward_form!r}")
+
 
 class AIRL(AdversarialImitation):
     name = "airl"
@@ -65,9 +69,6 @@ class AIRL(AdversarialImitation):
         return self.shaped_reward(data) - log_pi
 
     def training_reward(self, obs, actions, next_obs) -> np.ndarray:
-        if self.config.reward_form not in ("softplus", "logit"):
-            raise ValueError(f"reward_form must be softplus or logit, "
-                             f"not {self.config.reward_form!r}")
         with torch.no_grad():
             logit = self.logits(self._batch(obs, actions, next_obs))
         return (F.softplus(logit) if self.config.reward_form == "softplus" else logit).numpy()

@@ -23,7 +23,7 @@ import torch
 
 from agents.api import Agent, Task
 from agents.data import Transitions
-from agents.nets import PolicyNet
+from agents.nets import HEADS, PolicyNet
 from agents.spaces import actions_agree, is_discrete
 
 
@@ -40,6 +40,15 @@ class BCConfig:
     weight_decay: float = 1e-5
     validation: float = 0.15  # fraction of demonstration trajectories held out
     patience: int = 8  # epochs without a better validation loss before stopping
+
+    def __post_init__(self):
+        if self.head not in ("auto", *HEADS):
+            raise ValueError(f"head must be one of auto, {', '.join(HEADS)}, not {self.head!r}")
+        for name in ("history", "bins", "components", "epochs", "batch_size"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        if not 0 <= self.validation < 1:
+            raise ValueError(f"validation must be in [0, 1), got {self.validation}")
 
 
 class BC(Agent):

@@ -33,6 +33,14 @@ class DAggerConfig(BCConfig):
     beta_schedule: str = "exponential"  # exponential | indicator
     epochs: int = 30  # per round (each round warm-starts from the previous weights)
 
+    def __post_init__(self):
+        super().__post_init__()
+        if self.beta_schedule not in ("exponential", "indicator"):
+            raise ValueError(f"beta_schedule must be exponential or indicator, "
+                             f"not {self.beta_schedule!r}")
+        if not 0 <= self.beta <= 1:
+            raise ValueError(f"beta must be in [0, 1], got {self.beta}")
+
 
 class DAgger(BC):
     name = "dagger"
@@ -44,9 +52,6 @@ class DAgger(BC):
         """beta_i for round i = 1, 2, ...; beta_1 = 1 (round 1 is the demonstrations)."""
         if self.config.beta_schedule == "indicator":
             return 1.0 if i == 1 else 0.0
-        if self.config.beta_schedule != "exponential":
-            raise ValueError(f"beta_schedule must be exponential or indicator, "
-                             f"not {self.config.beta_schedule!r}")
         return float(self.config.beta ** (i - 1))
 
     def fit(self, task: Task) -> None:

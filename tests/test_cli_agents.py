@@ -1,0 +1,122 @@
+"""`roadmimic methods list`, `train` and `evaluate` as a user runs them, bad input included."""
+
+from __future__ import annotations
+
+import json
+import pickle
+
+import pytest
+
+from bench.cli import main
+
+
+@pytest.fixture(scope="module")
+def ring(tmp_path_factory):
+    """A 20 s ring with 6 episodes of demonstrations, shared by the tests of this module."""
+    from tests.conftest import short_copy
+
+    root = tmp_path_factory.mktemp("ring")
+    path = short_copy(root, "ring", 20)
+    demos = root / "demos"
+    assert main(["demos", "generate", str(path), "--episodes", "6", "--seed", "0",
+                 "--out", str(demos)]) == 0
+    return path, demos
+
+
+def test_methods_list_json(capsys):
+    assert main(["methods", "list", "--json"]) == 0
+    rows = {r["name"]: r for r in json.loads(capsys.readouterr().out)}
+    assert {"bc", "dagger", "apprenticeship", "airl", "gail", "gaifo", "expert", "random",
+            "constant_velocity"} <= set(rows)
+    assert rows["bc"]["needs"] == ["demonstrations"]
+    assert rows["dagger"]["needs"] == ["demonstrations", "env_access", "expert_queries"]
+    assert all(r["summary"] and r["action_modes"] for r in rows.values())
+
+
+def test_train_then_evaluate_bc_on_the_ring(ring, tmp_path, capsys):
+    path, demos = ring
+    out = tmp_path / "bc"
+    args = ["train", "bc", str(path), "--demos", str(demos), "--out", str(out), "--seed", "0",
+            "--set", "hidden=[64,64]", "--set", "epochs=40"]
+    assert main(args) == 0
+    saved = json.loads((out / "config.json").read_text())
+    assert saved["method"] == "bc" and saved["config"]["hidden"] == [64, 64]
+    assert saved["usage"]["demo_transitions"] > 0 and saved["usage"]["env_steps"] == 0
+    assert saved["curve"] and "val_loss" in saved["curve"][0]
+    # same seed, same weights
+    assert main([*args[:6], str(tmp_path / "bc2"), *args[7:]]) == 0
+    assert (out / "weights.safetensors").read_bytes() == (
+        tmp_path / "bc2" / "weights.safetensors").read_bytes()
+
+    result_file = tmp_path / "eval.json"
+    assert main(["evaluate", str(out), str(path), "--episodes", "2", "--seed", "1000",
+                 "--out", str(result_file)]) == 0
+    metrics = json.loads(result_file.read_text())["metrics"]
+    for key in ("collision_rate", "off_road_rate", "progress", "agreement_on_policy",
+                "agreement_expert_states"):
+        assert key in metrics
+    # BC learns the expert from 960 transitions (random agrees on ~4%; 20 episodes give ~96%)
+    assert metrics["agreement_expert_states"] >= 0.75
+    assert metrics["collision_rate"] == 0.0 and metrics["progress"] > 0.8
+
+
+@pytest.mark.parametrize("extra, message", [
+    (["--set", "head=bogus"], "head must be one of"),
+    (["--set", "epochs=many"], "--set epochs: expected int"),
+    (["--set", "rounds=3"], "--set rounds: bc has no setting 'rounds'"),
+    (["--budget", "env_steps=-1"], "--budget env_steps: expected a whole number >= 0"),
+    (["--budget", "gpu_hours=3"], "--budget gpu_hours: unknown resource"),
+])
+def test_train_refuses_bad_settings(ring, tmp_path, capsys, extra, message):
+    path, demos = ring
+    code = main(["train", "bc", str(path), "--demos", str(demos), "--out",
+                 str(tmp_path / "p"), "--seed", "0", *extra])
+    err = capsys.readouterr().err
+    assert code == 2 and message in err and "Traceback" not in err
+    assert len(err.strip().splitlines()) == 1
+    assert not (tmp_path / "p").exists()
+
+
+def test_train_never_overwrites_without_force(ring, tmp_path, capsys):
+    path, demos = ring
+    out = tmp_path / "p"
+    out.mkdir()
+    (out / "keep.txt").write_text("mine")
+    code = main(["train", "random", str(path), "--demos", str(demos), "--out", str(out),
+                 "--seed", "0"])
+    assert code == 2 and "already exists" in capsys.readouterr().err
+    assert (out / "keep.txt").read_text() == "mine"
+
+
+def test_train_refuses_demos_of_another_scenario(ring, tmp_path, capsys):
+    _, demos = ring
+    code = main(["train", "bc", "highway", "--demos", str(demos), "--out", str(tmp_path / "p"),
+                 "--seed", "0"])
+    assert code == 2 and "not highway" in capsys.readouterr().err
+
+
+def test_unknown_method_is_a_usage_error(ring, tmp_path, capsys):
+    path, demos = ring
+    code = main(["train", "bcc", str(path), "--demos", str(demos), "--out", str(tmp_path / "p"),
+                 "--seed", "0"])
+    assert code == 2 and "unknown method 'bcc'" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("files, message", [
+    ({"model.pkl": pickle.dumps({"weights": 1})}, "no config.json"),
+    ({"config.json": b"{not json"}, "not valid JSON"),
+    ({"config.json": b'{"method": "sac"}'}, "method: unknown method 'sac'"),
+    ({"config.json": b'{"method": "bc", "observation_space": {"type": "Box", "shape": [3],'
+                     b' "low": [0,0,0], "high": [1,1,1]}, "action_space": {"type": "Discrete",'
+                     b' "n": 2}}'}, "no weights.safetensors"),
+])
+def test_evaluate_refuses_bad_policy_directories(tmp_path, capsys, files, message):
+    policy = tmp_path / "policy"
+    policy.mkdir()
+    for name, data in files.items():
+        (policy / name).write_bytes(data)
+    code = main(["evaluate", str(policy), "ring", "--episodes", "1", "--seed", "0",
+                 "--out", str(tmp_path / "r.json")])
+    err = capsys.readouterr().err
+    assert code == 2 and message in err and "Traceback" not in err
+    assert not (tmp_path / "r.json").exists()
