@@ -72,14 +72,15 @@ class PolicyNet(nn.Module):
         width = hidden[-1]
         if self.discrete:
             self.dims = action_dims(action_space)
-        elif head == "categorical":
-            self.dims = [bins] * int(np.prod(action_space.shape))
-        if head == "categorical":
-            self.out = nn.Linear(width, sum(self.dims))
         else:
             self.act_dim = int(np.prod(action_space.shape))
             self.register_buffer("low", torch.as_tensor(action_space.low, dtype=torch.float32))
             self.register_buffer("high", torch.as_tensor(action_space.high, dtype=torch.float32))
+            if head == "categorical":
+                self.dims = [bins] * self.act_dim
+        if head == "categorical":
+            self.out = nn.Linear(width, sum(self.dims))
+        else:
             k = 1 if head == "gaussian" else components
             self.k = k
             self.out = nn.Linear(width, k * self.act_dim + (k if k > 1 else 0))

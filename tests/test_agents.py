@@ -172,3 +172,42 @@ def test_methods_are_registered_with_their_needs():
             "constant_velocity"} <= set(METHODS)
     assert agents.BC.needs == {"demonstrations"}
     assert "expert_queries" not in agents.GAIL.needs | agents.GAIfO.needs | agents.AIRL.needs
+
+
+def pendulum_task(seed: int = 0):
+    """A Box-action task: Pendulum-v1 with a damping 'expert' (enough for conformance)."""
+    return gym_task("Pendulum-v1", lambda o: np.clip([-1.5 * o[2]], -2, 2).astype(np.float32),
+                    demo_episodes=2, seed=seed)
+
+
+@pytest.mark.parametrize("method, settings", [
+    ("bc", {"head": "gaussian", "history": 3}),
+    ("bc", {"head": "mixture", "components": 3}),
+    ("bc", {"head": "categorical", "bins": 11}),
+    ("gail", {}),
+    ("airl", {}),
+])
+def test_box_actions_heads_and_history_pass_the_conformance_check(method, settings):
+    base = TINY.get(method, TINY_RL)
+    report = check_agent(lambda: make_agent(method, seed=0, **{**base, **settings}),
+                         pendulum_task, max_steps=50)
+    assert report["steps_checked"] == 50
+
+
+def test_categorical_bc_does_not_average_two_modes():
+    """An expert that steers hard left or hard right at random: Gaussian BC's mean is 'straight
+    ahead', an action the expert never takes; the categorical head keeps to the two modes."""
+    rng = np.random.default_rng(0)
+    n = 2000
+    obs = rng.normal(size=(n, 3)).astype(np.float32)
+    acts = np.where(rng.random(n) < 0.5, -1.8, 1.8).astype(np.float32)[:, None]
+    from agents.data import Transitions
+
+    demos = Transitions(obs=obs, actions=acts, next_obs=obs, done=np.zeros(n, bool),
+                        traj=np.arange(n) // 100, step=np.arange(n) % 100)
+    task = pendulum_task()
+    task._demonstrations = demos
+    for head, near_mode in (("gaussian", False), ("categorical", True), ("mixture", True)):
+        agent = make_agent("bc", seed=0, head=head, epochs=15, hidden=(32, 32)).train(task)
+        chosen = np.array([agent.act({"a": o})["a"][0] for o in obs[:200]])
+        assert (np.abs(np.abs(chosen) - 1.8).mean() < 0.3) == near_mode, head
