@@ -19,7 +19,8 @@ def make(name_or_path: str | Path | Scenario, split: str = "train", seed: int | 
     """A scenario split as a ``pettingzoo.ParallelEnv``.
 
     ``overrides`` are nested mappings merged into the scenario before validation, e.g.
-    ``make("highway", timing={"horizon": 10})``.
+    ``make("highway", timing={"horizon": 10})``; ``make("highway", engine="stock")`` runs
+    highway-env's plain code paths instead of the (identical, faster) default engine.
     """
     if isinstance(name_or_path, Scenario) and not overrides:
         scenario = name_or_path
@@ -28,7 +29,9 @@ def make(name_or_path: str | Path | Scenario, split: str = "train", seed: int | 
         scenario = load_scenario(source, **overrides)
     cfg = scenario.config(split)
     if cfg["backend"] == "highway":
-        from envs.highway import HighwayBackend as backend_cls
+        from envs.highway import backend_class
+
+        backend_cls = backend_class(cfg)  # the configured engine
     else:
         from envs.sumo import SumoBackend as backend_cls
     backend = backend_cls(cfg, scenario, render_mode=render_mode)

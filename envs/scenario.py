@@ -23,6 +23,7 @@ import yaml
 SCENARIO_DIR = Path(__file__).parent / "scenarios"
 BACKENDS = ("highway", "sumo")
 ACTION_MODES = ("accel_lane", "accel_steer")
+ENGINES = ("fast", "stock")  # highway-env engines (envs.highway.fast), identical results
 MAX_YAML_NODES = 20_000  # alias expansion beyond this is refused ("billion laughs")
 MAX_FILE_BYTES = 1_000_000
 
@@ -93,6 +94,9 @@ SCHEMA: dict[str, Field] = {
     "version": _int("behaviour version; bump when the simulation changes", 1, 1),
     "description": Field(str, "one-line summary", ""),
     "backend": Field(str, "simulator", required=True, choices=BACKENDS),
+    "engine": Field(str, "highway-env engine: fast (identical trajectories, faster) or stock "
+                         "(plain highway-env code paths); not part of the content hash",
+                    "fast", choices=ENGINES, backends=("highway",)),
     "road": Field(dict, "road or network", required=True, schema={
         "type": Field(str, "highway: highway, merge, roundabout, intersection; "
                            "sumo: ring, onramp, grid", required=True),
@@ -544,7 +548,9 @@ def load_scenario(name_or_path: str | Path, **overrides: Any) -> Scenario:
     if overrides:
         data = _deep_merge(data, overrides)
     splits = _validate(data, file, lines)
-    canonical = json.dumps(splits, sort_keys=True, separators=(",", ":"))
+    # The engine changes speed, not results (envs.highway.fast), so it does not change the hash.
+    hashed = {name: {k: v for k, v in cfg.items() if k != "engine"} for name, cfg in splits.items()}
+    canonical = json.dumps(hashed, sort_keys=True, separators=(",", ":"))
     digest = hashlib.sha256(canonical.encode()).hexdigest()[:16]
     return Scenario(name=data["name"], file=file, backend=data["backend"], hash=digest,
                     splits=splits)
