@@ -10,13 +10,16 @@ numpy call on one number by comparisons that give the same value (``_clip``). Fl
 arithmetic that results depend on is highway-env's own, on the same inputs in the same order. The
 levers, each documented where defined:
 
-- lane coordinates memoised per vehicle until it moves (``FastVehicle.lane_coordinates``), filled
-  by the closest-lane search the move itself does (``FastVehicle.on_state_update``);
+- lane coordinates, direction and velocity memoised per vehicle until it moves
+  (``FastVehicle.lane_coordinates``), the coordinates filled by the closest-lane search of the move
+  itself, which evaluates only the lanes that cheap bounds cannot rule out (``FastVehicle.locate``,
+  ``LaneBounds``);
 - neighbour search over per-lane buckets built once per move of the traffic
   (``FastRoad.neighbour_vehicles``) instead of every vehicle scanning every vehicle;
 - a broad phase before highway-env's collision test (``FastRoad.step``);
 - constant-speed predictions memoised per vehicle state and a vectorised pre-check before the
-  exact conflict test of ``RegulatedRoad`` (``FastPriorityRoad.is_conflict_possible``).
+  exact conflict test of ``RegulatedRoad`` (``FastPriorityRoad.is_conflict_possible``);
+- ``np.clip`` of one number as two comparisons (``_clip``) in the decisions, copied line by line.
 
 Nothing in highway-env is patched: the fast classes subclass ours and are injected through
 ``HighwayBackend``'s ``agent_class``, ``background_class`` and ``road_class``. The memos assume
@@ -31,7 +34,7 @@ from typing import Any
 
 import numpy as np
 from highway_env import utils
-from highway_env.road.lane import AbstractLane
+from highway_env.road.lane import AbstractLane, CircularLane, SineLane, StraightLane
 from highway_env.road.road import Road
 from highway_env.vehicle.behavior import IDMVehicle
 from highway_env.vehicle.kinematics import Vehicle
@@ -41,8 +44,8 @@ from envs.highway.backend import HighwayBackend
 from envs.highway.scenes import JoinedLanesRoad, PriorityRoad
 from envs.highway.vehicles import BackgroundVehicle, CommandVehicle
 
-# A pair is handed to the exact test unless it is this much farther apart than the test's own
-# threshold: rounding in a distance of a few km is ~1e-12 m, so the filter is conservative.
+# What every filter gives away: work is skipped only when a bound computed in another order misses
+# the exact test by more than this. Rounding at the 20 km a road may span is ~1e-11 m.
 MARGIN = 1e-6  # [m]
 
 
@@ -60,6 +63,64 @@ def _coordinates(obj: Any, lane: AbstractLane) -> tuple[float, float]:
     if isinstance(obj, FastVehicle):
         return obj.lane_coordinates(lane)
     return lane.local_coordinates(obj.position)
+
+
+class LaneBounds:
+    """Cheap bounds on the lane coordinates of many positions on every lane at once.
+
+    From plain elementwise arithmetic on each lane's own parameters (straight and sine lanes:
+    start, direction, amplitude; circular lanes: centre, radius; other lanes give no bounds): a
+    lower bound on ``|lateral|`` and an interval holding the longitudinal coordinate. They differ
+    from ``local_coordinates``'s values by rounding only (~1e-11 m on roads of up to 20 km), and
+    ``MARGIN`` is given away, so a lane is ruled out only when the exact test could not pass.
+    """
+
+    def __init__(self, lanes: list[AbstractLane]):
+        def column(f, default=0.0):
+            return np.array([f(lane) if type(lane) in self.KINDS else default for lane in lanes],
+                            dtype=float)
+
+        kinds = [type(lane) for lane in lanes]
+        self.straight = np.array([k in (StraightLane, SineLane) for k in kinds])
+        self.circular = np.array([k is CircularLane for k in kinds])
+        self.x0 = column(lambda ln: (ln.center if type(ln) is CircularLane else ln.start)[0])
+        self.y0 = column(lambda ln: (ln.center if type(ln) is CircularLane else ln.start)[1])
+        straight = (StraightLane, SineLane)
+        self.ux = column(lambda ln: ln.direction[0] if type(ln) in straight else 0.0)
+        self.uy = column(lambda ln: ln.direction[1] if type(ln) in straight else 0.0)
+        self.nx = column(lambda ln: ln.direction_lateral[0] if type(ln) in straight else 0.0)
+        self.ny = column(lambda ln: ln.direction_lateral[1] if type(ln) in straight else 0.0)
+        self.slack = column(lambda ln: abs(ln.amplitude) if type(ln) is SineLane else 0.0)
+        self.radius = column(lambda ln: ln.radius if type(ln) is CircularLane else 0.0)
+        self.length = np.array([float(lane.length) for lane in lanes])
+        # on_lane (margin 1): |lateral| <= width / 2 + 1 for lanes whose width_at is constant
+        self.half_width = column(lambda ln: ln.width / 2 + 1, default=math.inf)
+
+    KINDS = (StraightLane, SineLane, CircularLane)
+
+    def of(self, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(lower bound on |lateral|, lower and upper bound on longitudinal), each (len(xy), L)."""
+        ex = xy[:, :1] - self.x0
+        ey = xy[:, 1:] - self.y0
+        s = ex * self.ux + ey * self.uy
+        lateral = np.where(self.straight, np.abs(ex * self.nx + ey * self.ny) - self.slack,
+                           np.where(self.circular, np.abs(self.radius - np.hypot(ex, ey)),
+                                    -np.inf)) - MARGIN
+        s_lo = np.where(self.straight, s - MARGIN, -np.inf)
+        s_hi = np.where(self.straight, s + MARGIN, np.inf)
+        return lateral, s_lo, s_hi
+
+    def distance(self, xy: np.ndarray) -> np.ndarray:
+        """Lower bounds on ``distance_with_heading`` (whose heading term is >= 0)."""
+        lateral, s_lo, s_hi = self.of(xy)
+        return (np.maximum(lateral, 0.0) + np.maximum(s_lo - self.length, 0.0)
+                + np.maximum(-s_hi, 0.0) - 2 * MARGIN)
+
+    def may_hold(self, xy: np.ndarray) -> np.ndarray:
+        """Where ``on_lane(position, margin=1)`` may be true (-5 <= s < length + 5); NaN: may."""
+        lateral, s_lo, s_hi = self.of(xy)
+        return ~((lateral > self.half_width) | (s_hi < -AbstractLane.VEHICLE_LENGTH)
+                 | (s_lo >= self.length + AbstractLane.VEHICLE_LENGTH))
 
 
 class FastVehicle:
@@ -94,30 +155,70 @@ class FastVehicle:
         super().step(dt)
 
     def on_state_update(self) -> None:
-        """``Vehicle.on_state_update`` with ``RoadNetwork.get_closest_lane_index`` inlined: the
-        same distances (``AbstractLane.distance_with_heading``, heading weight 1) in the same
-        order and the same ``np.argmin``; the coordinates it computes on every lane go to the
-        memo, where the lane search of the next decisions finds them."""
+        """``Vehicle.on_state_update``; inside ``FastRoad.step`` the closest-lane search is done
+        for all vehicles together once they have all moved (``FastRoad.locate``): it reads only
+        the vehicle's own position and heading, which no other vehicle's step changes."""
         road = self.road
-        if not road:
+        if isinstance(road, FastRoad) and road.locating is not None:
+            road.locating.append(self)
             return
+        super().on_state_update()
+
+    def locate(self, table: list, bounds: list[float]) -> None:
+        """The rest of ``Vehicle.on_state_update``, with ``get_closest_lane_index`` computed in
+        fewer lanes: exact distances (``AbstractLane.distance_with_heading``'s operations, the
+        coordinates kept in the memo) in the order of their lower bounds (``LaneBounds``) until
+        the next bound exceeds the best distance. A lane not evaluated is farther than the best,
+        so it is neither the minimum nor equal to it, and the first of equal minima is the stock
+        index."""
         memo, position, heading = self._memo, self.position, self.heading
-        indexes, distances = [], []
-        for _from, to_dict in road.network.graph.items():
-            for _to, lanes in to_dict.items():
-                for _id, lane in enumerate(lanes):
-                    if type(lane).distance_with_heading is not AbstractLane.distance_with_heading:
-                        distances.append(lane.distance_with_heading(position, heading))
-                    else:
-                        s, r = memo[lane] = lane.local_coordinates(position)
-                        angle = np.abs(lane.local_angle(heading, s))
-                        distances.append(abs(r) + max(s - lane.length, 0) + max(0 - s, 0)
-                                         + 1.0 * angle)
-                    indexes.append((_from, _to, _id))
-        self.lane_index = indexes[int(np.argmin(distances))]
-        self.lane = road.network.get_lane(self.lane_index)
-        if road.record_history:
+        n = len(table)
+        order = list(range(n))
+        if not any(b != b for b in bounds):  # NaN: evaluate every lane
+            order.sort(key=bounds.__getitem__)
+        distances = [math.inf] * n
+        best = math.inf
+        for k in order:
+            if bounds[k] > best:
+                break
+            lane = table[k][1]
+            if type(lane).distance_with_heading is not AbstractLane.distance_with_heading:
+                d = lane.distance_with_heading(position, heading)
+            else:
+                s, r = memo[lane] = lane.local_coordinates(position)
+                angle = np.abs(lane.local_angle(heading, s))
+                d = abs(r) + max(s - lane.length, 0) + max(0 - s, 0) + 1.0 * angle
+            distances[k] = d
+            best = min(best, d)
+        if any(d != d for d in distances):
+            k = int(np.argmin(distances))
+        else:  # the first minimum, as np.argmin
+            k = min(range(n), key=distances.__getitem__)
+        self.lane_index = table[k][0]
+        self.lane = self.road.network.get_lane(self.lane_index)
+        if self.road.record_history:
             self.history.appendleft(self.create_from(self))
+
+    @property
+    def direction(self) -> np.ndarray:
+        """``RoadObject.direction``, once per heading (read-only: it is shared)."""
+        value = self._memo.get("direction")
+        if value is None:
+            value = self._memo["direction"] = np.array([np.cos(self.heading),
+                                                        np.sin(self.heading)])
+            value.flags.writeable = False
+        return value
+
+    @property
+    def velocity(self) -> np.ndarray:
+        """``Vehicle.velocity`` (``speed * direction``), once per heading and speed."""
+        speed = self.speed
+        key = ("velocity", speed, math.copysign(1.0, speed))
+        value = self._memo.get(key)
+        if value is None:
+            value = self._memo[key] = speed * self.direction
+            value.flags.writeable = False
+        return value
 
     def lane_distance_to(self, other: Any, lane: Any = None) -> float:
         """``RoadUser.lane_distance_to`` (then ``RoadObject.lane_distance_to``) on memoised
@@ -279,8 +380,9 @@ class FastRoad(JoinedLanesRoad):
 
     def __init__(self, *args: Any, **kwargs: Any):
         self._epoch = 0  # bumped whenever a vehicle moves
+        self._state_key: tuple = ()
         self._buckets: dict[AbstractLane, list] = {}
-        self._buckets_key: tuple = ()
+        self.locating: list | None = None  # vehicles whose lane search waits for the others
         super().__init__(*args, **kwargs)
 
     @property
@@ -295,25 +397,56 @@ class FastRoad(JoinedLanesRoad):
     def moved(self) -> None:
         self._epoch += 1
 
-    # --- neighbour search ---------------------------------------------------------------------
+    def lane_table(self) -> list[tuple[tuple, AbstractLane]]:
+        """Every lane with its index, in ``get_closest_lane_index``'s order (and its bounds)."""
+        if self.__dict__.get("_lane_graph") is not self.network.graph:
+            self._lane_table = [((_from, _to, _id), lane)
+                                for _from, to_dict in self.network.graph.items()
+                                for _to, lanes in to_dict.items()
+                                for _id, lane in enumerate(lanes)]
+            self._lane_column = {lane: k for k, (_, lane) in enumerate(self._lane_table)}
+            self._lane_bounds = LaneBounds([lane for _, lane in self._lane_table])
+            self._lane_graph = self.network.graph
+        return self._lane_table
+
+    def _state(self) -> tuple[list, np.ndarray]:
+        """``vehicles + objects`` and where each may be on each lane (``LaneBounds.may_hold``),
+        once per move of the traffic and change of the vehicle list."""
+        key = (self._epoch, self._vehicles.version, id(self.objects), len(self.objects))
+        if key != self._state_key:
+            everything = self._vehicles + self.objects
+            self.lane_table()
+            xy = np.array([o.position for o in everything], dtype=float).reshape(-1, 2)
+            self._everything, self._may_hold = everything, self._lane_bounds.may_hold(xy)
+            self._buckets, self._state_key = {}, key
+        return self._everything, self._may_hold
 
     def _bucket(self, lane: AbstractLane) -> list[tuple[int, Any, float]]:
         """(index in ``vehicles + objects``, object, longitudinal) of every object on ``lane``
-        (``on_lane`` with margin 1, as ``neighbour_vehicles`` tests), in list order; built once
-        per move of the traffic and change of the vehicle list."""
-        key = (self._epoch, self._vehicles.version, id(self.objects), len(self.objects))
-        if key != self._buckets_key:
-            self._buckets, self._buckets_key = {}, key
+        (``on_lane`` with margin 1, as ``neighbour_vehicles`` tests), in list order. Objects that
+        ``LaneBounds`` rules out are not tested."""
+        everything, may_hold = self._state()
         bucket = self._buckets.get(lane)
         if bucket is None:
             bucket = self._buckets[lane] = []
-            for i, v in enumerate(self._vehicles + self.objects):
+            for i in np.flatnonzero(may_hold[:, self._lane_column[lane]]).tolist():
+                v = everything[i]
                 if isinstance(v, Landmark):
                     continue
                 s_v, lat_v = _coordinates(v, lane)
                 if lane.on_lane(v.position, s_v, lat_v, margin=1):
                     bucket.append((i, v, s_v))
         return bucket
+
+    def locate(self, vehicles: list[FastVehicle]) -> None:
+        """The closest-lane search of ``vehicles`` after they moved, with the bounds of all of them
+        on all lanes computed together (``FastVehicle.locate``)."""
+        if not vehicles:
+            return
+        table = self.lane_table()
+        xy = np.array([v.position for v in vehicles], dtype=float)
+        for v, row in zip(vehicles, self._lane_bounds.distance(xy).tolist()):
+            v.locate(table, row)
 
     def neighbour_vehicles(self, vehicle, lane_index=None):
         """``JoinedLanesRoad.neighbour_vehicles`` from the buckets of the joined lanes.
@@ -358,9 +491,14 @@ class FastRoad(JoinedLanesRoad):
         rounding, so every pair the pre-check could accept reaches the exact test."""
         self.moved()
         vehicles, objects = self._vehicles, self.objects
-        for vehicle in vehicles:
-            vehicle.step(dt)
+        self.locating = []
+        try:
+            for vehicle in vehicles:
+                vehicle.step(dt)
+        finally:
+            moved, self.locating = self.locating, None
         self.moved()
+        self.locate(moved)
         n = len(vehicles)
         everything = list(vehicles) + list(objects)
         if n == 0:
