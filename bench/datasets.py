@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import multiprocessing
 import os
 import shutil
 from collections.abc import Callable, Iterable
@@ -103,22 +104,108 @@ class GenerateResult:
     metadata: dict[str, Any]
 
 
-def generate(scenario_name: str | Path, *, split: str, episodes: int, seed: int, out: Path,
-             policy: str = "expert", force: bool = False,
-             progress: Callable[[Iterable], Iterable] | None = None) -> GenerateResult:
-    """Roll out ``policy`` (default: the expert) for ``episodes`` episodes and write a dataset."""
-    from agents.baselines import BASELINES
+def policy_seed(seed: int, episode: int) -> int:
+    """The driving policy's seed for one episode: each episode is independent of the others (and
+    of which process samples it), as the env's own per-episode seed makes the traffic."""
+    return int(np.random.SeedSequence([seed, episode]).generate_state(1)[0]) & 0x7FFFFFFF
 
+
+@dataclass
+class _Episode:
+    """One sampled episode: its Parquet row group and what the metadata summarises."""
+
+    table: pa.Table
+    speeds: list[float]  # per row, in row order (summed in order, as one process would)
+    ends: list[str]
+    agents: int
+    expert_queries: int
+
+
+class _Sampler:
+    """An env and a policy that roll out episodes, in this process or in a worker."""
+
+    def __init__(self, scenario_name: str | Path, split: str, policy: str,
+                 overrides: dict[str, Any]):
+        self.env = envs.make(envs.load_scenario(scenario_name, **overrides), split=split)
+        self.policy = policy
+        self.schema = _arrow_schema(self.env.observer.size, self.env.scenario.action_mode)
+
+    def episode(self, task: tuple[int, int, int]) -> _Episode:
+        from agents.baselines import BASELINES
+
+        ep, episode_seed, driver_seed = task
+        env = self.env
+        driver = BASELINES[self.policy](env, seed=driver_seed)
+        obs, infos = env.reset(seed=episode_seed)
+        rows: list[dict[str, Any]] = []
+        speeds: list[float] = []
+        ends: list[str] = []
+        seen: set[str] = set(env.agents)
+        step = 0
+        while env.agents:
+            live = list(env.agents)
+            actions = driver.act({a: obs[a] for a in live})
+            next_obs, rewards, terms, truncs, next_infos = env.step(actions)
+            for a in live:
+                rec = infos[a]["record"]
+                rows.append({
+                    "episode": ep, "step": step, "agent": a,
+                    "vehicle_id": infos[a]["vehicle_id"], "obs": obs[a],
+                    "action": np.asarray(actions[a]), "next_obs": next_obs[a],
+                    "terminated": bool(terms[a]), "truncated": bool(truncs[a]),
+                    "reward": float(rewards[a]), "end": next_infos[a].get("end", ""),
+                    **{f: rec[f] for f in KINEMATIC_FIELDS},
+                })
+                speeds.append(rec["speed"])
+                if terms[a]:
+                    ends.append(next_infos[a].get("end", "terminated"))
+            seen.update(env.agents)
+            obs, infos = next_obs, next_infos
+            step += 1
+        queries = driver.expert.queries if self.policy == "expert" else 0
+        return _Episode(_episode_table(rows, self.schema), speeds, ends, len(seen), queries)
+
+    def close(self) -> None:
+        self.env.close()
+
+
+_WORKER: _Sampler | None = None  # the sampler of a worker process
+
+
+def _start_worker(*args: Any) -> None:
+    global _WORKER
+    _WORKER = _Sampler(*args)
+
+
+def _worker_episode(task: tuple[int, int, int]) -> _Episode:
+    return _WORKER.episode(task)
+
+
+def generate(scenario_name: str | Path, *, split: str, episodes: int, seed: int, out: Path,
+             policy: str = "expert", force: bool = False, workers: int = 1,
+             progress: Callable[[Iterable], Iterable] | None = None,
+             **overrides: Any) -> GenerateResult:
+    """Roll out ``policy`` (default: the expert) for ``episodes`` episodes and write a dataset.
+
+    ``workers > 1`` samples episodes in that many processes (``multiprocessing``, "spawn": each
+    its own simulator, as libsumo needs); episodes are independent and written in order, so the
+    dataset is byte-identical to one process's. ``overrides`` go to ``envs.load_scenario`` (e.g.
+    ``engine="stock"``).
+    """
     out = Path(out)
     if out.exists() and not force:
         raise DatasetError(f"{out}: already exists; pass --force to replace it")
     if out.exists() and not (out / META_FILE).is_file():
         raise DatasetError(f"{out}: exists and is not a dataset; refusing to replace it")
-    scenario = envs.load_scenario(scenario_name)
-    env = envs.make(scenario, split=split)
+    if workers < 1:
+        raise ValueError(f"workers must be >= 1, got {workers}")
+    scenario = envs.load_scenario(scenario_name, **overrides)
+    sampler = _Sampler(scenario_name, split, policy, overrides)
+    env = sampler.env
     seeds = episode_seeds(seed, episodes)
+    tasks = [(ep, seeds[ep], policy_seed(seed, ep)) for ep in range(episodes)]
     obs_size = env.observer.size
-    schema = _arrow_schema(obs_size, scenario.action_mode)
+    schema = sampler.schema
     tmp = out.parent / f".{out.name}.tmp-{os.getpid()}"
     shutil.rmtree(tmp, ignore_errors=True)
     try:
@@ -129,45 +216,32 @@ def generate(scenario_name: str | Path, *, split: str, episodes: int, seed: int,
     ends: dict[str, int] = {}
     speed_sum = 0.0
     writer = None
+    pool = None
     try:
-        driver = BASELINES[policy](env, seed=seed)
         writer = pq.ParquetWriter(tmp / DATA_FILE, schema, compression="zstd",
                                   write_statistics=False)
-        episode_iter = progress(range(episodes)) if progress else range(episodes)
-        for ep in episode_iter:
-            obs, infos = env.reset(seed=seeds[ep])
-            rows: list[dict[str, Any]] = []
-            seen: set[str] = set(env.agents)
-            step = 0
-            while env.agents:
-                live = list(env.agents)
-                actions = driver.act({a: obs[a] for a in live})
-                next_obs, rewards, terms, truncs, next_infos = env.step(actions)
-                for a in live:
-                    rec = infos[a]["record"]
-                    rows.append({
-                        "episode": ep, "step": step, "agent": a,
-                        "vehicle_id": infos[a]["vehicle_id"], "obs": obs[a],
-                        "action": np.asarray(actions[a]), "next_obs": next_obs[a],
-                        "terminated": bool(terms[a]), "truncated": bool(truncs[a]),
-                        "reward": float(rewards[a]), "end": next_infos[a].get("end", ""),
-                        **{f: rec[f] for f in KINEMATIC_FIELDS},
-                    })
-                    speed_sum += rec["speed"]
-                    if terms[a]:
-                        end = next_infos[a].get("end", "terminated")
-                        ends[end] = ends.get(end, 0) + 1
-                seen.update(env.agents)
-                obs, infos = next_obs, next_infos
-                step += 1
-            writer.write_table(_episode_table(rows, schema))
+        if workers == 1:
+            results: Iterable[_Episode] = map(sampler.episode, tasks)
+        else:
+            context = multiprocessing.get_context("spawn")
+            pool = context.Pool(min(workers, episodes), initializer=_start_worker,
+                                initargs=(scenario_name, split, policy, overrides))
+            results = pool.imap(_worker_episode, tasks)
+        for result in progress(results) if progress else results:
+            writer.write_table(result.table)
             counts["episodes"] += 1
-            counts["transitions"] += len(rows)
-            counts["agents"] += len(seen)
+            counts["transitions"] += result.table.num_rows
+            counts["agents"] += result.agents
+            counts["expert_queries"] += result.expert_queries
+            for speed in result.speeds:
+                speed_sum += speed
+            for end in result.ends:
+                ends[end] = ends.get(end, 0) + 1
         writer.close()
-        if policy == "expert":
-            counts["expert_queries"] = driver.expert.queries
-        env.close()
+        if pool is not None:
+            pool.close()
+            pool.join()
+        sampler.close()
         files = {DATA_FILE: {"sha256": _sha256(tmp / DATA_FILE),
                              "bytes": (tmp / DATA_FILE).stat().st_size}}
         meta = {
@@ -196,9 +270,11 @@ def generate(scenario_name: str | Path, *, split: str, episodes: int, seed: int,
         (tmp / META_FILE).write_text(json.dumps(meta, indent=2, sort_keys=True) + "\n")
         _swap_into_place(tmp, out)
     except BaseException:
+        if pool is not None:
+            pool.terminate()
         if writer is not None:
             writer.close()
-        env.close()
+        sampler.close()
         shutil.rmtree(tmp, ignore_errors=True)
         raise
     return GenerateResult(out, meta)
