@@ -130,11 +130,12 @@ def cmd_demos_generate(args: argparse.Namespace) -> int:
 
     def progress(it):
         return tqdm(it, desc=f"{scenario.name}/{split}", unit="episode", file=sys.stderr,
-                    disable=None)
+                    disable=None, total=args.episodes)
 
     result = datasets.generate(args.name, split=split, episodes=args.episodes, seed=args.seed,
                                out=Path(args.out), policy=args.policy, force=args.force,
-                               progress=progress)
+                               progress=progress, workers=args.workers,
+                               **_engine(scenario, args.engine))
     _summary_line(result.path, result.metadata)
     return 0
 
@@ -177,18 +178,102 @@ def cmd_demos_check(args: argparse.Namespace) -> int:
 # --- performance ------------------------------------------------------------------------------
 
 
+def _engine(scenario: envs.Scenario, engine: str | None) -> dict[str, str]:
+    """``--engine`` as a scenario override; refused on scenarios that have one engine only."""
+    if engine is None:
+        return {}
+    _highway_only(scenario, "--engine")
+    return {"engine": engine}
+
+
+def _highway_only(scenario: envs.Scenario, option: str) -> None:
+    if scenario.backend != "highway":
+        raise UsageError(f"{option}: scenario {scenario.name} runs on {scenario.backend}; only "
+                         "highway-env scenarios have a fast and a stock engine")
+
+
+def _workers(text: str) -> list[int]:
+    try:
+        counts = [int(part) for part in text.split(",")]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--workers must be whole numbers separated by commas, "
+                                         f"got {text!r}") from None
+    if not counts or min(counts) < 1:
+        raise argparse.ArgumentTypeError(f"--workers must be >= 1, got {text!r}")
+    return counts
+
+
 def cmd_perf_env(args: argparse.Namespace) -> int:
     from bench.perf import measure_env
 
     scenario = envs.load_scenario(args.name)
-    result = measure_env(args.name, split=_split(scenario, args.split), steps=args.steps,
-                         seed=args.seed)
+    split = _split(scenario, args.split)
+    if args.compare_stock:
+        _highway_only(scenario, "--compare-stock")
+    result = measure_env(args.name, split=split, steps=args.steps, seed=args.seed,
+                         compare_stock=args.compare_stock, **_engine(scenario, args.engine))
     if args.json:
         _print_json(result)
-    else:
-        print(f"{result['scenario']}: wrapper {result['wrapper_agent_steps_per_s']:.0f} "
-              f"agent-steps/s, raw {result['raw_agent_steps_per_s']:.0f} agent-steps/s, "
-              f"ratio raw/wrapper {result['ratio']:.2f}")
+        return 0
+    print(f"{result['scenario']}: wrapper {result['wrapper_agent_steps_per_s']:.0f} "
+          f"agent-steps/s, raw {result['raw_agent_steps_per_s']:.0f} agent-steps/s, "
+          f"ratio raw/wrapper {result['ratio']:.2f}")
+    if args.compare_stock:
+        print(f"{result['scenario']}: fast {result['fast_agent_steps_per_s']:.0f} agent-steps/s, "
+              f"stock {result['stock_agent_steps_per_s']:.0f} agent-steps/s, "
+              f"speed-up {result['speedup']:.1f}x")
+    return 0
+
+
+def cmd_perf_identity(args: argparse.Namespace) -> int:
+    from bench.perf import HIGHWAY_POLICIES, identity
+
+    names = args.names or [s.name for s in envs.iter_scenarios() if s.backend == "highway"]
+    policies = args.policy.split(",")
+    bad = [p for p in policies if p not in HIGHWAY_POLICIES]
+    if bad:
+        raise UsageError(f"--policy: {bad[0]!r} is not one of {', '.join(HIGHWAY_POLICIES)}")
+    scenarios = [envs.load_scenario(name) for name in names]
+    for scenario in scenarios:
+        _highway_only(scenario, "perf identity")
+        _split(scenario, args.split)
+    results = []
+    for scenario in scenarios:
+        for policy in policies:
+            result = identity(str(scenario.file), policy=policy, seeds=args.seeds,
+                              steps=args.steps, split=args.split, first_seed=args.seed)
+            result["scenario"] = scenario.name
+            results.append(result)
+            if not args.json:
+                m = result["mismatch"]
+                verdict = "identical" if m is None else (
+                    f"DIFFERENT at seed {m['seed']} step {m['step']}: {m['field']} [{m['key']}]")
+                print(f"{scenario.name}/{policy}: {result['seeds']} seeds, "
+                      f"{result['policy_steps']} policy steps, {result['episodes']} episodes, "
+                      f"{result['agent_steps']} agent-steps: {verdict}", flush=True)
+            if result["mismatch"] is not None:
+                break
+        if results[-1]["mismatch"] is not None:
+            break
+    if args.json:
+        _print_json(results)
+    return 0 if all(r["mismatch"] is None for r in results) else 1
+
+
+def cmd_perf_sample(args: argparse.Namespace) -> int:
+    from bench.perf import measure_sampling
+
+    scenario = envs.load_scenario(args.name)
+    results = measure_sampling(args.name, split=_split(scenario, args.split),
+                               episodes=args.episodes, seed=args.seed, workers=args.workers,
+                               **_engine(scenario, args.engine))
+    if args.json:
+        _print_json(results)
+        return 0
+    for r in results:
+        print(f"{r['scenario']}: {r['workers']} worker(s): {r['agent_steps_per_s']:.0f} "
+              f"agent-steps/s ({r['transitions']} transitions, {r['episodes']} episodes, "
+              f"{r['seconds']:.1f} s)")
     return 0
 
 
@@ -231,6 +316,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--policy", default="expert", choices=sorted(BASELINES),
                    help="who drives the controlled vehicles (default: the expert)")
     p.add_argument("--force", action="store_true", help="replace an existing dataset")
+    p.add_argument("--workers", type=_positive("--workers"), default=1,
+                   help="sample episodes in this many processes (same dataset, byte for byte)")
+    p.add_argument("--engine", choices=("fast", "stock"), default=None,
+                   help="highway-env engine (default: the scenario's, fast)")
     p.set_defaults(func=cmd_demos_generate)
     p = de_sub.add_parser("check", help="verify datasets (checksums, schema, counts)")
     p.add_argument("dirs", nargs="+", metavar="DIR")
@@ -246,8 +335,32 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--split", default="train")
     p.add_argument("--steps", type=_positive("--steps"), default=200, help="policy steps")
     p.add_argument("--seed", type=_seed, default=0)
+    p.add_argument("--engine", choices=("fast", "stock"), default=None,
+                   help="highway-env engine for the wrapper figures (default: the scenario's)")
+    p.add_argument("--compare-stock", action="store_true",
+                   help="highway-env: also the stock engine, same run (speedup = fast / stock)")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_perf_env)
+    p = pe_sub.add_parser("identity", help="highway-env: fast and stock engines, bit for bit")
+    p.add_argument("names", nargs="*", metavar="NAME",
+                   help="highway-env scenarios (default: all of the suite's)")
+    p.add_argument("--split", default="train")
+    p.add_argument("--seeds", type=_positive("--seeds"), default=20)
+    p.add_argument("--steps", type=_positive("--steps"), default=200,
+                   help="policy steps per seed (episodes that end are followed by the next)")
+    p.add_argument("--seed", type=_seed, default=0, help="first seed")
+    p.add_argument("--policy", default="expert,random", help="expert, random or both")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=cmd_perf_identity)
+    p = pe_sub.add_parser("sample", help="dataset sampling agent-steps/s per worker count")
+    p.add_argument("name", metavar="NAME")
+    p.add_argument("--split", default="train")
+    p.add_argument("--workers", type=_workers, default=[1, 2], metavar="N[,N...]")
+    p.add_argument("--episodes", type=_positive("--episodes"), default=4)
+    p.add_argument("--seed", type=_seed, default=0)
+    p.add_argument("--engine", choices=("fast", "stock"), default=None)
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=cmd_perf_sample)
     return parser
 
 

@@ -26,10 +26,11 @@ def _raw_benchmark(backend: str):
     return raw_benchmark
 
 
-def measure_env(name: str, *, split: str = "train", steps: int = 200, seed: int = 0
-                ) -> dict[str, Any]:
-    scenario = envs.load_scenario(name)
-    env = envs.make(scenario, split=split, seed=seed)
+def _env_rate(scenario: envs.Scenario, split: str, steps: int, seed: int,
+              **overrides: Any) -> dict[str, Any]:
+    """``steps`` policy steps of ``env.step`` with the expert's actions; only the step is timed."""
+    env = envs.make(scenario.file if overrides else scenario, split=split, seed=seed,
+                    **overrides)
     expert = envs.expert_for(env)
     step_s = label_s = 0.0
     env_steps = agent_steps = episodes = 0
@@ -51,18 +52,64 @@ def measure_env(name: str, *, split: str = "train", steps: int = 200, seed: int 
             agent_steps += len(actions)
     finally:
         env.close()
+    return {"env_steps": env_steps, "agent_steps": agent_steps, "episodes": episodes,
+            "step_s": step_s, "label_s": label_s}
+
+
+def measure_env(name: str, *, split: str = "train", steps: int = 200, seed: int = 0,
+                compare_stock: bool = False, **overrides: Any) -> dict[str, Any]:
+    """Wrapper vs raw figures; with ``compare_stock`` (highway-env) the fast and the stock engine
+    too, on the same seed and steps in the same run: ``speedup`` = fast / stock agent-steps/s."""
+    scenario = envs.load_scenario(name, **overrides)
+    run = _env_rate(scenario, split, steps, seed, **overrides)
     raw = _raw_benchmark(scenario.backend)(scenario.config(split), scenario, steps, seed)
-    wrapper_rate = agent_steps / step_s
+    wrapper_rate = run["agent_steps"] / run["step_s"]
     raw_rate = raw["agent_steps"] / raw["seconds"]
-    return {
+    result = {
         "scenario": scenario.name, "split": split, "backend": scenario.backend,
-        "policy_steps": env_steps, "episodes": episodes,
-        "wrapper_env_steps_per_s": env_steps / step_s,
+        "policy_steps": run["env_steps"], "episodes": run["episodes"],
+        "wrapper_env_steps_per_s": run["env_steps"] / run["step_s"],
         "wrapper_agent_steps_per_s": wrapper_rate,
         "raw_agent_steps_per_s": raw_rate,
         "ratio": raw_rate / wrapper_rate,
-        "expert_queries_per_s": agent_steps / label_s if label_s else None,
+        "expert_queries_per_s": run["agent_steps"] / run["label_s"] if run["label_s"] else None,
     }
+    if scenario.backend == "highway":
+        result["engine"] = scenario.config(split)["engine"]
+    if compare_stock:
+        rates = {}
+        for engine in ("fast", "stock"):
+            if engine == result["engine"]:
+                rates[engine] = wrapper_rate
+            else:
+                other = _env_rate(scenario, split, steps, seed, **{**overrides, "engine": engine})
+                rates[engine] = other["agent_steps"] / other["step_s"]
+        result.update(fast_agent_steps_per_s=rates["fast"], stock_agent_steps_per_s=rates["stock"],
+                      speedup=rates["fast"] / rates["stock"])
+    return result
+
+
+def measure_sampling(name: str, *, split: str = "train", episodes: int = 4, seed: int = 0,
+                     workers: list[int] = (1, 2), **overrides: Any) -> list[dict[str, Any]]:
+    """``datasets.generate`` wall time per worker count (processes started and datasets written
+    included): agent-steps (transitions) per second."""
+    import tempfile
+    from pathlib import Path
+
+    from bench import datasets
+
+    results = []
+    with tempfile.TemporaryDirectory(prefix="roadmimic-sample-") as tmp:
+        for n in workers:
+            start = time.perf_counter()
+            made = datasets.generate(name, split=split, episodes=episodes, seed=seed,
+                                     out=Path(tmp) / f"workers-{n}", workers=n, **overrides)
+            seconds = time.perf_counter() - start
+            transitions = made.metadata["counts"]["transitions"]
+            results.append({"scenario": made.metadata["scenario"]["name"], "split": split,
+                            "workers": n, "episodes": episodes, "transitions": transitions,
+                            "seconds": seconds, "agent_steps_per_s": transitions / seconds})
+    return results
 
 
 # --- fast engine against stock ----------------------------------------------------------------
