@@ -1,0 +1,129 @@
+"""The fast highway-env engine: the default, bit-identical to stock, and harmless to stock
+highway-env in the same process. The full identity run (20 seeds x 200 steps per scenario and
+policy) is ``roadmimic perf identity``; here a short version of it."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import textwrap
+
+import pytest
+
+import envs
+from bench.cli import main
+from bench.perf import identity
+from envs.highway import HighwayBackend
+from envs.highway import fast as fast_engine
+from envs.highway.scenes import JoinedLanesRoad
+
+SCENARIOS = ("highway", "merge", "roundabout", "intersection")
+
+
+def test_fast_is_the_default_and_stock_is_the_plain_backend():
+    assert envs.load_scenario("highway").config()["engine"] == "fast"
+    assert type(envs.make("highway").backend) is fast_engine.FastHighwayBackend
+    stock = envs.make("highway", engine="stock").backend
+    assert type(stock) is HighwayBackend and stock.agent_class is HighwayBackend.agent_class
+    # the engine changes speed, not results: datasets made with either match the scenario hash
+    assert envs.load_scenario("merge", engine="stock").hash == envs.load_scenario("merge").hash
+
+
+def test_engine_is_a_highway_env_field():
+    with pytest.raises(envs.ScenarioError, match="engine: not used by the sumo backend"):
+        envs.load_scenario("ring", engine="fast")
+    with pytest.raises(envs.ScenarioError, match="engine: 'turbo' is not one of fast, stock"):
+        envs.load_scenario("highway", engine="turbo")
+
+
+@pytest.mark.parametrize("policy", ["expert", "random"])
+@pytest.mark.parametrize("name", SCENARIOS)
+def test_fast_engine_is_bit_identical_to_stock(name, policy):
+    result = identity(name, policy=policy, seeds=2, steps=40)
+    assert result["policy_steps"] == 80 and result["agent_steps"] > 0
+    assert result["identical"], result["mismatch"]
+
+
+def test_identity_check_reports_the_first_difference(monkeypatch, capsys):
+    # a fast engine whose background drivers are off by 1e-9 m/s^2 is caught at the first step
+    exact = fast_engine.FastVehicle.acceleration
+    monkeypatch.setattr(fast_engine.FastBackgroundVehicle, "acceleration",
+                        lambda self, *args, **kwargs: exact(self, *args, **kwargs) + 1e-9)
+    result = identity("merge", policy="expert", seeds=1, steps=3)
+    assert not result["identical"]
+    assert result["mismatch"]["field"] == "vehicles" and result["mismatch"]["step"] == 1
+    assert main(["perf", "identity", "merge", "--seeds", "1", "--steps", "3",
+                 "--policy", "random"]) == 1
+    assert "DIFFERENT at seed 0 step 1: vehicles [bg" in capsys.readouterr().out
+
+
+def test_neighbour_buckets_follow_changes_of_the_vehicle_list():
+    env = envs.make("merge")
+    env.reset(seed=4)
+    road = env.backend.road
+
+    def agree() -> None:
+        for v in road.vehicles:
+            for lane_index in [v.lane_index, *road.network.side_lanes(v.lane_index)]:
+                assert (road.neighbour_vehicles(v, lane_index)
+                        == JoinedLanesRoad.neighbour_vehicles(road, v, lane_index))
+
+    agree()
+    gone = road.vehicles[3]
+    road.vehicles.remove(gone)  # in place, no move in between
+    agree()
+    road.vehicles.insert(0, gone)
+    agree()
+    road.vehicles = road.vehicles[::-1]
+    agree()
+
+
+PROBE = textwrap.dedent("""
+    import json, sys
+    import gymnasium, highway_env  # noqa: F401  (registers highway-v0)
+    import envs
+
+    def stock_highway_env():
+        env = gymnasium.make("highway-v0", config={"vehicles_count": 20})
+        obs, _ = env.reset(seed=3)
+        out = [obs.tolist()]
+        for _ in range(4):
+            obs, reward, *_ = env.step(1)
+            out.append([obs.tolist(), float(reward)])
+        return out
+
+    def our_stock_engine():
+        env = envs.make("merge", engine="stock", timing={"horizon": 3})
+        expert = envs.expert_for(env)
+        env.reset(seed=1)
+        out = []
+        while env.agents:
+            _, _, _, _, infos = env.step(expert.label())
+            out.append({a: i["record"] for a, i in infos.items()})
+        return out
+
+    from highway_env.road import lane, regulation, road
+    from highway_env.vehicle import behavior, controller, kinematics, objects
+    classes = [cls for module in (lane, regulation, road, behavior, controller, kinematics, objects)
+               for cls in vars(module).values()
+               if isinstance(cls, type) and cls.__module__ == module.__name__]
+    attributes = [dict(vars(cls)) for cls in classes]
+    before = (stock_highway_env(), our_stock_engine())
+    for name in ("highway", "roundabout"):  # the fast engine runs in this process
+        env = envs.make(name, timing={"horizon": 2})
+        expert = envs.expert_for(env)
+        env.reset(seed=0)
+        while env.agents:
+            env.step(expert.label())
+    after = (stock_highway_env(), our_stock_engine())
+    changed = [cls.__name__ for cls, attrs in zip(classes, attributes) if dict(vars(cls)) != attrs]
+    print(json.dumps({"same": before == after, "changed": changed}))
+""")
+
+
+def test_stock_highway_env_is_unaffected_by_a_fast_env():
+    """In a fresh process: highway-env's own highway-v0 and our stock engine give the same results
+    before and after fast envs ran, and no highway-env class was changed."""
+    out = subprocess.run([sys.executable, "-c", PROBE], capture_output=True, text=True,
+                         check=True).stdout
+    assert out.strip().splitlines()[-1] == '{"same": true, "changed": []}'

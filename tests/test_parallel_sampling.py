@@ -1,0 +1,68 @@
+"""Parallel sampling: ``--workers N`` writes the dataset one process writes, byte for byte."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from bench import datasets
+from bench.cli import main
+
+
+@pytest.mark.parametrize("name,horizon,policy", [("ring", 10, "expert"),
+                                                 ("highway", 3, "random")])
+def test_two_workers_write_the_same_dataset_as_one(short_scenario, tmp_path, name, horizon,
+                                                   policy):
+    scenario = short_scenario(name, horizon)
+    made = {}
+    for workers in (1, 2):
+        out = tmp_path / f"workers-{workers}"
+        made[workers] = datasets.generate(scenario, split="train", episodes=3, seed=5, out=out,
+                                          policy=policy, workers=workers)
+    one, two = (tmp_path / f"workers-{w}" for w in (1, 2))
+    assert (one / datasets.DATA_FILE).read_bytes() == (two / datasets.DATA_FILE).read_bytes()
+    assert (one / datasets.META_FILE).read_text() == (two / datasets.META_FILE).read_text()
+    assert made[2].metadata["counts"]["episodes"] == 3
+    assert datasets.check(two)["counts"] == made[1].metadata["counts"]
+    # --force keeps its meaning with workers: refused without it, replaced with it
+    with pytest.raises(datasets.DatasetError, match="already exists"):
+        datasets.generate(scenario, split="train", episodes=1, seed=5, out=two, workers=2)
+    datasets.generate(scenario, split="train", episodes=1, seed=6, out=two, workers=2,
+                      force=True)
+    assert datasets.check(two)["counts"]["episodes"] == 1
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]  # no temporaries left
+
+
+def test_episodes_do_not_depend_on_the_episodes_before(short_scenario, tmp_path):
+    """A worker samples any subset of the episodes, so each must stand alone (random policy
+    included): the first two episodes of a three-episode dataset are those of a two-episode one."""
+    scenario = short_scenario("highway", 3)
+    for n in (2, 3):
+        datasets.generate(scenario, split="train", episodes=n, seed=1, out=tmp_path / str(n),
+                          policy="random")
+    two, three = (datasets.load(tmp_path / str(n)) for n in (2, 3))
+    assert (three.actions[:len(two)] == two.actions).all()
+    assert (three.obs[:len(two)] == two.obs).all()
+
+
+def test_perf_sample_reports_each_worker_count(short_scenario, capsys):
+    scenario = short_scenario("ring", 5)
+    assert main(["perf", "sample", str(scenario), "--workers", "1,2", "--episodes", "2",
+                 "--json"]) == 0
+    rows = json.loads(capsys.readouterr().out)
+    assert [r["workers"] for r in rows] == [1, 2]
+    assert rows[0]["transitions"] == rows[1]["transitions"] > 0
+    assert all(r["agent_steps_per_s"] > 0 for r in rows)
+
+
+@pytest.mark.parametrize("argv,message", [
+    (["demos", "generate", "ring", "--episodes", "1", "--seed", "0", "--out", "x",
+      "--workers", "0"], "--workers must be >= 1"),
+    (["perf", "sample", "ring", "--workers", "1,two"], "--workers must be whole numbers"),
+    (["perf", "env", "ring", "--compare-stock"], "only highway-env scenarios"),
+])
+def test_bad_worker_and_engine_options_are_one_line_usage_errors(argv, message, capsys):
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and message in err[0] and "Traceback" not in err[0]
