@@ -485,10 +485,11 @@ class FastRoad(JoinedLanesRoad):
 
     def step(self, dt: float) -> None:
         """``Road.step``: every vehicle steps, then ``handle_collisions`` for each pair in the same
-        order, skipping the pairs that ``RoadObject._is_colliding``'s own pre-check would reject
-        (farther apart than half their diagonals plus ``speed * dt`` of the first), which leave
-        every vehicle unchanged. The filter's distances are vectorised; ``MARGIN`` covers their
-        rounding, so every pair the pre-check could accept reaches the exact test."""
+        order, skipping pairs for which it changes nothing: those that the pre-check of
+        ``RoadObject._is_colliding`` rejects (farther apart than half their diagonals plus
+        ``speed * dt`` of the first; distances vectorised here, ``MARGIN`` covering their
+        rounding), and those that ``_apart`` proves ``utils.are_polygons_intersecting`` will find
+        neither intersecting nor about to intersect."""
         self.moved()
         vehicles, objects = self._vehicles, self.objects
         self.locating = []
@@ -510,8 +511,12 @@ class FastRoad(JoinedLanesRoad):
         # np.nonzero walks row by row, columns in order: vehicle i against vehicles j > i, then
         # the objects, as Road.step does.
         close = ~(dist > half[:n, None] + half[None, :] + reach[:, None] + MARGIN)  # NaN: test
-        for i, j in zip(*np.nonzero(np.triu(close, k=1))):
-            vehicles[i].handle_collisions(everything[j], dt)
+        boxes: dict[int, tuple[float, ...]] = {}
+        for i, j in np.argwhere(np.triu(close, k=1)).tolist():
+            a = boxes.get(i) or boxes.setdefault(i, _box(everything[i], dt))
+            b = boxes.get(j) or boxes.setdefault(j, _box(everything[j], dt))
+            if not _apart(a, b):
+                vehicles[i].handle_collisions(everything[j], dt)
 
 
 class FastPriorityRoad(FastRoad, PriorityRoad):
@@ -547,6 +552,33 @@ class FastPriorityRoad(FastRoad, PriorityRoad):
                     (position_2, 1.5 * v2.LENGTH, 0.9 * v2.WIDTH, headings_2[t])):
                 return True
         return None
+
+
+def _box(obj: Any, dt: float) -> tuple[float, ...]:
+    """Centre, heading cosine and sine, half length and width, and ``velocity * dt`` of ``obj``'s
+    rectangle (``RoadObject.polygon``), in plain floats."""
+    x, y = float(obj.position[0]), float(obj.position[1])
+    c, s = math.cos(obj.heading), math.sin(obj.heading)
+    speed = float(obj.speed)
+    return x, y, c, s, obj.LENGTH / 2, obj.WIDTH / 2, speed * c * dt, speed * s * dt
+
+
+def _apart(a: tuple[float, ...], b: tuple[float, ...]) -> bool:
+    """Whether ``utils.are_polygons_intersecting`` (separating axes: the edge normals of both
+    rectangles) must return neither intersecting nor will-intersect: on one of those axes the
+    gap between the projections, less the projected relative displacement by which the swept
+    interval can grow, exceeds ``MARGIN``. highway-env then sets both flags false on that axis
+    and never sets them back, so ``handle_collisions`` does nothing."""
+    xa, ya, ca, sa, la, wa, dxa, dya = a
+    xb, yb, cb, sb, lb, wb, dxb, dyb = b
+    dx, dy, vx, vy = xa - xb, ya - yb, dxa - dxb, dya - dyb
+    for nx, ny in ((ca, sa), (-sa, ca), (cb, sb), (-sb, cb)):
+        reach_a = la * abs(ca * nx + sa * ny) + wa * abs(ca * ny - sa * nx)
+        reach_b = lb * abs(cb * nx + sb * ny) + wb * abs(cb * ny - sb * nx)
+        gap = abs(dx * nx + dy * ny) - reach_a - reach_b - abs(vx * nx + vy * ny)
+        if gap > MARGIN:
+            return True
+    return False
 
 
 FAST_ROADS: dict[type[Road], type[Road]] = {JoinedLanesRoad: FastRoad,
