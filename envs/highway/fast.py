@@ -93,6 +93,7 @@ class LaneBounds:
         self.slack = column(lambda ln: abs(ln.amplitude) if type(ln) is SineLane else 0.0)
         self.radius = column(lambda ln: ln.radius if type(ln) is CircularLane else 0.0)
         self.length = np.array([float(lane.length) for lane in lanes])
+        self.vehicle_length = np.array([float(lane.VEHICLE_LENGTH) for lane in lanes])
         # on_lane (margin 1): |lateral| <= width / 2 + 1 for lanes whose width_at is constant
         self.half_width = column(lambda ln: ln.width / 2 + 1, default=math.inf)
 
@@ -117,10 +118,11 @@ class LaneBounds:
                 + np.maximum(-s_hi, 0.0) - 2 * MARGIN)
 
     def may_hold(self, xy: np.ndarray) -> np.ndarray:
-        """Where ``on_lane(position, margin=1)`` may be true (-5 <= s < length + 5); NaN: may."""
+        """Where ``on_lane(position, margin=1)`` may be true (``|lateral| <= width / 2 + 1`` and
+        ``-VEHICLE_LENGTH <= s < length + VEHICLE_LENGTH``); with NaN, it may."""
         lateral, s_lo, s_hi = self.of(xy)
-        return ~((lateral > self.half_width) | (s_hi < -AbstractLane.VEHICLE_LENGTH)
-                 | (s_lo >= self.length + AbstractLane.VEHICLE_LENGTH))
+        return ~((lateral > self.half_width) | (s_hi < -self.vehicle_length)
+                 | (s_lo >= self.length + self.vehicle_length))
 
 
 class FastVehicle:
