@@ -1,0 +1,598 @@
+"""The fast highway-env engine: the stock backend's roads and vehicles, computing the same numbers
+with less work. Selected by the scenario field ``engine: fast`` (the default; ``stock`` is
+``HighwayBackend`` as it is).
+
+Every lever keeps trajectories bit-identical to the stock engine: it either *memoises* a pure
+function of state that does not change between two moves (calling highway-env's own function once
+instead of many times), *skips* work whose outcome is known without changing any value (a
+conservative filter before the exact test, with a margin far above rounding error), or replaces a
+numpy call on one number by comparisons that give the same value (``_clip``). Floating-point
+arithmetic that results depend on is highway-env's own, on the same inputs in the same order. The
+levers, each documented where defined:
+
+- lane coordinates, direction and velocity memoised per vehicle until it moves
+  (``FastVehicle.lane_coordinates``), the coordinates filled by the closest-lane search of the move
+  itself, which evaluates only the lanes that cheap bounds cannot rule out (``FastVehicle.locate``,
+  ``LaneBounds``);
+- neighbour search over per-lane buckets built once per move of the traffic
+  (``FastRoad.neighbour_vehicles``) instead of every vehicle scanning every vehicle;
+- a broad phase before highway-env's collision test (``FastRoad.step``);
+- constant-speed predictions memoised per vehicle state and a vectorised pre-check before the
+  exact conflict test of ``RegulatedRoad`` (``FastPriorityRoad.is_conflict_possible``);
+- ``np.clip`` of one number as two comparisons (``_clip``) in the decisions, copied line by line.
+
+Nothing in highway-env is patched: the fast classes subclass ours and are injected through
+``HighwayBackend``'s ``agent_class``, ``background_class`` and ``road_class``. The memos assume
+what highway-env's simulation loop guarantees: a vehicle's position, heading and lane change only in
+its ``step`` (``road.step``), and vehicles join or leave only through ``road.vehicles``.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+from highway_env import utils
+from highway_env.road.lane import AbstractLane, CircularLane, SineLane, StraightLane
+from highway_env.road.road import Road
+from highway_env.vehicle.behavior import IDMVehicle
+from highway_env.vehicle.kinematics import Vehicle
+from highway_env.vehicle.objects import Landmark
+
+from envs.highway.backend import HighwayBackend
+from envs.highway.scenes import JoinedLanesRoad, PriorityRoad
+from envs.highway.vehicles import BackgroundVehicle, CommandVehicle
+
+# What every filter gives away: work is skipped only when a bound computed in another order misses
+# the exact test by more than this. Rounding at the 20 km a road may span is ~1e-11 m.
+MARGIN = 1e-6  # [m]
+
+
+def _clip(x: float, lo: float, hi: float) -> float:
+    """``np.clip`` of one number (``lo <= hi``): comparisons only, so the same value, NaN too."""
+    if x < lo:
+        return lo
+    if x > hi:
+        return hi
+    return x
+
+
+def _coordinates(obj: Any, lane: AbstractLane) -> tuple[float, float]:
+    """``lane.local_coordinates(obj.position)``, memoised for our vehicles."""
+    if isinstance(obj, FastVehicle):
+        return obj.lane_coordinates(lane)
+    return lane.local_coordinates(obj.position)
+
+
+class LaneBounds:
+    """Cheap bounds on the lane coordinates of many positions on every lane at once.
+
+    From plain elementwise arithmetic on each lane's own parameters (straight and sine lanes:
+    start, direction, amplitude; circular lanes: centre, radius; other lanes give no bounds): a
+    lower bound on ``|lateral|`` and an interval holding the longitudinal coordinate. They differ
+    from ``local_coordinates``'s values by rounding only (~1e-11 m on roads of up to 20 km), and
+    ``MARGIN`` is given away, so a lane is ruled out only when the exact test could not pass.
+    """
+
+    def __init__(self, lanes: list[AbstractLane]):
+        def column(f, default=0.0):
+            return np.array([f(lane) if type(lane) in self.KINDS else default for lane in lanes],
+                            dtype=float)
+
+        kinds = [type(lane) for lane in lanes]
+        self.straight = np.array([k in (StraightLane, SineLane) for k in kinds])
+        self.circular = np.array([k is CircularLane for k in kinds])
+        self.x0 = column(lambda ln: (ln.center if type(ln) is CircularLane else ln.start)[0])
+        self.y0 = column(lambda ln: (ln.center if type(ln) is CircularLane else ln.start)[1])
+        straight = (StraightLane, SineLane)
+        self.ux = column(lambda ln: ln.direction[0] if type(ln) in straight else 0.0)
+        self.uy = column(lambda ln: ln.direction[1] if type(ln) in straight else 0.0)
+        self.nx = column(lambda ln: ln.direction_lateral[0] if type(ln) in straight else 0.0)
+        self.ny = column(lambda ln: ln.direction_lateral[1] if type(ln) in straight else 0.0)
+        self.slack = column(lambda ln: abs(ln.amplitude) if type(ln) is SineLane else 0.0)
+        self.radius = column(lambda ln: ln.radius if type(ln) is CircularLane else 0.0)
+        self.length = np.array([float(lane.length) for lane in lanes])
+        self.vehicle_length = np.array([float(lane.VEHICLE_LENGTH) for lane in lanes])
+        # on_lane (margin 1): |lateral| <= width / 2 + 1 for lanes whose width_at is constant
+        self.half_width = column(lambda ln: ln.width / 2 + 1, default=math.inf)
+
+    KINDS = (StraightLane, SineLane, CircularLane)
+
+    def of(self, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(lower bound on |lateral|, lower and upper bound on longitudinal), each (len(xy), L)."""
+        ex = xy[:, :1] - self.x0
+        ey = xy[:, 1:] - self.y0
+        s = ex * self.ux + ey * self.uy
+        lateral = np.where(self.straight, np.abs(ex * self.nx + ey * self.ny) - self.slack,
+                           np.where(self.circular, np.abs(self.radius - np.hypot(ex, ey)),
+                                    -np.inf)) - MARGIN
+        s_lo = np.where(self.straight, s - MARGIN, -np.inf)
+        s_hi = np.where(self.straight, s + MARGIN, np.inf)
+        return lateral, s_lo, s_hi
+
+    def distance(self, xy: np.ndarray) -> np.ndarray:
+        """Lower bounds on ``distance_with_heading`` (whose heading term is >= 0)."""
+        lateral, s_lo, s_hi = self.of(xy)
+        return (np.maximum(lateral, 0.0) + np.maximum(s_lo - self.length, 0.0)
+                + np.maximum(-s_hi, 0.0) - 2 * MARGIN)
+
+    def may_hold(self, xy: np.ndarray) -> np.ndarray:
+        """Where ``on_lane(position, margin=1)`` may be true (``|lateral| <= width / 2 + 1`` and
+        ``-VEHICLE_LENGTH <= s < length + VEHICLE_LENGTH``); with NaN, it may."""
+        lateral, s_lo, s_hi = self.of(xy)
+        return ~((lateral > self.half_width) | (s_hi < -self.vehicle_length)
+                 | (s_lo >= self.length + self.vehicle_length))
+
+
+class FastVehicle:
+    """Mixin for our vehicle classes (before them in the MRO): the same behaviour, less work.
+
+    ``_memo`` holds, for the current position, lane coordinates (by lane) and constant-speed
+    predictions (by the rest of their inputs). ``step`` starts a fresh one. A shallow copy (the
+    expert's probe in ``crossing_acceleration``) shares the position array and so may share the
+    memo; predictions are keyed by speed, which the probe changes.
+    """
+
+    def __init__(self, *args: Any, **kwargs: Any):
+        self._memo: dict[Any, Any] = {}
+        super().__init__(*args, **kwargs)
+
+    # --- memoised geometry --------------------------------------------------------------------
+
+    def lane_coordinates(self, lane: AbstractLane) -> tuple[float, float]:
+        """``lane.local_coordinates(self.position)``: a pure function of the lane and a position
+        that only ``step`` changes, so computed once per lane and step."""
+        memo = self._memo
+        value = memo.get(lane)
+        if value is None:
+            value = memo[lane] = lane.local_coordinates(self.position)
+        return value
+
+    def step(self, dt: float) -> None:
+        self._memo = {}
+        road = self.road
+        if isinstance(road, FastRoad):
+            road.moved()
+        super().step(dt)
+
+    def on_state_update(self) -> None:
+        """``Vehicle.on_state_update``; inside ``FastRoad.step`` the closest-lane search is done
+        for all vehicles together once they have all moved (``FastRoad.locate``): it reads only
+        the vehicle's own position and heading, which no other vehicle's step changes."""
+        road = self.road
+        if isinstance(road, FastRoad) and road.locating is not None:
+            road.locating.append(self)
+            return
+        super().on_state_update()
+
+    def locate(self, table: list, bounds: list[float]) -> None:
+        """The rest of ``Vehicle.on_state_update``, with ``get_closest_lane_index`` computed in
+        fewer lanes: exact distances (``AbstractLane.distance_with_heading``'s operations, the
+        coordinates kept in the memo) in the order of their lower bounds (``LaneBounds``) until
+        the next bound exceeds the best distance. A lane not evaluated is farther than the best,
+        so it is neither the minimum nor equal to it, and the first of equal minima is the stock
+        index."""
+        memo, position, heading = self._memo, self.position, self.heading
+        n = len(table)
+        order = list(range(n))
+        if not any(b != b for b in bounds):  # NaN: evaluate every lane
+            order.sort(key=bounds.__getitem__)
+        distances = [math.inf] * n
+        best = math.inf
+        for k in order:
+            if bounds[k] > best:
+                break
+            lane = table[k][1]
+            if type(lane).distance_with_heading is not AbstractLane.distance_with_heading:
+                d = lane.distance_with_heading(position, heading)
+            else:
+                s, r = memo[lane] = lane.local_coordinates(position)
+                angle = np.abs(lane.local_angle(heading, s))
+                d = abs(r) + max(s - lane.length, 0) + max(0 - s, 0) + 1.0 * angle
+            distances[k] = d
+            best = min(best, d)
+        if any(d != d for d in distances):
+            k = int(np.argmin(distances))
+        else:  # the first minimum, as np.argmin
+            k = min(range(n), key=distances.__getitem__)
+        self.lane_index = table[k][0]
+        self.lane = self.road.network.get_lane(self.lane_index)
+        if self.road.record_history:
+            self.history.appendleft(self.create_from(self))
+
+    @property
+    def direction(self) -> np.ndarray:
+        """``RoadObject.direction``, once per heading (read-only: it is shared)."""
+        value = self._memo.get("direction")
+        if value is None:
+            value = self._memo["direction"] = np.array([np.cos(self.heading),
+                                                        np.sin(self.heading)])
+            value.flags.writeable = False
+        return value
+
+    @property
+    def velocity(self) -> np.ndarray:
+        """``Vehicle.velocity`` (``speed * direction``), once per heading and speed."""
+        speed = self.speed
+        key = ("velocity", speed, math.copysign(1.0, speed))
+        value = self._memo.get(key)
+        if value is None:
+            value = self._memo[key] = speed * self.direction
+            value.flags.writeable = False
+        return value
+
+    def lane_distance_to(self, other: Any, lane: Any = None) -> float:
+        """``RoadUser.lane_distance_to`` (then ``RoadObject.lane_distance_to``) on memoised
+        coordinates: the same subtractions of the same numbers."""
+        if not other:
+            return np.nan
+        mine, theirs = self.lane_index, getattr(other, "lane_index", None)
+        if lane is None and theirs is not None and theirs[:2] != mine[:2]:
+            s_self = self.lane_coordinates(self.lane)[0]
+            s_other = _coordinates(other, other.lane)[0]
+            if theirs[0] == mine[1]:
+                return float(self.lane.length - s_self + s_other)
+            if theirs[1] == mine[0]:
+                return float(-(s_self + other.lane.length - s_other))
+        if not lane:
+            lane = self.lane
+        return _coordinates(other, lane)[0] - self.lane_coordinates(lane)[0]
+
+    def predict_trajectory_constant_speed(self, times: np.ndarray):
+        """``ControlledVehicle.predict_trajectory_constant_speed``, memoised."""
+        positions, headings, _ = self.prediction(times)
+        return positions, headings
+
+    def prediction(self, times: np.ndarray) -> tuple[tuple, tuple, np.ndarray]:
+        """Predicted positions and headings (``ControlledVehicle``'s, computed once per state),
+        plus the positions stacked into one array for vectorised pre-checks. Keyed on everything
+        the prediction reads besides the position (lane, route, speed, times); signed zeros are
+        told apart. ``RegulatedRoad`` asks for it once per pair of vehicles."""
+        speed = self.speed
+        key = ("prediction", times.tobytes(), self.lane_index,
+               tuple(self.route) if self.route else None, speed, math.copysign(1.0, speed))
+        value = self._memo.get(key)
+        if value is None:
+            positions, headings = super().predict_trajectory_constant_speed(times)
+            value = self._memo[key] = (positions, headings, np.array(positions, dtype=float))
+        return value
+
+    # --- the decisions, with np.clip on one number replaced by _clip --------------------------
+
+    def follow_road(self) -> None:
+        """``ControlledVehicle.follow_road``; ``AbstractLane.after_end`` on memoised coordinates."""
+        network = self.road.network
+        lane = network.get_lane(self.target_lane_index)
+        if self.lane_coordinates(lane)[0] > lane.length - lane.VEHICLE_LENGTH / 2:
+            self.target_lane_index = network.next_lane(
+                self.target_lane_index, route=self.route, position=self.position,
+                np_random=self.road.np_random)
+
+    def steering_control(self, target_lane_index: Any) -> float:
+        """``ControlledVehicle.steering_control`` line by line, on memoised coordinates."""
+        target_lane = self.road.network.get_lane(target_lane_index)
+        lane_coords = self.lane_coordinates(target_lane)
+        lane_next_coords = lane_coords[0] + self.speed * self.TAU_PURSUIT
+        lane_future_heading = target_lane.heading_at(lane_next_coords)
+        lateral_speed_command = -self.KP_LATERAL * lane_coords[1]
+        heading_command = np.arcsin(_clip(lateral_speed_command / utils.not_zero(self.speed),
+                                          -1, 1))
+        heading_ref = lane_future_heading + _clip(heading_command, -np.pi / 4, np.pi / 4)
+        heading_rate_command = self.KP_HEADING * utils.wrap_to_pi(heading_ref - self.heading)
+        slip_angle = np.arcsin(_clip(
+            self.LENGTH / 2 / utils.not_zero(self.speed) * heading_rate_command, -1, 1))
+        steering_angle = np.arctan(2 * np.tan(slip_angle))
+        steering_angle = _clip(steering_angle, -self.MAX_STEERING_ANGLE, self.MAX_STEERING_ANGLE)
+        return float(steering_angle)
+
+    def acceleration(self, ego_vehicle: Any, front_vehicle: Any = None,
+                     rear_vehicle: Any = None) -> float:
+        """``IDMVehicle.acceleration`` line by line."""
+        if not ego_vehicle or not isinstance(ego_vehicle, Vehicle):
+            return 0
+        ego_target_speed = getattr(ego_vehicle, "target_speed", 0)
+        if ego_vehicle.lane and ego_vehicle.lane.speed_limit is not None:
+            ego_target_speed = _clip(ego_target_speed, 0, ego_vehicle.lane.speed_limit)
+        acceleration = self.COMFORT_ACC_MAX * (1 - np.power(
+            max(ego_vehicle.speed, 0) / abs(utils.not_zero(ego_target_speed)), self.DELTA))
+        if front_vehicle:
+            d = ego_vehicle.lane_distance_to(front_vehicle)
+            acceleration -= self.COMFORT_ACC_MAX * np.power(
+                self.desired_gap(ego_vehicle, front_vehicle) / utils.not_zero(d), 2)
+        return acceleration
+
+
+class FastBackgroundVehicle(FastVehicle, BackgroundVehicle):
+    """``BackgroundVehicle`` on the fast engine."""
+
+    def act(self, action: Any = None) -> None:
+        """``IDMVehicle.act`` line by line, with ``_clip``."""
+        if self.crashed:
+            return
+        action = {}
+        self.follow_road()
+        if self.enable_lane_change:
+            self.change_lane_policy()
+        action["steering"] = self.steering_control(self.target_lane_index)
+        action["steering"] = _clip(action["steering"], -self.MAX_STEERING_ANGLE,
+                                   self.MAX_STEERING_ANGLE)
+        front_vehicle, rear_vehicle = self.road.neighbour_vehicles(self, self.lane_index)
+        action["acceleration"] = self.acceleration(ego_vehicle=self, front_vehicle=front_vehicle,
+                                                   rear_vehicle=rear_vehicle)
+        if self.lane_index != self.target_lane_index:
+            front_vehicle, rear_vehicle = self.road.neighbour_vehicles(self,
+                                                                       self.target_lane_index)
+            target_idm_acceleration = self.acceleration(
+                ego_vehicle=self, front_vehicle=front_vehicle, rear_vehicle=rear_vehicle)
+            action["acceleration"] = min(action["acceleration"], target_idm_acceleration)
+        action["acceleration"] = _clip(action["acceleration"], -self.ACC_MAX, self.ACC_MAX)
+        Vehicle.act(self, action)
+
+
+class FastCommandVehicle(FastVehicle, CommandVehicle):
+    """``CommandVehicle`` on the fast engine."""
+
+    def act(self, action: Any = None) -> None:
+        """``CommandVehicle.act`` line by line, with ``_clip``."""
+        if self.crashed:
+            return
+        accel, lateral = self.command
+        if self.mode == "accel_steer":
+            if self.lane_index[:2] == self.target_lane_index[:2]:
+                self.target_lane_index = self.lane_index
+            self.follow_road()
+            steering = -float(lateral)
+        else:
+            self.follow_road()
+            steering = self.steering_control(self.target_lane_index)
+        steering = float(_clip(steering, -self.MAX_STEERING_ANGLE, self.MAX_STEERING_ANGLE))
+        accel = max(float(accel), -self.speed / self.sim_step)
+        Vehicle.act(self, {"steering": steering, "acceleration": accel})
+
+
+class _Vehicles(list):
+    """``road.vehicles`` that counts its changes, so that the road knows when its neighbour
+    buckets are out of date."""
+
+    version = 0
+
+    def _changed(self) -> None:
+        self.version += 1
+
+
+def _counting(name: str):
+    method = getattr(list, name)
+
+    def mutate(self, *args):
+        self._changed()
+        return method(self, *args)
+
+    mutate.__name__ = name
+    return mutate
+
+
+for _name in ("append", "extend", "insert", "remove", "pop", "clear", "sort", "reverse",
+              "__setitem__", "__delitem__", "__iadd__", "__imul__"):
+    setattr(_Vehicles, _name, _counting(_name))
+
+
+class FastRoad(JoinedLanesRoad):
+    """``JoinedLanesRoad`` with bucketed neighbour search and a collision broad phase."""
+
+    def __init__(self, *args: Any, **kwargs: Any):
+        self._epoch = 0  # bumped whenever a vehicle moves
+        self._state_key: tuple = ()
+        self._buckets: dict[AbstractLane, list] = {}
+        self.locating: list | None = None  # vehicles whose lane search waits for the others
+        super().__init__(*args, **kwargs)
+
+    @property
+    def vehicles(self) -> list:
+        return self._vehicles
+
+    @vehicles.setter
+    def vehicles(self, value: list) -> None:
+        self._vehicles = _Vehicles(value)
+        self.moved()
+
+    def moved(self) -> None:
+        self._epoch += 1
+
+    def lane_table(self) -> list[tuple[tuple, AbstractLane]]:
+        """Every lane with its index, in ``get_closest_lane_index``'s order (and its bounds)."""
+        if self.__dict__.get("_lane_graph") is not self.network.graph:
+            self._lane_table = [((_from, _to, _id), lane)
+                                for _from, to_dict in self.network.graph.items()
+                                for _to, lanes in to_dict.items()
+                                for _id, lane in enumerate(lanes)]
+            self._lane_column = {lane: k for k, (_, lane) in enumerate(self._lane_table)}
+            self._lane_bounds = LaneBounds([lane for _, lane in self._lane_table])
+            self._lane_graph = self.network.graph
+        return self._lane_table
+
+    def _state(self) -> tuple[list, np.ndarray]:
+        """``vehicles + objects`` and where each may be on each lane (``LaneBounds.may_hold``),
+        once per move of the traffic and change of the vehicle list."""
+        key = (self._epoch, self._vehicles.version, id(self.objects), len(self.objects))
+        if key != self._state_key:
+            everything = self._vehicles + self.objects
+            self.lane_table()
+            xy = np.array([o.position for o in everything], dtype=float).reshape(-1, 2)
+            self._everything, self._may_hold = everything, self._lane_bounds.may_hold(xy)
+            self._buckets, self._state_key = {}, key
+        return self._everything, self._may_hold
+
+    def _bucket(self, lane: AbstractLane) -> list[tuple[int, Any, float]]:
+        """(index in ``vehicles + objects``, object, longitudinal) of every object on ``lane``
+        (``on_lane`` with margin 1, as ``neighbour_vehicles`` tests), in list order. Objects that
+        ``LaneBounds`` rules out are not tested."""
+        everything, may_hold = self._state()
+        bucket = self._buckets.get(lane)
+        if bucket is None:
+            bucket = self._buckets[lane] = []
+            for i in np.flatnonzero(may_hold[:, self._lane_column[lane]]).tolist():
+                v = everything[i]
+                if isinstance(v, Landmark):
+                    continue
+                s_v, lat_v = _coordinates(v, lane)
+                if lane.on_lane(v.position, s_v, lat_v, margin=1):
+                    bucket.append((i, v, s_v))
+        return bucket
+
+    def locate(self, vehicles: list[FastVehicle]) -> None:
+        """The closest-lane search of ``vehicles`` after they moved, with the bounds of all of them
+        on all lanes computed together (``FastVehicle.locate``)."""
+        if not vehicles:
+            return
+        table = self.lane_table()
+        xy = np.array([v.position for v in vehicles], dtype=float)
+        for v, row in zip(vehicles, self._lane_bounds.distance(xy).tolist()):
+            v.locate(table, row)
+
+    def neighbour_vehicles(self, vehicle, lane_index=None):
+        """``JoinedLanesRoad.neighbour_vehicles`` from the buckets of the joined lanes.
+
+        The stock search visits every object in list order, places it on the first joined lane
+        it is on and keeps the nearest ahead (the last of equals) and behind (the first of
+        equals). Here each object also goes to the first bucket, in link order, that holds it,
+        and the candidates are visited in list order, so the same comparisons pick the same
+        vehicles; objects on none of the lanes could not have been picked."""
+        lane_index = lane_index or vehicle.lane_index
+        if not lane_index:
+            return None, None
+        links = self._links(lane_index)
+        s = _coordinates(vehicle, links[0][0])[0]
+        if len(links) == 1:
+            candidates = [(v, s_v + links[0][1]) for _, v, s_v in self._bucket(links[0][0])]
+        else:
+            placed: dict[int, tuple[Any, float]] = {}
+            for lane, offset in links:
+                for i, v, s_v in self._bucket(lane):
+                    if i not in placed:
+                        placed[i] = (v, s_v + offset)
+            candidates = [placed[i] for i in sorted(placed)]
+        s_front = s_rear = None
+        v_front = v_rear = None
+        for v, s_v in candidates:
+            if v is vehicle:
+                continue
+            if s <= s_v and (s_front is None or s_v <= s_front):
+                s_front, v_front = s_v, v
+            if s_v < s and (s_rear is None or s_v > s_rear):
+                s_rear, v_rear = s_v, v
+        return v_front, v_rear
+
+    # --- dynamics -----------------------------------------------------------------------------
+
+    def step(self, dt: float) -> None:
+        """``Road.step``: every vehicle steps, then ``handle_collisions`` for each pair in the same
+        order, skipping pairs for which it changes nothing: those that the pre-check of
+        ``RoadObject._is_colliding`` rejects (farther apart than half their diagonals plus
+        ``speed * dt`` of the first; distances vectorised here, ``MARGIN`` covering their
+        rounding), and those that ``_apart`` proves ``utils.are_polygons_intersecting`` will find
+        neither intersecting nor about to intersect."""
+        self.moved()
+        vehicles, objects = self._vehicles, self.objects
+        self.locating = []
+        try:
+            for vehicle in vehicles:
+                vehicle.step(dt)
+        finally:
+            moved, self.locating = self.locating, None
+        self.moved()
+        self.locate(moved)
+        n = len(vehicles)
+        everything = list(vehicles) + list(objects)
+        if n == 0:
+            return
+        xy = np.array([o.position for o in everything], dtype=float)
+        half = np.array([o.diagonal for o in everything], dtype=float) / 2
+        reach = np.array([v.speed for v in vehicles], dtype=float) * dt
+        dist = np.sqrt(((xy[:n, None, :] - xy[None, :, :]) ** 2).sum(axis=2))
+        # np.nonzero walks row by row, columns in order: vehicle i against vehicles j > i, then
+        # the objects, as Road.step does.
+        close = ~(dist > half[:n, None] + half[None, :] + reach[:, None] + MARGIN)  # NaN: test
+        boxes: dict[int, tuple[float, ...]] = {}
+        for i, j in np.argwhere(np.triu(close, k=1)).tolist():
+            a = boxes.get(i) or boxes.setdefault(i, _box(everything[i], dt))
+            b = boxes.get(j) or boxes.setdefault(j, _box(everything[j], dt))
+            if not _apart(a, b):
+                vehicles[i].handle_collisions(everything[j], dt)
+
+
+class FastPriorityRoad(FastRoad, PriorityRoad):
+    """``PriorityRoad`` on the fast engine: regulation as ``RegulatedRoad.step`` does it, with
+    memoised predictions and a vectorised pre-check in the conflict test."""
+
+    def step(self, dt: float) -> None:
+        """``RegulatedRoad.step``'s regulation, then ``FastRoad.step`` (``Road.step``)."""
+        self.steps += 1
+        if self.steps % int(1 / dt / self.REGULATION_FREQUENCY) == 0:
+            self.enforce_road_rules()
+        FastRoad.step(self, dt)
+
+    @staticmethod
+    def is_conflict_possible(v1: Any, v2: Any, horizon: float = PriorityRoad.CONFLICT_HORIZON,
+                             step: float = 0.25) -> bool | None:
+        """``RegulatedRoad.is_conflict_possible``: the same predictions (memoised) and, at each
+        time in order, the same distance pre-check and rectangle test; times where the vectorised
+        distance exceeds ``LENGTH + MARGIN`` are skipped, as the exact pre-check would skip them."""
+        if not (isinstance(v1, FastVehicle) and isinstance(v2, FastVehicle)):
+            return PriorityRoad.is_conflict_possible(v1, v2, horizon, step)
+        times = np.arange(step, horizon, step)
+        positions_1, headings_1, xy1 = v1.prediction(times)
+        positions_2, headings_2, xy2 = v2.prediction(times)
+        k = min(len(xy1), len(xy2))  # zip(strict=False)
+        near = ~(np.sqrt(((xy2[:k] - xy1[:k]) ** 2).sum(axis=1)) > v1.LENGTH + MARGIN)
+        for t in np.flatnonzero(near):
+            position_1, position_2 = positions_1[t], positions_2[t]
+            if np.linalg.norm(position_2 - position_1) > v1.LENGTH:
+                continue
+            if utils.rotated_rectangles_intersect(
+                    (position_1, 1.5 * v1.LENGTH, 0.9 * v1.WIDTH, headings_1[t]),
+                    (position_2, 1.5 * v2.LENGTH, 0.9 * v2.WIDTH, headings_2[t])):
+                return True
+        return None
+
+
+def _box(obj: Any, dt: float) -> tuple[float, ...]:
+    """Centre, heading cosine and sine, half length and width, and ``velocity * dt`` of ``obj``'s
+    rectangle (``RoadObject.polygon``), in plain floats."""
+    x, y = float(obj.position[0]), float(obj.position[1])
+    c, s = math.cos(obj.heading), math.sin(obj.heading)
+    speed = float(obj.speed)
+    return x, y, c, s, obj.LENGTH / 2, obj.WIDTH / 2, speed * c * dt, speed * s * dt
+
+
+def _apart(a: tuple[float, ...], b: tuple[float, ...]) -> bool:
+    """Whether ``utils.are_polygons_intersecting`` (separating axes: the edge normals of both
+    rectangles) must return neither intersecting nor will-intersect: on one of those axes the
+    gap between the projections, less the projected relative displacement by which the swept
+    interval can grow, exceeds ``MARGIN``. highway-env then sets both flags false on that axis
+    and never sets them back, so ``handle_collisions`` does nothing."""
+    xa, ya, ca, sa, la, wa, dxa, dya = a
+    xb, yb, cb, sb, lb, wb, dxb, dyb = b
+    dx, dy, vx, vy = xa - xb, ya - yb, dxa - dxb, dya - dyb
+    for nx, ny in ((ca, sa), (-sa, ca), (cb, sb), (-sb, cb)):
+        reach_a = la * abs(ca * nx + sa * ny) + wa * abs(ca * ny - sa * nx)
+        reach_b = lb * abs(cb * nx + sb * ny) + wb * abs(cb * ny - sb * nx)
+        gap = abs(dx * nx + dy * ny) - reach_a - reach_b - abs(vx * nx + vy * ny)
+        if gap > MARGIN:
+            return True
+    return False
+
+
+FAST_ROADS: dict[type[Road], type[Road]] = {JoinedLanesRoad: FastRoad,
+                                            PriorityRoad: FastPriorityRoad}
+
+
+class FastHighwayBackend(HighwayBackend):
+    """``HighwayBackend`` with the fast vehicles and the fast version of the scene's road."""
+
+    agent_class = FastCommandVehicle
+    background_class: type[IDMVehicle] = FastBackgroundVehicle
+
+    def __init__(self, *args: Any, **kwargs: Any):
+        super().__init__(*args, **kwargs)
+        self.road_class = FAST_ROADS[self.road_class or self.scene.road_class]
