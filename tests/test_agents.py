@@ -30,6 +30,7 @@ def cartpole_task(seed: int = 0, budget: Budget | None = None, episodes: int = 4
 
 def mean_return(agent, episodes: int = 10) -> float:
     env = GymParallelEnv(gym.make("CartPole-v1"))
+    agent.bind(env)
     roll = collect(env, lambda obs, labels: agent.act(obs), episodes=episodes, seed=777,
                    on_reset=agent.reset)
     return float(np.mean(roll.returns))
