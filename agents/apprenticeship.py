@@ -11,8 +11,8 @@ phi(s) = [1, u, u^2] with u the observation standardised by the expert's mean an
 [-1, 1] (so phi is in [0, 1], as the paper assumes): the constant rewards staying in the episode,
 u^2 lets a linear reward prefer the expert's typical values. The weights w are saved and are
 readable with ``reward_weights()``; ``reward(obs, action, next_obs)`` evaluates w . phi(obs).
-Feature expectations of the learner are estimated from each iteration's last PPO rollout:
-sum of gamma^age phi(s) over its rows divided by the number of trajectories that start in it.
+Feature expectations of the learner are estimated from each iteration's last PPO rollout: the sum
+of gamma^age phi(s) over the rows of trajectories that start in it, divided by their number.
 """
 
 from __future__ import annotations
@@ -61,6 +61,9 @@ class Apprenticeship(PPOImitation):
         self.linear = LinearReward(int(np.prod(self.observation_space.shape)))
 
     def feature_expectations(self, data: Transitions) -> np.ndarray:
+        # only trajectories that start in ``data``: the tail of one begun in an earlier rollout
+        # would add features without its start, inflating mu (and so rewarding early crashes)
+        data = data.take(np.flatnonzero(np.isin(data.traj, data.traj[data.step == 0])))
         starts = max(1, int((data.step == 0).sum()))
         weights = self.config.gamma ** data.step.astype(np.float64)
         return (weights[:, None] * self.linear.features(data.obs)).sum(0) / starts

@@ -29,5 +29,5 @@ def test_apprenticeship_beats_random_clearly():
     agent = make_agent("apprenticeship", seed=0, **PPO)
     agent.train(cartpole_task(budget=BUDGET, episodes=10))
     assert agent.extra["margins"][-1] < agent.extra["margins"][0]
-    assert mean_return(agent) >= 3 * random_return  # measured: 73 against random 20.5
+    assert mean_return(agent) >= 3 * random_return
     assert np.isfinite(agent.reward_weights()).all()
