@@ -227,7 +227,9 @@ def generate(scenario_name: str | Path, *, split: str, episodes: int, seed: int,
             pool = context.Pool(min(workers, episodes), initializer=_start_worker,
                                 initargs=(scenario_name, split, policy, overrides))
             results = pool.imap(_worker_episode, tasks)
-        for result in progress(results) if progress else results:
+        # progress wraps the episode numbers, as it did before there were workers
+        numbers = progress(range(episodes)) if progress else range(episodes)
+        for _, result in zip(numbers, results):
             writer.write_table(result.table)
             counts["episodes"] += 1
             counts["transitions"] += result.table.num_rows
