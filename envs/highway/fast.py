@@ -331,24 +331,9 @@ class FastBackgroundVehicle(FastVehicle, BackgroundVehicle):
 
 
 class FastCommandVehicle(FastVehicle, CommandVehicle):
-    """``CommandVehicle`` on the fast engine."""
+    """``CommandVehicle`` on the fast engine: its ``act`` with ``_clip`` for ``np.clip``."""
 
-    def act(self, action: Any = None) -> None:
-        """``CommandVehicle.act`` line by line, with ``_clip``."""
-        if self.crashed:
-            return
-        accel, lateral = self.command
-        if self.mode == "accel_steer":
-            if self.lane_index[:2] == self.target_lane_index[:2]:
-                self.target_lane_index = self.lane_index
-            self.follow_road()
-            steering = -float(lateral)
-        else:
-            self.follow_road()
-            steering = self.steering_control(self.target_lane_index)
-        steering = float(_clip(steering, -self.MAX_STEERING_ANGLE, self.MAX_STEERING_ANGLE))
-        accel = max(float(accel), -self.speed / self.sim_step)
-        Vehicle.act(self, {"steering": steering, "acceleration": accel})
+    clip = staticmethod(_clip)
 
 
 class _Vehicles(list):

@@ -85,6 +85,8 @@ class CommandVehicle(RoadUser, IDMVehicle):
     In both modes the acceleration is clipped so that the speed never becomes negative.
     """
 
+    clip = staticmethod(np.clip)  # the fast engine swaps in an equal scalar version
+
     desired_speed: float = 25.0
     is_yielding: bool = False  # set by highway-env's RegulatedRoad.enforce_road_rules
 
@@ -150,6 +152,6 @@ class CommandVehicle(RoadUser, IDMVehicle):
         else:
             self.follow_road()
             steering = self.steering_control(self.target_lane_index)
-        steering = float(np.clip(steering, -self.MAX_STEERING_ANGLE, self.MAX_STEERING_ANGLE))
+        steering = float(self.clip(steering, -self.MAX_STEERING_ANGLE, self.MAX_STEERING_ANGLE))
         accel = max(float(accel), -self.speed / self.sim_step)
         Vehicle.act(self, {"steering": steering, "acceleration": accel})
