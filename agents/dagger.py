@@ -17,6 +17,7 @@ import copy
 import dataclasses
 
 import numpy as np
+import torch
 
 from agents.api import Task
 from agents.bc import BC, BCConfig
@@ -103,8 +104,6 @@ class DAgger(BC):
 
     def _keep_best(self, candidates: list[dict], val: list[tuple[Transitions, np.ndarray]]
                    ) -> None:
-        import torch
-
         xv = Transitions.concatenate([d for d, _ in val])
         yv = np.concatenate([lab for _, lab in val])
         obs = torch.as_tensor(xv.history(self.config.history))

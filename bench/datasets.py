@@ -270,7 +270,7 @@ def generate(scenario_name: str | Path, *, split: str, episodes: int, seed: int,
             "files": files,
         }
         (tmp / META_FILE).write_text(json.dumps(meta, indent=2, sort_keys=True) + "\n")
-        _swap_into_place(tmp, out)
+        swap_into_place(tmp, out)
     except BaseException:
         if pool is not None:
             pool.terminate()
@@ -289,7 +289,7 @@ def _space_json(space: Any) -> dict[str, Any]:
             "high": space.high.tolist()}
 
 
-def _swap_into_place(tmp: Path, out: Path) -> None:
+def swap_into_place(tmp: Path, out: Path) -> None:
     """Rename ``tmp`` to ``out``; an existing ``out`` is removed only after the new one is there."""
     if out.exists():
         old = out.parent / f".{out.name}.old-{os.getpid()}"

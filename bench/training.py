@@ -120,7 +120,7 @@ def train(method: str, scenario_name: str, *, demos: Path, out: Path, seed: int,
     tmp = out.parent / f".{out.name}.tmp-{os.getpid()}"
     shutil.rmtree(tmp, ignore_errors=True)
     agent.save(tmp)
-    datasets._swap_into_place(tmp, out)
+    datasets.swap_into_place(tmp, out)
     return agent
 
 
