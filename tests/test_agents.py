@@ -55,10 +55,9 @@ def test_bc_and_dagger_solve_cartpole(method):
     assert agent.curve and "val_loss" in agent.curve[-1]
 
 
-@pytest.mark.parametrize("method", sorted(METHODS))
+# expert and constant_velocity need a roadmimic env: they are checked on the ring below
+@pytest.mark.parametrize("method", sorted(set(METHODS) - {"expert", "constant_velocity"}))
 def test_every_method_passes_the_conformance_check(method):
-    if method in ("expert", "constant_velocity"):
-        pytest.skip("needs a roadmimic env (checked on the ring below)")
     settings = TINY.get(method, TINY_RL if method not in ("random",) else {})
     report = check_agent(lambda: make_agent(method, seed=3, **settings),
                          lambda: cartpole_task(seed=1))
