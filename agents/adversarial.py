@@ -44,9 +44,13 @@ class AdversarialImitation(PPOImitation):
     def start(self, task: Task) -> None:
         self.expert_data = self.expert_transitions(task)
         self._build()
-        self.discriminator.norm.fit(self.disc_inputs(self.expert_data).numpy())
+        self.fit_input_statistics(self.disc_inputs(self.expert_data).numpy())
         self.disc_opt = torch.optim.Adam(self.discriminator.parameters(),
                                          lr=self.config.disc_learning_rate)
+
+    def fit_input_statistics(self, expert_inputs: np.ndarray) -> None:
+        """Standardise the discriminator's inputs by the expert data's statistics."""
+        self.discriminator.norm.fit(expert_inputs)
 
     def expert_transitions(self, task: Task) -> Transitions:
         return task.demonstrations()

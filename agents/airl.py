@@ -47,14 +47,13 @@ class AIRL(AdversarialImitation):
         self.g = Discriminator(size, tuple(self.config.disc_hidden))
         self.h = Discriminator(size, tuple(self.config.disc_hidden))
         self.discriminator = torch.nn.ModuleDict({"g": self.g, "h": self.h})
-        self.discriminator.norm = self.g.norm  # fitted on expert states in start()
 
     def disc_inputs(self, data: Transitions) -> torch.Tensor:
         return torch.as_tensor(data.obs)
 
-    def start(self, task) -> None:
-        super().start(task)
-        self.h.norm.load_state_dict(self.g.norm.state_dict())
+    def fit_input_statistics(self, expert_inputs: np.ndarray) -> None:
+        self.g.norm.fit(expert_inputs)  # g and h both read states
+        self.h.norm.fit(expert_inputs)
 
     def shaped_reward(self, data: Transitions) -> torch.Tensor:
         """f(s, a, s') = g(s) + gamma * (1 - done) * h(s') - h(s)."""

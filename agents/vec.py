@@ -208,6 +208,8 @@ class LearnedReward(VecEnvWrapper):
     def take(self) -> Transitions:
         """The live transitions seen since the last call; a trajectory that began in an earlier
         rollout keeps its id and its ``step`` counts from its true start."""
+        if not self._seen:  # every slot stayed empty
+            raise RuntimeError("the rollout saw no live vehicle")
         obs, acts, nxt, term, traj, age = (np.concatenate(x) for x in zip(*self._seen))
         self._seen = []
         return Transitions(obs=obs, actions=acts, next_obs=nxt, done=term, traj=traj, step=age)
