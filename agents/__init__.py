@@ -7,6 +7,7 @@ calibration baselines (``expert``, ``random``, ``constant_velocity``).
 
 from __future__ import annotations
 
+import importlib
 import json
 from pathlib import Path
 
@@ -42,7 +43,7 @@ METHODS.update(BASELINE_AGENTS)
 __all__ = ["AIRL", "BASELINES", "BC", "METHODS", "Agent", "AgentFileError", "Apprenticeship",
            "Budget", "BudgetExceeded", "ConstantVelocityPolicy", "DAgger", "ExpertPolicy", "GAIL",
            "GAIfO", "NeedNotDeclared", "RandomPolicy", "Task", "Usage", "load_agent",
-           "make_agent"]
+           "make_agent", "resolve_method"]
 
 
 def make_agent(method: str, *, seed: int = 0, **settings) -> Agent:
@@ -51,8 +52,30 @@ def make_agent(method: str, *, seed: int = 0, **settings) -> Agent:
     return METHODS[method](seed=seed, **settings)
 
 
-def load_agent(directory: str | Path) -> Agent:
-    """Rebuild a saved agent from ``config.json`` + ``weights.safetensors`` (no unpickling)."""
+def resolve_method(spec: str) -> type[Agent]:
+    """A built-in method name, or a submitted agent's entry point ``module:Class`` (an
+    ``Agent`` subclass importable from the working directory or the installed packages)."""
+    if spec in METHODS:
+        return METHODS[spec]
+    module_name, sep, attr = spec.partition(":")
+    if not sep or not module_name or not attr:
+        raise ValueError(f"unknown method {spec!r} (known: {', '.join(sorted(METHODS))}; "
+                         f"or an entry point module:Class)")
+    try:
+        module = importlib.import_module(module_name)
+    except ImportError as err:
+        raise ValueError(f"entry point {spec}: cannot import {module_name} ({err})") from None
+    cls = getattr(module, attr, None)
+    if not (isinstance(cls, type) and issubclass(cls, Agent)):
+        raise ValueError(f"entry point {spec}: {attr} is not an agents.Agent subclass")
+    return cls
+
+
+def load_agent(directory: str | Path, agent_cls: type[Agent] | None = None) -> Agent:
+    """Rebuild a saved agent from ``config.json`` + ``weights.safetensors`` (no unpickling).
+
+    A submitted agent (not a built-in method) is rebuilt through its ``agent_cls``, given by the
+    caller: the class is never looked up from what the file says."""
     directory = Path(directory)
     config_file = directory / CONFIG_FILE
     if not config_file.is_file():
@@ -61,14 +84,15 @@ def load_agent(directory: str | Path) -> Agent:
         saved = json.loads(config_file.read_text())
     except (json.JSONDecodeError, UnicodeDecodeError) as err:
         raise AgentFileError(f"{config_file}: not valid JSON ({err})") from None
-    if not isinstance(saved, dict) or saved.get("method") not in METHODS:
+    known = {**METHODS, **({agent_cls.name: agent_cls} if agent_cls is not None else {})}
+    if not isinstance(saved, dict) or saved.get("method") not in known:
         method = saved.get("method") if isinstance(saved, dict) else None
         raise AgentFileError(f"{config_file}: method: unknown method {method!r}")
     for key in ("observation_space", "action_space"):
         if not isinstance(saved.get(key), dict):
             raise AgentFileError(f"{config_file}: {key}: missing or not an object")
     try:
-        agent = METHODS[saved["method"]].from_config(saved)
+        agent = known[saved["method"]].from_config(saved)
     except (TypeError, ValueError, KeyError) as err:
         raise AgentFileError(f"{config_file}: config: {err}") from None
     if agent.modules():

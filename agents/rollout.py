@@ -25,6 +25,8 @@ class Rollouts:
     ends: list[str]  # per trajectory: collision / off_road / arrived / horizon / ...
     distance: list[float]  # per trajectory: metres driven (0 without kinematic records)
     episodes: int
+    keys: list[tuple[int, str]]  # per trajectory: (episode index, agent id), to pair rollouts
+    records: list[dict[str, Any]] | None = None  # per row: the kinematic record after the step
 
     @property
     def agent_steps(self) -> int:
@@ -36,20 +38,23 @@ def episode_seeds(seed: int, episodes: int) -> list[int]:
 
 
 def collect(env: Any, act: ActFn, *, episodes: int, seed: int, oracle: Any = None,
-            on_reset: Callable[[], None] | None = None, max_agent_steps: int | None = None
-            ) -> Rollouts:
+            on_reset: Callable[[], None] | None = None, max_agent_steps: int | None = None,
+            keep_records: bool = False) -> Rollouts:
     """Run ``episodes`` episodes (seeds from ``seed``), acting with ``act(obs, labels)`` where
     ``labels`` are ``oracle.label(...)`` for the live agents (``None`` without an oracle).
-    Stops early before a step that would take more than ``max_agent_steps`` agent-steps in all."""
+    Stops early before a step that would take more than ``max_agent_steps`` agent-steps in all.
+    ``keep_records`` keeps each row's kinematic record (the state the action led to) for metrics."""
     rows: dict[str, list] = {k: [] for k in ("obs", "actions", "next_obs", "done", "traj", "step")}
     labels: list[Any] = []
     returns: list[float] = []
     ends: list[str] = []
     distance: list[float] = []
+    keys: list[tuple[int, str]] = []
+    records: list[dict[str, Any]] = []
     policy_step = float(getattr(env, "cfg", {}).get("timing", {}).get("policy_step", 0.0))
     taken = done_episodes = 0
     budget_left = True
-    for ep_seed in episode_seeds(seed, episodes):
+    for episode, ep_seed in enumerate(episode_seeds(seed, episodes)):
         if not budget_left:
             break
         obs, _ = env.reset(seed=ep_seed)
@@ -69,6 +74,7 @@ def collect(env: Any, act: ActFn, *, episodes: int, seed: int, oracle: Any = Non
                     returns.append(0.0)
                     ends.append("running")
                     distance.append(0.0)
+                    keys.append((episode, a))
             lab = oracle.label(list(live)) if oracle is not None else None
             actions = act(live, lab)
             nxt, rew, term, trunc, info = env.step(actions)
@@ -86,6 +92,8 @@ def collect(env: Any, act: ActFn, *, episodes: int, seed: int, oracle: Any = Non
                     labels.append(np.asarray(lab[a]))
                 returns[k] += float(rew.get(a, 0.0))
                 record = info.get(a, {}).get("record")
+                if keep_records:
+                    records.append(record)
                 if record is not None:
                     distance[k] += float(record["speed"]) * policy_step
                 if ended:
@@ -100,4 +108,4 @@ def collect(env: Any, act: ActFn, *, episodes: int, seed: int, oracle: Any = Non
                               done=stacked["done"].astype(bool), traj=stacked["traj"],
                               step=stacked["step"])
     return Rollouts(transitions, np.asarray(labels) if oracle is not None else None, returns,
-                    ends, distance, done_episodes)
+                    ends, distance, done_episodes, keys, records if keep_records else None)

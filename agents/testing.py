@@ -88,7 +88,7 @@ def check_agent(make_agent: Callable[[], Agent], make_task: Callable[[], Task], 
             from agents import load_agent
 
             first.save(tmp)
-            reloaded = load_agent(tmp)
+            reloaded = load_agent(tmp, type(first))
             again = [acts for _, acts in _episode(reloaded, env, seed, max_steps)]
             if not _same_actions(again, actions):
                 raise AssertionError(f"{first.name}: the reloaded policy acts differently")

@@ -16,6 +16,9 @@ from typing import Any
 import envs
 from agents.baselines import BASELINES
 from bench import datasets
+from bench.leaderboard import LeaderboardError
+from bench.submissions import SubmissionError
+from bench.suites import SuiteError
 from bench.training import TrainingError
 from envs.scenario import ScenarioError
 
@@ -342,6 +345,92 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     return 0
 
 
+# --- suites, boards, submissions --------------------------------------------------------------
+
+
+def _methods_option(text: str | None, suite: Any) -> list[str] | None:
+    if text is None:
+        return None
+    chosen = [m.strip() for m in text.split(",") if m.strip()]
+    unknown = [m for m in chosen if m not in suite.methods]
+    if not chosen or unknown:
+        raise UsageError(f"--methods: {unknown[0] if unknown else text!r} is not a method of "
+                         f"suite {suite.name} (has: {', '.join(suite.methods)})")
+    return chosen
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    from bench import leaderboard, runner
+    from bench.suites import load_suite
+
+    suite = load_suite(args.suite)
+    out = Path(args.out or Path("out") / "suites" / suite.name)
+    methods = _methods_option(args.methods, suite)
+    specs = runner.plan(suite, out, methods=methods, seeds=args.seeds)
+    summary = runner.run_grid(suite, specs, out, executor=args.executor, workers=args.workers,
+                              address=args.address)
+    print(f"{summary['ran']} runs done, {summary['skipped']} skipped (already finished), "
+          f"{len(summary['failed'])} failed, in {summary['wall_seconds']:.0f} s: "
+          f"{summary['runs_dir']}")
+    if summary["failed"]:
+        print("failed: " + ", ".join(summary["failed"]), file=sys.stderr)
+        return 1
+    if not args.no_board:
+        board = Path(args.board or Path("leaderboards") / suite.name)
+        leaderboard.build(suite.name, [Path(summary["runs_dir"])], board)
+        print(f"board: {board / 'README.md'}")
+    return 0
+
+
+def cmd_leaderboard_build(args: argparse.Namespace) -> int:
+    from bench import leaderboard
+    from bench.suites import load_suite
+
+    suite = load_suite(args.suite)
+    board = Path(args.out or Path("leaderboards") / suite.name)
+    if args.runs:
+        dirs = [Path(d) for d in args.runs]
+    else:
+        dirs = [d for d in (board / "runs", Path("out") / "suites" / suite.name / "runs")
+                if d.is_dir()]
+        if not dirs:
+            raise UsageError(f"--runs: no runs for suite {suite.name} (run `roadmimic run "
+                             f"--suite {suite.name}` first, or pass --runs DIR)")
+    results = leaderboard.build(suite.name, dirs, board, reps=args.reps)
+    for m in results["order"]:
+        p, lo, hi = results["methods"][m]["headline"]
+        print(f"{results['ranks'][m]:>3}  {m:20} {p:6.2f} [{lo:.2f}, {hi:.2f}]")
+    print(f"board: {board / 'README.md'} ({len(results['runs'])} runs)")
+    return 0
+
+
+def cmd_submit(args: argparse.Namespace) -> int:
+    from bench import submissions
+
+    report = submissions.submit(Path(args.file), out=Path(args.out) if args.out else None,
+                                executor=args.executor, workers=args.workers,
+                                address=args.address)
+    print(f"{report['submission']}: rank {report['rank']} on {report['board']}/README.md "
+          f"({report['ran']} runs, {report['wall_seconds']:.0f} s)")
+    return 0
+
+
+def cmd_verify(args: argparse.Namespace) -> int:
+    from bench import submissions
+
+    report = submissions.verify(Path(args.directory), sample=args.sample, seed=args.seed)
+    print(f"{report['reproduced']} of {report['checked']} runs reproduced")
+    return 0 if report["reproduced"] == report["checked"] else 1
+
+
+def _executor_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--executor", choices=("local", "ray"), default="local")
+    p.add_argument("--workers", type=_positive("--workers"), default=1,
+                   help="runs at once (local processes, or CPUs of a local Ray cluster)")
+    p.add_argument("--address", default=None,
+                   help="Ray cluster address for ray.init (default: start a local cluster)")
+
+
 # --- parser -----------------------------------------------------------------------------------
 
 
@@ -422,6 +511,40 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, metavar="FILE.json")
     p.set_defaults(func=cmd_evaluate)
 
+    p = top.add_parser("run", help="the main job: a suite's grid of runs, then its board")
+    p.add_argument("--suite", required=True, help="smoke, quick, standard or a suite file")
+    p.add_argument("--methods", default=None, metavar="A,B", help="a subset of the suite's")
+    p.add_argument("--seeds", type=_positive("--seeds"), default=None,
+                   help="seeds per (scenario, method) (default: the suite's)")
+    _executor_options(p)
+    p.add_argument("--out", default=None, metavar="DIR", help="default out/suites/<suite>")
+    p.add_argument("--board", default=None, metavar="DIR", help="default leaderboards/<suite>")
+    p.add_argument("--no-board", action="store_true", help="only the runs")
+    p.set_defaults(func=cmd_run)
+
+    lb = top.add_parser("leaderboard", help="ranked boards from RunResults")
+    lb_sub = lb.add_subparsers(dest="action", required=True, parser_class=_Parser)
+    p = lb_sub.add_parser("build", help="README.md, results.json, index.html, runs/")
+    p.add_argument("--suite", required=True)
+    p.add_argument("--runs", action="append", default=[], metavar="DIR",
+                   help="RunResult directories, repeatable (default: the board's runs/ and "
+                        "out/suites/<suite>/runs)")
+    p.add_argument("--out", default=None, metavar="DIR", help="default leaderboards/<suite>")
+    p.add_argument("--reps", type=_positive("--reps"), default=2000, help="bootstrap replicates")
+    p.set_defaults(func=cmd_leaderboard_build)
+
+    p = top.add_parser("submit", help="validate, check and run a submission; add it to the board")
+    p.add_argument("file", metavar="FILE.yaml")
+    _executor_options(p)
+    p.add_argument("--out", default=None, metavar="DIR", help="default out/suites/<suite>")
+    p.set_defaults(func=cmd_submit)
+
+    p = top.add_parser("verify", help="re-run a sample of a board's runs; do they reproduce?")
+    p.add_argument("directory", metavar="DIR", help="a board or a runs directory")
+    p.add_argument("--sample", type=_positive("--sample"), default=2)
+    p.add_argument("--seed", type=_seed, default=0)
+    p.set_defaults(func=cmd_verify)
+
     pe = top.add_parser("perf", help="throughput figures against the raw simulator")
     pe_sub = pe.add_subparsers(dest="action", required=True, parser_class=_Parser)
     p = pe_sub.add_parser("env", help="env agent-steps/s vs the raw simulator, same run")
@@ -461,14 +584,15 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     try:
         args = build_parser().parse_args(argv)
-        if args.command in ("train", "evaluate"):
+        if args.command in ("train", "evaluate", "run", "submit", "verify"):
             import torch
 
             # the networks are small: extra threads only add overhead, and on a shared
             # machine they oversubscribe the cores
             torch.set_num_threads(1)
         return args.func(args)
-    except (UsageError, ScenarioError, datasets.DatasetError, TrainingError) as exc:
+    except (UsageError, ScenarioError, datasets.DatasetError, TrainingError, SuiteError,
+            LeaderboardError, SubmissionError) as exc:
         for line in str(exc).splitlines():
             print(f"roadmimic: error: {line}", file=sys.stderr)
         return 2

@@ -1,11 +1,6 @@
-"""``roadmimic train`` and ``roadmimic evaluate``: fit a method on a scenario's demonstrations,
-then run the saved policy closed-loop and measure it.
-
-Evaluation rolls out the learner for ``episodes`` seeded episodes with the expert labelling every
-state it visits (on-policy agreement), and the expert itself from the same seeds, with the learner
-asked what it would do at each of those states (agreement on held-out expert states — held out
-because evaluation seeds are not the demonstration seeds). Progress is the learner's mean distance
-driven per vehicle over the expert's on the same seeds.
+"""``roadmimic train`` and ``roadmimic evaluate``: fit a method on a scenario's demonstrations
+(atomically saved policy directory), and measure a saved policy on one split with every metric of
+``bench/evaluation.py``.
 """
 
 from __future__ import annotations
@@ -14,20 +9,16 @@ import dataclasses
 import json
 import os
 import shutil
-import time
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import yaml
 
 import agents
 import envs
 from agents.api import Agent, Budget, make_config
-from agents.rollout import Rollouts, collect
-from agents.spaces import actions_agree
 from agents.tasks import scenario_task
-from bench import datasets
+from bench import datasets, evaluation
 
 SCHEMA_VERSION = 1
 # What ``roadmimic train`` allows when no ``--budget`` is given (closing note of issue 3).
@@ -52,9 +43,11 @@ def parse_assignments(pairs: list[str], option: str) -> dict[str, Any]:
     return out
 
 
-def method_settings(method: str, settings: dict[str, Any]) -> Any:
+def method_settings(method: str | type[Agent], settings: dict[str, Any]) -> Any:
     """The method's config with ``settings`` applied, each checked against its default's type."""
-    config_cls = agents.METHODS[method].Config
+    agent_cls = agents.resolve_method(method) if isinstance(method, str) else method
+    config_cls = agent_cls.Config
+    method = agent_cls.name
     defaults = {f.name: f.default for f in dataclasses.fields(config_cls)}
     for key, value in settings.items():
         if key not in defaults:
@@ -95,12 +88,13 @@ def parse_budget(pairs: list[str]) -> Budget:
     return budget
 
 
-def train(method: str, scenario_name: str, *, demos: Path, out: Path, seed: int,
+def train(method: str | type[Agent], scenario_name: str, *, demos: Path, out: Path, seed: int,
           split: str = "train", settings: dict[str, Any] | None = None,
           budget: Budget | None = None, force: bool = False, progress=None) -> Agent:
     """Train ``method`` and save the policy directory atomically (``out`` replaced only with
     ``force``, and only once the new one is complete)."""
-    config = method_settings(method, dict(settings or {}))
+    agent_cls = agents.resolve_method(method) if isinstance(method, str) else method
+    config = method_settings(agent_cls, dict(settings or {}))
     out = Path(out)
     if out.exists() and not force:
         raise TrainingError(f"--out {out}: already exists (use --force to replace it)")
@@ -111,7 +105,7 @@ def train(method: str, scenario_name: str, *, demos: Path, out: Path, seed: int,
                             f"{meta['scenario']['hash']}, not {scenario.name} {scenario.hash}")
     task = scenario_task(scenario, split=split, demonstrations=datasets.load(Path(demos)),
                          seed=seed, budget=budget or DEFAULT_BUDGET)
-    agent = agents.METHODS[method](config, seed=seed)
+    agent = agent_cls(config, seed=seed)
     agent.train(task, progress=progress)
     agent.extra.setdefault("trained_on", {"scenario": scenario.name, "hash": scenario.hash,
                                           "split": split, "demos": str(demos),
@@ -131,65 +125,21 @@ def load_policy(directory: Path) -> Agent:
         raise TrainingError(str(err)) from None
 
 
-def _rollouts(env: envs.RoadmimicEnv, agent: Agent, *, episodes: int, seed: int
-              ) -> tuple[Rollouts, Rollouts, np.ndarray]:
-    """(learner rollouts with expert labels, expert rollouts, learner's actions on them)."""
-    oracle = envs.expert_for(env)
-    agent.bind(env)
-    learner = collect(env, lambda obs, labels: agent.act(obs), episodes=episodes, seed=seed,
-                      oracle=oracle, on_reset=agent.reset)
-    predicted: list[np.ndarray] = []
-
-    def expert_drives(obs, labels):
-        mine = agent.act(obs)
-        predicted.extend(np.asarray(mine[a]) for a in obs)
-        return labels
-
-    expert = collect(env, expert_drives, episodes=episodes, seed=seed, oracle=oracle,
-                     on_reset=agent.reset)
-    return learner, expert, np.asarray(predicted)
-
-
 def evaluate(policy_dir: Path, scenario_name: str, *, split: str, episodes: int, seed: int
              ) -> dict[str, Any]:
+    """``roadmimic evaluate``: every metric of one split (bench/evaluation.py)."""
     agent = load_policy(Path(policy_dir))
     scenario = envs.load_scenario(scenario_name)
-    start = time.perf_counter()
-    env = envs.make(scenario, split=split, seed=seed)
-    space = env.action_space(env.possible_agents[0])
-    if space != agent.action_space and agent.modules():
-        env.close()
-        raise TrainingError(f"{policy_dir}: policy acts in {agent.action_space}, scenario "
-                            f"{scenario.name} in {space}")
     try:
-        learner, expert, predicted = _rollouts(env, agent, episodes=episodes, seed=seed)
-    finally:
-        env.close()
-
-    def rate(roll: Rollouts, reason: str) -> float:
-        return float(np.mean([e == reason for e in roll.ends]))
-
-    on_policy = actions_agree(learner.transitions.actions, learner.labels, space)
-    off_policy = actions_agree(predicted, expert.transitions.actions, space)
-    metrics = {
-        "collision_rate": rate(learner, "collision"),
-        "off_road_rate": rate(learner, "off_road"),
-        "progress": float(np.mean(learner.distance) / max(np.mean(expert.distance), 1e-9)),
-        "agreement_on_policy": float(on_policy.mean()),
-        "agreement_expert_states": float(off_policy.mean()),
-        "mean_return": float(np.mean(learner.returns)),
-        "expert_collision_rate": rate(expert, "collision"),
-        "agent_steps": learner.agent_steps,
-        "expert_agent_steps": expert.agent_steps,
-        "vehicles": len(learner.ends),
-    }
+        result = evaluation.evaluate_policy(agent, scenario, split=split, episodes=episodes,
+                                            seed=seed)
+    except evaluation.EvaluationError as err:
+        raise TrainingError(f"{policy_dir}: {err}") from None
     return {
         "schema_version": SCHEMA_VERSION, "method": agent.name, "policy_dir": str(policy_dir),
         "config": dataclasses.asdict(agent.config),
-        "scenario": {"name": scenario.name, "hash": scenario.hash}, "split": split,
-        "seed": seed, "episodes": episodes, "metrics": metrics,
-        "training_usage": dataclasses.asdict(agent.usage),
-        "wall_seconds": time.perf_counter() - start,
+        "scenario": {"name": scenario.name, "hash": scenario.hash},
+        "training_usage": dataclasses.asdict(agent.usage), **result,
     }
 
 

@@ -1,0 +1,444 @@
+"""``roadmimic leaderboard build``: RunResults → a ranked board.
+
+Scores. Each metric of a run is normalised against fixed per-scenario references — the suite's
+``expert`` runs score 1 and its ``random`` runs 0 on the same scenario and split (mean over their
+seeds) — never against the range of whatever was submitted (``bench.ranking.normalise``). A
+family score is the mean of its normalised metrics (those the references cannot separate, e.g.
+off-road when neither leaves the road, are left out); the **headline** is the mean of the five
+family scores on the ``train`` split:
+
+- ``covariate_shift``: expert disagreement on the learner's own states (``error_on_policy``);
+- ``compounding``: position and speed RMSE against the paired expert at the longest horizon;
+- ``occupancy``: classifier two-sample AUC and MMD² of state features;
+- ``realism``: the WOSAC-style realism meta-metric;
+- ``safety``: collision, off-road and hard-brake rates, and progress relative to the expert.
+
+``shift`` is the headline on the scenario's shift splits (mean over them). Aggregation follows
+rliable: the interquartile mean over (scenario × seed) with stratified-bootstrap 95% CIs, and the
+pairwise probability of improvement; methods whose headline CIs overlap share a rank.
+
+Output: ``README.md`` (ranked table), ``results.json`` (everything machine-readable), ``index.html``
+and ``plots/`` (compounding-error curves, mistakes-so-far, per-family CIs, realism histograms,
+probability of improvement), and ``runs/`` (the raw RunResults the board was built from). The
+board directory is written under a temporary name and swapped in whole.
+"""
+
+from __future__ import annotations
+
+import html
+import json
+import math
+import os
+import shutil
+from collections import defaultdict
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from bench import ranking
+from bench.suites import REFERENCE_METHODS
+
+BOARD_SCHEMA = 1
+FAMILIES = ("covariate_shift", "compounding", "occupancy", "realism", "safety")
+REQUIRED_KEYS = ("schema_version", "run_id", "suite", "scenario", "method", "seed", "splits",
+                 "resources", "provenance")
+
+
+class LeaderboardError(ValueError):
+    """RunResults that cannot make a board; the message names the file."""
+
+
+def family_metrics(metrics: dict[str, float]) -> dict[str, list[str]]:
+    """Which metric keys make up each family (the compounding ones depend on the horizons)."""
+    horizons = sorted(float(k.removeprefix("position_rmse_").removesuffix("s"))
+                      for k in metrics if k.startswith("position_rmse_"))
+    longest = f"{horizons[-1]:g}s" if horizons else "none"
+    return {
+        "covariate_shift": ["error_on_policy"],
+        "compounding": [f"position_rmse_{longest}", f"speed_rmse_{longest}"],
+        "occupancy": ["c2st_auc", "mmd2"],
+        "realism": ["realism_meta"],
+        "safety": ["collision_rate", "off_road_rate", "hard_brake_rate", "progress"],
+    }
+
+
+def load_runs(directories: list[Path]) -> list[dict[str, Any]]:
+    runs: dict[str, dict[str, Any]] = {}
+    for directory in directories:
+        if not Path(directory).is_dir():
+            raise LeaderboardError(f"--runs {directory}: no such directory")
+        for path in sorted(Path(directory).glob("*.json")):
+            try:
+                data = json.loads(path.read_text())
+            except (json.JSONDecodeError, UnicodeDecodeError) as err:
+                raise LeaderboardError(f"{path}: not valid JSON ({err})") from None
+            if not isinstance(data, dict):
+                raise LeaderboardError(f"{path}: expected a RunResult object")
+            missing = [k for k in REQUIRED_KEYS if k not in data]
+            if missing:
+                raise LeaderboardError(f"{path}: {missing[0]}: missing (not a RunResult)")
+            if "train" not in data["splits"]:
+                raise LeaderboardError(f"{path}: splits.train: missing")
+            data["_file"] = str(path)
+            runs[data["run_id"]] = data  # later directories win: a re-run replaces
+    if not runs:
+        raise LeaderboardError(f"no RunResult files in {', '.join(map(str, directories))}")
+    return list(runs.values())
+
+
+def _references(runs: list[dict[str, Any]]) -> dict[tuple[str, str], dict[str, dict]]:
+    """(scenario, split) → {"expert": mean metrics, "random": mean metrics}."""
+    acc: dict[tuple[str, str, str], list[dict[str, float]]] = defaultdict(list)
+    for r in runs:
+        if r["method"] in REFERENCE_METHODS and not r.get("submission"):
+            for split, s in r["splits"].items():
+                acc[(r["scenario"]["name"], split, r["method"])].append(s["metrics"])
+    refs: dict[tuple[str, str], dict[str, dict]] = defaultdict(dict)
+    for (scenario, split, method), rows in acc.items():
+        keys = set().union(*rows)
+        refs[(scenario, split)][method] = {
+            k: _finite_mean([row.get(k, math.nan) for row in rows]) for k in keys}
+    return refs
+
+
+def _finite_mean(values: list[float]) -> float:
+    finite = [v for v in values if isinstance(v, (int, float)) and math.isfinite(v)]
+    return float(np.mean(finite)) if finite else math.nan
+
+
+def _family_scores(metrics: dict[str, float], ref: dict[str, dict]) -> dict[str, float]:
+    out = {}
+    for family, keys in family_metrics(metrics).items():
+        vals = [ranking.normalise(metrics[k], expert=ref["expert"][k],
+                                  reference=ref["random"][k])
+                for k in keys if k in metrics and k in ref["expert"] and k in ref["random"]]
+        out[family] = _finite_mean(vals)
+    out["headline"] = _finite_mean(list(out.values()))
+    return out
+
+
+def score_runs(runs: list[dict[str, Any]]) -> dict[str, Any]:
+    """Per run and split, the normalised family scores and headline."""
+    refs = _references(runs)
+    for r in runs:
+        scenario = r["scenario"]["name"]
+        r["scores"] = {}
+        for split, s in r["splits"].items():
+            ref = refs.get((scenario, split), {})
+            if not all(m in ref for m in REFERENCE_METHODS):
+                raise LeaderboardError(f"{r['_file']}: no expert and random runs for "
+                                       f"{scenario}/{split} to normalise against")
+            r["scores"][split] = _family_scores(s["metrics"], ref)
+        shift = [r["scores"][sp]["headline"] for sp in r["scores"] if sp != "train"]
+        r["scores"]["shift"] = {"headline": _finite_mean(shift)}
+    return {f"{k[0]}/{k[1]}": v for k, v in refs.items()}
+
+
+def _per_task(runs: list[dict[str, Any]], scenarios: list[str], split: str, key: str
+              ) -> list[np.ndarray]:
+    return [np.asarray([r["scores"][split][key] for r in runs if r["scenario"]["name"] == sc
+                        and split in r["scores"]], dtype=float) for sc in scenarios]
+
+
+def aggregate(runs: list[dict[str, Any]], *, reps: int = 2000, seed: int = 0) -> dict[str, Any]:
+    """Per method: IQM + CI of headline, shift and each family; ranks; probability of
+    improvement; resources; and the validity facts the board must show."""
+    scenarios = sorted({r["scenario"]["name"] for r in runs})
+    by_method: dict[str, list[dict]] = defaultdict(list)
+    for r in runs:
+        by_method[r["method"]].append(r)
+    methods, incomplete = {}, {}
+    for method, rs in sorted(by_method.items()):
+        have = {r["scenario"]["name"] for r in rs}
+        if have != set(scenarios):
+            incomplete[method] = sorted(set(scenarios) - have)
+            continue
+        entry: dict[str, Any] = {"runs": len(rs), "seeds": sorted({r["seed"] for r in rs})}
+        for key in ("headline", *FAMILIES):
+            entry[key] = ranking.stratified_bootstrap_ci(
+                _per_task(rs, scenarios, "train", key), reps=reps, seed=seed)
+        shift = [t[np.isfinite(t)] for t in _per_task(rs, scenarios, "shift", "headline")]
+        shift = [t for t in shift if len(t)]
+        entry["shift"] = (ranking.stratified_bootstrap_ci(shift, reps=reps, seed=seed)
+                          if shift else (math.nan,) * 3)
+        res = [r["resources"] for r in rs]
+        entry["resources"] = {k: float(np.mean([x.get(k, 0) or 0 for x in res]))
+                              for k in ("demo_transitions", "env_steps", "expert_queries",
+                                        "train_seconds", "eval_seconds")}
+        entry["per_scenario"] = {
+            sc: {k: _finite_mean([r["splits"]["train"]["metrics"][k] for r in rs
+                                  if r["scenario"]["name"] == sc])
+                 for k in ("error_on_policy", "error_expert_states", "shift_ratio",
+                           "mistakes_alpha", "collision_rate", "progress", "c2st_auc",
+                           "realism_meta")}
+            for sc in scenarios}
+        entry["submission"] = next((r.get("submission") for r in rs if r.get("submission")),
+                                   None)
+        methods[method] = entry
+    ranks = ranking.shared_ranks({m: tuple(e["headline"]) for m, e in methods.items()})
+    poi = {}
+    for a in methods:
+        for b in methods:
+            if a != b:
+                poi[f"{a}>{b}"] = ranking.probability_of_improvement(
+                    _per_task(by_method[a], scenarios, "train", "headline"),
+                    _per_task(by_method[b], scenarios, "train", "headline"))
+    return {"scenarios": scenarios, "methods": methods, "ranks": ranks,
+            "order": list(ranks), "incomplete": incomplete,
+            "separated_pairs": ranking.separated_pairs(
+                {m: tuple(e["headline"]) for m, e in methods.items()}),
+            "probability_of_improvement": poi, "validity": _validity(methods, ranks, scenarios)}
+
+
+def _validity(methods: dict[str, Any], ranks: dict[str, int], scenarios: list[str]
+              ) -> dict[str, Any]:
+    """What theory predicts the board should show, checked — reported, never tuned for."""
+    out: dict[str, Any] = {}
+    if ranks:
+        order = list(ranks)
+        out["expert_top"] = ranks.get("expert") == 1 and order[0] == "expert"
+        out["random_bottom"] = ranks.get("random") == max(ranks.values()) and \
+            order[-1] == "random"
+    if "bc" in methods and "dagger" in methods:
+        rows = {}
+        for sc in scenarios:
+            b, d = methods["bc"]["per_scenario"][sc], methods["dagger"]["per_scenario"][sc]
+            rows[sc] = {"error_on_policy": {"bc": b["error_on_policy"],
+                                            "dagger": d["error_on_policy"]},
+                        "dagger_error_below_bc": d["error_on_policy"] < b["error_on_policy"],
+                        "mistakes_alpha": {"bc": b["mistakes_alpha"],
+                                           "dagger": d["mistakes_alpha"]},
+                        "bc_alpha_above_dagger": b["mistakes_alpha"] > d["mistakes_alpha"]}
+        out["bc_vs_dagger"] = rows
+    return out
+
+
+def _fmt(ci: tuple[float, float, float] | list[float]) -> str:
+    p, lo, hi = ci
+    return "n/a" if not math.isfinite(p) else f"{p:.2f} [{lo:.2f}, {hi:.2f}]"
+
+
+def _commits(runs: list[dict[str, Any]]) -> list[str]:
+    return sorted({r["provenance"].get("git_commit", "unknown")
+                   + ("+changes" if r["provenance"].get("git_dirty") else "") for r in runs})
+
+
+def render_readme(suite: str, board: dict[str, Any], runs: list[dict[str, Any]]) -> str:
+    lines = [f"# Leaderboard: `{suite}` suite", "",
+             f"Built from {len(runs)} runs on {', '.join(board['scenarios'])} by commit(s) "
+             f"{', '.join(c[:12] for c in _commits(runs))}. Scores are normalised per scenario "
+             "and split (expert = 1, random = 0); each cell is the interquartile mean over "
+             "scenario × seed with a stratified-bootstrap 95% CI. Methods whose headline CIs "
+             "overlap share a rank. Definitions: `bench/leaderboard.py`; the page with plots: "
+             "[index.html](index.html).", "",
+             "| rank | method | headline | shift | " + " | ".join(FAMILIES)
+             + " | env steps | expert queries | demo transitions | train s |",
+             "|" + "---|" * (9 + len(FAMILIES))]
+    for m in board["order"]:
+        e = board["methods"][m]
+        r = e["resources"]
+        lines.append(f"| {board['ranks'][m]} | {m} | {_fmt(e['headline'])} | {_fmt(e['shift'])} | "
+                     + " | ".join(_fmt(e[f]) for f in FAMILIES)
+                     + f" | {r['env_steps']:,.0f} | {r['expert_queries']:,.0f} | "
+                     f"{r['demo_transitions']:,.0f} | {r['train_seconds']:.0f} |")
+    if board["incomplete"]:
+        lines += ["", "Not ranked (runs missing on some scenarios): " + ", ".join(
+            f"{m} ({', '.join(s)})" for m, s in board["incomplete"].items())]
+    pairs = board["separated_pairs"]
+    lines += ["", "**Separated by the CIs** (better > worse): "
+              + (", ".join(f"{a} > {b}" for a, b in pairs) if pairs else "none"), ""]
+    lines += ["## Per scenario (train split, mean over seeds)", "",
+              "| scenario | method | error on own states | error on expert states | shift ratio "
+              "| α of J(t) | collisions | progress | C2ST AUC | realism |", "|" + "---|" * 10]
+    for sc in board["scenarios"]:
+        for m in board["order"]:
+            p = board["methods"][m]["per_scenario"][sc]
+            lines.append(f"| {sc} | {m} | {p['error_on_policy']:.3f} | "
+                         f"{p['error_expert_states']:.3f} | {p['shift_ratio']:.2f} | "
+                         f"{p['mistakes_alpha']:.2f} | {p['collision_rate']:.3f} | "
+                         f"{p['progress']:.2f} | {p['c2st_auc']:.2f} | {p['realism_meta']:.3f} |")
+    v = board["validity"]
+    lines += ["", "## Validity checks (reported as measured)", ""]
+    if "expert_top" in v:
+        lines.append(f"- expert ranks first: **{'yes' if v['expert_top'] else 'no'}**; random "
+                     f"ranks last: **{'yes' if v['random_bottom'] else 'no'}**")
+    for sc, row in v.get("bc_vs_dagger", {}).items():
+        e, a = row["error_on_policy"], row["mistakes_alpha"]
+        lines.append(f"- {sc}: DAgger's on-policy error {e['dagger']:.3f} vs BC's {e['bc']:.3f} "
+                     f"({'lower' if row['dagger_error_below_bc'] else 'NOT lower'}); BC's α "
+                     f"{a['bc']:.2f} vs DAgger's {a['dagger']:.2f} "
+                     f"({'higher' if row['bc_alpha_above_dagger'] else 'NOT higher'})")
+    lines += ["", "![headline and families](plots/families.png)", ""]
+    return "\n".join(lines) + "\n"
+
+
+def render_plots(board: dict[str, Any], runs: list[dict[str, Any]], plots: Path) -> list[str]:
+    """PNG figures (matplotlib, Agg); returns their file names."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    plots.mkdir(parents=True, exist_ok=True)
+    order, names = board["order"], []
+    colours = {m: plt.cm.tab10(i % 10) for i, m in enumerate(order)}
+
+    fig, axes = plt.subplots(1, 2 + len(FAMILIES), figsize=(3.0 * (2 + len(FAMILIES)),
+                                                             0.45 * len(order) + 1.6),
+                             sharey=True)
+    for ax, key in zip(axes, ("headline", "shift", *FAMILIES)):
+        for i, m in enumerate(order):
+            p, lo, hi = board["methods"][m][key]
+            if math.isfinite(p):
+                ax.errorbar([p], [i], xerr=[[p - lo], [hi - p]], fmt="o", color=colours[m],
+                            capsize=3)
+        ax.axvline(0, color="grey", lw=0.5)
+        ax.axvline(1, color="grey", lw=0.5, ls="--")
+        ax.set_title(key, fontsize=9)
+    axes[0].set_yticks(range(len(order)), order)
+    axes[0].invert_yaxis()
+    fig.suptitle("IQM of normalised score (expert 1, random 0), 95% stratified-bootstrap CI")
+    fig.tight_layout()
+    fig.savefig(plots / "families.png", dpi=90)
+    plt.close(fig)
+    names.append("families.png")
+
+    scenarios = board["scenarios"]
+    for kind, title in (("position_rmse", "position RMSE vs paired expert [m]"),
+                        ("mistakes_so_far", "mistakes so far J(t)")):
+        fig, axes = plt.subplots(1, len(scenarios), figsize=(4.2 * len(scenarios), 3.4),
+                                 squeeze=False)
+        for ax, sc in zip(axes[0], scenarios):
+            for m in order:
+                rs = [r for r in runs if r["method"] == m and r["scenario"]["name"] == sc]
+                if not rs:
+                    continue
+                curves = [r["splits"]["train"]["curves"] for r in rs]
+                if kind == "position_rmse":
+                    x = curves[0]["horizons_s"]
+                    y = np.nanmean([c["position_rmse"] for c in curves], axis=0)
+                else:
+                    x = curves[0]["mistakes_so_far"]["t"]
+                    n = min(len(c["mistakes_so_far"]["j"]) for c in curves)
+                    x = x[:n]
+                    y = np.mean([c["mistakes_so_far"]["j"][:n] for c in curves], axis=0)
+                ax.plot(x, y, marker="o" if kind == "position_rmse" else None, ms=3,
+                        label=m, color=colours[m])
+            ax.set_title(sc)
+            ax.set_xlabel("horizon [s]" if kind == "position_rmse" else "time since start [s]")
+        axes[0][0].set_ylabel(title)
+        axes[0][-1].legend(fontsize=7)
+        fig.tight_layout()
+        fig.savefig(plots / f"{kind}.png", dpi=90)
+        plt.close(fig)
+        names.append(f"{kind}.png")
+
+    for sc in scenarios:
+        rs = {m: [r for r in runs if r["method"] == m and r["scenario"]["name"] == sc]
+              for m in order}
+        first = next(v for v in rs.values() if v)
+        features = list(first[0]["splits"]["train"]["curves"]["realism_histograms"])
+        fig, axes = plt.subplots(2, (len(features) + 1) // 2, figsize=(14, 5.5))
+        for ax, f in zip(axes.flat, features):
+            for m in order:
+                if not rs[m]:
+                    continue
+                hists = [r["splits"]["train"]["curves"]["realism_histograms"][f] for r in rs[m]]
+                counts = np.sum([h["counts"] for h in hists], axis=0).astype(float)
+                lo, hi = hists[0]["range"]
+                edges = np.linspace(lo, hi, len(counts) + 1)
+                ax.stairs(counts / max(counts.sum(), 1), edges, label=m, color=colours[m],
+                          lw=2.2 if m == "expert" else 1.0)
+            ax.set_title(f, fontsize=9)
+        axes.flat[0].legend(fontsize=6)
+        fig.suptitle(f"{sc}: feature histograms (train split), the realism likelihood's input")
+        fig.tight_layout()
+        fig.savefig(plots / f"realism_{sc}.png", dpi=80)
+        plt.close(fig)
+        names.append(f"realism_{sc}.png")
+
+    poi = board["probability_of_improvement"]
+    if len(order) > 1:
+        mat = np.array([[poi.get(f"{a}>{b}", 0.5) for b in order] for a in order])
+        fig, ax = plt.subplots(figsize=(1 + 0.6 * len(order), 0.8 + 0.6 * len(order)))
+        im = ax.imshow(mat, vmin=0, vmax=1, cmap="RdBu")
+        ax.set_xticks(range(len(order)), order, rotation=60, ha="right", fontsize=8)
+        ax.set_yticks(range(len(order)), order, fontsize=8)
+        ax.set_title("P(row > column), headline", fontsize=9)
+        fig.colorbar(im, ax=ax)
+        fig.tight_layout()
+        fig.savefig(plots / "probability_of_improvement.png", dpi=90)
+        plt.close(fig)
+        names.append("probability_of_improvement.png")
+    return names
+
+
+def render_html(suite: str, board: dict[str, Any], runs: list[dict[str, Any]],
+                plots: list[str]) -> str:
+    esc = html.escape
+    rows = []
+    for m in board["order"]:
+        e = board["methods"][m]
+        cells = [str(board["ranks"][m]), esc(m), _fmt(e["headline"]), _fmt(e["shift"]),
+                 *(_fmt(e[f]) for f in FAMILIES),
+                 f"{e['resources']['env_steps']:,.0f}", f"{e['resources']['expert_queries']:,.0f}"]
+        rows.append("<tr>" + "".join(f"<td>{c}</td>" for c in cells) + "</tr>")
+    head = "".join(f"<th>{esc(h)}</th>" for h in
+                   ("rank", "method", "headline", "shift", *FAMILIES, "env steps",
+                    "expert queries"))
+    figures = "\n".join(f'<figure><img src="plots/{esc(p)}" alt="{esc(p)}">'
+                        f"<figcaption>{esc(p.removesuffix('.png').replace('_', ' '))}"
+                        "</figcaption></figure>" for p in plots)
+    commits = ", ".join(esc(c[:12]) for c in _commits(runs))
+    return f"""<!doctype html>
+<html lang="en"><head><meta charset="utf-8">
+<title>roadmimic leaderboard: {esc(suite)}</title>
+<style>
+body {{ font-family: system-ui, sans-serif; margin: 2em auto; max-width: 1400px; }}
+table {{ border-collapse: collapse; }} td, th {{ border: 1px solid #ccc; padding: 4px 8px; }}
+th {{ background: #f3f3f3; }} img {{ max-width: 100%; }} figure {{ margin: 1.5em 0; }}
+</style></head><body>
+<h1>roadmimic leaderboard: <code>{esc(suite)}</code></h1>
+<p>{len(runs)} runs on {esc(", ".join(board["scenarios"]))}; commit(s) {commits}.
+Normalised scores (expert = 1, random = 0), interquartile mean over scenario × seed with
+stratified-bootstrap 95% CIs; overlapping CIs share a rank.</p>
+<table id="board"><thead><tr>{head}</tr></thead><tbody>
+{"".join(rows)}
+</tbody></table>
+{figures}
+</body></html>
+"""
+
+
+def build(suite: str, run_dirs: list[Path], out: Path, *, reps: int = 2000) -> dict[str, Any]:
+    """Write the board for ``suite`` from the RunResults in ``run_dirs`` into ``out``."""
+    runs = [r for r in load_runs([Path(d) for d in run_dirs])]
+    other = sorted({r["suite"] for r in runs} - {suite})
+    if other:
+        raise LeaderboardError(f"--runs: results from another suite ({', '.join(other)}); "
+                               f"this board is {suite}")
+    references = score_runs(runs)
+    board = aggregate(runs, reps=reps)
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out.parent / f".{out.name}.tmp-{os.getpid()}"
+    shutil.rmtree(tmp, ignore_errors=True)
+    (tmp / "runs").mkdir(parents=True)
+    for r in runs:
+        shutil.copyfile(r["_file"], tmp / "runs" / Path(r["_file"]).name)
+    if (out / "submissions").is_dir():
+        shutil.copytree(out / "submissions", tmp / "submissions")
+    plots = render_plots(board, runs, tmp / "plots")
+    results = {"schema_version": BOARD_SCHEMA, "suite": suite, "commits": _commits(runs),
+               "references": references, "families": FAMILIES, **board,
+               "runs": [{"run_id": r["run_id"], "scenario": r["scenario"], "method": r["method"],
+                         "seed": r["seed"], "scores": r["scores"],
+                         "file": f"runs/{Path(r['_file']).name}"} for r in runs]}
+    (tmp / "results.json").write_text(json.dumps(results, indent=2, default=float) + "\n")
+    (tmp / "README.md").write_text(render_readme(suite, board, runs))
+    (tmp / "index.html").write_text(render_html(suite, board, runs, plots))
+    from bench.datasets import swap_into_place
+
+    swap_into_place(tmp, out)
+    return results

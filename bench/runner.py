@@ -1,0 +1,293 @@
+"""``roadmimic run``: a suite's grid of runs — demonstrations, training, evaluation — each run's
+RunResult JSON written atomically, so an interrupted grid (even ``kill -9``) resumes where it
+stopped with nothing lost or duplicated.
+
+One run = (scenario, method, seed). Runs are independent, so they go to an executor: ``local``
+(spawned processes, each its own simulator, as libsumo needs) or ``ray`` (a task per run on
+``ray.init(address=...)``; a local cluster when no address is given). Both call ``run_one`` on a
+plain-dict ``RunSpec`` and return the RunResult to the driver, which alone writes result files,
+so the two executors give the same files.
+
+Layout under ``--out`` (default ``out/suites/<suite>``): ``demos/<scenario>/`` (one expert
+dataset per scenario), ``policies/<run id>/`` (safetensors + JSON), ``runs/<run id>.json``.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures
+import dataclasses
+import json
+import multiprocessing
+import os
+import platform
+import shutil
+import subprocess
+import sys
+import time
+from collections.abc import Callable, Iterable, Iterator
+from pathlib import Path
+from typing import Any
+
+import envs
+from bench import datasets, evaluation
+from bench.suites import Suite
+
+RESULT_SCHEMA = 1
+REPO = Path(__file__).resolve().parent.parent
+
+
+@dataclasses.dataclass(frozen=True)
+class RunSpec:
+    """Everything one run needs, as plain data (it crosses process and Ray boundaries)."""
+
+    suite: str
+    scenario: str
+    method: str  # the name on the board
+    agent: str  # a built-in method name or a submitted agent's entry point module:Class
+    settings: dict[str, Any]
+    seed: int
+    splits: tuple[str, ...]
+    eval_seeds: dict[str, int]
+    eval_episodes: int
+    horizons: tuple[float, ...]
+    budget: dict[str, int | None]
+    demos: str
+    demo_episodes: int
+    demo_seed: int
+    policy_dir: str
+    submission: str | None = None
+
+    @property
+    def run_id(self) -> str:
+        return f"{self.scenario}__{self.method}__s{self.seed}"
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> RunSpec:
+        fields = {f.name for f in dataclasses.fields(cls)}
+        data = {k: v for k, v in data.items() if k in fields}
+        data["splits"] = tuple(data["splits"])
+        data["horizons"] = tuple(data["horizons"])
+        return cls(**data)
+
+
+def plan(suite: Suite, out: Path, *, methods: Iterable[str] | None = None,
+         seeds: int | None = None, agent_for: dict[str, str] | None = None,
+         settings_for: dict[str, dict[str, Any]] | None = None,
+         submission: str | None = None) -> list[RunSpec]:
+    """The suite's runs, scenario-major. ``agent_for`` maps extra board names to entry points
+    (submissions); ``settings_for`` overrides the suite's per-method settings."""
+    agent_for = dict(agent_for or {})
+    chosen = list(methods) if methods is not None else list(suite.methods)
+    settings_for = {**suite.settings, **(settings_for or {})}
+    specs = []
+    for sc in suite.scenarios:
+        for method in chosen:
+            for seed in range(seeds if seeds is not None else suite.seeds):
+                spec = RunSpec(
+                    suite=suite.name, scenario=sc.name, method=method,
+                    agent=agent_for.get(method, method),
+                    settings=dict(settings_for.get(method, {})), seed=seed, splits=sc.splits,
+                    eval_seeds={s: suite.eval_seed_for(sc.name, s) for s in sc.splits},
+                    eval_episodes=suite.eval_episodes, horizons=suite.horizons,
+                    budget=dataclasses.asdict(suite.budget),
+                    demos=str(out / "demos" / sc.name), demo_episodes=suite.demo_episodes,
+                    demo_seed=suite.demo_seed,
+                    policy_dir=str(out / "policies" / f"{sc.name}__{method}__s{seed}"),
+                    submission=submission)
+                specs.append(spec)
+    return specs
+
+
+def provenance(demos: Path | None = None) -> dict[str, Any]:
+    """Git commit (and whether the tree had changes), package versions, dataset checksums."""
+    def git(*args: str) -> str:
+        try:
+            return subprocess.run(["git", *args], cwd=REPO, capture_output=True, text=True,
+                                  timeout=10).stdout.strip()
+        except (OSError, subprocess.SubprocessError):
+            return ""
+
+    commit = git("rev-parse", "HEAD") or "unknown"
+    dirty = bool(git("status", "--porcelain", "--untracked-files=no")) if commit != "unknown" \
+        else None
+    out: dict[str, Any] = {"git_commit": commit, "git_dirty": dirty,
+                           "packages": datasets.package_versions(),
+                           "python": platform.python_version()}
+    if demos is not None:
+        meta = datasets.read_metadata(demos)
+        out["dataset_sha256"] = meta["files"]
+        out["dataset_seeds"] = {"seed": meta.get("seed"), "episodes": meta.get("episodes")}
+    return out
+
+
+def run_one(spec_data: dict[str, Any]) -> dict[str, Any]:
+    """Train and evaluate one run; returns its RunResult (the driver writes it)."""
+    import torch
+
+    from agents.api import Budget
+    from bench import training
+
+    torch.set_num_threads(1)  # one core per run: the executor parallelises across runs
+    spec = RunSpec.from_dict(spec_data)
+    scenario = envs.load_scenario(spec.scenario)
+    agent = training.train(spec.agent, spec.scenario, demos=Path(spec.demos),
+                           out=Path(spec.policy_dir), seed=spec.seed, settings=spec.settings,
+                           budget=Budget(**spec.budget), force=True)
+    splits = {}
+    for split in spec.splits:
+        splits[split] = evaluation.evaluate_policy(
+            agent, scenario, split=split, episodes=spec.eval_episodes,
+            seed=spec.eval_seeds[split], horizons=spec.horizons)
+    usage = dataclasses.asdict(agent.usage)
+    return {
+        "schema_version": RESULT_SCHEMA, "run_id": spec.run_id, "suite": spec.suite,
+        "scenario": {"name": scenario.name, "hash": scenario.hash}, "method": spec.method,
+        "agent": spec.agent, "config": dataclasses.asdict(agent.config), "seed": spec.seed,
+        "budget": spec.budget, "submission": spec.submission,
+        "resources": {**usage, "train_seconds": usage["wall_seconds"],
+                      "eval_seconds": sum(s["wall_seconds"] for s in splits.values())},
+        "splits": splits, "spec": dataclasses.asdict(spec),
+        "provenance": provenance(Path(spec.demos)),
+    }
+
+
+def make_demos(args: dict[str, Any]) -> str:
+    """Generate one scenario's expert demonstrations (a task, so the executor runs them too)."""
+    out = Path(args["out"])
+    datasets.generate(args["scenario"], split="train", episodes=args["episodes"],
+                      seed=args["seed"], out=out, force=True)
+    return str(out)
+
+
+# ---- executors: map a function over plain-dict tasks, yielding (task, result, error) as each
+# finishes; a failed task yields its exception so the other runs go on ----
+
+Outcome = tuple[dict, Any, BaseException | None]
+
+def local_executor(fn: Callable[[dict], Any], tasks: list[dict], workers: int
+                   ) -> Iterator[Outcome]:
+    """Spawned processes: each has its own simulator (libsumo allows one per process)."""
+    ctx = multiprocessing.get_context("spawn")
+    with concurrent.futures.ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
+        futures = {pool.submit(fn, t): t for t in tasks}
+        for fut in concurrent.futures.as_completed(futures):
+            error = fut.exception()
+            yield futures[fut], None if error else fut.result(), error
+
+
+def ray_executor(fn: Callable[[dict], Any], tasks: list[dict], workers: int,
+                 address: str | None = None) -> Iterator[Outcome]:
+    """A Ray task per item on ``ray.init(address)``; a local cluster of ``workers`` CPUs when no
+    address is given. Each task asks for one CPU, so Ray runs at most that many at once."""
+    import ray
+
+    started = not ray.is_initialized()
+    if started:
+        if address:
+            ray.init(address=address, log_to_driver=False)
+        else:
+            # the working directory too: a submission's module:Class may live there
+            path = os.pathsep.join([str(REPO), os.getcwd()])
+            ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False,
+                     runtime_env={"env_vars": {"PYTHONPATH": path}})
+    try:
+        remote = ray.remote(num_cpus=1)(fn)
+        pending = {remote.remote(t): t for t in tasks}
+        while pending:
+            done, _ = ray.wait(list(pending), num_returns=1)
+            for ref in done:
+                task = pending.pop(ref)
+                try:
+                    yield task, ray.get(ref), None
+                except ray.exceptions.RayTaskError as err:
+                    yield task, None, err
+    finally:
+        if started:
+            ray.shutdown()
+
+
+def executor_for(name: str, workers: int, address: str | None = None
+                 ) -> Callable[[Callable, list[dict]], Iterator[Outcome]]:
+    if name == "local":
+        return lambda fn, tasks: local_executor(fn, tasks, workers)
+    if name == "ray":
+        return lambda fn, tasks: ray_executor(fn, tasks, workers, address)
+    raise ValueError(f"--executor: unknown executor {name!r} (local, ray)")
+
+
+# ---- the grid ----
+
+def result_path(out: Path, spec: RunSpec) -> Path:
+    return out / "runs" / f"{spec.run_id}.json"
+
+
+def finished(path: Path, spec: RunSpec) -> bool:
+    """A complete result for this run (atomic writes mean a file is whole or absent; a file
+    from another spec — other settings, seeds or budget — is not this run's)."""
+    try:
+        data = json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError, UnicodeDecodeError):
+        return False
+    return (isinstance(data, dict) and data.get("schema_version") == RESULT_SCHEMA
+            and data.get("spec") == json.loads(json.dumps(dataclasses.asdict(spec))))
+
+
+def _sweep_temporaries(out: Path) -> None:
+    """Remove what a killed run left half-written (never a finished file)."""
+    for sub in ("runs", "policies", "demos"):
+        for tmp in (out / sub).glob(".*.tmp-*"):
+            shutil.rmtree(tmp, ignore_errors=True) if tmp.is_dir() else tmp.unlink(missing_ok=True)
+
+
+def run_grid(suite: Suite, specs: list[RunSpec], out: Path, *, executor: str = "local",
+             workers: int = 1, address: str | None = None,
+             log: Callable[[str], None] = print) -> dict[str, Any]:
+    """Run every spec not yet finished; returns counts and wall time."""
+    from bench.training import write_json
+
+    out = Path(out)
+    start = time.perf_counter()
+    for sub in ("runs", "policies", "demos"):
+        (out / sub).mkdir(parents=True, exist_ok=True)
+    _sweep_temporaries(out)
+    run = executor_for(executor, workers, address)
+
+    todo = [s for s in specs if not finished(result_path(out, s), s)]
+    skipped = len(specs) - len(todo)
+    log(f"{suite.name}: {len(specs)} runs, {skipped} already finished, {len(todo)} to run "
+        f"({executor} executor, {workers} worker{'s' if workers != 1 else ''})")
+
+    needed = sorted({s.scenario for s in todo})
+    demo_tasks = []
+    for name in needed:
+        path = out / "demos" / name
+        try:
+            datasets.check(path)
+        except datasets.DatasetError:
+            demo_tasks.append({"scenario": name, "episodes": suite.demo_episodes,
+                               "seed": suite.demo_seed, "out": str(path)})
+    if demo_tasks:
+        log(f"demonstrations: {len(demo_tasks)} scenario(s), {suite.demo_episodes} episodes each")
+        for task, _, error in run(make_demos, demo_tasks):
+            if error is not None:
+                raise RuntimeError(f"demos {task['scenario']}: {error}") from error
+            log(f"  demos {task['scenario']}: {task['out']}")
+
+    done = 0
+    failed: list[str] = []
+    for task, result, error in run(run_one, [dataclasses.asdict(s) for s in todo]):
+        spec = RunSpec.from_dict(task)
+        if error is not None:
+            failed.append(spec.run_id)
+            log(f"[failed] {spec.run_id}: {type(error).__name__}: {error}")
+            continue
+        write_json(result_path(out, spec), result)
+        done += 1
+        train_metrics = result["splits"]["train"]["metrics"]
+        log(f"[{skipped + done}/{len(specs)}] {spec.run_id}: error on own states "
+            f"{train_metrics['error_on_policy']:.3f}, collisions "
+            f"{train_metrics['collision_rate']:.3f}, "
+            f"{result['resources']['train_seconds'] + result['resources']['eval_seconds']:.0f} s")
+        sys.stdout.flush()
+    return {"runs": len(specs), "ran": done, "skipped": skipped, "failed": failed,
+            "wall_seconds": time.perf_counter() - start, "runs_dir": str(out / "runs")}

@@ -1,0 +1,18 @@
+# Every scenario and shift split, every method, 5 seeds, the default budgets: a workstation or a
+# cluster job (`roadmimic run --suite standard --executor ray`).
+name: standard
+version: 1
+description: Every scenario, split and method, 5 seeds, default budgets (workstation or cluster)
+scenarios:
+  - {name: highway, splits: [train, dense, aggressive, long]}
+  - {name: merge, splits: [train, dense, polite]}
+  - {name: roundabout, splits: [train, busy, long]}
+  - {name: intersection, splits: [train, busy, bold]}
+  - {name: ring, splits: [train, crowded, dawdlers]}
+  - {name: onramp, splits: [train, rush, trucks]}
+  - {name: grid, splits: [train, rush, short_cycle]}
+methods: [expert, random, constant_velocity, bc, dagger, apprenticeship, airl, gail, gaifo]
+seeds: 5
+demonstrations: {episodes: 50, seed: 0}
+evaluation: {episodes: 10, seed: 1000, horizons: [1, 2, 4, 8, 16]}
+budget: {env_steps: 200000, expert_queries: 50000}
