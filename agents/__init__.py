@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import importlib
 import json
+import os
+import sys
 from pathlib import Path
 
 from agents.airl import AIRL
@@ -61,6 +63,8 @@ def resolve_method(spec: str) -> type[Agent]:
     if not sep or not module_name or not attr:
         raise ValueError(f"unknown method {spec!r} (known: {', '.join(sorted(METHODS))}; "
                          f"or an entry point module:Class)")
+    if os.getcwd() not in sys.path:  # as `python -m` would: the submission's own directory
+        sys.path.insert(0, os.getcwd())
     try:
         module = importlib.import_module(module_name)
     except ImportError as err:

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import concurrent.futures
 import dataclasses
+import importlib.metadata as importlib_metadata
 import json
 import multiprocessing
 import os
@@ -33,6 +34,8 @@ from bench import datasets, evaluation
 from bench.suites import Suite
 
 RESULT_SCHEMA = 1
+# beside the simulators datasets record: what training and scoring depend on
+TRAINING_PACKAGES = ("torch", "stable-baselines3", "scikit-learn", "scipy", "safetensors")
 REPO = Path(__file__).resolve().parent.parent
 
 
@@ -110,13 +113,18 @@ def provenance(demos: Path | None = None) -> dict[str, Any]:
     commit = git("rev-parse", "HEAD") or "unknown"
     dirty = bool(git("status", "--porcelain", "--untracked-files=no")) if commit != "unknown" \
         else None
-    out: dict[str, Any] = {"git_commit": commit, "git_dirty": dirty,
-                           "packages": datasets.package_versions(),
+    packages = datasets.package_versions()
+    for name in TRAINING_PACKAGES:
+        try:
+            packages[name] = importlib_metadata.version(name)
+        except importlib_metadata.PackageNotFoundError:
+            packages[name] = "not installed"
+    out: dict[str, Any] = {"git_commit": commit, "git_dirty": dirty, "packages": packages,
                            "python": platform.python_version()}
     if demos is not None:
         meta = datasets.read_metadata(demos)
-        out["dataset_sha256"] = meta["files"]
-        out["dataset_seeds"] = {"seed": meta.get("seed"), "episodes": meta.get("episodes")}
+        out["dataset_sha256"] = {name: f["sha256"] for name, f in meta["files"].items()}
+        out["dataset_seeds"] = {"seed": meta["seed"], "episode_seeds": meta["episode_seeds"]}
     return out
 
 

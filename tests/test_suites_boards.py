@@ -1,0 +1,298 @@
+"""The main job end to end on the `smoke` suite: grid → RunResults → board, resuming after
+kill -9, the Ray executor, submissions, verify, and refusals of bad input (exit 2, one line)."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from bench import leaderboard
+from bench.cli import main
+from bench.suites import SuiteError, load_suite
+
+# one xdist worker runs the whole module, so the smoke grid fixture runs once
+pytestmark = pytest.mark.xdist_group("smoke_grid")
+CHROMIUM = "/usr/bin/chromium"
+SMOKE_RUNS = 10  # ring × (expert, random, constant_velocity, bc, dagger) × 2 seeds
+
+
+def _results(runs: Path) -> dict[str, dict]:
+    """RunResults by file name, without what measures the machine rather than the method."""
+    out = {}
+    for f in sorted(runs.glob("*.json")):
+        data = json.loads(f.read_text())
+        out[f.name] = {split: s["metrics"] for split, s in data["splits"].items()}
+    return out
+
+
+@pytest.fixture(scope="module")
+def smoke(tmp_path_factory):
+    """One uninterrupted smoke grid and its board (2 local workers)."""
+    root = tmp_path_factory.mktemp("smoke")
+    code = main(["run", "--suite", "smoke", "--workers", "2", "--out", str(root / "out"),
+                 "--board", str(root / "board")])
+    assert code == 0
+    return root
+
+
+def test_grid_writes_one_result_per_run_with_provenance(smoke):
+    runs = sorted((smoke / "out" / "runs").glob("*.json"))
+    assert len(runs) == SMOKE_RUNS
+    r = json.loads((smoke / "out" / "runs" / "ring__bc__s1.json").read_text())
+    assert r["scenario"]["name"] == "ring" and len(r["scenario"]["hash"]) == 16
+    assert r["seed"] == 1 and r["budget"]["env_steps"] == 2000
+    prov = r["provenance"]
+    assert len(prov["git_commit"]) == 40 and "torch" in prov["packages"]
+    assert prov["dataset_sha256"] and all(len(v) == 64 for v in prov["dataset_sha256"].values())
+    assert set(r["splits"]) == {"train", "crowded"}
+    # evaluation seeds are per split, disjoint from the demonstrations'
+    assert r["splits"]["train"]["seed"] != r["splits"]["crowded"]["seed"]
+    m = r["splits"]["train"]["metrics"]
+    for key in ("error_on_policy", "error_expert_states", "shift_ratio", "position_rmse_4s",
+                "mistakes_alpha", "mmd2", "energy_distance", "c2st_auc", "realism_meta",
+                "collision_rate", "hard_brake_rate", "lane_change_rate", "progress"):
+        assert key in m
+    assert r["resources"]["demo_transitions"] > 0
+
+
+def test_expert_scored_against_itself_is_at_the_ceiling(smoke):
+    m = json.loads((smoke / "out" / "runs" / "ring__expert__s0.json").read_text())
+    m = m["splits"]["train"]["metrics"]
+    assert m["error_on_policy"] == 0 and m["error_expert_states"] == 0
+    assert m["position_rmse_4s"] == 0 and m["mmd2"] == 0 and m["c2st_auc"] == 0.5
+    assert m["realism_meta"] == pytest.approx(1.0)
+
+
+def test_rerun_skips_finished_runs(smoke, capsys):
+    before = {f.name: f.stat().st_mtime_ns for f in (smoke / "out" / "runs").glob("*.json")}
+    assert main(["run", "--suite", "smoke", "--out", str(smoke / "out"), "--no-board"]) == 0
+    assert "0 runs done, 10 skipped" in capsys.readouterr().out
+    after = {f.name: f.stat().st_mtime_ns for f in (smoke / "out" / "runs").glob("*.json")}
+    assert after == before
+
+
+def test_kill_9_then_resume_loses_and_duplicates_nothing(smoke, tmp_path):
+    out = tmp_path / "out"
+    cmd = [sys.executable, "-m", "bench.cli", "run", "--suite", "smoke", "--out", str(out),
+           "--no-board"]
+    proc = subprocess.Popen(cmd, start_new_session=True, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL)
+    deadline = time.time() + 300
+    while len(list((out / "runs").glob("*.json"))) < 3 and time.time() < deadline:
+        time.sleep(0.2)
+    os.killpg(proc.pid, signal.SIGKILL)  # the grid and its worker processes
+    proc.wait()
+    partial = len(list((out / "runs").glob("*.json")))
+    assert 3 <= partial < SMOKE_RUNS
+    assert main(["run", "--suite", "smoke", "--out", str(out), "--no-board"]) == 0
+    files = sorted(p.name for p in (out / "runs").iterdir())
+    assert files == sorted(p.name for p in (smoke / "out" / "runs").glob("*.json"))
+    assert _results(out / "runs") == _results(smoke / "out" / "runs")
+
+
+@pytest.mark.slow
+def test_ray_executor_gives_the_same_result_files(smoke, tmp_path):
+    out = tmp_path / "ray"
+    code = main(["run", "--suite", "smoke", "--methods", "expert,random,bc", "--seeds", "1",
+                 "--executor", "ray", "--workers", "2", "--out", str(out), "--no-board"])
+    assert code == 0
+    ray_results = _results(out / "runs")
+    local = _results(smoke / "out" / "runs")
+    assert set(ray_results) == {"ring__expert__s0.json", "ring__random__s0.json",
+                                "ring__bc__s0.json"}
+    assert all(ray_results[k] == local[k] for k in ray_results)
+
+
+def test_board_ranks_the_references_and_is_complete(smoke):
+    board = smoke / "board"
+    results = json.loads((board / "results.json").read_text())
+    assert results["ranks"]["expert"] == 1 and results["order"][0] == "expert"
+    assert results["references"]["ring/train"]["expert"]["error_on_policy"] == 0
+    assert set(results["methods"]) == {"expert", "random", "constant_velocity", "bc", "dagger"}
+    point, lower, upper = results["methods"]["expert"]["headline"]
+    assert point == pytest.approx(1.0) and lower <= point <= upper
+    assert results["methods"]["random"]["headline"][0] == pytest.approx(0.0, abs=1e-9)
+    assert len(list((board / "runs").glob("*.json"))) == SMOKE_RUNS
+    readme = (board / "README.md").read_text()
+    assert "| 1 | expert |" in readme and "commit" in readme
+    assert results["commits"][0][:12] in readme
+    for plot in ("families.png", "position_rmse.png", "mistakes_so_far.png", "realism_ring.png",
+                 "probability_of_improvement.png"):
+        assert (board / "plots" / plot).stat().st_size > 5000
+
+
+def test_board_page_renders_in_headless_chromium(smoke, tmp_path):
+    if not Path(CHROMIUM).exists():
+        pytest.fail(f"{CHROMIUM} missing: scripts/test installs Debian's chromium package")
+    from playwright.sync_api import sync_playwright
+
+    errors: list[str] = []
+    with sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=CHROMIUM, args=[
+            "--no-sandbox", "--disable-gpu", "--disable-background-networking",
+            "--disable-component-update", "--disable-sync", "--no-first-run"])
+        page = browser.new_page(viewport={"width": 1400, "height": 900})
+        page.on("console", lambda m: errors.append(m.text) if m.type == "error" else None)
+        page.on("pageerror", lambda e: errors.append(str(e)))
+        page.goto((smoke / "board" / "index.html").as_uri())
+        page.wait_for_load_state("load")
+        rows = page.locator("#board tbody tr").count()
+        loaded = page.evaluate("[...document.images].every(i => i.complete && i.naturalWidth > 0)")
+        shot = tmp_path / "board.png"
+        page.screenshot(path=str(shot), full_page=True)
+        browser.close()
+    assert errors == []
+    assert rows == 5 and loaded
+    assert shot.stat().st_size > 20_000
+
+
+def test_bad_run_file_is_refused_and_the_board_is_kept(smoke, tmp_path, capsys):
+    runs = tmp_path / "runs"
+    shutil.copytree(smoke / "out" / "runs", runs)
+    (runs / "ring__bc__s0.json").write_text('{"schema_version": 1, "run_id": ')
+    board = tmp_path / "board"
+    shutil.copytree(smoke / "board", board)
+    before = (board / "results.json").read_bytes()
+    code = main(["leaderboard", "build", "--suite", "smoke", "--runs", str(runs),
+                 "--out", str(board)])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1 and "ring__bc__s0.json: not valid JSON" in err[0]
+    assert (board / "results.json").read_bytes() == before
+
+
+def test_verify_reproduces_and_catches_a_tampered_result(smoke, tmp_path, capsys):
+    assert main(["verify", str(smoke / "board"), "--sample", "2", "--seed", "3"]) == 0
+    assert "2 of 2 runs reproduced" in capsys.readouterr().out
+    runs = tmp_path / "runs"
+    runs.mkdir()
+    shutil.copy(smoke / "out" / "runs" / "ring__bc__s0.json", runs)
+    data = json.loads((runs / "ring__bc__s0.json").read_text())
+    data["splits"]["train"]["metrics"]["collision_rate"] += 0.25
+    (runs / "ring__bc__s0.json").write_text(json.dumps(data))
+    assert main(["verify", str(runs), "--sample", "1"]) == 1
+    assert "DIFFERS at splits.train.metrics.collision_rate" in capsys.readouterr().out
+
+
+def _write(path: Path, text: str) -> Path:
+    path.write_text(text)
+    return path
+
+
+SUBMISSION = """name: bc-small
+authors: [Test Author]
+agent:
+  method: bc
+  settings: {epochs: 3, hidden: [16, 16]}
+suite: smoke
+seeds: 1
+"""
+
+
+def test_submission_runs_and_joins_the_board(smoke, tmp_path, monkeypatch, capsys):
+    board_root = tmp_path / "leaderboards"
+    shutil.copytree(smoke / "board", board_root / "smoke")
+    monkeypatch.chdir(tmp_path)
+    sub = _write(tmp_path / "bc-small.yaml", SUBMISSION)
+    assert main(["submit", str(sub), "--out", str(tmp_path / "out")]) == 0
+    assert "conformance check passed" in capsys.readouterr().out
+    results = json.loads((board_root / "smoke" / "results.json").read_text())
+    assert "bc-small" in results["methods"] and "expert" in results["methods"]
+    assert results["methods"]["bc-small"]["submission"] == "bc-small"
+    assert (board_root / "smoke" / "submissions" / "bc-small.yaml").read_text() == SUBMISSION
+    assert (board_root / "smoke" / "runs" / "ring__bc-small__s0.json").is_file()
+
+
+AGENT_MODULE = '''
+from agents.bc import BC
+
+
+class TinyClone(BC):
+    """A submitted agent: behavioural cloning under another name."""
+
+    name = "tiny_clone"
+'''
+
+
+def test_entry_point_submission_passes_conformance(tmp_path, monkeypatch):
+    from bench import submissions
+
+    _write(tmp_path / "my_agent.py", AGENT_MODULE)
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.syspath_prepend(str(tmp_path))
+    sub = submissions.load_submission(_write(tmp_path / "tiny.yaml", SUBMISSION.replace(
+        "method: bc", "entry_point: my_agent:TinyClone").replace("bc-small", "tiny")))
+    assert sub.agent == "my_agent:TinyClone"
+    report = submissions.conformance(sub, tmp_path)
+    assert report["method"] == "tiny_clone" and report["steps_checked"] > 0
+
+
+@pytest.mark.parametrize("text, message", [
+    ("name: Bad Name\nauthors: [a]\nagent: {method: bc}\nsuite: smoke\n", "name: expected"),
+    ("name: bc\nauthors: [a]\nagent: {method: bc}\nsuite: smoke\n", "name: 'bc' is a built-in"),
+    ("name: x\nauthors: []\nagent: {method: bc}\nsuite: smoke\n", "authors: expected"),
+    ("name: x\nauthors: [a]\nagent: {method: bc, entry_point: 'a:B'}\nsuite: smoke\n",
+     "agent: give exactly one"),
+    ("name: x\nauthors: [a]\nagent: {entry_point: 'os:path'}\nsuite: smoke\n",
+     "agent.entry_point: entry point os:path: path is not an agents.Agent subclass"),
+    ("name: x\nauthors: [a]\nagent: {method: bc, settings: {wings: 2}}\nsuite: smoke\n",
+     "agent.settings: wings: bc has no setting 'wings'"),
+    ("name: x\nauthors: [a]\nagent: {method: bc}\nsuite: nope\n", "suite: suite 'nope'"),
+    ("name: x\nauthors: [a]\nagent: {method: bc}\nsuite: smoke\nseeds: 0\n", "seeds: expected"),
+    ("name: x\nauthors: [a]\nagent: {method: bc}\nsuite: smoke\nrun: rm -rf /\n",
+     "run: unknown field"),
+    ("name: !!python/object/apply:os.system ['echo hacked']\n", "not valid YAML"),
+])
+def test_bad_submissions_exit_2_naming_the_field(tmp_path, capsys, text, message):
+    sub = _write(tmp_path / "sub.yaml", text)
+    assert main(["submit", str(sub), "--out", str(tmp_path / "out")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and message in err[0], err
+    assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.parametrize("change, message", [
+    (("methods: [expert, random, constant_velocity, bc, dagger]", "methods: [expert, bc]"),
+     "methods: must include 'random'"),
+    (("methods: [expert, random", "methods: [expert, random, wizard"), "unknown method 'wizard'"),
+    (("splits: [train, crowded]", "splits: [train, rainy]"), "ring has no split 'rainy'"),
+    (("seeds: 2", "seeds: two"), "seeds: expected a whole number, got 'two'"),
+    (("seeds: 2", "seeds: 2\ncolour: blue"), "colour: unknown field"),
+    (("bc: {epochs: 4", "bc: {epochs: 4, wings: 1"), "settings.bc: wings: bc has no setting"),
+    (("episodes: 1, seed: 1000", "episodes: 1, seed: -1"), "evaluation.seed: expected at least"),
+])
+def test_bad_suites_are_refused_naming_the_field(tmp_path, capsys, change, message):
+    text = (Path(__file__).parent.parent / "bench" / "suites" / "smoke.yaml").read_text()
+    assert change[0] in text
+    bad = _write(tmp_path / "bad.yaml", text.replace(change[0], change[1]))
+    with pytest.raises(SuiteError, match=message.replace("[", r"\[").replace("(", r"\(")):
+        load_suite(bad)
+    assert main(["run", "--suite", str(bad), "--out", str(tmp_path / "out")]) == 2
+    assert len(capsys.readouterr().err.strip().splitlines()) == 1
+    assert not (tmp_path / "out").exists()
+
+
+def test_cli_refuses_bad_arguments(tmp_path, capsys):
+    assert main(["run", "--suite", "smoke", "--methods", "bc,wizard", "--out",
+                 str(tmp_path / "o")]) == 2
+    assert "--methods: 'wizard' is not a method of suite smoke" in capsys.readouterr().err
+    assert main(["run", "--suite", "smoke", "--executor", "slurm"]) == 2
+    assert main(["leaderboard", "build", "--suite", "smoke", "--runs",
+                 str(tmp_path / "none")]) == 2
+    assert "no such directory" in capsys.readouterr().err
+
+
+def test_board_needs_reference_runs(smoke, tmp_path):
+    runs = tmp_path / "runs"
+    runs.mkdir()
+    for f in (smoke / "out" / "runs").glob("ring__bc__*.json"):
+        shutil.copy(f, runs)
+    with pytest.raises(leaderboard.LeaderboardError, match="no expert and random runs"):
+        leaderboard.build("smoke", [runs], tmp_path / "board")
