@@ -281,6 +281,23 @@ def cmd_perf_sample(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_perf_grid(args: argparse.Namespace) -> int:
+    from bench.perf import measure_grid
+    from bench.suites import load_suite
+
+    suite = load_suite(args.suite)
+    results = measure_grid(args.suite, executor=args.executor, workers=args.workers,
+                           methods=_methods_option(args.methods, suite), seeds=args.seeds)
+    if args.json:
+        _print_json(results)
+        return 0
+    for r in results:
+        print(f"{r['suite']} ({r['runs']} runs), {r['executor']} executor, {r['workers']} "
+              f"worker(s): {r['seconds']:.1f} s, {r['runs_per_minute']:.1f} runs/min, speedup "
+              f"{r['speedup']:.2f}")
+    return 0
+
+
 # --- methods, training, evaluation -------------------------------------------------------------
 
 
@@ -377,7 +394,9 @@ def cmd_run(args: argparse.Namespace) -> int:
         return 1
     if not args.no_board:
         board = Path(args.board or Path("leaderboards") / suite.name)
-        leaderboard.build(suite.name, [Path(summary["runs_dir"])], board)
+        # the board's own runs first (submissions stay on it), this grid's replace same ids
+        dirs = [d for d in (board / "runs", Path(summary["runs_dir"])) if d.is_dir()]
+        leaderboard.build(suite.name, dirs, board)
         print(f"board: {board / 'README.md'}")
     return 0
 
@@ -569,6 +588,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--policy", default="expert,random", help="expert, random or both")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_perf_identity)
+    p = pe_sub.add_parser("grid", help="a suite's grid: wall time per worker count, same run")
+    p.add_argument("--suite", default="smoke")
+    p.add_argument("--executor", choices=("local", "ray"), default="local")
+    p.add_argument("--workers", type=_workers, default=[1, 2], metavar="N[,N...]")
+    p.add_argument("--methods", default=None, metavar="A,B")
+    p.add_argument("--seeds", type=_positive("--seeds"), default=None)
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=cmd_perf_grid)
     p = pe_sub.add_parser("sample", help="dataset sampling agent-steps/s per worker count")
     p.add_argument("name", metavar="NAME")
     p.add_argument("--split", default="train")

@@ -184,8 +184,11 @@ def aggregate(runs: list[dict[str, Any]], *, reps: int = 2000, seed: int = 0) ->
                 poi[f"{a}>{b}"] = ranking.probability_of_improvement(
                     _per_task(by_method[a], scenarios, "train", "headline"),
                     _per_task(by_method[b], scenarios, "train", "headline"))
+    # shown by rank, then by point estimate within a shared rank
+    order = sorted(ranks, key=lambda m: (ranks[m], -np.nan_to_num(methods[m]["headline"][0],
+                                                                  nan=-np.inf)))
     return {"scenarios": scenarios, "methods": methods, "ranks": ranks,
-            "order": list(ranks), "incomplete": incomplete,
+            "order": order, "incomplete": incomplete,
             "separated_pairs": ranking.separated_pairs(
                 {m: tuple(e["headline"]) for m, e in methods.items()}),
             "probability_of_improvement": poi, "validity": _validity(methods, ranks, scenarios)}
@@ -195,11 +198,11 @@ def _validity(methods: dict[str, Any], ranks: dict[str, int], scenarios: list[st
               ) -> dict[str, Any]:
     """What theory predicts the board should show, checked — reported, never tuned for."""
     out: dict[str, Any] = {}
-    if ranks:
-        order = list(ranks)
-        out["expert_top"] = ranks.get("expert") == 1 and order[0] == "expert"
-        out["random_bottom"] = ranks.get("random") == max(ranks.values()) and \
-            order[-1] == "random"
+    if "expert" in ranks and "random" in ranks:
+        # first alone (no other method's CI reaches it); last = no method ranked below it
+        out["expert_top"] = ranks["expert"] == 1 and list(ranks.values()).count(1) == 1
+        out["random_bottom"] = ranks["random"] == max(ranks.values())
+        out["ranked_below_random"] = [m for m in ranks if ranks[m] > ranks["random"]]
     if "bc" in methods and "dagger" in methods:
         rows = {}
         for sc in scenarios:
@@ -261,8 +264,10 @@ def render_readme(suite: str, board: dict[str, Any], runs: list[dict[str, Any]])
     v = board["validity"]
     lines += ["", "## Validity checks (reported as measured)", ""]
     if "expert_top" in v:
-        lines.append(f"- expert ranks first: **{'yes' if v['expert_top'] else 'no'}**; random "
-                     f"ranks last: **{'yes' if v['random_bottom'] else 'no'}**")
+        below = v["ranked_below_random"]
+        lines.append(f"- expert ranks first, alone: **{'yes' if v['expert_top'] else 'no'}**; "
+                     f"random ranks last: **{'yes' if v['random_bottom'] else 'no'}**"
+                     + (f" (ranked below it: {', '.join(below)})" if below else ""))
     for sc, row in v.get("bc_vs_dagger", {}).items():
         e, a = row["error_on_policy"], row["mistakes_alpha"]
         lines.append(f"- {sc}: DAgger's on-policy error {e['dagger']:.3f} vs BC's {e['bc']:.3f} "
@@ -317,7 +322,8 @@ def render_plots(board: dict[str, Any], runs: list[dict[str, Any]], plots: Path)
                 curves = [r["splits"]["train"]["curves"] for r in rs]
                 if kind == "position_rmse":
                     x = curves[0]["horizons_s"]
-                    y = np.nanmean([c["position_rmse"] for c in curves], axis=0)
+                    y = [_finite_mean(list(col)) for col in zip(*(c["position_rmse"]
+                                                                   for c in curves))]
                 else:
                     x = curves[0]["mistakes_so_far"]["t"]
                     n = min(len(c["mistakes_so_far"]["j"]) for c in curves)

@@ -213,3 +213,38 @@ def identity(name: str, *, policy: str = "expert", seeds: int = 20, steps: int =
     return {"scenario": name, "split": split, "policy": policy, "seeds": seeds,
             "steps_per_seed": steps, **counts, "identical": mismatch is None,
             "mismatch": mismatch}
+
+
+def measure_grid(suite_name: str, *, executor: str = "local", workers: list[int] = (1, 2),
+                 methods: list[str] | None = None, seeds: int | None = None) -> list[dict]:
+    """Wall time of the same grid (``roadmimic run``) per worker count, from the same
+    demonstrations (generated once, not timed); ``speedup`` is against the first count."""
+    import shutil
+    import tempfile
+    from pathlib import Path
+
+    from bench import runner
+    from bench.suites import load_suite
+
+    suite = load_suite(suite_name)
+    results: list[dict] = []
+    with tempfile.TemporaryDirectory() as tmp:
+        shared = Path(tmp) / "shared"
+        (shared / "demos").mkdir(parents=True)
+        for sc in suite.scenarios:
+            runner.make_demos({"scenario": sc.name, "episodes": suite.demo_episodes,
+                               "seed": suite.demo_seed, "out": str(shared / "demos" / sc.name)})
+        for count in workers:
+            out = Path(tmp) / f"w{count}"
+            shutil.copytree(shared / "demos", out / "demos")
+            specs = runner.plan(suite, out, methods=methods, seeds=seeds)
+            summary = runner.run_grid(suite, specs, out, executor=executor, workers=count,
+                                      log=lambda _: None)
+            if summary["failed"]:
+                raise RuntimeError(f"runs failed: {', '.join(summary['failed'])}")
+            seconds = summary["wall_seconds"]
+            results.append({"suite": suite.name, "executor": executor, "workers": count,
+                            "runs": len(specs), "seconds": seconds,
+                            "runs_per_minute": 60 * len(specs) / seconds,
+                            "speedup": results[0]["seconds"] / seconds if results else 1.0})
+    return results

@@ -296,3 +296,12 @@ def test_board_needs_reference_runs(smoke, tmp_path):
         shutil.copy(f, runs)
     with pytest.raises(leaderboard.LeaderboardError, match="no expert and random runs"):
         leaderboard.build("smoke", [runs], tmp_path / "board")
+
+
+def test_perf_grid_reports_wall_time_per_worker_count(capsys):
+    assert main(["perf", "grid", "--suite", "smoke", "--methods", "expert,random", "--seeds",
+                 "1", "--workers", "1,2", "--json"]) == 0
+    rows = json.loads(capsys.readouterr().out)
+    assert [r["workers"] for r in rows] == [1, 2]
+    assert all(r["runs"] == 2 and r["seconds"] > 0 for r in rows)
+    assert rows[0]["speedup"] == 1.0 and rows[1]["speedup"] > 0
