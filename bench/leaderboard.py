@@ -3,8 +3,9 @@
 Scores. Each metric of a run is normalised against fixed per-scenario references — the suite's
 ``expert`` runs score 1 and its ``random`` runs 0 on the same scenario and split (mean over their
 seeds) — never against the range of whatever was submitted (``bench.ranking.normalise``). A
-family score is the mean of its normalised metrics (those the references cannot separate, e.g.
-off-road when neither leaves the road, are left out); the **headline** is the mean of the five
+family score is the mean of its normalised metrics, each floored at -1 (``SCORE_FLOOR``; those
+the references cannot separate, e.g. off-road when neither leaves the road, are left out); the
+**headline** is the mean of the five
 family scores on the ``train`` split:
 
 - ``covariate_shift``: expert disagreement on the learner's own states (``error_on_policy``);
@@ -40,6 +41,10 @@ from bench import ranking
 from bench.suites import REFERENCE_METHODS
 
 BOARD_SCHEMA = 1
+# A normalised metric is floored here: where the references nearly coincide (random on merge
+# collides in 4% of vehicles, the expert never) one bad rate would otherwise score -14 and swamp
+# the headline. -1 = "as far below random as random is below the expert".
+SCORE_FLOOR = -1.0
 FAMILIES = ("covariate_shift", "compounding", "occupancy", "realism", "safety")
 REQUIRED_KEYS = ("schema_version", "run_id", "suite", "scenario", "method", "seed", "splits",
                  "resources", "provenance")
@@ -110,8 +115,8 @@ def _finite_mean(values: list[float]) -> float:
 def _family_scores(metrics: dict[str, float], ref: dict[str, dict]) -> dict[str, float]:
     out = {}
     for family, keys in family_metrics(metrics).items():
-        vals = [ranking.normalise(metrics[k], expert=ref["expert"][k],
-                                  reference=ref["random"][k])
+        vals = [max(ranking.normalise(metrics[k], expert=ref["expert"][k],
+                                      reference=ref["random"][k]), SCORE_FLOOR)
                 for k in keys if k in metrics and k in ref["expert"] and k in ref["random"]]
         out[family] = _finite_mean(vals)
     out["headline"] = _finite_mean(list(out.values()))
@@ -139,6 +144,11 @@ def _per_task(runs: list[dict[str, Any]], scenarios: list[str], split: str, key:
               ) -> list[np.ndarray]:
     return [np.asarray([r["scores"][split][key] for r in runs if r["scenario"]["name"] == sc
                         and split in r["scores"]], dtype=float) for sc in scenarios]
+
+
+def _splits(runs: list[dict[str, Any]], scenario: str) -> list[str]:
+    names = {sp for r in runs if r["scenario"]["name"] == scenario for sp in r["splits"]}
+    return sorted(names, key=lambda sp: (sp != "train", sp))
 
 
 def aggregate(runs: list[dict[str, Any]], *, reps: int = 2000, seed: int = 0) -> dict[str, Any]:
@@ -173,6 +183,11 @@ def aggregate(runs: list[dict[str, Any]], *, reps: int = 2000, seed: int = 0) ->
                            "mistakes_alpha", "collision_rate", "progress", "c2st_auc",
                            "realism_meta")}
             for sc in scenarios}
+        entry["per_split"] = {  # shift robustness: the headline on every split
+            f"{sc}/{split}": _finite_mean([r["scores"][split]["headline"] for r in rs
+                                           if r["scenario"]["name"] == sc
+                                           and split in r["scores"]])
+            for sc in scenarios for split in _splits(rs, sc)}
         entry["submission"] = next((r.get("submission") for r in rs if r.get("submission")),
                                    None)
         methods[method] = entry
@@ -222,15 +237,16 @@ def _fmt(ci: tuple[float, float, float] | list[float]) -> str:
     return "n/a" if not math.isfinite(p) else f"{p:.2f} [{lo:.2f}, {hi:.2f}]"
 
 
-def _commits(runs: list[dict[str, Any]]) -> list[str]:
-    return sorted({r["provenance"].get("git_commit", "unknown")
+def _commits(runs: list[dict[str, Any]], short: bool = False) -> list[str]:
+    """The commits the runs were made at; ``+changes`` marks a tree with uncommitted edits."""
+    return sorted({r["provenance"].get("git_commit", "unknown")[:12 if short else None]
                    + ("+changes" if r["provenance"].get("git_dirty") else "") for r in runs})
 
 
 def render_readme(suite: str, board: dict[str, Any], runs: list[dict[str, Any]]) -> str:
     lines = [f"# Leaderboard: `{suite}` suite", "",
              f"Built from {len(runs)} runs on {', '.join(board['scenarios'])} by commit(s) "
-             f"{', '.join(c[:12] for c in _commits(runs))}. Scores are normalised per scenario "
+             f"{', '.join(_commits(runs, short=True))}. Scores are normalised per scenario "
              "and split (expert = 1, random = 0); each cell is the interquartile mean over "
              "scenario × seed with a stratified-bootstrap 95% CI. Methods whose headline CIs "
              "overlap share a rank. Definitions: `bench/leaderboard.py`; the page with plots: "
@@ -262,6 +278,13 @@ def render_readme(suite: str, board: dict[str, Any], runs: list[dict[str, Any]])
                          f"{p['mistakes_alpha']:.2f} | {p['collision_rate']:.3f} | "
                          f"{p['progress']:.2f} | {p['c2st_auc']:.2f} | {p['realism_meta']:.3f} |")
     v = board["validity"]
+    columns = list(next(iter(board["methods"].values()))["per_split"]) if board["methods"] else []
+    lines += ["", "## Shift robustness (headline per split, mean over seeds)", "",
+              "| method | " + " | ".join(columns) + " |", "|" + "---|" * (len(columns) + 1)]
+    for m in board["order"]:
+        per = board["methods"][m]["per_split"]
+        lines.append(f"| {m} | " + " | ".join(f"{per.get(c, math.nan):.2f}" for c in columns)
+                     + " |")
     lines += ["", "## Validity checks (reported as measured)", ""]
     if "expert_top" in v:
         below = v["ranked_below_random"]
@@ -396,7 +419,7 @@ def render_html(suite: str, board: dict[str, Any], runs: list[dict[str, Any]],
     figures = "\n".join(f'<figure><img src="plots/{esc(p)}" alt="{esc(p)}">'
                         f"<figcaption>{esc(p.removesuffix('.png').replace('_', ' '))}"
                         "</figcaption></figure>" for p in plots)
-    commits = ", ".join(esc(c[:12]) for c in _commits(runs))
+    commits = ", ".join(esc(c) for c in _commits(runs, short=True))
     return f"""<!doctype html>
 <html lang="en"><head><meta charset="utf-8">
 <title>roadmimic leaderboard: {esc(suite)}</title>
