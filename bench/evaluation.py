@@ -73,12 +73,21 @@ def _tracks(roll: Rollouts) -> dict[tuple[int, str], dict[str, np.ndarray]]:
     return out
 
 
+FAILURES = ("collision", "off_road")
+
+
 def _mistakes_by_traj(roll: Rollouts, space: Any) -> list[np.ndarray]:
+    """Per trajectory, expert disagreement by age. Failure is absorbing, as in Ross & Bagnell's
+    cost: a vehicle that crashed or left the road counts a mistake at every later age up to the
+    rollout's longest trajectory — removing it instead would leave only the survivors at late
+    ages and bend J(t) down for exactly the policies that compound worst."""
     wrong = ~actions_agree(roll.transitions.actions, roll.labels, space)
     by_traj: dict[int, list[bool]] = {}
     for k, w in zip(roll.transitions.traj, wrong):
         by_traj.setdefault(int(k), []).append(bool(w))
-    return [np.asarray(v, dtype=float) for v in by_traj.values()]
+    longest = max(len(v) for v in by_traj.values())
+    return [np.asarray(v + [True] * (longest - len(v)) if roll.ends[k] in FAILURES else v,
+                       dtype=float) for k, v in by_traj.items()]
 
 
 def occupancy_features(tracks: dict[Any, dict[str, np.ndarray]]) -> np.ndarray:
