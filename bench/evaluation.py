@@ -76,7 +76,7 @@ def _tracks(roll: Rollouts) -> dict[tuple[int, str], dict[str, np.ndarray]]:
 FAILURES = ("collision", "off_road")
 
 
-def _mistakes_by_traj(roll: Rollouts, space: Any) -> list[np.ndarray]:
+def mistakes_by_trajectory(roll: Rollouts, space: Any) -> list[np.ndarray]:
     """Per trajectory, expert disagreement by age. Failure is absorbing, as in Ross & Bagnell's
     cost: a vehicle that crashed or left the road counts a mistake at every later age up to the
     rollout's longest trajectory — removing it instead would leave only the survivors at late
@@ -142,7 +142,7 @@ def split_metrics(pair: PairedRollouts, space: Any, *,
     for h, p, s in zip(horizons, pos, spd):
         m[f"position_rmse_{h:g}s"] = float(p)
         m[f"speed_rmse_{h:g}s"] = float(s)
-    j = metrics.mistakes_so_far(_mistakes_by_traj(learner, space))
+    j = metrics.mistakes_so_far(mistakes_by_trajectory(learner, space))
     ages = np.arange(1, len(j) + 1)
     alpha, r2 = metrics.fit_power_law(ages, j)
     m.update(mistakes_alpha=float(alpha), mistakes_alpha_r2=float(r2),

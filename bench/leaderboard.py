@@ -442,7 +442,7 @@ stratified-bootstrap 95% CIs; overlapping CIs share a rank.</p>
 
 def build(suite: str, run_dirs: list[Path], out: Path, *, reps: int = 2000) -> dict[str, Any]:
     """Write the board for ``suite`` from the RunResults in ``run_dirs`` into ``out``."""
-    runs = [r for r in load_runs([Path(d) for d in run_dirs])]
+    runs = load_runs([Path(d) for d in run_dirs])
     other = sorted({r["suite"] for r in runs} - {suite})
     if other:
         raise LeaderboardError(f"--runs: results from another suite ({', '.join(other)}); "

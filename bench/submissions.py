@@ -37,7 +37,7 @@ import yaml
 
 import agents
 from bench import datasets, runner
-from bench.suites import Suite, SuiteError, load_suite
+from bench.suites import REFERENCE_METHODS, Suite, SuiteError, load_suite
 
 NAME = re.compile(r"^[a-z0-9][a-z0-9_-]{0,39}$")
 ENTRY_POINT = re.compile(r"^[A-Za-z_][\w.]*:[A-Za-z_]\w*$")
@@ -173,12 +173,12 @@ def submit(path: Path, *, out: Path | None = None, boards: Path = Path("leaderbo
     specs = runner.plan(sub.suite, out, methods=[sub.name], seeds=sub.seeds,
                         agent_for={sub.name: sub.agent}, settings_for={sub.name: sub.settings},
                         submission=sub.name)
-    refs = runner.plan(sub.suite, out, methods=[m for m in sub.suite.methods
-                                                if m in ("expert", "random")])
     board = boards / sub.suite.name
-    have_refs = (board / "runs").is_dir() and any((board / "runs").glob("*__expert__*.json"))
-    summary = runner.run_grid(sub.suite, specs + ([] if have_refs else refs), out,
-                              executor=executor, workers=workers, address=address, log=log)
+    if not ((board / "runs").is_dir() and any((board / "runs").glob("*__expert__*.json"))):
+        # no board yet: the normalisation references run with the submission
+        specs += runner.plan(sub.suite, out, methods=list(REFERENCE_METHODS))
+    summary = runner.run_grid(sub.suite, specs, out, executor=executor, workers=workers,
+                              address=address, log=log)
     if summary["failed"]:
         raise SubmissionError(f"{sub.file.name}: runs failed: {', '.join(summary['failed'])}; "
                               f"the board is unchanged")
