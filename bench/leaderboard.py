@@ -112,14 +112,18 @@ def _finite_mean(values: list[float]) -> float:
     return float(np.mean(finite)) if finite else math.nan
 
 
-def _family_scores(metrics: dict[str, float], ref: dict[str, dict]) -> dict[str, float]:
-    out = {}
-    for family, keys in family_metrics(metrics).items():
-        vals = [max(ranking.normalise(metrics[k], expert=ref["expert"][k],
-                                      reference=ref["random"][k]), SCORE_FLOOR)
-                for k in keys if k in metrics and k in ref["expert"] and k in ref["random"]]
-        out[family] = _finite_mean(vals)
+def _family_scores(metrics: dict[str, float], ref: dict[str, dict]) -> dict[str, Any]:
+    """Normalised (and floored) metrics, their family means and the headline."""
+    per_metric = {}
+    for k in {k for keys in family_metrics(metrics).values() for k in keys}:
+        if k in metrics and k in ref["expert"] and k in ref["random"]:
+            v = ranking.normalise(metrics[k], expert=ref["expert"][k], reference=ref["random"][k])
+            per_metric[k] = max(v, SCORE_FLOOR) if math.isfinite(v) else math.nan
+    out: dict[str, Any] = {
+        family: _finite_mean([per_metric[k] for k in keys if k in per_metric])
+        for family, keys in family_metrics(metrics).items()}
     out["headline"] = _finite_mean(list(out.values()))
+    out["metrics"] = per_metric
     return out
 
 
@@ -140,9 +144,14 @@ def score_runs(runs: list[dict[str, Any]]) -> dict[str, Any]:
     return {f"{k[0]}/{k[1]}": v for k, v in refs.items()}
 
 
-def _per_task(runs: list[dict[str, Any]], scenarios: list[str], split: str, key: str
-              ) -> list[np.ndarray]:
-    return [np.asarray([r["scores"][split][key] for r in runs if r["scenario"]["name"] == sc
+def _per_task(runs: list[dict[str, Any]], scenarios: list[str], split: str, key: str,
+              metric: bool = False) -> list[np.ndarray]:
+    """Scores per scenario (the bootstrap's strata): a family/headline, or one ``metric``."""
+    def score(r: dict[str, Any]) -> float:
+        scores = r["scores"][split]
+        return scores["metrics"].get(key, math.nan) if metric else scores[key]
+
+    return [np.asarray([score(r) for r in runs if r["scenario"]["name"] == sc
                         and split in r["scores"]], dtype=float) for sc in scenarios]
 
 
@@ -168,6 +177,13 @@ def aggregate(runs: list[dict[str, Any]], *, reps: int = 2000, seed: int = 0) ->
         for key in ("headline", *FAMILIES):
             entry[key] = ranking.stratified_bootstrap_ci(
                 _per_task(rs, scenarios, "train", key), reps=reps, seed=seed)
+        entry["metric_scores"] = {}
+        for key in sorted({k for r in rs for k in r["scores"]["train"]["metrics"]}):
+            tasks = [t[np.isfinite(t)] for t in _per_task(rs, scenarios, "train", key, True)]
+            tasks = [t for t in tasks if len(t)]
+            if tasks:
+                entry["metric_scores"][key] = ranking.stratified_bootstrap_ci(
+                    tasks, reps=reps, seed=seed)
         shift = [t[np.isfinite(t)] for t in _per_task(rs, scenarios, "shift", "headline")]
         shift = [t for t in shift if len(t)]
         entry["shift"] = (ranking.stratified_bootstrap_ci(shift, reps=reps, seed=seed)
@@ -331,6 +347,26 @@ def render_plots(board: dict[str, Any], runs: list[dict[str, Any]], plots: Path)
     fig.savefig(plots / "families.png", dpi=90)
     plt.close(fig)
     names.append("families.png")
+
+    keys = sorted({k for m in order for k in board["methods"][m]["metric_scores"]})
+    fig, axes = plt.subplots(1, len(keys), figsize=(2.6 * len(keys), 0.45 * len(order) + 1.6),
+                             sharey=True, squeeze=False)
+    for ax, key in zip(axes[0], keys):
+        for i, m in enumerate(order):
+            p, lo, hi = board["methods"][m]["metric_scores"].get(key, (math.nan,) * 3)
+            if math.isfinite(p):
+                ax.errorbar([p], [i], xerr=[[p - lo], [hi - p]], fmt="o", color=colours[m],
+                            capsize=3)
+        ax.axvline(0, color="grey", lw=0.5)
+        ax.axvline(1, color="grey", lw=0.5, ls="--")
+        ax.set_title(key, fontsize=8)
+    axes[0][0].set_yticks(range(len(order)), order)
+    axes[0][0].invert_yaxis()
+    fig.suptitle("Each metric: IQM of its normalised score (floored at -1), 95% CI")
+    fig.tight_layout()
+    fig.savefig(plots / "metrics.png", dpi=80)
+    plt.close(fig)
+    names.append("metrics.png")
 
     scenarios = board["scenarios"]
     for kind, title in (("position_rmse", "position RMSE vs paired expert [m]"),

@@ -124,7 +124,9 @@ def test_board_ranks_the_references_and_is_complete(smoke):
     readme = (board / "README.md").read_text()
     assert "| 1 | expert |" in readme and "commit" in readme
     assert results["commits"][0][:12] in readme
-    for plot in ("families.png", "position_rmse.png", "mistakes_so_far.png", "realism_ring.png",
+    assert set(results["methods"]["bc"]["metric_scores"]) >= {"error_on_policy", "c2st_auc",
+                                                               "realism_meta", "position_rmse_4s"}
+    for plot in ("families.png", "metrics.png", "position_rmse.png", "mistakes_so_far.png", "realism_ring.png",
                  "probability_of_improvement.png"):
         assert (board / "plots" / plot).stat().st_size > 5000
 
@@ -146,11 +148,12 @@ def test_board_page_renders_in_headless_chromium(smoke, tmp_path):
         page.wait_for_load_state("load")
         rows = page.locator("#board tbody tr").count()
         loaded = page.evaluate("[...document.images].every(i => i.complete && i.naturalWidth > 0)")
+        images = page.evaluate("document.images.length")
         shot = tmp_path / "board.png"
         page.screenshot(path=str(shot), full_page=True)
         browser.close()
     assert errors == []
-    assert rows == 5 and loaded
+    assert rows == 5 and loaded and images == 6  # 5 methods; 6 plots for one scenario
     assert shot.stat().st_size > 20_000
 
 
@@ -277,6 +280,14 @@ def test_bad_suites_are_refused_naming_the_field(tmp_path, capsys, change, messa
     assert main(["run", "--suite", str(bad), "--out", str(tmp_path / "out")]) == 2
     assert len(capsys.readouterr().err.strip().splitlines()) == 1
     assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.parametrize("name", ["smoke", "quick", "standard"])
+def test_packaged_suites_load_with_disjoint_seeds(name):
+    suite = load_suite(name)  # refuses evaluation seeds that meet demonstration seeds
+    assert {"expert", "random"} <= set(suite.methods)
+    seeds = {suite.eval_seed_for(sc.name, split) for sc in suite.scenarios for split in sc.splits}
+    assert len(seeds) == sum(len(sc.splits) for sc in suite.scenarios)  # one per scenario/split
 
 
 def test_cli_refuses_bad_arguments(tmp_path, capsys):
