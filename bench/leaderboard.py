@@ -461,7 +461,8 @@ def render_html(suite: str, board: dict[str, Any], runs: list[dict[str, Any]],
 <title>roadmimic leaderboard: {esc(suite)}</title>
 <style>
 body {{ font-family: system-ui, sans-serif; margin: 2em auto; max-width: 1400px; }}
-table {{ border-collapse: collapse; }} td, th {{ border: 1px solid #ccc; padding: 4px 8px; }}
+table {{ border-collapse: collapse; }}
+td, th {{ border: 1px solid #ccc; padding: 4px 8px; white-space: nowrap; }}
 th {{ background: #f3f3f3; }} img {{ max-width: 100%; }} figure {{ margin: 1.5em 0; }}
 </style></head><body>
 <h1>roadmimic leaderboard: <code>{esc(suite)}</code></h1>
