@@ -1,7 +1,7 @@
 # Every method on three reference scenarios (SUMO ring, highway-env highway and merge), 2 seeds,
 # within 15 minutes on 2 cores. The RL-based methods (apprenticeship, AIRL, GAIL, GAIfO) get
-# 16,384 env agent-steps (8 PPO rollouts) at this budget, so their figures here are far from
-# their best: the standard suite (200,000) is the one to read for them.
+# only a few PPO rollouts at this budget, so their figures here are far from their best: the
+# standard suite is the one to read for them.
 name: quick
 version: 1
 description: Every method on ring, highway and merge, 2 seeds, small budgets (<= 15 min on 2 cores)
@@ -13,11 +13,11 @@ methods: [expert, random, constant_velocity, bc, dagger, apprenticeship, airl, g
 seeds: 2
 demonstrations: {episodes: 10, seed: 0}
 evaluation: {episodes: 3, seed: 1000, horizons: [1, 2, 4, 8]}
-budget: {env_steps: 16384, expert_queries: 4096}
+budget: {env_steps: 4096, expert_queries: 4096}
 settings:
   bc: {epochs: 30}
   dagger: {epochs: 15, rounds: 3, episodes_per_round: 2}
-  apprenticeship: {env_steps: 16384}
-  airl: {env_steps: 16384}
-  gail: {env_steps: 16384}
-  gaifo: {env_steps: 16384}
+  apprenticeship: {env_steps: 4096}
+  airl: {env_steps: 4096}
+  gail: {env_steps: 4096}
+  gaifo: {env_steps: 4096}
