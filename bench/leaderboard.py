@@ -101,7 +101,7 @@ def _references(runs: list[dict[str, Any]]) -> dict[tuple[str, str], dict[str, d
                 acc[(r["scenario"]["name"], split, r["method"])].append(s["metrics"])
     refs: dict[tuple[str, str], dict[str, dict]] = defaultdict(dict)
     for (scenario, split, method), rows in acc.items():
-        keys = set().union(*rows)
+        keys = sorted(set().union(*rows))  # sorted: the same file whatever the hash seed
         refs[(scenario, split)][method] = {
             k: _finite_mean([row.get(k, math.nan) for row in rows]) for k in keys}
     return refs
@@ -115,7 +115,7 @@ def _finite_mean(values: list[float]) -> float:
 def _family_scores(metrics: dict[str, float], ref: dict[str, dict]) -> dict[str, Any]:
     """Normalised (and floored) metrics, their family means and the headline."""
     per_metric = {}
-    for k in {k for keys in family_metrics(metrics).values() for k in keys}:
+    for k in dict.fromkeys(k for keys in family_metrics(metrics).values() for k in keys):
         if k in metrics and k in ref["expert"] and k in ref["random"]:
             v = ranking.normalise(metrics[k], expert=ref["expert"][k], reference=ref["random"][k])
             per_metric[k] = max(v, SCORE_FLOOR) if math.isfinite(v) else math.nan
@@ -328,45 +328,35 @@ def render_plots(board: dict[str, Any], runs: list[dict[str, Any]], plots: Path)
     order, names = board["order"], []
     colours = {m: plt.cm.tab10(i % 10) for i, m in enumerate(order)}
 
-    fig, axes = plt.subplots(1, 2 + len(FAMILIES), figsize=(3.0 * (2 + len(FAMILIES)),
-                                                             0.45 * len(order) + 1.6),
-                             sharey=True)
-    for ax, key in zip(axes, ("headline", "shift", *FAMILIES)):
-        for i, m in enumerate(order):
-            p, lo, hi = board["methods"][m][key]
-            if math.isfinite(p):
-                ax.errorbar([p], [i], xerr=[[p - lo], [hi - p]], fmt="o", color=colours[m],
-                            capsize=3)
-        ax.axvline(0, color="grey", lw=0.5)
-        ax.axvline(1, color="grey", lw=0.5, ls="--")
-        ax.set_title(key, fontsize=9)
-    axes[0].set_yticks(range(len(order)), order)
-    axes[0].invert_yaxis()
-    fig.suptitle("IQM of normalised score (expert 1, random 0), 95% stratified-bootstrap CI")
-    fig.tight_layout()
-    fig.savefig(plots / "families.png", dpi=90)
-    plt.close(fig)
-    names.append("families.png")
+    def interval_panels(intervals: dict[str, dict[str, Any]], keys: list[str], title: str,
+                        name: str) -> None:
+        """One panel per key: each method's point and CI, with the references at 0 and 1."""
+        fig, axes = plt.subplots(1, len(keys), figsize=(2.8 * len(keys), 0.45 * len(order) + 1.6),
+                                 sharey=True, squeeze=False)
+        for ax, key in zip(axes[0], keys):
+            for i, m in enumerate(order):
+                p, lo, hi = intervals[m].get(key, (math.nan,) * 3)
+                if math.isfinite(p):
+                    ax.errorbar([p], [i], xerr=[[p - lo], [hi - p]], fmt="o", color=colours[m],
+                                capsize=3)
+            ax.axvline(0, color="grey", lw=0.5)
+            ax.axvline(1, color="grey", lw=0.5, ls="--")
+            ax.set_title(key, fontsize=8)
+        axes[0][0].set_yticks(range(len(order)), order)
+        axes[0][0].invert_yaxis()
+        fig.suptitle(title)
+        fig.tight_layout()
+        fig.savefig(plots / name, dpi=85)
+        plt.close(fig)
+        names.append(name)
 
-    keys = sorted({k for m in order for k in board["methods"][m]["metric_scores"]})
-    fig, axes = plt.subplots(1, len(keys), figsize=(2.6 * len(keys), 0.45 * len(order) + 1.6),
-                             sharey=True, squeeze=False)
-    for ax, key in zip(axes[0], keys):
-        for i, m in enumerate(order):
-            p, lo, hi = board["methods"][m]["metric_scores"].get(key, (math.nan,) * 3)
-            if math.isfinite(p):
-                ax.errorbar([p], [i], xerr=[[p - lo], [hi - p]], fmt="o", color=colours[m],
-                            capsize=3)
-        ax.axvline(0, color="grey", lw=0.5)
-        ax.axvline(1, color="grey", lw=0.5, ls="--")
-        ax.set_title(key, fontsize=8)
-    axes[0][0].set_yticks(range(len(order)), order)
-    axes[0][0].invert_yaxis()
-    fig.suptitle("Each metric: IQM of its normalised score (floored at -1), 95% CI")
-    fig.tight_layout()
-    fig.savefig(plots / "metrics.png", dpi=80)
-    plt.close(fig)
-    names.append("metrics.png")
+    interval_panels({m: board["methods"][m] for m in order}, ["headline", "shift", *FAMILIES],
+                    "IQM of normalised score (expert 1, random 0), 95% stratified-bootstrap CI",
+                    "families.png")
+    interval_panels({m: board["methods"][m]["metric_scores"] for m in order},
+                    sorted({k for m in order for k in board["methods"][m]["metric_scores"]}),
+                    "Each metric: IQM of its normalised score (floored at -1), 95% CI",
+                    "metrics.png")
 
     scenarios = board["scenarios"]
     for kind, title in (("position_rmse", "position RMSE vs paired expert [m]"),

@@ -33,11 +33,10 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import yaml
 
 import agents
 from bench import datasets, runner
-from bench.suites import REFERENCE_METHODS, Suite, SuiteError, load_suite
+from bench.suites import REFERENCE_METHODS, Suite, SuiteError, load_suite, read_yaml_mapping
 
 NAME = re.compile(r"^[a-z0-9][a-z0-9_-]{0,39}$")
 ENTRY_POINT = re.compile(r"^[A-Za-z_][\w.]*:[A-Za-z_]\w*$")
@@ -66,18 +65,7 @@ def load_submission(path: str | Path) -> Submission:
     where = f"{path.name}: "
     if path.suffix not in (".yaml", ".yml"):
         raise SubmissionError(f"{path}: expected a .yaml submission file")
-    try:
-        data = yaml.safe_load(path.read_text())
-    except FileNotFoundError:
-        raise SubmissionError(f"{path}: no such file") from None
-    except (yaml.YAMLError, UnicodeDecodeError):
-        raise SubmissionError(f"{path}: not valid YAML") from None
-    if not isinstance(data, dict):
-        raise SubmissionError(f"{where}expected a mapping at the top level")
-    unknown = sorted(set(data) - KNOWN_KEYS)
-    if unknown:
-        raise SubmissionError(f"{where}{unknown[0]}: unknown field "
-                              f"(known: {', '.join(sorted(KNOWN_KEYS))})")
+    data = read_yaml_mapping(path, KNOWN_KEYS, SubmissionError)
     name = data.get("name")
     if not isinstance(name, str) or not NAME.match(name):
         raise SubmissionError(f"{where}name: expected lower-case letters, digits, - or _ "

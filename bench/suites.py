@@ -87,6 +87,27 @@ def _kind_name(kind: type | tuple[type, ...]) -> str:
     return " or ".join(names.get(k, k.__name__) for k in kinds)
 
 
+def read_yaml_mapping(path: Path, known: set[str], error: type[ValueError]) -> dict[str, Any]:
+    """A user's YAML file (suite, submission) as a mapping with only ``known`` top-level keys,
+    read with ``yaml.safe_load``: data only, no tags that build objects."""
+    try:
+        data = yaml.safe_load(path.read_text())
+    except (FileNotFoundError, IsADirectoryError):
+        raise error(f"{path}: no such file") from None
+    except UnicodeDecodeError:
+        raise error(f"{path}: not valid YAML (not UTF-8 text)") from None
+    except yaml.YAMLError as err:
+        mark = getattr(err, "problem_mark", None)
+        line = f":{mark.line + 1}" if mark else ""
+        raise error(f"{path}{line}: not valid YAML") from None
+    if not isinstance(data, dict):
+        raise error(f"{path.name}: expected a mapping at the top level")
+    unknown = sorted(set(data) - known)
+    if unknown:
+        raise error(f"{path.name}: {unknown[0]}: unknown field (known: {', '.join(sorted(known))})")
+    return data
+
+
 KNOWN_KEYS = {"name", "version", "description", "scenarios", "methods", "seeds",
               "demonstrations", "evaluation", "budget", "settings"}
 
@@ -99,21 +120,8 @@ def load_suite(name_or_path: str | Path) -> Suite:
         if not path.is_file():
             raise SuiteError(f"suite {name_or_path!r}: no such suite (have: "
                              f"{', '.join(available())})")
-    if not path.is_file():
-        raise SuiteError(f"{path}: no such file")
-    try:
-        data = yaml.safe_load(path.read_text())
-    except yaml.YAMLError as err:
-        mark = getattr(err, "problem_mark", None)
-        line = f":{mark.line + 1}" if mark else ""
-        raise SuiteError(f"{path}{line}: not valid YAML") from None
+    data = read_yaml_mapping(path, KNOWN_KEYS, SuiteError)
     where = f"{path.name}: "
-    if not isinstance(data, dict):
-        raise SuiteError(f"{where}expected a mapping at the top level")
-    unknown = sorted(set(data) - KNOWN_KEYS)
-    if unknown:
-        raise SuiteError(f"{where}{unknown[0]}: unknown field "
-                         f"(known: {', '.join(sorted(KNOWN_KEYS))})")
     name = _field(data, "name", str, where)
     version = _field(data, "version", int, where, minimum=1)
     description = _field(data, "description", str, where, default="")

@@ -316,3 +316,15 @@ def test_perf_grid_reports_wall_time_per_worker_count(capsys):
     assert [r["workers"] for r in rows] == [1, 2]
     assert all(r["runs"] == 2 and r["seconds"] > 0 for r in rows)
     assert rows[0]["speedup"] == 1.0 and rows[1]["speedup"] > 0
+
+
+def test_board_files_are_the_same_whatever_the_hash_seed(smoke, tmp_path):
+    built = []
+    for hash_seed in ("1", "2"):
+        out = tmp_path / f"board{hash_seed}"
+        subprocess.run([sys.executable, "-m", "bench.cli", "leaderboard", "build", "--suite",
+                        "smoke", "--runs", str(smoke / "out" / "runs"), "--out", str(out),
+                        "--reps", "200"], check=True, capture_output=True,
+                       env={**os.environ, "PYTHONHASHSEED": hash_seed})
+        built.append(((out / "results.json").read_bytes(), (out / "README.md").read_bytes()))
+    assert built[0] == built[1]
