@@ -23,8 +23,9 @@ from pathlib import Path
 from typing import Any, NamedTuple
 
 import numpy as np
-import yaml
 from scipy.spatial.distance import cdist
+
+from bench.yamlfile import read_mapping
 
 FEATURES: tuple[str, ...] = (
     "speed",
@@ -164,22 +165,8 @@ def load_realism_config(path: str | Path | None = None) -> RealismConfig:
     def fail(field: str, what: str) -> ValueError:
         return ValueError(f"{file}: {field}: {what}")
 
-    try:
-        data = yaml.safe_load(file.read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ValueError(f"{file}: cannot read: {exc}") from None
-    except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        where = f" at line {mark.line + 1}" if mark else ""
-        raise ValueError(f"{file}: <root>: not valid YAML{where}") from None
-    if not isinstance(data, dict):
-        raise fail("<root>", f"expected a mapping, got {type(data).__name__}")
-    for key in ("version", "smoothing", "features"):
-        if key not in data:
-            raise fail(key, "missing")
-    for key in data:
-        if key not in ("version", "smoothing", "features"):
-            raise fail(str(key), "unknown field (expected version, smoothing, features)")
+    data = read_mapping(file, known=("version", "smoothing", "features"),
+                        required=("version", "smoothing", "features"))
 
     version, smoothing, features = data["version"], data["smoothing"], data["features"]
     if not _is_whole(version) or version < 1:

@@ -36,7 +36,8 @@ import numpy as np
 
 import agents
 from bench import datasets, runner
-from bench.suites import REFERENCE_METHODS, Suite, SuiteError, load_suite, read_yaml_mapping
+from bench.suites import REFERENCE_METHODS, Suite, SuiteError, load_suite
+from bench.yamlfile import read_mapping
 
 NAME = re.compile(r"^[a-z0-9][a-z0-9_-]{0,39}$")
 ENTRY_POINT = re.compile(r"^[A-Za-z_][\w.]*:[A-Za-z_]\w*$")
@@ -65,7 +66,7 @@ def load_submission(path: str | Path) -> Submission:
     where = f"{path.name}: "
     if path.suffix not in (".yaml", ".yml"):
         raise SubmissionError(f"{path}: expected a .yaml submission file")
-    data = read_yaml_mapping(path, KNOWN_KEYS, SubmissionError)
+    data = read_mapping(path, known=KNOWN_KEYS, error=SubmissionError)
     name = data.get("name")
     if not isinstance(name, str) or not NAME.match(name):
         raise SubmissionError(f"{where}name: expected lower-case letters, digits, - or _ "

@@ -16,13 +16,12 @@ import zlib
 from pathlib import Path
 from typing import Any
 
-import yaml
-
 import agents
 import envs
 from agents.api import Budget
 from agents.rollout import episode_seeds
 from bench import datasets
+from bench.yamlfile import read_mapping
 
 SUITES_DIR = Path(__file__).with_name("suites")
 # The normalisation references every board needs (bench/leaderboard.py): expert = 1, random = 0.
@@ -87,27 +86,6 @@ def _kind_name(kind: type | tuple[type, ...]) -> str:
     return " or ".join(names.get(k, k.__name__) for k in kinds)
 
 
-def read_yaml_mapping(path: Path, known: set[str], error: type[ValueError]) -> dict[str, Any]:
-    """A user's YAML file (suite, submission) as a mapping with only ``known`` top-level keys,
-    read with ``yaml.safe_load``: data only, no tags that build objects."""
-    try:
-        data = yaml.safe_load(path.read_text())
-    except (FileNotFoundError, IsADirectoryError):
-        raise error(f"{path}: no such file") from None
-    except UnicodeDecodeError:
-        raise error(f"{path}: not valid YAML (not UTF-8 text)") from None
-    except yaml.YAMLError as err:
-        mark = getattr(err, "problem_mark", None)
-        line = f":{mark.line + 1}" if mark else ""
-        raise error(f"{path}{line}: not valid YAML") from None
-    if not isinstance(data, dict):
-        raise error(f"{path.name}: expected a mapping at the top level")
-    unknown = sorted(set(data) - known)
-    if unknown:
-        raise error(f"{path.name}: {unknown[0]}: unknown field (known: {', '.join(sorted(known))})")
-    return data
-
-
 KNOWN_KEYS = {"name", "version", "description", "scenarios", "methods", "seeds",
               "demonstrations", "evaluation", "budget", "settings"}
 
@@ -120,7 +98,7 @@ def load_suite(name_or_path: str | Path) -> Suite:
         if not path.is_file():
             raise SuiteError(f"suite {name_or_path!r}: no such suite (have: "
                              f"{', '.join(available())})")
-    data = read_yaml_mapping(path, KNOWN_KEYS, SuiteError)
+    data = read_mapping(path, known=KNOWN_KEYS, error=SuiteError)
     where = f"{path.name}: "
     name = _field(data, "name", str, where)
     version = _field(data, "version", int, where, minimum=1)
