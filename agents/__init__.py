@@ -13,8 +13,8 @@ import os
 import sys
 from pathlib import Path
 
-from agents.airl import AIRL
-from agents.api import (
+from roadmimic.agents.airl import AIRL
+from roadmimic.agents.api import (
     CONFIG_FILE,
     WEIGHTS_FILE,
     Agent,
@@ -25,27 +25,20 @@ from agents.api import (
     Task,
     Usage,
 )
-from agents.apprenticeship import Apprenticeship
-from agents.baselines import (
-    BASELINE_AGENTS,
-    BASELINES,
-    ConstantVelocityPolicy,
-    ExpertPolicy,
-    RandomPolicy,
-)
-from agents.bc import BC
-from agents.dagger import DAgger
-from agents.gaifo import GAIfO
-from agents.gail import GAIL
+from roadmimic.agents.apprenticeship import Apprenticeship
+from roadmimic.agents.baselines import BASELINE_AGENTS
+from roadmimic.agents.bc import BC
+from roadmimic.agents.dagger import DAgger
+from roadmimic.agents.gaifo import GAIfO
+from roadmimic.agents.gail import GAIL
 
 METHODS: dict[str, type[Agent]] = {
     cls.name: cls for cls in (BC, DAgger, Apprenticeship, AIRL, GAIL, GAIfO)}
 METHODS.update(BASELINE_AGENTS)
 
-__all__ = ["AIRL", "BASELINES", "BC", "METHODS", "Agent", "AgentFileError", "Apprenticeship",
-           "Budget", "BudgetExceeded", "ConstantVelocityPolicy", "DAgger", "ExpertPolicy", "GAIL",
-           "GAIfO", "NeedNotDeclared", "RandomPolicy", "Task", "Usage", "load_agent",
-           "make_agent", "resolve_method"]
+__all__ = ["AIRL", "BC", "METHODS", "Agent", "AgentFileError", "Apprenticeship", "Budget",
+           "BudgetExceeded", "DAgger", "GAIL", "GAIfO", "NeedNotDeclared", "Task", "Usage",
+           "load_agent", "make_agent", "resolve_method"]
 
 
 def make_agent(method: str, *, seed: int = 0, **settings) -> Agent:

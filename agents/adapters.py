@@ -86,6 +86,6 @@ def oracle_for(env: Any) -> Any:
     """The expert oracle of a roadmimic env or of a ``GymParallelEnv`` with a scripted expert."""
     if isinstance(env, GymParallelEnv):
         return env.oracle()
-    import envs
+    from roadmimic import envs
 
     return envs.expert_for(env)

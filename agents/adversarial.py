@@ -14,9 +14,9 @@ import numpy as np
 import torch
 from torch.nn import functional as F
 
-from agents.api import Task
-from agents.data import Transitions
-from agents.rl import PPOConfig, PPOImitation
+from roadmimic.agents.api import Task
+from roadmimic.agents.data.transitions import Transitions
+from roadmimic.agents.rl import PPOConfig, PPOImitation
 
 
 @dataclasses.dataclass

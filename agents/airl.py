@@ -20,9 +20,9 @@ import numpy as np
 import torch
 from torch.nn import functional as F
 
-from agents.adversarial import AdversarialConfig, AdversarialImitation
-from agents.data import Transitions
-from agents.nets import Discriminator
+from roadmimic.agents.adversarial import AdversarialConfig, AdversarialImitation
+from roadmimic.agents.data.transitions import Transitions
+from roadmimic.agents.nets import Discriminator
 
 
 @dataclasses.dataclass

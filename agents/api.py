@@ -26,8 +26,9 @@ import torch
 from gymnasium import spaces
 from safetensors.torch import load_file, save_file
 
-from agents.data import Transitions
-from agents.spaces import space_from_json, space_to_json
+from roadmimic.agents.data.transitions import Transitions
+from roadmimic.agents.spaces import space_from_json, space_to_json
+from roadmimic.envs import seeding
 
 NEEDS = ("demonstrations", "env_access", "expert_queries")
 CONFIG_FILE = "config.json"
@@ -134,8 +135,7 @@ class Task:
         if self._env_factory is None:
             raise NeedNotDeclared(f"{self.name}: this task has no environment")
         self._envs_made += 1
-        seed = int(np.random.default_rng([self.seed, self._envs_made]).integers(2**31 - 1))
-        return CountedEnv(self._env_factory(seed), self)
+        return CountedEnv(self._env_factory(seeding.child_seed(self.seed, self._envs_made)), self)
 
     def expert(self, env: Any) -> CountedOracle:
         """The expert oracle for ``env`` (from ``make_env``); each label counts as one query."""

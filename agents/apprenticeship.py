@@ -22,9 +22,9 @@ import dataclasses
 import numpy as np
 import torch
 
-from agents.api import Task
-from agents.data import Transitions
-from agents.rl import PPOConfig, PPOImitation
+from roadmimic.agents.api import Task
+from roadmimic.agents.data.transitions import Transitions
+from roadmimic.agents.rl import PPOConfig, PPOImitation
 
 
 @dataclasses.dataclass

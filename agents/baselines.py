@@ -1,67 +1,17 @@
-"""Calibration policies: the expert itself, uniform random actions, and constant velocity.
+"""The calibration drivers (``roadmimic.agents.data.drivers``) behind the agent API.
 
-They fix the two ends of every normalised score (expert = 1, random / constant velocity = 0). Each
-acts for all live agents at once: ``act(observations) -> {agent: action}``. ``BASELINE_AGENTS``
-exposes them through the agent API (``agents.api.Agent``), like every learned method.
+``BASELINE_AGENTS`` exposes the expert, uniform random actions and constant velocity as
+``Agent``s, like every learned method: they fix the two ends of every normalised score.
 """
 
 from __future__ import annotations
 
 import dataclasses
-from typing import Any, ClassVar
+from typing import ClassVar
 
-import numpy as np
-
-import envs
-from agents.api import Agent, Task
-
-
-class ExpertPolicy:
-    """The scenario's rule-based expert (``envs.expert_for``); needs the env it labels."""
-
-    name = "expert"
-
-    def __init__(self, env: envs.RoadmimicEnv, seed: int | None = None):
-        self.expert = envs.expert_for(env)
-
-    def act(self, observations: dict[str, Any]) -> dict[str, np.ndarray]:
-        return self.expert.label(list(observations))
-
-
-class RandomPolicy:
-    """Uniform over the action space, from its own seeded generator (not the env's)."""
-
-    name = "random"
-
-    def __init__(self, env: envs.RoadmimicEnv, seed: int | None = None):
-        self.space = env.action_space(env.possible_agents[0])
-        self.rng = np.random.default_rng(seed)
-
-    def act(self, observations: dict[str, Any]) -> dict[str, np.ndarray]:
-        out = {}
-        for agent in observations:
-            if hasattr(self.space, "nvec"):
-                out[agent] = self.rng.integers(0, self.space.nvec).astype(np.int64)
-            elif hasattr(self.space, "n"):  # Discrete, e.g. classic control
-                out[agent] = np.int64(self.rng.integers(0, self.space.n))
-            else:
-                out[agent] = self.rng.uniform(self.space.low, self.space.high).astype(np.float32)
-        return out
-
-
-class ConstantVelocityPolicy:
-    """Zero acceleration and keep lane (or straight wheels) for everyone."""
-
-    name = "constant_velocity"
-
-    def __init__(self, env: envs.RoadmimicEnv, seed: int | None = None):
-        self.action = env.codec.constant_velocity()
-
-    def act(self, observations: dict[str, Any]) -> dict[str, np.ndarray]:
-        return {agent: self.action.copy() for agent in observations}
-
-
-BASELINES = {cls.name: cls for cls in (ExpertPolicy, RandomPolicy, ConstantVelocityPolicy)}
+from roadmimic import envs
+from roadmimic.agents.api import Agent, Task
+from roadmimic.agents.data.drivers import ConstantVelocityPolicy, ExpertPolicy, RandomPolicy
 
 
 @dataclasses.dataclass

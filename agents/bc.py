@@ -21,10 +21,10 @@ from collections import deque
 import numpy as np
 import torch
 
-from agents.api import Agent, Task
-from agents.data import Transitions
-from agents.nets import HEADS, PolicyNet
-from agents.spaces import actions_agree, is_discrete
+from roadmimic.agents.api import Agent, Task
+from roadmimic.agents.data.transitions import Transitions
+from roadmimic.agents.nets import HEADS, PolicyNet
+from roadmimic.agents.spaces import actions_agree, is_discrete
 
 
 @dataclasses.dataclass

@@ -19,11 +19,12 @@ import dataclasses
 import numpy as np
 import torch
 
-from agents.api import Task
-from agents.bc import BC, BCConfig
-from agents.data import Transitions
-from agents.rollout import collect
-from agents.spaces import actions_agree
+from roadmimic.agents.api import Task
+from roadmimic.agents.bc import BC, BCConfig
+from roadmimic.agents.data.rollout import collect
+from roadmimic.agents.data.transitions import Transitions
+from roadmimic.agents.spaces import actions_agree
+from roadmimic.envs import seeding
 
 
 @dataclasses.dataclass
@@ -75,7 +76,7 @@ class DAgger(BC):
                 if left <= 0:
                     break
                 roll = collect(env, self._mixture(beta, rng), episodes=cfg.episodes_per_round,
-                               seed=int(rng.integers(2**31 - 1)), oracle=oracle,
+                               seed=seeding.draw(rng), oracle=oracle,
                                on_reset=self.reset, max_agent_steps=int(min(left, 2**62)))
                 visited, labels = roll.transitions, roll.labels
                 new_train, new_held = visited.split_trajectories(cfg.validation, rng)

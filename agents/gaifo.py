@@ -13,10 +13,10 @@ import dataclasses
 import numpy as np
 import torch
 
-from agents.adversarial import AdversarialImitation
-from agents.api import Task
-from agents.data import Transitions
-from agents.nets import Discriminator
+from roadmimic.agents.adversarial import AdversarialImitation
+from roadmimic.agents.api import Task
+from roadmimic.agents.data.transitions import Transitions
+from roadmimic.agents.nets import Discriminator
 
 
 class GAIfO(AdversarialImitation):

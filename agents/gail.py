@@ -12,9 +12,9 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from agents.adversarial import AdversarialImitation
-from agents.data import Transitions
-from agents.nets import Discriminator, encode_actions, encoded_action_size
+from roadmimic.agents.adversarial import AdversarialImitation
+from roadmimic.agents.data.transitions import Transitions
+from roadmimic.agents.nets import Discriminator, encode_actions, encoded_action_size
 
 
 class GAIL(AdversarialImitation):

@@ -20,7 +20,7 @@ from gymnasium import spaces
 from torch import nn
 from torch.nn import functional as F
 
-from agents.spaces import action_dims, is_discrete
+from roadmimic.agents.spaces import action_dims, is_discrete
 
 HEADS = ("categorical", "gaussian", "mixture")
 

@@ -18,8 +18,8 @@ import numpy as np
 import torch
 from stable_baselines3.common.policies import ActorCriticPolicy
 
-from agents.api import Agent, Task
-from agents.vec import LearnedReward, SlotVecEnv, make_ppo, policy_actions
+from roadmimic.agents.api import Agent, Task
+from roadmimic.agents.vec import LearnedReward, SlotVecEnv, make_ppo, policy_actions
 
 
 @dataclasses.dataclass

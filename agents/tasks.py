@@ -9,17 +9,17 @@ from typing import Any
 
 import gymnasium as gym
 
-from agents.adapters import GymParallelEnv, oracle_for
-from agents.api import Budget, Task
-from agents.rollout import collect
+from roadmimic.agents.adapters import GymParallelEnv, oracle_for
+from roadmimic.agents.api import Budget, Task
+from roadmimic.agents.data.rollout import collect
 
 
 def scenario_task(scenario: Any, *, split: str = "train", demonstrations: Any = None,
                   seed: int = 0, budget: Budget | None = None) -> Task:
     """A task on a roadmimic scenario (name, path or ``envs.Scenario``); ``demonstrations`` is a
-    dataset directory or already-loaded ``bench.datasets`` demonstrations."""
-    import envs
-    from bench import datasets
+    dataset directory or already-loaded ``datasets.load`` demonstrations."""
+    from roadmimic import envs
+    from roadmimic.agents.data import datasets
 
     scenario = scenario if isinstance(scenario, envs.Scenario) else envs.load_scenario(scenario)
     if isinstance(demonstrations, (str, Path)):

@@ -22,8 +22,8 @@ from typing import Any
 import numpy as np
 import torch
 
-from agents.api import Agent, Task
-from agents.rollout import episode_seeds
+from roadmimic.agents.api import Agent, Task
+from roadmimic.envs import seeding
 
 
 def _weights(agent: Agent) -> dict[str, torch.Tensor]:
@@ -77,7 +77,8 @@ def check_agent(make_agent: Callable[[], Agent], make_task: Callable[[], Task], 
     if wa.keys() != wb.keys() or not all(torch.equal(wa[k], wb[k]) for k in wa):
         raise AssertionError(f"{first.name}: two trainings with the same seed differ in weights")
 
-    env = task_a._env_factory(episode_seeds(seed, 1)[0])  # acting is not training: uncounted
+    # acting is not training: an uncounted env
+    env = task_a._env_factory(seeding.rollout_episode_seeds(seed, 1)[0])
     try:
         steps = _episode(first, env, seed, max_steps)
         actions = [acts for _, acts in steps]
@@ -85,7 +86,7 @@ def check_agent(make_agent: Callable[[], Agent], make_task: Callable[[], Task], 
                              actions):
             raise AssertionError(f"{first.name}: same seed, different actions")
         with tempfile.TemporaryDirectory() as tmp:
-            from agents import load_agent
+            from roadmimic.agents import load_agent
 
             first.save(tmp)
             reloaded = load_agent(tmp, type(first))

@@ -23,7 +23,7 @@ from stable_baselines3 import PPO
 from stable_baselines3.common.buffers import RolloutBuffer
 from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper
 
-from agents.data import Transitions
+from roadmimic.agents.data.transitions import Transitions
 
 
 class SlotVecEnv(VecEnv):

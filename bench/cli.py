@@ -13,14 +13,14 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-import envs
-from agents.baselines import BASELINES
-from bench import datasets
-from bench.leaderboard import LeaderboardError
-from bench.submissions import SubmissionError
-from bench.suites import SuiteError
-from bench.training import TrainingError
-from envs.scenario import ScenarioError
+from roadmimic import envs
+from roadmimic.agents.data import datasets
+from roadmimic.agents.data.drivers import DRIVERS
+from roadmimic.bench.leaderboard import LeaderboardError
+from roadmimic.bench.submissions import SubmissionError
+from roadmimic.bench.suites import SuiteError
+from roadmimic.bench.training import TrainingError
+from roadmimic.envs.scenario import ScenarioError
 
 
 class UsageError(ValueError):
@@ -112,7 +112,7 @@ def cmd_scenarios_show(args: argparse.Namespace) -> int:
 
 
 def cmd_scenarios_preview(args: argparse.Namespace) -> int:
-    from bench.preview import preview
+    from roadmimic.bench.preview import preview
 
     scenario = envs.load_scenario(args.name)
     if Path(args.out).suffix.lower() != ".gif":
@@ -208,7 +208,7 @@ def _workers(text: str) -> list[int]:
 
 
 def cmd_perf_env(args: argparse.Namespace) -> int:
-    from bench.perf import measure_env
+    from roadmimic.bench.perf import measure_env
 
     scenario = envs.load_scenario(args.name)
     split = _split(scenario, args.split)
@@ -230,7 +230,7 @@ def cmd_perf_env(args: argparse.Namespace) -> int:
 
 
 def cmd_perf_identity(args: argparse.Namespace) -> int:
-    from bench.perf import HIGHWAY_POLICIES, identity
+    from roadmimic.bench.perf import HIGHWAY_POLICIES, identity
 
     names = args.names or [s.name for s in envs.iter_scenarios() if s.backend == "highway"]
     policies = args.policy.split(",")
@@ -265,7 +265,7 @@ def cmd_perf_identity(args: argparse.Namespace) -> int:
 
 
 def cmd_perf_sample(args: argparse.Namespace) -> int:
-    from bench.perf import measure_sampling
+    from roadmimic.bench.perf import measure_sampling
 
     scenario = envs.load_scenario(args.name)
     results = measure_sampling(args.name, split=_split(scenario, args.split),
@@ -282,8 +282,8 @@ def cmd_perf_sample(args: argparse.Namespace) -> int:
 
 
 def cmd_perf_grid(args: argparse.Namespace) -> int:
-    from bench.perf import measure_grid
-    from bench.suites import load_suite
+    from roadmimic.bench.perf import measure_grid
+    from roadmimic.bench.suites import load_suite
 
     suite = load_suite(args.suite)
     results = measure_grid(args.suite, executor=args.executor, workers=args.workers,
@@ -302,7 +302,7 @@ def cmd_perf_grid(args: argparse.Namespace) -> int:
 
 
 def cmd_methods_list(args: argparse.Namespace) -> int:
-    import agents
+    from roadmimic import agents
 
     rows = [{"name": name, "needs": sorted(cls.needs), "action_modes": list(cls.action_modes),
              "summary": cls.summary} for name, cls in agents.METHODS.items()]
@@ -317,8 +317,8 @@ def cmd_methods_list(args: argparse.Namespace) -> int:
 def cmd_train(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
-    import agents
-    from bench import training
+    from roadmimic import agents
+    from roadmimic.bench import training
 
     if args.method not in agents.METHODS:
         raise UsageError(f"METHOD: unknown method {args.method!r} "
@@ -348,7 +348,7 @@ def cmd_train(args: argparse.Namespace) -> int:
 
 
 def cmd_evaluate(args: argparse.Namespace) -> int:
-    from bench import training
+    from roadmimic.bench import training
 
     scenario = envs.load_scenario(args.name)
     result = training.evaluate(Path(args.policy_dir), args.name, split=_split(scenario, args.split),
@@ -377,8 +377,8 @@ def _methods_option(text: str | None, suite: Any) -> list[str] | None:
 
 
 def cmd_run(args: argparse.Namespace) -> int:
-    from bench import leaderboard, runner
-    from bench.suites import load_suite
+    from roadmimic.bench import leaderboard, runner
+    from roadmimic.bench.suites import load_suite
 
     suite = load_suite(args.suite)
     out = Path(args.out or Path("out") / "suites" / suite.name)
@@ -402,8 +402,8 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 
 def cmd_leaderboard_build(args: argparse.Namespace) -> int:
-    from bench import leaderboard
-    from bench.suites import load_suite
+    from roadmimic.bench import leaderboard
+    from roadmimic.bench.suites import load_suite
 
     suite = load_suite(args.suite)
     board = Path(args.out or Path("leaderboards") / suite.name)
@@ -424,7 +424,7 @@ def cmd_leaderboard_build(args: argparse.Namespace) -> int:
 
 
 def cmd_submit(args: argparse.Namespace) -> int:
-    from bench import submissions
+    from roadmimic.bench import submissions
 
     report = submissions.submit(Path(args.file), out=Path(args.out) if args.out else None,
                                 executor=args.executor, workers=args.workers,
@@ -435,7 +435,7 @@ def cmd_submit(args: argparse.Namespace) -> int:
 
 
 def cmd_verify(args: argparse.Namespace) -> int:
-    from bench import submissions
+    from roadmimic.bench import submissions
 
     report = submissions.verify(Path(args.directory), sample=args.sample, seed=args.seed)
     print(f"{report['reproduced']} of {report['checked']} runs reproduced")
@@ -486,7 +486,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--episodes", type=_positive("--episodes"), required=True)
     p.add_argument("--seed", type=_seed, required=True)
     p.add_argument("--out", required=True, metavar="DIR")
-    p.add_argument("--policy", default="expert", choices=sorted(BASELINES),
+    p.add_argument("--policy", default="expert", choices=sorted(DRIVERS),
                    help="who drives the controlled vehicles (default: the expert)")
     p.add_argument("--force", action="store_true", help="replace an existing dataset")
     p.add_argument("--workers", type=_positive("--workers"), default=1,

@@ -17,11 +17,11 @@ from typing import Any
 
 import numpy as np
 
-import envs
-from agents.api import Agent
-from agents.rollout import Rollouts, collect
-from agents.spaces import actions_agree
-from bench import metrics
+from roadmimic import envs
+from roadmimic.agents.api import Agent
+from roadmimic.agents.data.rollout import Rollouts, collect
+from roadmimic.agents.spaces import actions_agree
+from roadmimic.bench import metrics
 
 HARD_BRAKE = -3.0  # [m/s²] DESIGN.md's hard-brake threshold
 GAP_CAP = 150.0  # [m] "no leader" and far leaders look alike to the occupancy features

@@ -37,8 +37,8 @@ from typing import Any
 
 import numpy as np
 
-from bench import ranking
-from bench.suites import REFERENCE_METHODS
+from roadmimic.bench import ranking
+from roadmimic.bench.suites import REFERENCE_METHODS
 
 BOARD_SCHEMA = 1
 # A normalised metric is floored here: where the references nearly coincide (random on merge
@@ -494,7 +494,7 @@ def build(suite: str, run_dirs: list[Path], out: Path, *, reps: int = 2000) -> d
     (tmp / "results.json").write_text(json.dumps(results, indent=2, default=float) + "\n")
     (tmp / "README.md").write_text(render_readme(suite, board, runs))
     (tmp / "index.html").write_text(render_html(suite, board, runs, plots))
-    from bench.datasets import swap_into_place
+    from roadmimic.agents.data.datasets import swap_into_place
 
     swap_into_place(tmp, out)
     return results

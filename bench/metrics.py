@@ -25,7 +25,7 @@ from typing import Any, NamedTuple
 import numpy as np
 from scipy.spatial.distance import cdist
 
-from bench.yamlfile import read_mapping
+from roadmimic.bench.yamlfile import read_mapping
 
 FEATURES: tuple[str, ...] = (
     "speed",

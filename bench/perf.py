@@ -15,14 +15,14 @@ from typing import Any
 
 import numpy as np
 
-import envs
+from roadmimic import envs
 
 
 def _raw_benchmark(backend: str):
     if backend == "highway":
-        from envs.highway import raw_benchmark
+        from roadmimic.envs.highway import raw_benchmark
     else:
-        from envs.sumo import raw_benchmark
+        from roadmimic.envs.sumo import raw_benchmark
     return raw_benchmark
 
 
@@ -96,7 +96,7 @@ def measure_sampling(name: str, *, split: str = "train", episodes: int = 4, seed
     import tempfile
     from pathlib import Path
 
-    from bench import datasets
+    from roadmimic.agents.data import datasets
 
     results = []
     with tempfile.TemporaryDirectory(prefix="roadmimic-sample-") as tmp:
@@ -162,7 +162,7 @@ def identity(name: str, *, policy: str = "expert", seeds: int = 20, steps: int =
     both engines get the same seeded random actions). Returns coverage counts and ``mismatch``:
     ``None``, or the first differing field, vehicle or agent, seed and step.
     """
-    from agents.baselines import RandomPolicy
+    from roadmimic.agents.data.drivers import RandomPolicy
 
     engines = {e: envs.make(name, split=split, engine=e) for e in ("fast", "stock")}
     fast, stock = engines["fast"], engines["stock"]
@@ -223,8 +223,8 @@ def measure_grid(suite_name: str, *, executor: str = "local", workers: list[int]
     import tempfile
     from pathlib import Path
 
-    from bench import runner
-    from bench.suites import load_suite
+    from roadmimic.bench import runner
+    from roadmimic.bench.suites import load_suite
 
     suite = load_suite(suite_name)
     results: list[dict] = []

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import imageio.v3 as iio
 
-import envs
+from roadmimic import envs
 
 
 def preview(name: str, out: Path, *, split: str = "train", steps: int = 40, seed: int = 0) -> int:

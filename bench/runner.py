@@ -29,9 +29,10 @@ from collections.abc import Callable, Iterable, Iterator
 from pathlib import Path
 from typing import Any
 
-import envs
-from bench import datasets, evaluation
-from bench.suites import Suite
+from roadmimic import envs
+from roadmimic.agents.data import datasets
+from roadmimic.bench import evaluation
+from roadmimic.bench.suites import Suite
 
 RESULT_SCHEMA = 1
 # beside the simulators datasets record: what training and scoring depend on
@@ -132,8 +133,8 @@ def run_one(spec_data: dict[str, Any]) -> dict[str, Any]:
     """Train and evaluate one run; returns its RunResult (the driver writes it)."""
     import torch
 
-    from agents.api import Budget
-    from bench import training
+    from roadmimic.agents.api import Budget
+    from roadmimic.bench import training
 
     torch.set_num_threads(1)  # one core per run: the executor parallelises across runs
     spec = RunSpec.from_dict(spec_data)
@@ -251,7 +252,7 @@ def run_grid(suite: Suite, specs: list[RunSpec], out: Path, *, executor: str = "
              workers: int = 1, address: str | None = None,
              log: Callable[[str], None] = print) -> dict[str, Any]:
     """Run every spec not yet finished; returns counts and wall time."""
-    from bench.training import write_json
+    from roadmimic.bench.training import write_json
 
     out = Path(out)
     start = time.perf_counter()

@@ -34,10 +34,11 @@ from typing import Any
 
 import numpy as np
 
-import agents
-from bench import datasets, runner
-from bench.suites import REFERENCE_METHODS, Suite, SuiteError, load_suite
-from bench.yamlfile import read_mapping
+from roadmimic import agents
+from roadmimic.agents.data import datasets
+from roadmimic.bench import runner
+from roadmimic.bench.suites import REFERENCE_METHODS, Suite, SuiteError, load_suite
+from roadmimic.bench.yamlfile import read_mapping
 
 NAME = re.compile(r"^[a-z0-9][a-z0-9_-]{0,39}$")
 ENTRY_POINT = re.compile(r"^[A-Za-z_][\w.]*:[A-Za-z_]\w*$")
@@ -112,7 +113,7 @@ def load_submission(path: str | Path) -> Submission:
         agent_cls = agents.resolve_method(spec)
     except ValueError as err:
         raise SubmissionError(f"{where}agent.entry_point: {err}") from None
-    from bench.training import TrainingError, method_settings
+    from roadmimic.bench.training import TrainingError, method_settings
 
     try:
         method_settings(agent_cls, dict(settings))
@@ -126,10 +127,10 @@ def load_submission(path: str | Path) -> Submission:
 def conformance(sub: Submission, work: Path) -> dict[str, Any]:
     """``check_agent`` on the suite's first scenario, with two demonstration episodes and a
     small budget: needs honoured, valid actions, seeded determinism, save/load equivalence."""
-    from agents.api import Budget
-    from agents.tasks import scenario_task
-    from agents.testing import check_agent
-    from bench.training import method_settings
+    from roadmimic.agents.api import Budget
+    from roadmimic.agents.tasks import scenario_task
+    from roadmimic.agents.testing import check_agent
+    from roadmimic.bench.training import method_settings
 
     scenario = sub.suite.scenarios[0].name
     demos = work / "conformance-demos"
@@ -152,7 +153,7 @@ def conformance(sub: Submission, work: Path) -> dict[str, Any]:
 def submit(path: Path, *, out: Path | None = None, boards: Path = Path("leaderboards"),
            executor: str = "local", workers: int = 1, address: str | None = None,
            log=print) -> dict[str, Any]:
-    from bench import leaderboard
+    from roadmimic.bench import leaderboard
 
     sub = load_submission(path)
     out = Path(out or Path("out") / "suites" / sub.suite.name)

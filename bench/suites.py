@@ -12,16 +12,13 @@ learner is always measured on initial states it was not trained on.
 from __future__ import annotations
 
 import dataclasses
-import zlib
 from pathlib import Path
 from typing import Any
 
-import agents
-import envs
-from agents.api import Budget
-from agents.rollout import episode_seeds
-from bench import datasets
-from bench.yamlfile import read_mapping
+from roadmimic import agents, envs
+from roadmimic.agents.api import Budget
+from roadmimic.bench.yamlfile import read_mapping
+from roadmimic.envs import seeding
 
 SUITES_DIR = Path(__file__).with_name("suites")
 # The normalisation references every board needs (bench/leaderboard.py): expert = 1, random = 0.
@@ -56,7 +53,7 @@ class Suite:
     file: str
 
     def eval_seed_for(self, scenario: str, split: str) -> int:
-        return self.eval_seed + zlib.crc32(f"{scenario}/{split}".encode()) % 100_000
+        return seeding.evaluation_seed(self.eval_seed, scenario, split)
 
 
 def available() -> list[str]:
@@ -179,13 +176,15 @@ def load_suite(name_or_path: str | Path) -> Suite:
 
 
 def _default_budget() -> Budget:
-    from bench.training import DEFAULT_BUDGET  # training imports the agents; keep this lazy
+    from roadmimic.bench.training import (
+        DEFAULT_BUDGET,  # training imports the agents; keep this lazy
+    )
 
     return DEFAULT_BUDGET
 
 
 def _check_settings(method: str, values: dict[str, Any], where: str) -> None:
-    from bench.training import TrainingError, method_settings
+    from roadmimic.bench.training import TrainingError, method_settings
 
     try:
         method_settings(method, dict(values))
@@ -194,11 +193,11 @@ def _check_settings(method: str, values: dict[str, Any], where: str) -> None:
 
 
 def _check_seeds_disjoint(suite: Suite, where: str) -> None:
-    demo = set(datasets.episode_seeds(suite.demo_seed, suite.demo_episodes))
+    demo = set(seeding.dataset_episode_seeds(suite.demo_seed, suite.demo_episodes))
     for sc in suite.scenarios:
         for split in sc.splits:
-            clash = demo & set(episode_seeds(suite.eval_seed_for(sc.name, split),
-                                             suite.eval_episodes))
+            clash = demo & set(seeding.rollout_episode_seeds(suite.eval_seed_for(sc.name, split),
+                                                             suite.eval_episodes))
             if clash:
                 raise SuiteError(f"{where}evaluation.seed: {sc.name}/{split} would evaluate on "
                                  f"demonstration episode seed {min(clash)}; pick another seed")

@@ -14,11 +14,11 @@ from typing import Any
 
 import yaml
 
-import agents
-import envs
-from agents.api import Agent, Budget, make_config
-from agents.tasks import scenario_task
-from bench import datasets, evaluation
+from roadmimic import agents, envs
+from roadmimic.agents.api import Agent, Budget, make_config
+from roadmimic.agents.data import datasets
+from roadmimic.agents.tasks import scenario_task
+from roadmimic.bench import evaluation
 
 SCHEMA_VERSION = 1
 # What ``roadmimic train`` allows when no ``--budget`` is given (closing note of issue 3).

@@ -5,9 +5,15 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-from envs.base import Expert, RoadmimicEnv
-from envs.records import KINEMATIC_FIELDS, KinematicRecord
-from envs.scenario import Scenario, ScenarioError, iter_scenarios, load_scenario, scenario_files
+from roadmimic.envs.base import Expert, RoadmimicEnv
+from roadmimic.envs.records import KINEMATIC_FIELDS, KinematicRecord
+from roadmimic.envs.scenario import (
+    Scenario,
+    ScenarioError,
+    iter_scenarios,
+    load_scenario,
+    scenario_files,
+)
 
 __all__ = ["KINEMATIC_FIELDS", "Expert", "KinematicRecord", "RoadmimicEnv", "Scenario",
            "ScenarioError", "expert_for", "iter_scenarios", "load_scenario", "make",
@@ -29,11 +35,11 @@ def make(name_or_path: str | Path | Scenario, split: str = "train", seed: int | 
         scenario = load_scenario(source, **overrides)
     cfg = scenario.config(split)
     if cfg["backend"] == "highway":
-        from envs.highway import backend_class
+        from roadmimic.envs.highway import backend_class
 
         backend_cls = backend_class(cfg)  # the configured engine
     else:
-        from envs.sumo import SumoBackend as backend_cls
+        from roadmimic.envs.sumo import SumoBackend as backend_cls
     backend = backend_cls(cfg, scenario, render_mode=render_mode)
     return RoadmimicEnv(scenario, split, backend, seed=seed, render_mode=render_mode)
 

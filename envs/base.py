@@ -18,9 +18,10 @@ import numpy as np
 from gymnasium import spaces
 from pettingzoo import ParallelEnv
 
-from envs.actions import ActionCodec, Command
-from envs.observation import ObservationBuilder, Snapshot
-from envs.scenario import Scenario
+from roadmimic.envs import seeding
+from roadmimic.envs.actions import ActionCodec, Command
+from roadmimic.envs.observation import ObservationBuilder, Snapshot
+from roadmimic.envs.scenario import Scenario
 
 
 class Backend(ABC):
@@ -102,7 +103,7 @@ class RoadmimicEnv(ParallelEnv):
     def reset(self, seed: int | None = None, options: dict | None = None):
         if seed is not None:
             self._seeds = np.random.default_rng(seed)
-        self.episode_seed = int(self._seeds.integers(2**31 - 1))
+        self.episode_seed = seeding.draw(self._seeds)
         self.backend.reset(self.episode_seed)
         self._agent_of, self._sim_of, self._ended = {}, {}, set()
         self.steps = 0

@@ -18,8 +18,8 @@ from typing import Any
 import numpy as np
 from gymnasium import spaces
 
-from envs.records import LANE_WIDTH, KinematicRecord
-from envs.scenario import EGO_FEATURES, NEIGHBOUR_FEATURES
+from roadmimic.envs.records import LANE_WIDTH, KinematicRecord
+from roadmimic.envs.scenario import EGO_FEATURES, NEIGHBOUR_FEATURES
 
 OBS_BOUND = 10.0
 

@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 import torch
 
-from envs.scenario import SCENARIO_DIR
+from roadmimic.envs.scenario import SCENARIO_DIR
 
 os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
 os.environ.setdefault("MPLBACKEND", "Agg")

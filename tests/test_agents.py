@@ -10,13 +10,20 @@ import pytest
 import torch
 from pettingzoo.test import parallel_api_test
 
-import agents
-from agents import METHODS, Budget, BudgetExceeded, NeedNotDeclared, load_agent, make_agent
-from agents.adapters import GymParallelEnv, cartpole_expert
-from agents.rollout import collect
-from agents.tasks import gym_task, scenario_task
-from agents.testing import check_agent
-from agents.vec import LearnedReward, SlotVecEnv, make_ppo
+from roadmimic import agents
+from roadmimic.agents import (
+    METHODS,
+    Budget,
+    BudgetExceeded,
+    NeedNotDeclared,
+    load_agent,
+    make_agent,
+)
+from roadmimic.agents.adapters import GymParallelEnv, cartpole_expert
+from roadmimic.agents.data.rollout import collect
+from roadmimic.agents.tasks import gym_task, scenario_task
+from roadmimic.agents.testing import check_agent
+from roadmimic.agents.vec import LearnedReward, SlotVecEnv, make_ppo
 
 TINY_RL = {"env_steps": 512, "rollout_steps": 256, "batch_size": 64, "n_epochs": 2}
 TINY = {"bc": {"epochs": 3, "hidden": (32, 32)},
@@ -67,7 +74,7 @@ def test_every_method_passes_the_conformance_check(method):
 @pytest.mark.parametrize("method", ["expert", "constant_velocity", "bc"])
 def test_conformance_on_the_sumo_ring(method, short_scenario):
     path = short_scenario("ring", horizon=8)
-    from bench import datasets
+    from roadmimic.agents.data import datasets
 
     def task():
         return scenario_task(path, demonstrations=demos, seed=0)
@@ -147,7 +154,7 @@ def test_learned_rewards_are_queryable_and_saved(tmp_path):
 
 
 def test_absent_vehicles_never_reach_the_ppo_update(short_scenario):
-    import envs
+    from roadmimic import envs
 
     path = short_scenario("onramp", horizon=20)  # 40 slots, vehicles arrive and leave
     env = envs.make(path, seed=0)
@@ -201,7 +208,7 @@ def test_categorical_bc_does_not_average_two_modes():
     n = 2000
     obs = rng.normal(size=(n, 3)).astype(np.float32)
     acts = np.where(rng.random(n) < 0.5, -1.8, 1.8).astype(np.float32)[:, None]
-    from agents.data import Transitions
+    from roadmimic.agents.data.transitions import Transitions
 
     demos = Transitions(obs=obs, actions=acts, next_obs=obs, done=np.zeros(n, bool),
                         traj=np.arange(n) // 100, step=np.arange(n) % 100)

@@ -4,13 +4,13 @@ from __future__ import annotations
 
 import numpy as np
 
-import envs
-from agents import BASELINES
+from roadmimic import envs
+from roadmimic.agents.data.drivers import DRIVERS
 
 
 def _rollout(scenario, policy_name, seed=0):
     env = envs.make(scenario, seed=seed)
-    policy = BASELINES[policy_name](env, seed=seed)
+    policy = DRIVERS[policy_name](env, seed=seed)
     obs, _ = env.reset(seed=seed)
     actions_seen, ends, progress = [], [], 0.0
     try:

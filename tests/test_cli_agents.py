@@ -7,7 +7,7 @@ import pickle
 
 import pytest
 
-from bench.cli import main
+from roadmimic.bench.cli import main
 
 
 @pytest.fixture(scope="module")

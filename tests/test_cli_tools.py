@@ -7,7 +7,7 @@ import json
 import imageio.v3 as iio
 import pytest
 
-from bench.cli import main
+from roadmimic.bench.cli import main
 
 
 @pytest.mark.parametrize("name", ["ring", "highway"])

@@ -8,8 +8,8 @@ import shutil
 import numpy as np
 import pytest
 
-from bench import datasets
-from bench.cli import main
+from roadmimic.agents.data import datasets
+from roadmimic.bench.cli import main
 
 
 @pytest.fixture(scope="module")

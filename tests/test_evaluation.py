@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 from gymnasium import spaces
 
-from agents.data import Transitions
-from agents.rollout import Rollouts
-from bench import evaluation, metrics
+from roadmimic.agents.data.rollout import Rollouts
+from roadmimic.agents.data.transitions import Transitions
+from roadmimic.bench import evaluation, metrics
 
 
 def _rollouts(actions: list[list[int]], labels: list[list[int]], ends: list[str]) -> Rollouts:

@@ -10,12 +10,12 @@ import textwrap
 
 import pytest
 
-import envs
-from bench.cli import main
-from bench.perf import identity
-from envs.highway import HighwayBackend
-from envs.highway import fast as fast_engine
-from envs.highway.scenes import JoinedLanesRoad
+from roadmimic import envs
+from roadmimic.bench.cli import main
+from roadmimic.bench.perf import identity
+from roadmimic.envs.highway import HighwayBackend
+from roadmimic.envs.highway import fast as fast_engine
+from roadmimic.envs.highway.scenes import JoinedLanesRoad
 
 SCENARIOS = ("highway", "merge", "roundabout", "intersection")
 
@@ -81,7 +81,7 @@ def test_neighbour_buckets_follow_changes_of_the_vehicle_list():
 PROBE = textwrap.dedent("""
     import json, sys
     import gymnasium, highway_env  # noqa: F401  (registers highway-v0)
-    import envs
+    from roadmimic import envs
 
     def stock_highway_env():
         env = gymnasium.make("highway-v0", config={"vehicles_count": 20})

@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 from pettingzoo.test import parallel_api_test, parallel_seed_test
 
-import envs
-from envs.highway import raw_benchmark
-from envs.records import KINEMATIC_FIELDS
+from roadmimic import envs
+from roadmimic.envs.highway import raw_benchmark
+from roadmimic.envs.records import KINEMATIC_FIELDS
 
 SCENARIOS = ("highway", "merge", "roundabout", "intersection")
 SHORT = {  # overrides that keep each scenario a few seconds long

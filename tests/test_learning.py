@@ -8,7 +8,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from agents import Budget, make_agent
+from roadmimic.agents import Budget, make_agent
 from tests.test_agents import cartpole_task, mean_return
 
 pytestmark = pytest.mark.learning

@@ -8,8 +8,8 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from bench import metrics
-from bench.metrics import (
+from roadmimic.bench import metrics
+from roadmimic.bench.metrics import (
     FEATURES,
     FeatureBins,
     c2st_auc,

@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from envs.actions import ActionCodec
-from envs.observation import ObservationBuilder, Snapshot
+from roadmimic.envs.actions import ActionCodec
+from roadmimic.envs.observation import ObservationBuilder, Snapshot
 
 OBS_CFG = {"neighbours": 2, "radius": 50.0, "ego_features": ["speed", "lane_offset", "left_lane"],
            "neighbour_features": ["present", "dx", "dy", "dvx"], "distance_scale": 10.0,

@@ -6,8 +6,8 @@ import json
 
 import pytest
 
-from bench import datasets
-from bench.cli import main
+from roadmimic.agents.data import datasets
+from roadmimic.bench.cli import main
 
 
 @pytest.mark.parametrize("name,horizon,policy", [("ring", 10, "expert"),

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import scipy.stats
 
-from bench.ranking import (
+from roadmimic.bench.ranking import (
     iqm,
     normalise,
     probability_of_improvement,

@@ -7,9 +7,9 @@ from pathlib import Path
 
 import pytest
 
-import envs
-from bench.cli import main
-from envs.scenario import SCENARIO_DIR
+from roadmimic import envs
+from roadmimic.bench.cli import main
+from roadmimic.envs.scenario import SCENARIO_DIR
 
 SUITE = {"highway": "highway", "merge": "highway", "roundabout": "highway",
          "intersection": "highway", "ring": "sumo", "onramp": "sumo", "grid": "sumo"}
@@ -174,7 +174,7 @@ def test_cli_bad_arguments_exit_2_without_traceback(argv, needle, capsys):
 
 
 def test_scenario_readme_field_reference_is_current():
-    from envs.scenario import schema_markdown
+    from roadmimic.envs.scenario import schema_markdown
 
     readme = (SCENARIO_DIR / "README.md").read_text()
     block = readme.split("<!-- schema:start -->\n")[1].split("<!-- schema:end -->")[0]
@@ -184,8 +184,8 @@ def test_scenario_readme_field_reference_is_current():
 def test_accel_lane_scenarios_share_spaces_across_simulators():
     """A policy trained on one simulator can be run on the other: same observation and action
     spaces for every accel_lane scenario of the suite."""
-    from envs.actions import ActionCodec
-    from envs.observation import ObservationBuilder
+    from roadmimic.envs.actions import ActionCodec
+    from roadmimic.envs.observation import ObservationBuilder
 
     spaces = {}
     for s in envs.iter_scenarios():

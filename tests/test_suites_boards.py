@@ -14,9 +14,9 @@ from pathlib import Path
 
 import pytest
 
-from bench import leaderboard
-from bench.cli import main
-from bench.suites import SuiteError, load_suite
+from roadmimic.bench import leaderboard
+from roadmimic.bench.cli import main
+from roadmimic.bench.suites import SuiteError, load_suite
 
 # one xdist worker runs the whole module, so the smoke grid fixture runs once
 pytestmark = pytest.mark.xdist_group("smoke_grid")
@@ -81,7 +81,7 @@ def test_rerun_skips_finished_runs(smoke, capsys):
 
 def test_kill_9_then_resume_loses_and_duplicates_nothing(smoke, tmp_path):
     out = tmp_path / "out"
-    cmd = [sys.executable, "-m", "bench.cli", "run", "--suite", "smoke", "--out", str(out),
+    cmd = [sys.executable, "-m", "roadmimic.bench.cli", "run", "--suite", "smoke", "--out", str(out),
            "--no-board"]
     proc = subprocess.Popen(cmd, start_new_session=True, stdout=subprocess.DEVNULL,
                             stderr=subprocess.DEVNULL)
@@ -214,7 +214,7 @@ def test_submission_runs_and_joins_the_board(smoke, tmp_path, monkeypatch, capsy
 
 
 AGENT_MODULE = '''
-from agents.bc import BC
+from roadmimic.agents.bc import BC
 
 
 class TinyClone(BC):
@@ -225,7 +225,7 @@ class TinyClone(BC):
 
 
 def test_entry_point_submission_passes_conformance(tmp_path, monkeypatch):
-    from bench import submissions
+    from roadmimic.bench import submissions
 
     _write(tmp_path / "my_agent.py", AGENT_MODULE)
     monkeypatch.chdir(tmp_path)
@@ -322,7 +322,7 @@ def test_board_files_are_the_same_whatever_the_hash_seed(smoke, tmp_path):
     built = []
     for hash_seed in ("1", "2"):
         out = tmp_path / f"board{hash_seed}"
-        subprocess.run([sys.executable, "-m", "bench.cli", "leaderboard", "build", "--suite",
+        subprocess.run([sys.executable, "-m", "roadmimic.bench.cli", "leaderboard", "build", "--suite",
                         "smoke", "--runs", str(smoke / "out" / "runs"), "--out", str(out),
                         "--reps", "200"], check=True, capture_output=True,
                        env={**os.environ, "PYTHONHASHSEED": hash_seed})

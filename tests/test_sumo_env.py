@@ -10,9 +10,9 @@ import numpy as np
 import pytest
 from pettingzoo.test import parallel_api_test
 
-import envs
-from envs.sumo import SumoBackend, raw_benchmark
-from envs.sumo.network import build_network
+from roadmimic import envs
+from roadmimic.envs.sumo import SumoBackend, raw_benchmark
+from roadmimic.envs.sumo.network import build_network
 
 SCENARIOS = ("ring", "onramp", "grid")
 

@@ -4,14 +4,14 @@ from __future__ import annotations
 
 from typing import Any
 
-from envs.highway.backend import HighwayBackend, raw_benchmark
+from roadmimic.envs.highway.backend import HighwayBackend, raw_benchmark
 
 
 def backend_class(cfg: dict[str, Any]) -> type[HighwayBackend]:
     """The backend of the configured ``engine``: ``fast`` (``envs.highway.fast``) or ``stock``."""
     if cfg.get("engine", "fast") == "stock":
         return HighwayBackend
-    from envs.highway.fast import FastHighwayBackend
+    from roadmimic.envs.highway.fast import FastHighwayBackend
 
     return FastHighwayBackend
 

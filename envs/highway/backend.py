@@ -20,17 +20,17 @@ from highway_env.vehicle.behavior import IDMVehicle
 from highway_env.vehicle.kinematics import Vehicle
 from highway_env.vehicle.objects import Obstacle
 
-from envs.actions import Command
-from envs.base import Backend
-from envs.highway.expert import expert_command
-from envs.highway.scenes import SCENES, Scene
-from envs.highway.vehicles import BackgroundVehicle, CommandVehicle, apply_driver
-from envs.observation import Snapshot, wrap_angle
-from envs.records import KinematicRecord
-from envs.scenario import Scenario
+from roadmimic.envs.actions import Command
+from roadmimic.envs.base import Backend
+from roadmimic.envs.highway.expert import expert_command
+from roadmimic.envs.highway.scenes import SCENES, Scene
+from roadmimic.envs.highway.vehicles import BackgroundVehicle, CommandVehicle, apply_driver
+from roadmimic.envs.observation import Snapshot, wrap_angle
+from roadmimic.envs.records import KinematicRecord
+from roadmimic.envs.scenario import Scenario
 
 _CONSTRUCTION = {  # the scene highway-env builds in its constructor: as small as it allows
-    "other_vehicles_type": "envs.highway.vehicles.ConstructionVehicle",
+    "other_vehicles_type": "roadmimic.envs.highway.vehicles.ConstructionVehicle",
     "vehicles_count": 0,
     "controlled_vehicles": 1,
     "initial_vehicle_count": 1,

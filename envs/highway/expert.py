@@ -25,8 +25,8 @@ from highway_env.road.road import LaneIndex
 from highway_env.vehicle.controller import ControlledVehicle
 from highway_env.vehicle.objects import Obstacle
 
-from envs.actions import Command
-from envs.highway.vehicles import CommandVehicle
+from roadmimic.envs.actions import Command
+from roadmimic.envs.highway.vehicles import CommandVehicle
 
 MIN_LANE_CHANGE_SPEED = 1.0  # [m/s] change_lane_policy: only change lane when moving
 

@@ -40,9 +40,9 @@ from highway_env.vehicle.behavior import IDMVehicle
 from highway_env.vehicle.kinematics import Vehicle
 from highway_env.vehicle.objects import Landmark
 
-from envs.highway.backend import HighwayBackend
-from envs.highway.scenes import JoinedLanesRoad, PriorityRoad
-from envs.highway.vehicles import BackgroundVehicle, CommandVehicle
+from roadmimic.envs.highway.backend import HighwayBackend
+from roadmimic.envs.highway.scenes import JoinedLanesRoad, PriorityRoad
+from roadmimic.envs.highway.vehicles import BackgroundVehicle, CommandVehicle
 
 # What every filter gives away: work is skipped only when a bound computed in another order misses
 # the exact test by more than this. Rounding at the 20 km a road may span is ~1e-11 m.

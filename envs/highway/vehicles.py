@@ -16,7 +16,7 @@ from highway_env.vehicle.behavior import IDMVehicle
 from highway_env.vehicle.graphics import VehicleGraphics
 from highway_env.vehicle.kinematics import Vehicle
 
-from envs.actions import Command
+from roadmimic.envs.actions import Command
 
 
 def apply_driver(vehicle: IDMVehicle, params: dict[str, Any]) -> None:

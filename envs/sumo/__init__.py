@@ -4,7 +4,7 @@
 plain libsumo on the same network and demand (``roadmimic perf``).
 """
 
-from envs.sumo.backend import SumoBackend
-from envs.sumo.perf import raw_benchmark
+from roadmimic.envs.sumo.backend import SumoBackend
+from roadmimic.envs.sumo.perf import raw_benchmark
 
 __all__ = ["SumoBackend", "raw_benchmark"]

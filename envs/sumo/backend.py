@@ -30,13 +30,13 @@ from typing import Any
 import libsumo
 import numpy as np
 
-from envs.actions import Command
-from envs.base import Backend
-from envs.observation import Snapshot
-from envs.records import KinematicRecord
-from envs.scenario import Scenario
-from envs.sumo.demand import VEHICLE_LENGTH, VEHICLE_WIDTH, Demand, generate
-from envs.sumo.network import Network, build_network
+from roadmimic.envs.actions import Command
+from roadmimic.envs.base import Backend
+from roadmimic.envs.observation import Snapshot
+from roadmimic.envs.records import KinematicRecord
+from roadmimic.envs.scenario import Scenario
+from roadmimic.envs.sumo.demand import VEHICLE_LENGTH, VEHICLE_WIDTH, Demand, generate
+from roadmimic.envs.sumo.network import Network, build_network
 
 # SUMO speed mode 32 = only bit 5 set: every safety check off, and right of way inside
 # intersections disregarded too (SUMO docs, "speed mode").
@@ -285,14 +285,14 @@ class SumoBackend(Backend):
     # --- expert, rendering, closing -----------------------------------------------------------
 
     def expert_commands(self, ids: list[str]) -> dict[str, Command]:
-        from envs.sumo.expert import expert_commands
+        from roadmimic.envs.sumo.expert import expert_commands
 
         return expert_commands(self, ids)
 
     def render(self) -> np.ndarray | None:
         if self.render_mode != "rgb_array":
             return None
-        from envs.sumo.render import Renderer
+        from roadmimic.envs.sumo.render import Renderer
 
         if self._renderer is None:
             self._renderer = Renderer(self.net)

@@ -17,7 +17,7 @@ from xml.sax.saxutils import quoteattr
 
 import numpy as np
 
-from envs.sumo.network import Network
+from roadmimic.envs.sumo.network import Network
 
 CONTROLLED_PREFIX = "c."
 EXPERT_TYPE = "expert"

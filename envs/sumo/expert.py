@@ -31,11 +31,11 @@ from typing import TYPE_CHECKING
 import libsumo
 import numpy as np
 
-from envs.actions import Command
-from envs.sumo.demand import VEHICLE_LENGTH
+from roadmimic.envs.actions import Command
+from roadmimic.envs.sumo.demand import VEHICLE_LENGTH
 
 if TYPE_CHECKING:
-    from envs.sumo.backend import SumoBackend
+    from roadmimic.envs.sumo.backend import SumoBackend
 
 FREE_GAP = 1e4  # [m] "no leader" for getFollowSpeed
 STOP_MARGIN = 1.0  # [m] stop this far before a stop line or lane end

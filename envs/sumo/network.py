@@ -26,7 +26,7 @@ from xml.etree import ElementTree
 
 import sumo
 
-from envs.records import LANE_WIDTH
+from roadmimic.envs.records import LANE_WIDTH
 
 SUMO_HOME = Path(sumo.SUMO_HOME)
 NETWORK_FORMAT = 2  # bump when the generated network changes for the same road config

@@ -12,10 +12,10 @@ from typing import Any
 
 import libsumo
 
-from envs.scenario import Scenario
-from envs.sumo.backend import claim_libsumo, libsumo_busy, release_libsumo, sumo_args
-from envs.sumo.demand import generate
-from envs.sumo.network import build_network
+from roadmimic.envs.scenario import Scenario
+from roadmimic.envs.sumo.backend import claim_libsumo, libsumo_busy, release_libsumo, sumo_args
+from roadmimic.envs.sumo.demand import generate
+from roadmimic.envs.sumo.network import build_network
 
 
 def raw_benchmark(cfg: dict[str, Any], scenario: Scenario, steps: int, seed: int) -> dict:

@@ -14,9 +14,9 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from matplotlib.collections import LineCollection, PolyCollection  # noqa: E402
 
-from envs.records import LANE_WIDTH  # noqa: E402
-from envs.sumo.demand import VEHICLE_LENGTH, VEHICLE_WIDTH  # noqa: E402
-from envs.sumo.network import Network  # noqa: E402
+from roadmimic.envs.records import LANE_WIDTH  # noqa: E402
+from roadmimic.envs.sumo.demand import VEHICLE_LENGTH, VEHICLE_WIDTH  # noqa: E402
+from roadmimic.envs.sumo.network import Network  # noqa: E402
 
 AGENT_COLOUR, BACKGROUND_COLOUR = "#d62728", "#1f77b4"
 

@@ -30,8 +30,10 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-import envs
-from envs.records import KINEMATIC_FIELDS
+from roadmimic import envs
+from roadmimic.agents.data.drivers import DRIVERS
+from roadmimic.envs import seeding
+from roadmimic.envs.records import KINEMATIC_FIELDS
 
 SCHEMA_VERSION = 1
 DATA_FILE = "transitions.parquet"
@@ -54,12 +56,6 @@ def package_versions() -> dict[str, str]:
         except importlib_metadata.PackageNotFoundError:
             out[name] = "not installed"
     return out
-
-
-def episode_seeds(seed: int, episodes: int) -> list[int]:
-    """Independent per-episode seeds derived from one seed (numpy SeedSequence)."""
-    state = np.random.SeedSequence(seed).generate_state(episodes, dtype=np.uint32)
-    return [int(s) & 0x7FFFFFFF for s in state]
 
 
 def _arrow_schema(obs_size: int, action_mode: str) -> pa.Schema:
@@ -104,12 +100,6 @@ class GenerateResult:
     metadata: dict[str, Any]
 
 
-def policy_seed(seed: int, episode: int) -> int:
-    """The driving policy's seed for one episode: each episode is independent of the others (and
-    of which process samples it), as the env's own per-episode seed makes the traffic."""
-    return int(np.random.SeedSequence([seed, episode]).generate_state(1)[0]) & 0x7FFFFFFF
-
-
 @dataclass
 class _Episode:
     """One sampled episode: its Parquet row group and what the metadata summarises."""
@@ -131,11 +121,9 @@ class _Sampler:
         self.schema = _arrow_schema(self.env.observer.size, self.env.scenario.action_mode)
 
     def episode(self, task: tuple[int, int, int]) -> _Episode:
-        from agents.baselines import BASELINES
-
         ep, episode_seed, driver_seed = task
         env = self.env
-        driver = BASELINES[self.policy](env, seed=driver_seed)
+        driver = DRIVERS[self.policy](env, seed=driver_seed)
         obs, infos = env.reset(seed=episode_seed)
         rows: list[dict[str, Any]] = []
         speeds: list[float] = []
@@ -202,8 +190,8 @@ def generate(scenario_name: str | Path, *, split: str, episodes: int, seed: int,
     scenario = envs.load_scenario(scenario_name, **overrides)
     sampler = _Sampler(scenario_name, split, policy, overrides)
     env = sampler.env
-    seeds = episode_seeds(seed, episodes)
-    tasks = [(ep, seeds[ep], policy_seed(seed, ep)) for ep in range(episodes)]
+    seeds = seeding.dataset_episode_seeds(seed, episodes)
+    tasks = [(ep, seeds[ep], seeding.dataset_driver_seed(seed, ep)) for ep in range(episodes)]
     obs_size = env.observer.size
     schema = sampler.schema
     tmp = out.parent / f".{out.name}.tmp-{os.getpid()}"

@@ -1,7 +1,7 @@
 """Transitions as the methods see them: one row per (trajectory, step), numpy arrays.
 
 A *trajectory* is one vehicle's stay in one episode, so ``obs[t+1] == next_obs[t]`` within it.
-``bench.datasets.load`` gives the stored form; ``Transitions.from_demonstrations`` flattens it.
+``datasets.load`` gives the stored form; ``Transitions.from_demonstrations`` flattens it.
 """
 
 from __future__ import annotations

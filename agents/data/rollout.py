@@ -12,7 +12,8 @@ from typing import Any
 
 import numpy as np
 
-from agents.data import Transitions
+from roadmimic.agents.data.transitions import Transitions
+from roadmimic.envs import seeding
 
 ActFn = Callable[[dict[str, np.ndarray], dict[str, np.ndarray] | None], dict[str, Any]]
 
@@ -33,10 +34,6 @@ class Rollouts:
         return len(self.transitions)
 
 
-def episode_seeds(seed: int, episodes: int) -> list[int]:
-    return [int(s) for s in np.random.default_rng(seed).integers(0, 2**31 - 1, size=episodes)]
-
-
 def collect(env: Any, act: ActFn, *, episodes: int, seed: int, oracle: Any = None,
             on_reset: Callable[[], None] | None = None, max_agent_steps: int | None = None,
             keep_records: bool = False) -> Rollouts:
@@ -54,7 +51,7 @@ def collect(env: Any, act: ActFn, *, episodes: int, seed: int, oracle: Any = Non
     policy_step = float(getattr(env, "cfg", {}).get("timing", {}).get("policy_step", 0.0))
     taken = done_episodes = 0
     budget_left = True
-    for episode, ep_seed in enumerate(episode_seeds(seed, episodes)):
+    for episode, ep_seed in enumerate(seeding.rollout_episode_seeds(seed, episodes)):
         if not budget_left:
             break
         obs, _ = env.reset(seed=ep_seed)

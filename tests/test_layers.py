@@ -1,0 +1,84 @@
+"""The layers point down: envs -> agents.data (demonstrations) -> agents -> bench.
+
+Each package imports only from those below it, and every import of the project's own code goes
+through the ``roadmimic`` name (a user's own ``envs/`` or ``agents/`` folder cannot shadow it).
+"""
+
+import ast
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+# package -> the layers of the project it may import (itself included)
+ALLOWED = {
+    "roadmimic.envs": {"roadmimic.envs"},
+    "roadmimic.agents.data": {"roadmimic.envs", "roadmimic.agents.data"},
+    "roadmimic.agents": {"roadmimic.envs", "roadmimic.agents.data", "roadmimic.agents"},
+    "roadmimic.bench": {"roadmimic.envs", "roadmimic.agents.data", "roadmimic.agents",
+                        "roadmimic.bench"},
+}
+FOLDERS = {"envs": "roadmimic.envs", "agents/data": "roadmimic.agents.data",
+           "agents": "roadmimic.agents", "bench": "roadmimic.bench"}
+
+
+def _layer_of(module: str) -> str | None:
+    """The layer a ``roadmimic...`` module name belongs to (the longest matching package)."""
+    best = None
+    for layer in ALLOWED:
+        if (module == layer or module.startswith(layer + ".")) and (
+                best is None or len(layer) > len(best)):
+            best = layer
+    return best
+
+
+def _imports(tree: ast.AST) -> list[tuple[int, str]]:
+    """(line, absolute module) of every import, ``from roadmimic import envs`` as roadmimic.envs."""
+    out = []
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            out += [(node.lineno, a.name) for a in node.names]
+        elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
+            if node.module == "roadmimic":
+                out += [(node.lineno, f"roadmimic.{a.name}") for a in node.names]
+            else:
+                out += [(node.lineno, f"{node.module}.{a.name}") for a in node.names]
+    return out
+
+
+def _files():
+    for folder, layer in FOLDERS.items():
+        for path in sorted((ROOT / folder).rglob("*.py")):
+            # agents/data/* belongs to agents.data, not to agents
+            owner = max((f for f in FOLDERS if path.relative_to(ROOT).as_posix().startswith(
+                f + "/")), key=len)
+            if owner == folder:
+                yield path, layer
+
+
+def test_the_layers_point_down():
+    upward = []
+    for path, layer in _files():
+        for line, module in _imports(ast.parse(path.read_text())):
+            target = _layer_of(module)
+            if target is not None and target not in ALLOWED[layer]:
+                upward.append(f"{path.relative_to(ROOT)}:{line} ({layer}) imports {module}")
+    assert not upward, "imports that climb the layers:\n" + "\n".join(upward)
+
+
+@pytest.mark.parametrize("folder", ["envs", "agents", "bench", "tests", "scripts"])
+def test_own_code_is_imported_only_as_roadmimic(folder):
+    bare = []
+    for path in sorted((ROOT / folder).rglob("*.py")):
+        for line, module in _imports(ast.parse(path.read_text())):
+            if module.split(".")[0] in ("envs", "agents", "bench"):
+                bare.append(f"{path.relative_to(ROOT)}:{line} imports {module}")
+    assert not bare, "\n".join(bare)
+
+
+def test_the_check_sees_an_upward_import(tmp_path):
+    """The layer rule itself: an agents module importing bench is found."""
+    tree = ast.parse("from roadmimic.bench import datasets\nfrom roadmimic import envs\n")
+    layers = [_layer_of(m) for _, m in _imports(tree)]
+    assert layers == ["roadmimic.bench", "roadmimic.envs"]
+    assert "roadmimic.bench" not in ALLOWED["roadmimic.agents"]
