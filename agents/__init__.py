@@ -1,7 +1,7 @@
 """Imitation agents behind one API (``agents.api``), one shared policy for all vehicles.
 
 ``METHODS`` maps each method name (``roadmimic methods list``) to its ``Agent`` class: the
-learners (``bc``, ``dagger``, ``apprenticeship``, ``airl``, ``gail``, ``gaifo``) and the
+learners (``bc``, ``dagger``, ``apprenticeship``, ``maxent``, ``airl``, ``gail``, ``gaifo``) and the
 calibration baselines (``expert``, ``random``, ``constant_velocity``).
 """
 
@@ -31,14 +31,15 @@ from roadmimic.agents.bc import BC
 from roadmimic.agents.dagger import DAgger
 from roadmimic.agents.gaifo import GAIfO
 from roadmimic.agents.gail import GAIL
+from roadmimic.agents.maxent import MaxEntIRL
 
 METHODS: dict[str, type[Agent]] = {
-    cls.name: cls for cls in (BC, DAgger, Apprenticeship, AIRL, GAIL, GAIfO)}
+    cls.name: cls for cls in (BC, DAgger, Apprenticeship, MaxEntIRL, AIRL, GAIL, GAIfO)}
 METHODS.update(BASELINE_AGENTS)
 
 __all__ = ["AIRL", "BC", "METHODS", "Agent", "AgentFileError", "Apprenticeship", "Budget",
-           "BudgetExceeded", "DAgger", "GAIL", "GAIfO", "NeedNotDeclared", "Task", "Usage",
-           "load_agent", "make_agent", "resolve_method"]
+           "BudgetExceeded", "DAgger", "GAIL", "GAIfO", "MaxEntIRL", "NeedNotDeclared", "Task",
+           "Usage", "load_agent", "make_agent", "resolve_method"]
 
 
 def make_agent(method: str, *, seed: int = 0, **settings) -> Agent:

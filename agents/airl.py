@@ -23,6 +23,7 @@ from torch.nn import functional as F
 from roadmimic.agents.adversarial import AdversarialConfig, AdversarialImitation
 from roadmimic.agents.data.transitions import Transitions
 from roadmimic.agents.nets import Discriminator
+from roadmimic.agents.ppo import action_tensor
 
 
 @dataclasses.dataclass
@@ -31,6 +32,7 @@ class AIRLConfig(AdversarialConfig):
     reward_form: str = "softplus"  # softplus: -log(1 - D); logit: log D - log(1 - D)
 
     def __post_init__(self):
+        super().__post_init__()
         if self.reward_form not in ("softplus", "logit"):
             raise ValueError(f"reward_form must be softplus or logit, not {self.reward_form!r}")
 
@@ -49,11 +51,17 @@ class AIRL(AdversarialImitation):
         self.discriminator = torch.nn.ModuleDict({"g": self.g, "h": self.h})
 
     def disc_inputs(self, data: Transitions) -> torch.Tensor:
-        return torch.as_tensor(data.obs)
+        """(s, s'): what f reads (the gradient penalty interpolates these)."""
+        return torch.cat([torch.as_tensor(data.obs), torch.as_tensor(data.next_obs)], dim=-1)
 
     def fit_input_statistics(self, expert_inputs: np.ndarray) -> None:
-        self.g.norm.fit(expert_inputs)  # g and h both read states
-        self.h.norm.fit(expert_inputs)
+        states = expert_inputs[:, :expert_inputs.shape[1] // 2]
+        self.g.norm.fit(states)  # g and h both read states
+        self.h.norm.fit(states)
+
+    def penalised(self, inputs: torch.Tensor) -> torch.Tensor:
+        obs, nxt = torch.chunk(inputs, 2, dim=-1)
+        return self.g(obs) + self.config.gamma * self.h(nxt) - self.h(obs)
 
     def shaped_reward(self, data: Transitions) -> torch.Tensor:
         """f(s, a, s') = g(s) + gamma * (1 - done) * h(s') - h(s)."""
@@ -62,15 +70,14 @@ class AIRL(AdversarialImitation):
         return self.g(obs) + self.config.gamma * alive * self.h(nxt) - self.h(obs)
 
     def logits(self, data: Transitions) -> torch.Tensor:
-        actions = torch.as_tensor(np.asarray(data.actions))
         with torch.no_grad():
-            _, log_pi, _ = self.policy.evaluate_actions(torch.as_tensor(data.obs), actions)
+            _, log_pi, _ = self.policy.evaluate_actions(torch.as_tensor(data.obs),
+                                                        action_tensor(data.actions))
         return self.shaped_reward(data) - log_pi
 
-    def training_reward(self, obs, actions, next_obs) -> np.ndarray:
-        with torch.no_grad():
-            logit = self.logits(self._batch(obs, actions, next_obs))
-        return (F.softplus(logit) if self.config.reward_form == "softplus" else logit).numpy()
+    def transition_reward(self, data: Transitions) -> torch.Tensor:
+        logit = self.logits(data)
+        return F.softplus(logit) if self.config.reward_form == "softplus" else logit
 
     def reward(self, obs, actions, next_obs) -> np.ndarray:
         with torch.no_grad():

@@ -26,6 +26,7 @@ import torch
 from gymnasium import spaces
 from safetensors.torch import load_file, save_file
 
+from roadmimic.agents.data.sampler import Live, Outcome, Sampler
 from roadmimic.agents.data.transitions import Transitions
 from roadmimic.agents.spaces import space_from_json, space_to_json
 from roadmimic.envs import seeding
@@ -100,6 +101,7 @@ class Task:
         self._env_factory = env_factory
         self._oracle_factory = oracle_factory
         self._envs_made = 0
+        self._samplers_made = 0
 
     def for_agent(self, agent: Agent) -> Task:
         """The same task restricted to what ``agent`` declared (usage is shared)."""
@@ -137,6 +139,25 @@ class Task:
         self._envs_made += 1
         return CountedEnv(self._env_factory(seeding.child_seed(self.seed, self._envs_made)), self)
 
+    def make_sampler(self, *, workers: int = 1, envs_per_worker: int = 1,
+                     labels: bool = False, auto_reset: bool = True) -> CountedSampler:
+        """``workers x envs_per_worker`` fresh envs stepped in parallel (``agents.data.sampler``),
+        seeded from the task seed; every live agent's step counts against ``env_steps`` and,
+        with ``labels`` (the expert's action for every live agent), against ``expert_queries``.
+        The env factory must be picklable for ``workers > 1`` (``scenario_task``'s and
+        ``gym_task``'s are)."""
+        self._require("env_access")
+        if labels:
+            self._require("expert_queries")
+        if self._env_factory is None:
+            raise NeedNotDeclared(f"{self.name}: this task has no environment")
+        self._samplers_made += 1
+        seeds = seeding.sampler_env_seeds(self.seed, self._samplers_made,
+                                          workers * envs_per_worker)
+        sampler = Sampler(self._env_factory, seeds, workers=workers, auto_reset=auto_reset,
+                          make_oracle=self._oracle_factory if labels else None)
+        return CountedSampler(sampler, self, labels)
+
     def expert(self, env: Any) -> CountedOracle:
         """The expert oracle for ``env`` (from ``make_env``); each label counts as one query."""
         self._require("expert_queries")
@@ -167,6 +188,36 @@ class CountedEnv:
 
     def __getattr__(self, name: str) -> Any:  # everything else is the env's own
         return getattr(self.env, name)
+
+
+class CountedSampler:
+    """A ``Sampler`` that charges every live agent's step to ``env_steps`` (and, with labels,
+    every labelled agent-state to ``expert_queries``) before the method can use it."""
+
+    def __init__(self, sampler: Sampler, task: Task, labels: bool):
+        self.sampler = sampler
+        self.task = task
+        self.labels = labels
+        self.num_envs = sampler.num_envs
+        self.max_agents = sampler.max_agents
+        self._live = 0
+
+    def _charged(self, live: Live) -> Live:
+        if self.labels:
+            self.task.charge("expert_queries", len(live.slot))
+        self._live = len(live.slot)
+        return live
+
+    def reset(self, seeds: dict[int, int | None] | None = None) -> Live:
+        return self._charged(self.sampler.reset(seeds))
+
+    def step(self, actions: np.ndarray) -> tuple[Outcome, Live]:
+        self.task.charge("env_steps", self._live)
+        outcome, live = self.sampler.step(actions)
+        return outcome, self._charged(live)
+
+    def close(self) -> None:
+        self.sampler.close()
 
 
 class CountedOracle:

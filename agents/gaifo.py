@@ -13,16 +13,26 @@ import dataclasses
 import numpy as np
 import torch
 
-from roadmimic.agents.adversarial import AdversarialImitation
+from roadmimic.agents.adversarial import AdversarialConfig, AdversarialImitation
 from roadmimic.agents.api import Task
 from roadmimic.agents.data.transitions import Transitions
 from roadmimic.agents.nets import Discriminator
+
+
+@dataclasses.dataclass
+class GAIfOConfig(AdversarialConfig):
+    def __post_init__(self):
+        super().__post_init__()
+        if self.bc_epochs:
+            raise ValueError("bc_epochs must be 0: GAIfO imitates from observations alone, and "
+                             "a behavioural-cloning warm start would use the expert's actions")
 
 
 class GAIfO(AdversarialImitation):
     name = "gaifo"
     needs = frozenset({"demonstrations", "env_access"})
     summary = "GAIfO: discriminator on (s, s'), no expert actions used (Torabi et al. 2018)"
+    Config = GAIfOConfig
 
     def expert_transitions(self, task: Task) -> Transitions:
         demos = task.demonstrations()  # observations only, from here on:

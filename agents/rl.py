@@ -1,39 +1,64 @@
-"""The RL inner loop shared by IRL, AIRL, GAIL and GAIfO: SB3 PPO on a learned reward.
+"""The RL inner loop shared by the IRL and adversarial methods: PPO on a learned reward.
 
-``PPOImitation`` runs PPO (stable-baselines3) over the task's envs as slot VecEnvs
-(``agents.vec``), with the env's reward replaced by the method's ``reward(obs, actions, next_obs)``.
-Training proceeds in *rounds*: one PPO rollout + update, then the method updates its reward
-(discriminator step, feature-matching step). Rounds continue while the env-step budget (the
-smaller of ``env_steps`` and the task budget) covers a whole rollout, so PPO is never cut off
-mid-rollout by ``BudgetExceeded``. The policy is SB3's ``ActorCriticPolicy``; its weights are saved
-as safetensors and rebuilt from the config on load (SB3's zip format is never used).
+``PPOImitation`` trains one policy for every vehicle with PPO (``agents.ppo``) on the method's
+``training_reward(rollout)`` instead of the env's reward. Training runs in *rounds*: collect one
+rollout from the task's parallel sampler (``workers x envs_per_worker`` envs), score it with the
+learned reward, update the policy, then let the method update its reward (a discriminator step, a
+feature-matching step). Rounds go on while the task's env-step budget covers a whole rollout, so
+a rollout is never cut off by ``BudgetExceeded``.
+
+Optionally the actor starts from behavioural cloning (``bc_epochs`` > 0, with the critic fitted
+to the first rollouts before the actor moves, ``value_warmup_rounds``): a declared setting, saved
+with the policy and shown on the board, since it uses the expert's actions. ``timing`` splits the
+training time into sampling, reward scoring, policy update and reward update (``roadmimic perf
+train``). The policy is SB3's ``ActorCriticPolicy``; its weights are saved as safetensors and it
+is rebuilt from the config on load (SB3's zip format is never used).
 """
 
 from __future__ import annotations
 
 import dataclasses
-from typing import Any
+import time
 
 import numpy as np
 import torch
 from stable_baselines3.common.policies import ActorCriticPolicy
 
+from roadmimic.agents import ppo
 from roadmimic.agents.api import Agent, Task
-from roadmimic.agents.vec import LearnedReward, SlotVecEnv, make_ppo, policy_actions
+from roadmimic.agents.ppo import Rollout
+from roadmimic.envs import seeding
 
 
 @dataclasses.dataclass
 class PPOConfig:
-    env_steps: int = 200_000  # agent-steps of RL in all (the task budget may lower it)
-    rollout_steps: int = 2048  # agent-step slots per PPO rollout (split over the slots)
-    n_envs: int = 1  # envs stepped side by side (SUMO allows one per process)
-    batch_size: int = 256
-    n_epochs: int = 10
+    rollout_steps: int = 4096  # agent-steps per PPO rollout, over every env and vehicle
+    workers: int = 1  # processes stepping envs (this one included)
+    envs_per_worker: int = 1  # envs per process (SUMO: 1, libsumo runs one per process)
+    batch_size: int = 512
+    n_epochs: int = 5
     learning_rate: float = 3e-4
     gamma: float = 0.99
     gae_lambda: float = 0.95
+    clip_range: float = 0.2
     ent_coef: float = 0.0
+    vf_coef: float = 0.5
+    max_grad_norm: float = 0.5
+    normalize_advantage: bool = True
     net_arch: tuple[int, ...] = (64, 64)
+    bc_epochs: int = 0  # behavioural-cloning warm start of the actor (0 = none)
+    value_warmup_rounds: int = 0  # rounds that fit only the critic (after a warm start)
+
+    def __post_init__(self):
+        for name in ("rollout_steps", "workers", "envs_per_worker", "batch_size",
+                     "n_epochs"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        for name in ("bc_epochs", "value_warmup_rounds"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
+        if not 0 < self.gamma <= 1 or not 0 <= self.gae_lambda <= 1:
+            raise ValueError("gamma must be in (0, 1] and gae_lambda in [0, 1]")
 
 
 class PPOImitation(Agent):
@@ -42,57 +67,109 @@ class PPOImitation(Agent):
     def __init__(self, config=None, *, seed: int = 0, **settings):
         super().__init__(config, seed=seed, **settings)
         self.policy: ActorCriticPolicy | None = None
+        self.timing: dict[str, float] = {}
 
     # --- the method's part ----------------------------------------------------------------------
 
-    def training_reward(self, obs: np.ndarray, actions: np.ndarray, next_obs: np.ndarray
-                        ) -> np.ndarray:
-        """The reward PPO maximises for a batch of (s, a, s'), as a numpy array."""
+    def training_reward(self, rollout: Rollout) -> np.ndarray:
+        """The reward PPO maximises for each row of ``rollout``."""
         raise NotImplementedError
+
+    def terminal_value(self) -> float:
+        """The value of the state after a terminal step (a collision, leaving the road)."""
+        return 0.0
 
     def start(self, task: Task) -> None:
         """Prepare the reward (e.g. fit input statistics on the demonstrations)."""
 
-    def after_rollout(self, task: Task, generated: Any, round_: int) -> dict[str, float]:
-        """Update the reward from the round's generated transitions; returns figures to log."""
+    def after_rollout(self, task: Task, rollout: Rollout, round_: int) -> dict[str, float]:
+        """Update the reward from the round's rollout; returns figures to log."""
         return {}
 
     # --- the loop -------------------------------------------------------------------------------
 
     def fit(self, task: Task) -> None:
         cfg = self.config
+        self._build()
+        demos = task.demonstrations()
+        self.policy.features_extractor.fit(demos.obs)
         self.start(task)
-        envs = [task.make_env() for _ in range(cfg.n_envs)]
-        slots = SlotVecEnv(envs, seed=int(task.rng.integers(2**31 - 1)))
-        venv = LearnedReward(slots, self.training_reward)
-        n_steps = max(8, cfg.rollout_steps // slots.num_envs)
-        ppo = make_ppo(venv, slots, seed=self.seed, n_steps=n_steps,
-                       batch_size=cfg.batch_size, n_epochs=cfg.n_epochs,
-                       learning_rate=cfg.learning_rate, gamma=cfg.gamma,
-                       gae_lambda=cfg.gae_lambda, ent_coef=cfg.ent_coef,
-                       net_arch=tuple(cfg.net_arch))
-        self.policy = ppo.policy
-        per_round = n_steps * slots.num_envs  # the most agent-steps one rollout can take
-        limit = min(cfg.env_steps, task.budget.remaining(task.usage, "env_steps"))
+        generator = torch.Generator().manual_seed(seeding.child_seed(self.seed, 0))
+        self.timing = dict.fromkeys(("sampling", "reward", "policy_update", "reward_update",
+                                     "warm_start"), 0.0)
+        if cfg.bc_epochs:
+            t0 = time.perf_counter()
+            nll = ppo.bc_warm_start(self.policy, self.warm_start_data(task),
+                                    epochs=cfg.bc_epochs, batch_size=cfg.batch_size,
+                                    learning_rate=1e-3, generator=generator)
+            self.timing["warm_start"] = time.perf_counter() - t0
+            self.log(round=0, env_steps=0, bc_nll=nll)
+        optimizer = torch.optim.Adam(self.policy.parameters(), lr=cfg.learning_rate, eps=1e-5)
+        settings = ppo.settings_of(cfg)
+        sampler = task.make_sampler(workers=cfg.workers, envs_per_worker=cfg.envs_per_worker)
+        limit = task.budget.remaining(task.usage, "env_steps")
+        if limit == float("inf"):
+            raise ValueError(f"{self.name} trains until its env_steps budget is spent: the task "
+                             f"needs one (Budget(env_steps=...))")
         start_usage = task.usage.env_steps
+        # a round takes rollout_steps agent-steps plus at most one env step's worth more
+        margin = sampler.num_envs * sampler.max_agents
         round_ = 0
         self.converged = False  # after_rollout may set it to end training early
         try:
-            while (not self.converged
-                   and task.usage.env_steps - start_usage + per_round <= limit):
+            rng = np.random.default_rng(seeding.child_seed(self.seed, 1))
+            collector = ppo.RolloutCollector(sampler, self.action_space, rng)
+            while (not self.converged and task.usage.env_steps - start_usage
+                   + cfg.rollout_steps + margin <= limit):
                 round_ += 1
-                ppo.learn(n_steps * slots.num_envs, reset_num_timesteps=round_ == 1)
-                figures = self.after_rollout(task, venv.take(), round_)
+                t0 = time.perf_counter()
+                rollout = collector.collect(self.policy, cfg.rollout_steps)
+                t1 = time.perf_counter()
+                rewards = np.asarray(self.training_reward(rollout), np.float64)
+                t2 = time.perf_counter()
+                values, log_prob = ppo.evaluate(self.policy, rollout.obs, rollout.actions)
+                next_values = ppo.values_of(self.policy, rollout.next_obs)
+                adv, returns = ppo.advantages(rollout, rewards, values, next_values,
+                                              gamma=cfg.gamma, lam=cfg.gae_lambda,
+                                              terminal_value=self.terminal_value())
+                stats = ppo.update(self.policy, optimizer, rollout.obs, rollout.actions,
+                                   log_prob, adv, returns, settings, generator,
+                                   train_actor=round_ > cfg.value_warmup_rounds)
+                t3 = time.perf_counter()
+                figures = self.after_rollout(task, rollout, round_)
+                t4 = time.perf_counter()
+                for key, seconds in zip(("sampling", "reward", "policy_update", "reward_update"),
+                                        (t1 - t0, t2 - t1, t3 - t2, t4 - t3)):
+                    self.timing[key] += seconds
+                done, collector.finished_returns = collector.finished_returns, []
                 self.log(round=round_, env_steps=task.usage.env_steps,
-                         episode_return=self._mean_return(slots), **figures)
+                         episode_return=float(np.mean(done)) if done else float("nan"),
+                         learned_reward=float(rewards.mean()), **stats, **figures)
         finally:
-            venv.close()
+            sampler.close()
+        self.extra["timing"] = dict(self.timing)
 
-    @staticmethod
-    def _mean_return(slots: SlotVecEnv) -> float:
-        """Mean env (not learned) return of the vehicles that ended since the last call."""
-        done, slots.finished_returns = slots.finished_returns, []
-        return float(np.mean(done)) if done else float("nan")
+    def sampling_only(self, task: Task, agent_steps: int) -> tuple[int, float]:
+        """Sample ``agent_steps`` with this method's untrained policy through the same sampler
+        and collector as ``fit``, learning nothing: (agent-steps taken, seconds). What training
+        would run at if learning cost nothing (``roadmimic perf train``)."""
+        cfg = self.config
+        self.observation_space, self.action_space = task.observation_space, task.action_space
+        self._build()
+        self.policy.features_extractor.fit(task.demonstrations().obs)
+        sampler = task.make_sampler(workers=cfg.workers, envs_per_worker=cfg.envs_per_worker)
+        try:
+            collector = ppo.RolloutCollector(sampler, self.action_space,
+                                             np.random.default_rng(self.seed))
+            start = time.perf_counter()
+            rollout = collector.collect(self.policy, agent_steps)
+            return len(rollout), time.perf_counter() - start
+        finally:
+            sampler.close()
+
+    def warm_start_data(self, task: Task):
+        """The (state, action) pairs the actor is cloned on: the demonstrations."""
+        return task.demonstrations()
 
     # --- acting and persistence -----------------------------------------------------------------
 
@@ -101,18 +178,18 @@ class PPOImitation(Agent):
         if not agents:
             return {}
         obs = np.stack([np.asarray(observations[a], np.float32) for a in agents])
-        actions = policy_actions(self.policy, obs, deterministic)
+        actions = ppo.clip_to_space(
+            ppo.sample_actions(self.policy, obs, deterministic, self._act_generator),
+            self.action_space)
         return {a: actions[i] for i, a in enumerate(agents)}
 
     def reset(self) -> None:
-        torch.manual_seed(self.seed)  # SB3 samples with torch's global generator
+        self._act_generator = torch.Generator().manual_seed(self.seed)
 
     def _build(self) -> None:
-        self.policy = ActorCriticPolicy(self.observation_space, self.action_space,
-                                        lr_schedule=lambda _: 0.0,
-                                        net_arch=list(self.config.net_arch),
-                                        activation_fn=torch.nn.Tanh)
-        self.policy.set_training_mode(False)
+        self.policy = ppo.make_policy(self.observation_space, self.action_space,
+                                      tuple(self.config.net_arch))
+        self.reset()
 
     def modules(self) -> dict[str, torch.nn.Module]:
         return {"policy": self.policy}

@@ -3,6 +3,7 @@ scripted expert (the classic-control check of every method)."""
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -12,6 +13,30 @@ import gymnasium as gym
 from roadmimic.agents.adapters import GymParallelEnv, oracle_for
 from roadmimic.agents.api import Budget, Task
 from roadmimic.agents.data.rollout import collect
+
+
+@dataclasses.dataclass(frozen=True)
+class ScenarioEnvs:
+    """Makes a scenario split's env from a seed; picklable, so sampler workers can use it."""
+
+    scenario: Any  # roadmimic.envs.Scenario
+    split: str
+
+    def __call__(self, seed: int) -> Any:
+        from roadmimic import envs
+
+        return envs.make(self.scenario, split=self.split, seed=seed)
+
+
+@dataclasses.dataclass(frozen=True)
+class GymEnvs:
+    """Makes a Gymnasium env behind the one-agent adapter, with its scripted expert."""
+
+    env_id: str
+    expert: Callable[[Any], Any]  # a module-level function, so it pickles
+
+    def __call__(self, seed: int) -> GymParallelEnv:
+        return GymParallelEnv(gym.make(self.env_id), expert=self.expert)
 
 
 def scenario_task(scenario: Any, *, split: str = "train", demonstrations: Any = None,
@@ -30,7 +55,7 @@ def scenario_task(scenario: Any, *, split: str = "train", demonstrations: Any = 
     probe.close()  # SUMO: one simulation per process, so no env may stay open here
     return Task(name=f"{scenario.name}/{split}", observation_space=obs_space,
                 action_space=act_space, seed=seed, budget=budget, demonstrations=demonstrations,
-                env_factory=lambda s: envs.make(scenario, split=split, seed=s),
+                env_factory=ScenarioEnvs(scenario, split),
                 oracle_factory=oracle_for)
 
 
@@ -38,9 +63,7 @@ def gym_task(env_id: str, expert: Callable[[Any], Any], *, demo_episodes: int = 
              seed: int = 0, budget: Budget | None = None) -> Task:
     """A task on a single-agent Gymnasium env (through ``GymParallelEnv``) whose demonstrations
     are ``demo_episodes`` episodes of ``expert``."""
-    def make(s: int) -> GymParallelEnv:
-        return GymParallelEnv(gym.make(env_id), expert=expert)
-
+    make = GymEnvs(env_id, expert)
     env = make(seed)
     oracle = env.oracle()
     demos = collect(env, lambda obs, labels: labels, episodes=demo_episodes, seed=seed + 10_000,

@@ -298,6 +298,27 @@ def cmd_perf_grid(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_perf_train(args: argparse.Namespace) -> int:
+    from roadmimic.bench.perf import measure_train
+    from roadmimic.bench.training import parse_assignments
+
+    scenario = envs.load_scenario(args.name)
+    results = measure_train(args.method, args.name, workers=args.workers,
+                            envs_per_worker=args.envs_per_worker, steps=args.steps,
+                            seed=args.seed, demo_episodes=args.demo_episodes,
+                            settings=parse_assignments(args.set, "--set"))
+    if args.json:
+        _print_json(results)
+        return 0
+    for r in results:
+        shares = ", ".join(f"{k} {v:.0%}" for k, v in r["timing_share"].items() if v >= 0.005)
+        print(f"{r['method']} on {scenario.name}, {r['workers']} worker(s) x "
+              f"{r['envs_per_worker']} env(s): env {r['env_agent_steps_per_s']:.0f} agent-steps/s, "
+              f"train {r['train_agent_steps_per_s']:.0f} agent-steps/s, efficiency "
+              f"{r['efficiency']:.2f}, speed-up {r['speedup']:.2f} ({shares})")
+    return 0
+
+
 # --- methods, training, evaluation -------------------------------------------------------------
 
 
@@ -605,13 +626,26 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--engine", choices=("fast", "stock"), default=None)
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_perf_sample)
+    p = pe_sub.add_parser("train", help="a method's training against its own sampling, same run")
+    p.add_argument("method", metavar="METHOD")
+    p.add_argument("name", metavar="NAME")
+    p.add_argument("--workers", type=_workers, default=[1], metavar="N[,N...]",
+                   help="processes stepping envs, the learner's included")
+    p.add_argument("--envs-per-worker", type=_positive("--envs-per-worker"), default=1)
+    p.add_argument("--steps", type=_positive("--steps"), default=20_000, help="agent-steps")
+    p.add_argument("--seed", type=_seed, default=0)
+    p.add_argument("--demo-episodes", type=_positive("--demo-episodes"), default=10)
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="a method setting (repeatable)")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=cmd_perf_train)
     return parser
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     try:
         args = build_parser().parse_args(argv)
-        if args.command in ("train", "evaluate", "run", "submit", "verify"):
+        if args.command in ("train", "evaluate", "run", "submit", "verify", "perf"):
             import torch
 
             # the networks are small: extra threads only add overhead, and on a shared

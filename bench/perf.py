@@ -248,3 +248,59 @@ def measure_grid(suite_name: str, *, executor: str = "local", workers: list[int]
                             "runs_per_minute": 60 * len(specs) / seconds,
                             "speedup": results[0]["seconds"] / seconds if results else 1.0})
     return results
+
+
+# --- training against sampling ----------------------------------------------------------------
+
+TIMING_KEYS = ("sampling", "reward", "policy_update", "reward_update", "warm_start")
+
+
+def measure_train(method: str, name: str, *, workers: list[int] = (1,), envs_per_worker: int = 1,
+                  steps: int = 20_000, seed: int = 0, demo_episodes: int = 10,
+                  settings: dict[str, Any] | None = None) -> list[dict[str, Any]]:
+    """Per worker count, in one run: the env stepped by the method's own untrained policy with
+    no learning (``env_agent_steps_per_s``), then the whole of the method's training on the same
+    number of agent-steps (``train_agent_steps_per_s``); ``efficiency`` = train / env, and where
+    the training time went. The demonstrations (``demo_episodes`` expert episodes) are made
+    once, in a temporary directory, and not timed."""
+    import tempfile
+    from pathlib import Path
+
+    from roadmimic import agents
+    from roadmimic.agents.api import Budget
+    from roadmimic.agents.data import datasets
+    from roadmimic.agents.tasks import scenario_task
+    from roadmimic.bench.training import method_settings
+
+    scenario = envs.load_scenario(name)
+    results: list[dict[str, Any]] = []
+    with tempfile.TemporaryDirectory(prefix="roadmimic-perf-train-") as tmp:
+        demos = datasets.generate(name, split="train", episodes=demo_episodes, seed=seed,
+                                  out=Path(tmp) / "demos")
+        loaded = datasets.load(demos.path)
+        for count in workers:
+            chosen = {**(settings or {}), "workers": count, "envs_per_worker": envs_per_worker}
+            config = method_settings(method, chosen)
+            cls = agents.resolve_method(method)
+
+            def task() -> Any:
+                return scenario_task(scenario, demonstrations=loaded, seed=seed,
+                                     budget=Budget(env_steps=steps, expert_queries=steps))
+
+            sampled, sample_s = cls(config, seed=seed).sampling_only(task(), steps)
+            agent = cls(config, seed=seed).train(task())
+            train_s = agent.usage.wall_seconds
+            timing = dict(agent.extra.get("timing", {}))
+            timing["other"] = max(train_s - sum(timing.values()), 0.0)
+            env_rate = sampled / sample_s
+            train_rate = agent.usage.env_steps / train_s
+            results.append({
+                "method": method, "scenario": scenario.name, "workers": count,
+                "envs_per_worker": envs_per_worker, "steps": steps,
+                "env_agent_steps_per_s": env_rate, "train_agent_steps_per_s": train_rate,
+                "efficiency": train_rate / env_rate, "train_seconds": train_s,
+                "train_env_steps": agent.usage.env_steps, "timing_seconds": timing,
+                "timing_share": {k: v / train_s for k, v in timing.items()},
+                "speedup": train_rate / results[0]["train_agent_steps_per_s"] if results else 1.0,
+            })
+    return results

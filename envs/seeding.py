@@ -46,3 +46,10 @@ def evaluation_seed(base: int, scenario: str, split: str) -> int:
     """A suite's evaluation seed for one scenario split: ``base`` offset by a stable hash of
     ``scenario/split``, so every split is measured on its own initial states."""
     return base + zlib.crc32(f"{scenario}/{split}".encode()) % 100_000
+
+
+def sampler_env_seeds(seed: int, sampler: int, envs: int) -> list[int]:
+    """The seed of each env of a task's ``sampler``-th parallel sampler (a stream of its own,
+    apart from ``child_seed``'s: the entropy has three words, not two)."""
+    rng = np.random.default_rng([seed, sampler, envs])
+    return [int(s) for s in rng.integers(SEED_LIMIT, size=envs)]

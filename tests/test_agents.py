@@ -23,14 +23,14 @@ from roadmimic.agents.adapters import GymParallelEnv, cartpole_expert
 from roadmimic.agents.data.rollout import collect
 from roadmimic.agents.tasks import gym_task, scenario_task
 from roadmimic.agents.testing import check_agent
-from roadmimic.agents.vec import LearnedReward, SlotVecEnv, make_ppo
 
-TINY_RL = {"env_steps": 512, "rollout_steps": 256, "batch_size": 64, "n_epochs": 2}
+TINY_RL = {"rollout_steps": 256, "batch_size": 64, "n_epochs": 2}
+TINY_BUDGET = Budget(env_steps=512)  # what the RL methods train on in these tests
 TINY = {"bc": {"epochs": 3, "hidden": (32, 32)},
         "dagger": {"epochs": 3, "rounds": 2, "episodes_per_round": 1, "hidden": (32, 32)}}
 
 
-def cartpole_task(seed: int = 0, budget: Budget | None = None, episodes: int = 4):
+def cartpole_task(seed: int = 0, budget: Budget = TINY_BUDGET, episodes: int = 4):
     return gym_task("CartPole-v1", cartpole_expert, demo_episodes=episodes, seed=seed,
                     budget=budget)
 
@@ -57,7 +57,8 @@ def test_scripted_cartpole_expert_is_perfect():
 @pytest.mark.parametrize("method", ["bc", "dagger"])
 def test_bc_and_dagger_solve_cartpole(method):
     settings = {"rounds": 4, "episodes_per_round": 2} if method == "dagger" else {}
-    agent = make_agent(method, seed=0, hidden=(64, 64), **settings).train(cartpole_task())
+    agent = make_agent(method, seed=0, hidden=(64, 64), **settings).train(
+        cartpole_task(budget=Budget()))
     assert mean_return(agent) >= 475
     assert agent.curve and "val_loss" in agent.curve[-1]
 
@@ -119,7 +120,7 @@ def test_budgets_stop_methods():
     dagger = make_agent("dagger", seed=0, **{**TINY["dagger"], "rounds": 10})
     dagger.train(cartpole_task(budget=Budget(expert_queries=300)))
     assert dagger.usage.expert_queries <= 300
-    gail = make_agent("gail", seed=0, **{**TINY_RL, "env_steps": 10**6})
+    gail = make_agent("gail", seed=0, **TINY_RL)
     gail.train(cartpole_task(budget=Budget(env_steps=700)))
     assert 0 < gail.usage.env_steps <= 700
     bc = make_agent("bc", seed=0, **TINY["bc"]).train(cartpole_task(budget=Budget(
@@ -153,30 +154,9 @@ def test_learned_rewards_are_queryable_and_saved(tmp_path):
     assert np.allclose(again.reward(obs, None, obs), appr.reward(obs, None, obs))
 
 
-def test_absent_vehicles_never_reach_the_ppo_update(short_scenario):
-    from roadmimic import envs
-
-    path = short_scenario("onramp", horizon=20)  # 40 slots, vehicles arrive and leave
-    env = envs.make(path, seed=0)
-    slots = SlotVecEnv([env], seed=0)
-    venv = LearnedReward(slots, lambda o, a, n: np.ones(len(o), np.float32))
-    ppo = make_ppo(venv, slots, seed=0, n_steps=64, batch_size=512, n_epochs=1,
-                   learning_rate=1e-4, gamma=0.99, gae_lambda=0.95, ent_coef=0.0,
-                   net_arch=(16,))
-    ppo.learn(64 * slots.num_envs)
-    buffer = ppo.rollout_buffer
-    live = int(buffer.valid.sum())
-    assert 0 < live < buffer.valid.size  # some slots were empty
-    assert sum(len(batch.observations) for batch in buffer.get(512)) == live
-    rows = np.flatnonzero(buffer.valid.reshape(-1, order="F"))
-    assert (buffer.observations[rows] != 0).any(axis=1).all()  # live rows hold real observations
-    assert len(venv.take()) == live
-    venv.close()
-
-
 def test_methods_are_registered_with_their_needs():
-    assert {"bc", "dagger", "apprenticeship", "airl", "gail", "gaifo", "expert", "random",
-            "constant_velocity"} <= set(METHODS)
+    assert {"bc", "dagger", "apprenticeship", "maxent", "airl", "gail", "gaifo", "expert",
+            "random", "constant_velocity"} <= set(METHODS)
     assert agents.BC.needs == {"demonstrations"}
     assert "expert_queries" not in agents.GAIL.needs | agents.GAIfO.needs | agents.AIRL.needs
 
@@ -184,7 +164,7 @@ def test_methods_are_registered_with_their_needs():
 def pendulum_task(seed: int = 0):
     """A Box-action task: Pendulum-v1 with a damping 'expert' (enough for conformance)."""
     return gym_task("Pendulum-v1", lambda o: np.clip([-1.5 * o[2]], -2, 2).astype(np.float32),
-                    demo_episodes=2, seed=seed)
+                    demo_episodes=2, seed=seed, budget=TINY_BUDGET)
 
 
 @pytest.mark.parametrize("method, settings", [

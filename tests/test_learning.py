@@ -14,7 +14,7 @@ from tests.test_agents import cartpole_task, mean_return
 pytestmark = pytest.mark.learning
 
 BUDGET = Budget(env_steps=150_000)  # agent-steps of CartPole per method
-PPO = {"n_envs": 8, "rollout_steps": 2048, "env_steps": 150_000}
+PPO = {"envs_per_worker": 8, "rollout_steps": 2048}
 
 
 @pytest.mark.parametrize("method", ["gail", "gaifo", "airl"])

@@ -17,7 +17,3 @@ budget: {env_steps: 4096, expert_queries: 4096}
 settings:
   bc: {epochs: 30}
   dagger: {epochs: 15, rounds: 3, episodes_per_round: 2}
-  apprenticeship: {env_steps: 4096}
-  airl: {env_steps: 4096}
-  gail: {env_steps: 4096}
-  gaifo: {env_steps: 4096}

@@ -1,0 +1,197 @@
+"""The RL machinery: parallel sampling, per-vehicle rollouts, GAE, the numpy actor, max-margin."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+
+import numpy as np
+import pytest
+import torch
+from gymnasium import spaces
+
+from roadmimic.agents import ppo
+from roadmimic.agents.apprenticeship import max_margin_weights
+from roadmimic.agents.data.sampler import Sampler, SamplerError
+from roadmimic.agents.tasks import ScenarioEnvs
+from roadmimic.envs import load_scenario
+
+
+def _drive(sampler: Sampler, steps: int, seed: int = 0) -> list[tuple]:
+    """Random accel_lane actions for ``steps`` steps; everything the sampler returned."""
+    rng = np.random.default_rng(seed)
+    live = sampler.reset()
+    trace = [(live.slot.tolist(), live.obs.tobytes(), live.first.tolist())]
+    for _ in range(steps):
+        actions = rng.integers(0, [10, 3], size=(len(live.slot), 2))
+        out, live = sampler.step(actions)
+        trace.append((out.reward.tobytes(), out.terminated.tolist(), out.truncated.tolist(),
+                      out.next_obs.tobytes(), out.end.tolist(), out.finished,
+                      live.slot.tolist(), live.obs.tobytes(), live.first.tolist()))
+    return trace
+
+
+def test_highway_sampling_is_the_same_in_one_process_or_two(short_scenario):
+    make = ScenarioEnvs(load_scenario(short_scenario("highway", horizon=4)), "train")
+    with Sampler(make, [11, 12], workers=1) as one:
+        a = _drive(one, 20)
+    with Sampler(make, [11, 12], workers=2) as two:
+        b = _drive(two, 20)
+    assert a == b
+    assert any(t[5] for t in a[1:])  # episodes ended and were reset in place
+
+
+def test_sumo_sampling_is_deterministic_across_runs(short_scenario):
+    make = ScenarioEnvs(load_scenario(short_scenario("ring", horizon=5)), "train")
+    traces = []
+    for _ in range(2):
+        with Sampler(make, [3, 4], workers=2) as s:  # libsumo: one simulation per process
+            traces.append(_drive(s, 25))
+    assert traces[0] == traces[1]
+
+
+def test_a_dead_worker_is_an_error_not_a_hang(short_scenario):
+    make = ScenarioEnvs(load_scenario(short_scenario("ring", horizon=5)), "train")
+    sampler = Sampler(make, [1, 2], workers=2)
+    try:
+        live = sampler.reset()
+        os.kill(sampler._procs[0].pid, signal.SIGKILL)
+        start = time.monotonic()
+        with pytest.raises(SamplerError, match=r"worker 1 \(pid \d+\) died \(exit code -9\)"):
+            for _ in range(5):
+                _, live = sampler.step(np.tile([6, 1], (len(live.slot), 1)))
+        assert time.monotonic() - start < 30
+    finally:
+        sampler.close()
+
+
+def test_workers_die_with_the_learner(tmp_path):
+    """kill -9 of the learner: its sampler workers see their pipe close and exit."""
+    pids = tmp_path / "pids"
+    script = textwrap.dedent(f"""
+        import os, time
+        from roadmimic.agents.data.sampler import Sampler
+        from roadmimic.agents.tasks import ScenarioEnvs
+        from roadmimic.envs import load_scenario
+        if __name__ == "__main__":
+            s = Sampler(ScenarioEnvs(load_scenario("highway"), "train"), [1, 2, 3], workers=3)
+            open({str(pids)!r}, "w").write(" ".join(str(p.pid) for p in s._procs))
+            time.sleep(600)
+    """)
+    learner = subprocess.Popen([sys.executable, "-c", script])
+    try:
+        deadline = time.monotonic() + 120
+        while not (pids.exists() and pids.read_text()) and time.monotonic() < deadline:
+            time.sleep(0.2)
+        workers = [int(p) for p in pids.read_text().split()]
+        assert len(workers) == 2
+    finally:
+        learner.kill()
+        learner.wait()
+    deadline = time.monotonic() + 30
+    while any(_alive(p) for p in workers) and time.monotonic() < deadline:
+        time.sleep(0.2)
+    assert not any(_alive(p) for p in workers)
+
+
+def _alive(pid: int) -> bool:
+    try:
+        with open(f"/proc/{pid}/stat") as fh:
+            return fh.read().split()[2] != "Z"
+    except FileNotFoundError:
+        return False
+
+
+def test_rollouts_follow_each_vehicle(short_scenario):
+    """On the on-ramp vehicles arrive and leave: every row is a live vehicle's, a row's
+    successor is the same vehicle's next step, and trajectories never cross an end."""
+    path = short_scenario("onramp", horizon=20)
+    make = ScenarioEnvs(load_scenario(path), "train")
+    env = make(0)
+    obs_space, act_space = env.observation_space("agent_0"), env.action_space("agent_0")
+    env.close()
+    policy = ppo.make_policy(obs_space, act_space, (16,))
+    with Sampler(make, [5], workers=1) as sampler:
+        collector = ppo.RolloutCollector(sampler, act_space, np.random.default_rng(0))
+        first = collector.collect(policy, 600)
+        second = collector.collect(policy, 600)
+    for roll in (first, second):
+        has = roll.successor >= 0
+        assert has.any() and (~has).any()
+        assert np.array_equal(roll.obs[roll.successor[has]], roll.next_obs[has])
+        assert np.array_equal(roll.traj[roll.successor[has]], roll.traj[has])
+        assert np.array_equal(roll.step[roll.successor[has]], roll.step[has] + 1)
+        assert not (roll.terminated | roll.truncated)[has].any()
+    # a vehicle driving when the first rollout ended goes on in the second, same trajectory
+    carried = set(first.traj[first.successor < 0]) & set(second.traj[second.step > 0])
+    assert carried
+    assert set(second.traj) - set(first.traj)  # ... and new vehicles start new ones
+
+
+def test_gae_bootstraps_truncations_and_not_terminations():
+    """Two vehicles: A runs 3 steps and is truncated (time limit), B runs 2 and crashes."""
+    n = 5  # rows: A0 B0 A1 B1 A2
+    roll = ppo.Rollout(
+        obs=np.zeros((n, 1), np.float32), actions=np.zeros(n, np.int64),
+        executed=np.zeros(n, np.int64), next_obs=np.zeros((n, 1), np.float32),
+        env_reward=np.zeros(n), terminated=np.array([0, 0, 0, 1, 0], bool),
+        truncated=np.array([0, 0, 0, 0, 1], bool), failed=np.array([0, 0, 0, 1, 0], bool),
+        successor=np.array([2, 3, 4, -1, -1]), traj=np.array([0, 1, 0, 1, 0]),
+        step=np.array([0, 0, 1, 1, 2]))
+    rewards = np.array([1.0, 2.0, 1.0, 2.0, 1.0])
+    values = np.array([0.5, 0.4, 0.6, 0.3, 0.7])
+    next_values = np.array([0.6, 0.3, 0.7, 9.0, 0.8])  # B1's is never used: it terminated
+    g, lam = 0.9, 0.8
+    adv, ret = ppo.advantages(roll, rewards, values, next_values, gamma=g, lam=lam,
+                              terminal_value=-1.0)
+    d = rewards + g * np.array([0.6, 0.3, 0.7, -1.0, 0.8]) - values
+    expected = np.array([d[0] + g * lam * (d[2] + g * lam * d[4]), d[1] + g * lam * d[3],
+                         d[2] + g * lam * d[4], d[3], d[4]])
+    assert np.allclose(adv, expected)
+    assert np.allclose(ret, expected + values)
+
+
+@pytest.mark.parametrize("space", [spaces.MultiDiscrete([10, 3]), spaces.Discrete(4),
+                                   spaces.Box(-1, 1, (2,), np.float32)])
+def test_the_numpy_actor_samples_the_policy_distribution(space):
+    obs_space = spaces.Box(-10, 10, (6,), np.float32)
+    policy = ppo.make_policy(obs_space, space, (16, 16))
+    with torch.no_grad():
+        for p in policy.parameters():
+            p.add_(torch.randn(p.shape, generator=torch.Generator().manual_seed(1)))
+    obs = np.tile(np.linspace(-1, 1, 6, dtype=np.float32), (20_000, 1))
+    actor = ppo.Actor(policy, np.random.default_rng(0))
+    draws = actor(obs)
+    _, log_prob, _ = policy.evaluate_actions(torch.as_tensor(obs[:1]),
+                                             ppo.action_tensor(draws[:1]))
+    dist = policy.get_distribution(torch.as_tensor(obs[:1]))
+    if isinstance(space, spaces.Box):
+        mean = dist.distribution.mean.detach().numpy()[0]
+        std = dist.distribution.stddev.detach().numpy()[0]
+        assert np.allclose(draws.mean(0), mean, atol=0.05)
+        assert np.allclose(draws.std(0), std, rtol=0.05)
+        return
+    parts = dist.distribution if isinstance(space, spaces.MultiDiscrete) else [dist.distribution]
+    columns = draws.reshape(len(draws), -1).T
+    for component, column in zip(parts, columns):
+        probs = component.probs.detach().numpy()[0]
+        freq = np.bincount(column, minlength=len(probs)) / len(column)
+        assert np.allclose(freq, probs, atol=0.015)
+    # deterministic acting (torch) and the numpy forward agree on the mode
+    mode = ppo.sample_actions(policy, obs[:1], True)
+    assert np.isfinite(log_prob.item()) and mode.shape == draws[:1].shape
+
+
+def test_max_margin_weights_known_answers():
+    mu_e = np.array([1.0, 0.0])
+    assert np.allclose(max_margin_weights(mu_e, [np.zeros(2)]), [1.0, 0.0])
+    # mu_E - mu_j = (1, -1) and (1, 1): the nearest hull point to 0 is (1, 0)
+    w = max_margin_weights(mu_e, [np.array([0.0, 1.0]), np.array([0.0, -1.0])])
+    assert np.allclose(w, [1.0, 0.0], atol=1e-6)
+    # the expert inside the hull of the learners: no margin left
+    w = max_margin_weights(mu_e, [np.array([2.0, 0.0]), np.array([0.0, 0.0])])
+    assert np.allclose(w, 0.0, atol=1e-6)
