@@ -7,11 +7,15 @@ is the gradient of the demonstrations' log-likelihood under the maximum-entropy 
 al. 2008). The methods differ in how they pick w from the feature expectations seen so far
 (``apprenticeship``: projection or max-margin; ``maxent``: gradient ascent).
 
-phi(s) = [1, u, u^2] with u the observation standardised by the expert's mean and 3 std, clipped
-to [-1, 1] (so phi is in [0, 1], as Abbeel & Ng assume): the constant rewards staying on the road
-(a vehicle that crashes early collects less of it than the expert), u^2 lets a linear reward
-prefer the expert's typical values. The weights w are saved (``reward_weights()``);
-``reward(obs, action, next_obs)`` evaluates w . phi(obs).
+phi(s) = [1, u, u^2, 0] with u the observation standardised by the expert's mean and 3 std,
+clipped to [-1, 1] (so phi is in [0, 1], as Abbeel & Ng assume): the constant rewards staying on
+the road, u^2 lets a linear reward prefer the expert's typical values. A vehicle that crashes or
+leaves the road enters an *absorbing state* (Kostrikov et al. 2019) with phi = [0, ..., 0, 1] at
+every later step up to the horizon H (the expert's longest trajectory), both in the feature
+expectations and, through ``terminal_value``, in PPO's returns. Without it a linear reward that
+is negative on the learner's states would pay the policy to crash early (the termination bias);
+with it, w's last weight prices the crash itself. The weights w are saved
+(``reward_weights()``); ``reward(obs, action, next_obs)`` evaluates w . phi(obs).
 
 A vehicle's trajectory may span rollouts (the sampler keeps driving between them), so the
 discounted feature sums are accumulated per trajectory as rollouts arrive, and mu(pi) of an
@@ -36,11 +40,18 @@ class LinearReward(torch.nn.Module):
         super().__init__()
         self.register_buffer("mean", torch.zeros(obs_dim))
         self.register_buffer("std", torch.ones(obs_dim))
-        self.register_buffer("w", torch.zeros(1 + 2 * obs_dim))
+        self.register_buffer("w", torch.zeros(2 + 2 * obs_dim))
 
     def features(self, obs: np.ndarray) -> np.ndarray:
         u = np.clip((np.asarray(obs, np.float32) - self.mean.numpy()) / self.std.numpy(), -1, 1)
-        return np.concatenate([np.ones((len(u), 1), np.float32), u, u * u], axis=1)
+        n = len(u)
+        return np.concatenate([np.ones((n, 1), np.float32), u, u * u,
+                               np.zeros((n, 1), np.float32)], axis=1)
+
+    @property
+    def absorbing(self) -> float:
+        """The reward of a step in the absorbing state (w's last weight)."""
+        return float(self.w[-1])
 
     def __call__(self, obs: np.ndarray) -> np.ndarray:
         return self.features(obs) @ self.w.numpy()
@@ -56,6 +67,17 @@ def discounted_sums(traj: np.ndarray, step: np.ndarray, phi: np.ndarray, gamma: 
     return {int(t): sums[k] for k, t in enumerate(ids)}
 
 
+def absorbing_weight(first: np.ndarray | int, horizon: np.ndarray | int, gamma: float
+                     ) -> np.ndarray:
+    """sum_{t = first}^{horizon - 1} gamma^t: the discounted time spent in the absorbing state
+    from age ``first`` to the horizon (0 where ``first >= horizon``)."""
+    horizon = np.asarray(horizon, np.float64)
+    first = np.minimum(np.asarray(first, np.float64), horizon)
+    if gamma == 1.0:
+        return horizon - first
+    return (gamma ** first - gamma ** horizon) / (1.0 - gamma)
+
+
 class FeatureMatchingIRL(PPOImitation):
     """Base class: PPO on w . phi(s); ``choose_weights(mu)`` gives the next w and the method's
     margin after each iteration of ``rounds_per_iteration`` rounds, from the learner's new
@@ -69,8 +91,12 @@ class FeatureMatchingIRL(PPOImitation):
         expert = task.demonstrations()
         self.linear.mean.copy_(torch.as_tensor(expert.obs.mean(0)))
         self.linear.std.copy_(torch.as_tensor(3.0 * expert.obs.std(0) + 1e-3))
+        self.horizon = int(expert.step.max()) + 1
         sums = discounted_sums(expert.traj, expert.step, self.linear.features(expert.obs),
                                self.config.gamma)
+        ended = expert.traj[expert.done]  # an expert that failed enters the absorbing state too
+        for t, age in zip(ended.tolist(), expert.step[expert.done].tolist()):
+            sums[t][-1] += absorbing_weight(age + 1, self.horizon, self.config.gamma)
         self.mu_expert = np.mean(list(sums.values()), axis=0)
         self._partial: dict[int, np.ndarray] = {}  # running sums of unfinished trajectories
         self._finished: list[np.ndarray] = []  # sums of trajectories ended this iteration
@@ -85,6 +111,11 @@ class FeatureMatchingIRL(PPOImitation):
 
     def training_reward(self, rollout: Rollout) -> np.ndarray:
         return self.linear(rollout.obs).astype(np.float64)
+
+    def terminal_value(self, rollout: Rollout) -> np.ndarray:
+        """The absorbing state's discounted reward from the step after a crash to the horizon."""
+        steps_left = np.maximum(self.horizon - rollout.step - 1, 0)
+        return self.linear.absorbing * absorbing_weight(0, steps_left, self.config.gamma)
 
     def after_rollout(self, task: Task, rollout: Rollout, round_: int) -> dict[str, float]:
         self._accumulate(rollout)
@@ -108,9 +139,12 @@ class FeatureMatchingIRL(PPOImitation):
                                self.config.gamma)
         for t, s in sums.items():
             self._partial[t] = self._partial.get(t, 0.0) + s
-        ended = rollout.traj[rollout.terminated | rollout.truncated]
-        for t in np.unique(ended).tolist():
-            self._finished.append(self._partial.pop(t))
+        for row in np.flatnonzero(rollout.terminated | rollout.truncated).tolist():
+            total = self._partial.pop(int(rollout.traj[row]))
+            if rollout.terminated[row]:
+                total[-1] += absorbing_weight(rollout.step[row] + 1, self.horizon,
+                                              self.config.gamma)
+            self._finished.append(total)
 
     def reward_weights(self) -> np.ndarray:
         """w of the learned reward w . phi(s) (phi in the module docstring)."""

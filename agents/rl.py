@@ -75,8 +75,9 @@ class PPOImitation(Agent):
         """The reward PPO maximises for each row of ``rollout``."""
         raise NotImplementedError
 
-    def terminal_value(self) -> float:
-        """The value of the state after a terminal step (a collision, leaving the road)."""
+    def terminal_value(self, rollout: Rollout) -> np.ndarray | float:
+        """The value of the state after each terminal step (a collision, leaving the road), per
+        row of ``rollout``; 0 unless the method models what comes after."""
         return 0.0
 
     def start(self, task: Task) -> None:
@@ -131,7 +132,7 @@ class PPOImitation(Agent):
                 next_values = ppo.values_of(self.policy, rollout.next_obs)
                 adv, returns = ppo.advantages(rollout, rewards, values, next_values,
                                               gamma=cfg.gamma, lam=cfg.gae_lambda,
-                                              terminal_value=self.terminal_value())
+                                              terminal_value=self.terminal_value(rollout))
                 stats = ppo.update(self.policy, optimizer, rollout.obs, rollout.actions,
                                    log_prob, adv, returns, settings, generator,
                                    train_actor=round_ > cfg.value_warmup_rounds)

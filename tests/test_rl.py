@@ -195,3 +195,14 @@ def test_max_margin_weights_known_answers():
     # the expert inside the hull of the learners: no margin left
     w = max_margin_weights(mu_e, [np.array([2.0, 0.0]), np.array([0.0, 0.0])])
     assert np.allclose(w, 0.0, atol=1e-6)
+
+
+def test_a_crash_enters_the_absorbing_state_until_the_horizon():
+    """Feature matching: a vehicle that crashes at age T spends ages T+1..H-1 in the absorbing
+    state, in its feature expectations and in PPO's terminal value."""
+    from roadmimic.agents.feature_matching import absorbing_weight
+
+    g = 0.9
+    assert absorbing_weight(2, 5, g) == pytest.approx(g**2 + g**3 + g**4)
+    assert absorbing_weight(7, 5, g) == 0.0
+    assert np.allclose(absorbing_weight(np.array([0, 4]), 5, 1.0), [5, 1])
