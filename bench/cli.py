@@ -319,6 +319,35 @@ def cmd_perf_train(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_perf_peer(args: argparse.Namespace) -> int:
+    from roadmimic.bench.perf import measure_peer
+
+    methods = tuple(args.methods.split(","))
+    bad = [m for m in methods if m not in ("bc", "dagger", "gail")]
+    if bad:
+        raise UsageError(f"--methods: {bad[0]!r} is not one of bc, dagger, gail")
+    if not Path(args.python).is_file():
+        raise UsageError(f"--python {args.python}: no such interpreter (scripts/peer-imitation "
+                         f"makes one)")
+    results = measure_peer(args.python, seed=args.seed, methods=methods,
+                           dagger_steps=args.dagger_steps, gail_max_steps=args.gail_max_steps)
+    if args.json:
+        _print_json(results)
+        return 0
+    for method in methods:
+        r = results[method]
+        key = "seconds_to_500" if method == "gail" else "seconds"
+        ours, theirs = r["roadmimic"], r["imitation"]
+
+        def show(side: dict[str, Any], key: str = key) -> str:
+            seconds = "not reached" if side[key] is None else f"{side[key]:.1f} s"
+            return f"{seconds}, {side['env_steps']} env steps, return {side['return']:.0f}"
+
+        ratio = "n/a" if r["time_ratio"] is None else f"{r['time_ratio']:.2f}"
+        print(f"{method}: roadmimic {show(ours)}; imitation {show(theirs)}; time ratio {ratio}")
+    return 0
+
+
 # --- methods, training, evaluation -------------------------------------------------------------
 
 
@@ -639,6 +668,15 @@ def build_parser() -> argparse.ArgumentParser:
                    help="a method setting (repeatable)")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_perf_train)
+    p = pe_sub.add_parser("peer", help="ours against the imitation library on CartPole, same run")
+    p.add_argument("--python", default=".venv-imitation/bin/python",
+                   help="an interpreter with imitation 1.0.1 (scripts/peer-imitation)")
+    p.add_argument("--methods", default="bc,dagger,gail", metavar="A,B")
+    p.add_argument("--dagger-steps", type=_positive("--dagger-steps"), default=8_000)
+    p.add_argument("--gail-max-steps", type=_positive("--gail-max-steps"), default=400_000)
+    p.add_argument("--seed", type=_seed, default=0)
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=cmd_perf_peer)
     return parser
 
 

@@ -9,6 +9,7 @@ agent-steps as controlled vehicles x policy steps over the same number of policy
 
 from __future__ import annotations
 
+import json
 import struct
 import time
 from typing import Any
@@ -303,4 +304,89 @@ def measure_train(method: str, name: str, *, workers: list[int] = (1,), envs_per
                 "timing_share": {k: v / train_s for k, v in timing.items()},
                 "speedup": train_rate / results[0]["train_agent_steps_per_s"] if results else 1.0,
             })
+    return results
+
+
+# --- against a peer library -------------------------------------------------------------------
+
+PEER_SCRIPT = "peer_imitation.py"  # beside this file; run by the peer environment's Python
+
+
+class _Reached(Exception):
+    """Raised from a training callback once the policy reaches the target return."""
+
+
+def measure_peer(python: str, *, seed: int = 0, demo_episodes: int = 10,
+                 dagger_steps: int = 8_000, gail_max_steps: int = 400_000,
+                 methods: tuple[str, ...] = ("bc", "dagger", "gail")) -> dict[str, Any]:
+    """Ours against the ``imitation`` library on CartPole-v1 with the same scripted expert, one
+    method at a time, ours then theirs (same machine, same run). BC: training seconds and
+    return on ``demo_episodes`` expert episodes; DAgger: seconds and return at ``dagger_steps``
+    env steps; GAIL: training seconds until the deterministic policy's mean return over 10
+    episodes is 500 (checked after every round, evaluation time excluded). ``python`` is an
+    interpreter with imitation 1.0.1 installed (``scripts/peer-imitation`` makes one)."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    import gymnasium as gym
+
+    from roadmimic import agents
+    from roadmimic.agents.adapters import GymParallelEnv, cartpole_expert
+    from roadmimic.agents.api import Budget
+    from roadmimic.agents.data.rollout import collect
+    from roadmimic.agents.tasks import gym_task
+
+    def mean_return(agent: Any, episodes: int = 10) -> float:
+        env = GymParallelEnv(gym.make("CartPole-v1"))
+        agent.bind(env)
+        roll = collect(env, lambda obs, labels: agent.act(obs), episodes=episodes, seed=777,
+                       on_reset=agent.reset)
+        env.close()
+        return float(np.mean(roll.returns))
+
+    def ours(method: str) -> dict[str, Any]:
+        steps = {"dagger": dagger_steps, "gail": gail_max_steps}.get(method, 0)
+        task = gym_task("CartPole-v1", cartpole_expert, demo_episodes=demo_episodes, seed=seed,
+                        budget=Budget(env_steps=steps, expert_queries=steps))
+        settings = {"envs_per_worker": 8} if method == "gail" else {}
+        agent = agents.make_agent(method, seed=seed, **settings)
+        if method != "gail":
+            agent.train(task)
+            return {"seconds": agent.usage.wall_seconds, "env_steps": agent.usage.env_steps,
+                    "return": mean_return(agent)}
+        spent = {"eval": 0.0}
+
+        def check(row: dict[str, float]) -> None:
+            t0 = time.perf_counter()
+            if "round" in row and row["round"] >= 1 and mean_return(agent) >= 500:
+                raise _Reached
+            spent["eval"] += time.perf_counter() - t0
+
+        start = time.perf_counter()
+        reached = None
+        try:
+            agent.train(task, progress=check)
+        except _Reached:
+            reached = time.perf_counter() - start - spent["eval"]
+        return {"seconds_to_500": reached, "env_steps": task.usage.env_steps,
+                "return": mean_return(agent)}
+
+    def theirs(method: str) -> dict[str, Any]:
+        script = Path(__file__).with_name(PEER_SCRIPT)
+        done = subprocess.run(
+            [python, str(script), "--methods", method, "--seed", str(seed),
+             "--demo-episodes", str(demo_episodes), "--dagger-steps", str(dagger_steps),
+             "--gail-max-steps", str(gail_max_steps)],
+            capture_output=True, text=True, check=False)
+        if done.returncode != 0:
+            raise RuntimeError(f"the peer script failed:\n{done.stderr[-2000:]}")
+        return json.loads(done.stdout.strip().splitlines()[-1])[method]
+
+    results: dict[str, Any] = {"seed": seed, "python": sys.executable, "peer_python": python}
+    for method in methods:
+        mine, peer = ours(method), theirs(method)
+        key = "seconds_to_500" if method == "gail" else "seconds"
+        ratio = (mine[key] / peer[key] if mine[key] is not None and peer[key] else None)
+        results[method] = {"roadmimic": mine, "imitation": peer, "time_ratio": ratio}
     return results
