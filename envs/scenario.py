@@ -1,9 +1,11 @@
-"""Scenario files: a strict schema, a safe YAML loader keeping line numbers, splits, content hash.
+"""Scenario files: a strict schema, splits, content hash.
 
-A scenario is one YAML document under ``envs/scenarios/``. ``load_scenario`` validates it against
-``SCHEMA`` and resolves every split (``train`` plus shift splits that override parts of the base)
-into a plain nested ``dict``; the backends read only those resolved dicts. Every problem is reported
-as a ``ScenarioError`` naming the file, the field path (``traffic.density``) and the line.
+A scenario is one YAML document under ``envs/scenarios/``, read by the strict reader of
+``envs.userinput``. ``load_scenario`` validates it against ``SCHEMA`` and resolves every split
+(``train`` plus shift splits that override parts of the base) into a plain nested ``dict``; the
+backends read only those resolved dicts. Every problem is reported as a ``ScenarioError`` naming
+the file, the field path (``traffic.density``) and the line. The format:
+docs/architecture.md#scenario-files.
 """
 
 from __future__ import annotations
@@ -12,45 +14,29 @@ import copy
 import difflib
 import hashlib
 import json
-import math
 from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import yaml
+from roadmimic.envs.userinput import (
+    Field,
+    InputError,
+    Problem,
+    Validator,
+    name_field,
+    read_yaml,
+    type_name,
+)
 
 SCENARIO_DIR = Path(__file__).parent / "scenarios"
 BACKENDS = ("highway", "sumo")
 ACTION_MODES = ("accel_lane", "accel_steer")
 ENGINES = ("fast", "stock")  # highway-env engines (envs.highway.fast), identical results
-MAX_YAML_NODES = 20_000  # alias expansion beyond this is refused ("billion laughs")
-MAX_FILE_BYTES = 1_000_000
 
 
-class ScenarioError(ValueError):
+class ScenarioError(InputError):
     """Problems in a scenario file, each one line ``file:line: path: what``."""
-
-    def __init__(self, problems: list[str]):
-        self.problems = problems
-        super().__init__("\n".join(problems))
-
-
-@dataclass(frozen=True)
-class Field:
-    """One key of the schema: its type, bounds and default, and which backends accept it."""
-
-    kind: type | tuple[type, ...]
-    doc: str
-    default: Any = None
-    required: bool = False
-    min: float | None = None
-    max: float | None = None
-    choices: tuple[Any, ...] | None = None
-    schema: dict[str, Field] | None = None  # for nested mappings
-    items: Field | None = None  # for lists
-    length: int | None = None  # exact list length
-    backends: tuple[str, ...] = BACKENDS
 
 
 def _num(doc: str, default: float | None = None, lo: float | None = None,
@@ -61,6 +47,11 @@ def _num(doc: str, default: float | None = None, lo: float | None = None,
 def _int(doc: str, default: int | None = None, lo: int | None = None,
          hi: int | None = None, **kw: Any) -> Field:
     return Field(int, doc, default=default, min=lo, max=hi, **kw)
+
+
+def _backends(spec: Field) -> tuple[str, ...]:
+    """The backends that accept a field (``Field.only``; ``None`` = all)."""
+    return spec.only or BACKENDS
 
 
 # Driver parameters shared by the expert and the background driver types. highway-env maps them onto
@@ -75,9 +66,9 @@ DRIVER = {
     "politeness": _num("MOBIL politeness p", 0.1, 0, 1),
     "lane_change_threshold": _num("MOBIL threshold a_th [m/s^2]", 0.2, 0, 3),
     "sigma": _num("SUMO driver imperfection (dawdling); 0 = deterministic", 0.0, 0, 1,
-                  backends=("sumo",)),
+                  only=("sumo",)),
     "model": Field(str, "SUMO car-following model", "IDM", choices=("IDM", "Krauss"),
-                   backends=("sumo",)),
+                   only=("sumo",)),
 }
 
 DRIVER_TYPE = {
@@ -90,30 +81,30 @@ EGO_FEATURES = ("speed", "accel", "heading", "lane_offset", "left_lane", "right_
 NEIGHBOUR_FEATURES = ("present", "dx", "dy", "dvx", "dvy", "heading")
 
 SCHEMA: dict[str, Field] = {
-    "name": Field(str, "scenario id", required=True),
+    "name": name_field("scenario id", required=True),
     "version": _int("behaviour version; bump when the simulation changes", 1, 1),
     "description": Field(str, "one-line summary", ""),
     "backend": Field(str, "simulator", required=True, choices=BACKENDS),
     "engine": Field(str, "highway-env engine: fast (identical trajectories, faster) or stock "
                          "(plain highway-env code paths); not part of the content hash",
-                    "fast", choices=ENGINES, backends=("highway",)),
+                    "fast", choices=ENGINES, only=("highway",)),
     "road": Field(dict, "road or network", required=True, schema={
         "type": Field(str, "highway: highway, merge, roundabout, intersection; "
                            "sumo: ring, onramp, grid", required=True),
         "lanes": _int("lanes per direction", 2, 1, 6),
         "length": _num("road length / ring circumference [m]", None, 50, 20_000),
         "speed_limit": _num("speed limit [m/s]", 30.0, 5, 60),
-        "ramp_length": _num("on-ramp length [m]", 200.0, 50, 2000, backends=("sumo",)),
-        "grid_size": _int("intersections per side", 3, 2, 6, backends=("sumo",)),
+        "ramp_length": _num("on-ramp length [m]", 200.0, 50, 2000, only=("sumo",)),
+        "grid_size": _int("intersections per side", 3, 2, 6, only=("sumo",)),
         "block_length": _num("distance between intersections [m]", 150.0, 50, 1000,
-                             backends=("sumo",)),
-        "signal_cycle": _num("traffic-light cycle [s]", 60.0, 10, 240, backends=("sumo",)),
+                             only=("sumo",)),
+        "signal_cycle": _num("traffic-light cycle [s]", 60.0, 10, 240, only=("sumo",)),
     }),
     "traffic": Field(dict, "background traffic", required=True, schema={
         "vehicles": _int("background vehicles at reset (highway) / on the ring (sumo)", 20, 0, 400),
-        "density": _num("highway-env vehicles_density", 1.0, 0.1, 5, backends=("highway",)),
-        "flow": _num("main-road demand [veh/h]", 1800.0, 0, 10_000, backends=("sumo",)),
-        "ramp_flow": _num("on-ramp demand [veh/h]", 600.0, 0, 5000, backends=("sumo",)),
+        "density": _num("highway-env vehicles_density", 1.0, 0.1, 5, only=("highway",)),
+        "flow": _num("main-road demand [veh/h]", 1800.0, 0, 10_000, only=("sumo",)),
+        "ramp_flow": _num("on-ramp demand [veh/h]", 600.0, 0, 5000, only=("sumo",)),
         "drivers": Field(list, "mix of background driver types (shares sum to 1)", required=True,
                          items=Field(dict, "driver type", schema=DRIVER_TYPE)),
     }),
@@ -121,7 +112,7 @@ SCHEMA: dict[str, Field] = {
         "count": _int("controlled vehicles (highway: at reset; sumo: first to depart)", None, 1,
                       200),
         "fraction": _num("probability a departing vehicle is controlled (sumo)", None, 0, 1,
-                         backends=("sumo",)),
+                         only=("sumo",)),
         "max_agents": _int("cap on controlled vehicles per episode", None, 1, 500),
     }),
     "expert": Field(dict, "the rule-based expert's parameters", schema=DRIVER, default={}),
@@ -143,7 +134,7 @@ SCHEMA: dict[str, Field] = {
         "accel_range": Field(list, "[min, max] acceleration [m/s^2]", [-6.0, 3.0],
                              items=_num("bound", lo=-10, hi=10), length=2),
         "steer_max": _num("largest absolute steering angle [rad] (accel_steer)", 0.3, 0.01, 1.0,
-                          backends=("highway",)),
+                          only=("highway",)),
     }),
     "timing": Field(dict, "clocks", required=True, schema={
         "sim_step": _num("simulation step [s]", 0.1, 0.01, 1),
@@ -176,8 +167,8 @@ class Scenario:
     def config(self, split: str = "train") -> dict[str, Any]:
         """The resolved configuration of ``split`` (a fresh deep copy)."""
         if split not in self.splits:
-            raise ScenarioError([f"{self.file}: splits: unknown split {split!r}; "
-                                 f"have {', '.join(self.splits)}"])
+            raise ScenarioError(Problem(f"unknown split {split!r}; have {', '.join(self.splits)}",
+                                        "splits", str(self.file)))
         return copy.deepcopy(self.splits[split])
 
     @property
@@ -193,207 +184,12 @@ class Scenario:
         return self.splits["train"]["description"]
 
 
-# --- YAML with line numbers -------------------------------------------------------------------
-
-
-class _Checked:
-    """A YAML node tree turned into Python values while recording the line of every field path."""
-
-    def __init__(self, file: Path):
-        self.file = file
-        self.lines: dict[str, int] = {}
-        self.problems: list[str] = []
-        self.nodes = 0
-        self._scalars = yaml.SafeLoader("")  # builds plain scalars (tags were checked already)
-
-    def value(self, node: yaml.Node, path: str) -> Any:
-        self.nodes += 1
-        if self.nodes > MAX_YAML_NODES:
-            raise ScenarioError([f"{self.file}:{node.start_mark.line + 1}: {path or '<root>'}: "
-                                 f"document expands to more than {MAX_YAML_NODES} nodes "
-                                 "(alias bomb?)"])
-        self.lines.setdefault(path, node.start_mark.line + 1)
-        if isinstance(node, yaml.MappingNode):
-            out: dict[str, Any] = {}
-            for key_node, value_node in node.value:
-                key = key_node.value if isinstance(key_node, yaml.ScalarNode) else None
-                if key_node.tag == "tag:yaml.org,2002:merge":
-                    self._problem(path, key_node, "YAML merge keys (<<) are not supported")
-                    continue
-                if not isinstance(key, str) or key_node.tag != "tag:yaml.org,2002:str":
-                    self._problem(path, key_node, f"keys must be strings, got {key!r}")
-                    continue
-                sub = f"{path}.{key}" if path else key
-                if key in out:
-                    self._problem(sub, key_node, "duplicate key")
-                out[key] = self.value(value_node, sub)
-            return out
-        if isinstance(node, yaml.SequenceNode):
-            return [self.value(item, f"{path}[{i}]") for i, item in enumerate(node.value)]
-        return self._scalars.construct_object(node, deep=True)
-
-    def _problem(self, path: str, node: yaml.Node, what: str) -> None:
-        self.problems.append(f"{self.file}:{node.start_mark.line + 1}: {path or '<root>'}: {what}")
-
-
-def _check_tags(node: yaml.Node, file: Path, seen: set[int] | None = None) -> None:
-    """Refuse any non-standard tag (``!!python/object``, ``!foo``) before anything is built."""
-    seen = seen if seen is not None else set()
-    if id(node) in seen:
-        return
-    seen.add(id(node))
-    if not node.tag.startswith("tag:yaml.org,2002:") or "python/" in node.tag:
-        raise ScenarioError([f"{file}:{node.start_mark.line + 1}: <root>: tag {node.tag!r} is not "
-                             "allowed (plain YAML only)"])
-    children: list[yaml.Node] = []
-    if isinstance(node, yaml.MappingNode):
-        children = [n for pair in node.value for n in pair]
-    elif isinstance(node, yaml.SequenceNode):
-        children = list(node.value)
-    for child in children:
-        _check_tags(child, file, seen)
-
-
-def _read_yaml(file: Path) -> tuple[Any, dict[str, int]]:
-    if file.is_dir():
-        raise ScenarioError([f"{file}: is a directory, not a YAML file"])
-    try:
-        size = file.stat().st_size
-    except OSError as exc:
-        raise ScenarioError([f"{file}: cannot read: {exc.strerror}"]) from None
-    if size > MAX_FILE_BYTES:
-        raise ScenarioError([f"{file}: file is {size} bytes, more than {MAX_FILE_BYTES}"])
-    try:
-        text = file.read_text(encoding="utf-8")
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ScenarioError([f"{file}: cannot read as UTF-8 text: {exc}"]) from None
-    try:
-        nodes = list(yaml.compose_all(text, Loader=yaml.SafeLoader))
-    except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        where = f":{mark.line + 1}" if mark else ""
-        what = getattr(exc, "problem", None) or str(exc).splitlines()[0]
-        raise ScenarioError([f"{file}{where}: <root>: YAML syntax error: {what}"]) from None
-    if len(nodes) != 1 or nodes[0] is None:
-        raise ScenarioError([f"{file}: <root>: expected exactly one YAML document, "
-                             f"found {len(nodes)}"])
-    root = nodes[0]
-    _check_tags(root, file)
-    if not isinstance(root, yaml.MappingNode):
-        raise ScenarioError([f"{file}:{root.start_mark.line + 1}: <root>: the document must be a "
-                             "mapping of fields, not a " + _yaml_kind(root)])
-    checked = _Checked(file)
-    try:
-        data = checked.value(root, "")
-    except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        where = f":{mark.line + 1}" if mark else ""
-        raise ScenarioError([f"{file}{where}: <root>: {getattr(exc, 'problem', exc)}"]) from None
-    if checked.problems:
-        raise ScenarioError(checked.problems)
-    return data, checked.lines
-
-
-def _yaml_kind(node: yaml.Node) -> str:
-    return "list" if isinstance(node, yaml.SequenceNode) else "scalar value"
-
-
-# --- validation -------------------------------------------------------------------------------
-
-
-class _Validator:
-    def __init__(self, file: Path, lines: Mapping[str, int], backend: str | None):
-        self.file, self.lines, self.backend = file, lines, backend
-        self.problems: list[str] = []
-
-    def problem(self, path: str, what: str) -> None:
-        line = self._line(path)
-        where = f"{self.file}:{line}" if line else f"{self.file}"
-        self.problems.append(f"{where}: {path or '<root>'}: {what}")
-
-    def _line(self, path: str) -> int | None:
-        """The line of ``path``, or of its closest parent present in the file."""
-        while path:
-            if path in self.lines:
-                return self.lines[path]
-            path = path.rpartition(".")[0]
-        return self.lines.get("")
-
-    def mapping(self, data: Any, schema: Mapping[str, Field], path: str, partial: bool) -> None:
-        if not isinstance(data, dict):
-            self.problem(path, f"expected a mapping, got {_type_name(data)}")
-            return
-        for key, value in data.items():
-            sub = f"{path}.{key}" if path else key
-            spec = schema.get(key)
-            if spec is None:
-                close = difflib.get_close_matches(key, list(schema), n=1)
-                hint = f"; did you mean {close[0]!r}?" if close else ""
-                self.problem(sub, f"unknown field {key!r}{hint}")
-                continue
-            if self.backend and self.backend not in spec.backends:
-                self.problem(sub, f"not used by the {self.backend} backend "
-                                  f"(only {', '.join(spec.backends)})")
-                continue
-            self.value(value, spec, sub, partial)
-        if not partial:
-            for key, spec in schema.items():
-                if spec.required and key not in data:
-                    sub = f"{path}.{key}" if path else key
-                    self.problem(sub, f"missing required field ({spec.doc})")
-
-    def value(self, value: Any, spec: Field, path: str, partial: bool = False) -> None:
-        kinds = spec.kind if isinstance(spec.kind, tuple) else (spec.kind,)
-        if value is None and not spec.required:
-            return
-        # bool is an int in Python; a YAML `yes` must not pass as a number.
-        if isinstance(value, bool) and bool not in kinds or not isinstance(value, kinds):
-            self.problem(path, f"expected {_kinds_name(kinds)}, got {_type_name(value)} "
-                               f"{_short(value)}")
-            return
-        if isinstance(value, float) and not math.isfinite(value):
-            self.problem(path, f"must be a finite number, got {value}")
-            return
-        if spec.choices is not None and value not in spec.choices:
-            close = difflib.get_close_matches(str(value), [str(c) for c in spec.choices], n=1)
-            hint = f"; did you mean {close[0]!r}?" if close else ""
-            self.problem(path, f"{value!r} is not one of {', '.join(map(str, spec.choices))}{hint}")
-        if spec.min is not None and isinstance(value, int | float) and value < spec.min:
-            self.problem(path, f"must be >= {spec.min}, got {value}")
-        if spec.max is not None and isinstance(value, int | float) and value > spec.max:
-            self.problem(path, f"must be <= {spec.max}, got {value}")
-        if spec.schema is not None and isinstance(value, dict):
-            self.mapping(value, spec.schema, path, partial)
-        if spec.items is not None and isinstance(value, list):
-            if spec.length is not None and len(value) != spec.length:
-                self.problem(path, f"expected {spec.length} items, got {len(value)}")
-            for i, item in enumerate(value):
-                self.value(item, spec.items, f"{path}[{i}]", partial)
-
-
-def _type_name(value: Any) -> str:
-    names = {dict: "a mapping", list: "a list", str: "a string", bool: "a boolean",
-             int: "an integer", float: "a number", type(None): "nothing"}
-    return names.get(type(value), type(value).__name__)
-
-
-def _kinds_name(kinds: tuple[type, ...]) -> str:
-    if set(kinds) == {int, float}:
-        return "a number"
-    return " or ".join(_type_name(k()) for k in kinds)
-
-
-def _short(value: Any) -> str:
-    text = repr(value)
-    return f"({text[:40]}...)" if len(text) > 40 else f"({text})"
-
-
 def _defaults(schema: Mapping[str, Field], data: Mapping[str, Any],
               backend: str) -> dict[str, Any]:
     """``data`` with every missing optional field of ``backend`` filled from the schema."""
     out: dict[str, Any] = {}
     for key, spec in schema.items():
-        if backend not in spec.backends:
+        if backend not in _backends(spec):
             continue
         if key in data and data[key] is not None:
             value = copy.deepcopy(data[key])
@@ -429,7 +225,7 @@ def _deep_merge(base: dict[str, Any], override: Mapping[str, Any]) -> dict[str, 
     return out
 
 
-def _check_resolved(cfg: dict[str, Any], v: _Validator, prefix: str) -> None:
+def _check_resolved(cfg: dict[str, Any], v: Validator, prefix: str) -> None:
     """Constraints across fields, on a resolved configuration (``prefix`` locates a split)."""
 
     def at(path: str) -> str:
@@ -476,15 +272,14 @@ def _check_resolved(cfg: dict[str, Any], v: _Validator, prefix: str) -> None:
 
 def _validate(data: dict[str, Any], file: Path, lines: Mapping[str, int]) -> dict[str, dict]:
     backend = data.get("backend") if data.get("backend") in BACKENDS else None
-    v = _Validator(file, lines, backend)
+    v = Validator(str(file), lines, backend)
     base = {k: val for k, val in data.items() if k != "splits"}
     v.mapping(data, SCHEMA, "", partial=False)
     splits = data.get("splits")
-    if v.problems:
-        raise ScenarioError(v.problems)
+    v.raise_problems(ScenarioError)
     if not isinstance(splits, dict) or "train" not in splits:
         v.problem("splits", "needs a 'train' split (and at least one shift split)")
-        raise ScenarioError(v.problems)
+        v.raise_problems(ScenarioError)
     if len(splits) < 2:
         v.problem("splits", "needs at least one shift split besides 'train'")
     split_schema = {k: f for k, f in SCHEMA.items() if k not in SPLIT_FIXED}
@@ -494,7 +289,7 @@ def _validate(data: dict[str, Any], file: Path, lines: Mapping[str, int]) -> dic
         if override is None:
             override = {}
         if not isinstance(override, dict):
-            v.problem(path, f"expected a mapping of overrides, got {_type_name(override)}")
+            v.problem(path, f"expected a mapping of overrides, got {type_name(override)}")
             continue
         for key in SPLIT_FIXED:
             if key in override:
@@ -510,8 +305,7 @@ def _validate(data: dict[str, Any], file: Path, lines: Mapping[str, int]) -> dic
         del cfg["splits"]
         cfg["split"] = split
         resolved[split] = cfg
-    if v.problems:
-        raise ScenarioError(list(dict.fromkeys(v.problems)))
+    v.raise_problems(ScenarioError)
     return resolved
 
 
@@ -534,7 +328,8 @@ def resolve_path(name_or_path: str | Path) -> Path:
     known = [p.stem for p in scenario_files()]
     close = difflib.get_close_matches(text, known, n=1)
     hint = f"; did you mean {close[0]!r}?" if close else ""
-    raise ScenarioError([f"{text}: unknown scenario{hint} (known: {', '.join(known)})"])
+    raise ScenarioError(Problem(f"unknown scenario{hint} (known: {', '.join(known)})",
+                                where=text))
 
 
 def load_scenario(name_or_path: str | Path, **overrides: Any) -> Scenario:
@@ -544,7 +339,7 @@ def load_scenario(name_or_path: str | Path, **overrides: Any) -> Scenario:
     and validated like the file itself.
     """
     file = resolve_path(name_or_path)
-    data, lines = _read_yaml(file)
+    data, lines = read_yaml(file, error=ScenarioError)
     if overrides:
         data = _deep_merge(data, overrides)
     splits = _validate(data, file, lines)
@@ -566,7 +361,7 @@ def schema_markdown() -> str:
 
     def kind(spec: Field) -> str:
         kinds = spec.kind if isinstance(spec.kind, tuple) else (spec.kind,)
-        return "number" if set(kinds) == {int, float} else _type_name(kinds[0]()).split()[-1]
+        return "number" if set(kinds) == {int, float} else type_name(kinds[0]()).split()[-1]
 
     def allowed(spec: Field) -> str:
         parts = []
@@ -576,6 +371,8 @@ def schema_markdown() -> str:
             parts.append(f"{spec.min:g} to {spec.max:g}")
         elif spec.min is not None:
             parts.append(f">= {spec.min:g}")
+        if spec.rule:
+            parts.append(spec.rule)
         if spec.items is not None and spec.items.choices:
             parts.append("any of " + ", ".join(spec.items.choices))
         return "; ".join(parts)
@@ -584,7 +381,7 @@ def schema_markdown() -> str:
         for key, spec in schema.items():
             default = "required" if spec.required else (
                 "" if spec.default is None else f"`{json.dumps(spec.default)}`")
-            only = "" if set(spec.backends) == set(BACKENDS) else f" ({spec.backends[0]} only)"
+            only = "" if set(_backends(spec)) == set(BACKENDS) else f" ({spec.only[0]} only)"
             cells = [f"`{prefix}{key}`", kind(spec), default, allowed(spec), spec.doc + only]
             yield "| " + " | ".join(cells) + " |"
             if spec.schema:
