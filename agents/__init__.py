@@ -8,14 +8,15 @@ calibration baselines (``expert``, ``random``, ``constant_velocity``).
 from __future__ import annotations
 
 import importlib
-import json
 import os
+import re
 import sys
 from pathlib import Path
 
 from roadmimic.agents.airl import AIRL
 from roadmimic.agents.api import (
     CONFIG_FILE,
+    POLICY_FILE,
     WEIGHTS_FILE,
     Agent,
     AgentFileError,
@@ -31,72 +32,93 @@ from roadmimic.agents.bc import BC
 from roadmimic.agents.dagger import DAgger
 from roadmimic.agents.gaifo import GAIfO
 from roadmimic.agents.gail import GAIL
+from roadmimic.agents.settings import SettingsError
+from roadmimic.envs.userinput import InputError, Problem, Validator, read_json
 
 METHODS: dict[str, type[Agent]] = {
     cls.name: cls for cls in (BC, DAgger, Apprenticeship, AIRL, GAIL, GAIfO)}
 METHODS.update(BASELINE_AGENTS)
 
-__all__ = ["AIRL", "BC", "METHODS", "Agent", "AgentFileError", "Apprenticeship", "Budget",
-           "BudgetExceeded", "DAgger", "GAIL", "GAIfO", "NeedNotDeclared", "Task", "Usage",
-           "load_agent", "make_agent", "resolve_method"]
+ENTRY_POINT = re.compile(r"[A-Za-z_][\w]*(\.[A-Za-z_]\w*)*:[A-Za-z_]\w*")
+
+__all__ = ["AIRL", "BC", "ENTRY_POINT", "METHODS", "Agent", "AgentFileError", "Apprenticeship",
+           "Budget", "BudgetExceeded", "DAgger", "GAIL", "GAIfO", "NeedNotDeclared",
+           "SettingsError", "Task", "Usage", "is_entry_point", "load_agent", "make_agent",
+           "resolve_method"]
 
 
 def make_agent(method: str, *, seed: int = 0, **settings) -> Agent:
     if method not in METHODS:
-        raise ValueError(f"unknown method {method!r} (known: {', '.join(sorted(METHODS))})")
+        raise SettingsError(Problem(f"unknown method {method!r} (known: "
+                                    f"{', '.join(sorted(METHODS))})", "method"))
     return METHODS[method](seed=seed, **settings)
+
+
+def is_entry_point(spec: str) -> bool:
+    """Does ``spec`` name code (``module:Class``) rather than a built-in method?"""
+    return isinstance(spec, str) and spec not in METHODS and bool(ENTRY_POINT.fullmatch(spec))
 
 
 def resolve_method(spec: str) -> type[Agent]:
     """A built-in method name, or a submitted agent's entry point ``module:Class`` (an
-    ``Agent`` subclass importable from the working directory or the installed packages)."""
+    ``Agent`` subclass importable from the working directory or the installed packages).
+
+    Importing an entry point runs its code: only ever call this with an entry point a user named
+    themselves, in the process that is meant to run it (bench/sandbox.py for submitted agents).
+    """
     if spec in METHODS:
         return METHODS[spec]
-    module_name, sep, attr = spec.partition(":")
-    if not sep or not module_name or not attr:
-        raise ValueError(f"unknown method {spec!r} (known: {', '.join(sorted(METHODS))}; "
-                         f"or an entry point module:Class)")
+    if not is_entry_point(spec):
+        raise SettingsError(Problem(f"unknown method {spec!r} (known: "
+                                    f"{', '.join(sorted(METHODS))}; or an entry point "
+                                    "module:Class)", "method"))
+    module_name, _, attr = spec.partition(":")
     if os.getcwd() not in sys.path:  # as `python -m` would: the submission's own directory
         sys.path.insert(0, os.getcwd())
     try:
         module = importlib.import_module(module_name)
     except ImportError as err:
-        raise ValueError(f"entry point {spec}: cannot import {module_name} ({err})") from None
+        raise SettingsError(Problem(f"cannot import {module_name} ({err})", "entry_point")
+                            ) from None
     cls = getattr(module, attr, None)
     if not (isinstance(cls, type) and issubclass(cls, Agent)):
-        raise ValueError(f"entry point {spec}: {attr} is not an agents.Agent subclass")
+        raise SettingsError(Problem(f"{spec}: {attr} is not an agents.Agent subclass",
+                                    "entry_point"))
     return cls
 
 
 def load_agent(directory: str | Path, agent_cls: type[Agent] | None = None) -> Agent:
-    """Rebuild a saved agent from ``config.json`` + ``weights.safetensors`` (no unpickling).
+    """Rebuild a saved agent from ``config.json`` + ``weights.safetensors`` (no unpickling),
+    every value of ``config.json`` checked (``POLICY_FILE``, the method's settings, the spaces).
 
     A submitted agent (not a built-in method) is rebuilt through its ``agent_cls``, given by the
     caller: the class is never looked up from what the file says."""
     directory = Path(directory)
     config_file = directory / CONFIG_FILE
     if not config_file.is_file():
-        raise AgentFileError(f"{directory}: no {CONFIG_FILE} (not a policy directory)")
-    try:
-        saved = json.loads(config_file.read_text())
-    except (json.JSONDecodeError, UnicodeDecodeError) as err:
-        raise AgentFileError(f"{config_file}: not valid JSON ({err})") from None
+        raise AgentFileError(Problem(f"no {CONFIG_FILE} (not a policy directory)",
+                                     where=str(directory)))
+    saved = read_json(config_file, error=AgentFileError)
+    v = Validator(str(config_file))
+    v.mapping(saved, POLICY_FILE)
+    v.raise_problems(AgentFileError)
     known = {**METHODS, **({agent_cls.name: agent_cls} if agent_cls is not None else {})}
-    if not isinstance(saved, dict) or saved.get("method") not in known:
-        method = saved.get("method") if isinstance(saved, dict) else None
-        raise AgentFileError(f"{config_file}: method: unknown method {method!r}")
-    for key in ("observation_space", "action_space"):
-        if not isinstance(saved.get(key), dict):
-            raise AgentFileError(f"{config_file}: {key}: missing or not an object")
+    if saved["method"] not in known:
+        raise AgentFileError(Problem(f"unknown method {saved['method']!r}", "method",
+                                     str(config_file)))
     try:
         agent = known[saved["method"]].from_config(saved)
+    except InputError as err:
+        raise AgentFileError.of(err, "config" if isinstance(err, SettingsError) else "",
+                                str(config_file)) from None
     except (TypeError, ValueError, KeyError) as err:
-        raise AgentFileError(f"{config_file}: config: {err}") from None
+        raise AgentFileError(Problem(str(err), "config", str(config_file))) from None
     if agent.modules():
         if not (directory / WEIGHTS_FILE).is_file():
-            raise AgentFileError(f"{directory}: no {WEIGHTS_FILE}")
+            raise AgentFileError(Problem(f"no {WEIGHTS_FILE}", where=str(directory)))
         try:
             agent.load_weights(directory)
-        except Exception as err:  # safetensors raises its own error types
-            raise AgentFileError(f"{directory / WEIGHTS_FILE}: {err}") from None
+        except Exception as err:  # safetensors and torch raise their own error types
+            raise AgentFileError(Problem(str(err).splitlines()[0],
+                                         where=str(directory / WEIGHTS_FILE))) from None
     return agent

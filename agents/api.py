@@ -1,4 +1,5 @@
-"""The agent API (DESIGN: interfaces): what a method needs, the task it is fitted on, its budget.
+"""The agent API (docs/architecture.md#the-agent-api): what a method needs, the task it is
+fitted on, its budget.
 
 An ``Agent`` declares ``needs`` — any of ``demonstrations``, ``env_access``, ``expert_queries`` —
 and ``fit(task)`` receives a ``Task`` that hands out only those: asking for anything else raises
@@ -7,14 +8,14 @@ oracle count what they are used for (agent-steps, labelled agent-states) and ref
 ``BudgetExceeded``, to go past the ``Budget``; the counts are saved with the trained policy.
 
 One policy acts for every vehicle: ``act({agent: obs}) -> {agent: action}`` is one batched forward
-pass. ``save(dir)`` writes ``config.json`` and ``weights.safetensors``; ``load(dir)`` rebuilds the
-agent from those two files and never unpickles anything.
+pass. ``save(dir)`` writes ``config.json`` and ``weights.safetensors`` (the directory replaced
+whole, atomically); ``agents.load_agent(dir)`` rebuilds the agent from those two files, each value
+checked, and never unpickles anything.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import json
 import time
 from abc import ABC, abstractmethod
 from collections.abc import Callable
@@ -26,9 +27,11 @@ import torch
 from gymnasium import spaces
 from safetensors.torch import load_file, save_file
 
+from roadmimic.agents.data.spaces import SPACE, space_from_json, space_to_json
 from roadmimic.agents.data.transitions import Transitions
-from roadmimic.agents.spaces import space_from_json, space_to_json
-from roadmimic.envs import seeding
+from roadmimic.agents.settings import make_config
+from roadmimic.envs import outputs, seeding
+from roadmimic.envs.userinput import Field, InputError, to_json
 
 NEEDS = ("demonstrations", "env_access", "expert_queries")
 CONFIG_FILE = "config.json"
@@ -43,8 +46,25 @@ class BudgetExceeded(RuntimeError):
     """A method tried to use more of a resource than its budget allows."""
 
 
-class AgentFileError(ValueError):
-    """A policy directory that cannot be loaded (missing or malformed file)."""
+class AgentFileError(InputError):
+    """A policy directory that cannot be loaded (missing or malformed file); names the file."""
+
+
+_COUNT = Field(int, min=0, max=2**62)
+# config.json of a policy directory (docs/architecture.md#file-formats); ``config`` is checked
+# against the method's own settings (agents.settings)
+POLICY_FILE: dict[str, Field] = {
+    "method": Field(str, "method name", required=True, max_length=200),
+    "seed": Field(int, "training seed", min=0, max=2**63 - 1),
+    "config": Field(dict, "the method's settings"),
+    "observation_space": Field(dict, "observation space", required=True, schema=SPACE),
+    "action_space": Field(dict, "action space", required=True, schema=SPACE),
+    "usage": Field(dict, "resources used in training", schema={
+        "demo_transitions": _COUNT, "env_steps": _COUNT, "expert_queries": _COUNT,
+        "wall_seconds": Field((int, float), min=0)}),
+    "curve": Field(list, "training curve", items=Field(dict, values=Field((int, float)))),
+    "extra": Field(dict, "method-specific results"),
+}
 
 
 @dataclasses.dataclass
@@ -100,13 +120,22 @@ class Task:
         self._env_factory = env_factory
         self._oracle_factory = oracle_factory
         self._envs_made = 0
+        self._view = False
 
     def for_agent(self, agent: Agent) -> Task:
         """The same task restricted to what ``agent`` declared (usage is shared)."""
         view = object.__new__(Task)
         view.__dict__.update(self.__dict__)
         view.needs = frozenset(agent.needs)
+        view._view = True
         return view
+
+    def with_demonstrations(self, demonstrations: Any) -> Task:
+        """The same task with other demonstrations (``Transitions`` or a loaded dataset)."""
+        return Task(name=self.name, observation_space=self.observation_space,
+                    action_space=self.action_space, seed=self.seed, budget=self.budget,
+                    demonstrations=demonstrations, env_factory=self._env_factory,
+                    oracle_factory=self._oracle_factory, needs=self.needs)
 
     def _require(self, need: str) -> None:
         if need not in self.needs:
@@ -136,6 +165,13 @@ class Task:
             raise NeedNotDeclared(f"{self.name}: this task has no environment")
         self._envs_made += 1
         return CountedEnv(self._env_factory(seeding.child_seed(self.seed, self._envs_made)), self)
+
+    def uncounted_env(self, seed: int) -> Any:
+        """A fresh env outside the budget, to check or measure a trained agent; never handed to
+        the method being fitted (its view of the task refuses)."""
+        if self._view or self._env_factory is None:
+            raise NeedNotDeclared(f"{self.name}: no uncounted environment here")
+        return self._env_factory(seed)
 
     def expert(self, env: Any) -> CountedOracle:
         """The expert oracle for ``env`` (from ``make_env``); each label counts as one query."""
@@ -256,8 +292,10 @@ class Agent(ABC):
         return {}
 
     def save(self, directory: str | Path) -> Path:
+        """Write the policy directory: replaced whole and atomically, and only if it is absent or
+        a policy directory already (``envs.outputs``)."""
         directory = Path(directory)
-        directory.mkdir(parents=True, exist_ok=True)
+        outputs.check_output(directory, kind="policy", force=True)
         tensors = {f"{m}.{k}": v.detach().contiguous().clone()
                    for m, module in self.modules().items()
                    for k, v in module.state_dict().items()}
@@ -268,17 +306,17 @@ class Agent(ABC):
             "action_space": space_to_json(self.action_space),
             "usage": dataclasses.asdict(self.usage), "curve": self.curve, "extra": self.extra,
         }
-        tmp = directory / f".{WEIGHTS_FILE}.tmp"
-        save_file(tensors, str(tmp))
-        tmp.replace(directory / WEIGHTS_FILE)
-        (directory / CONFIG_FILE).write_text(json.dumps(config, indent=2, default=float) + "\n")
+        with outputs.replacing(directory, directory=True) as tmp:
+            save_file(tensors, str(tmp / WEIGHTS_FILE))
+            (tmp / CONFIG_FILE).write_text(to_json(config))
         return directory
 
     @classmethod
     def from_config(cls, saved: dict[str, Any]) -> Agent:
+        """The agent ``saved`` (a ``config.json`` checked against ``POLICY_FILE``) describes."""
         agent = cls(make_config(cls.Config, saved.get("config", {})), seed=saved.get("seed", 0))
-        agent.observation_space = space_from_json(saved["observation_space"])
-        agent.action_space = space_from_json(saved["action_space"])
+        agent.observation_space = space_from_json(saved["observation_space"], "observation_space")
+        agent.action_space = space_from_json(saved["action_space"], "action_space")
         agent.usage = Usage(**saved.get("usage", {}))
         agent.curve = list(saved.get("curve", []))
         agent.extra = dict(saved.get("extra", {}))
@@ -291,12 +329,3 @@ class Agent(ABC):
             prefix = f"{m}."
             state = {k[len(prefix):]: v for k, v in tensors.items() if k.startswith(prefix)}
             module.load_state_dict(state)
-
-
-def make_config(config_cls: type, settings: dict[str, Any]) -> Any:
-    """``config_cls(**settings)``, refusing unknown keys with a message naming them."""
-    fields = {f.name for f in dataclasses.fields(config_cls)}
-    unknown = sorted(set(settings) - fields)
-    if unknown:
-        raise ValueError(f"unknown setting {unknown[0]!r} (known: {', '.join(sorted(fields))})")
-    return config_cls(**settings)

@@ -1,35 +1,12 @@
-"""Gymnasium spaces as JSON (for ``config.json`` of a saved policy) and back, without pickle."""
+"""What the methods need to know about action spaces: discrete or not, categories, agreement.
+
+(Spaces as JSON, for datasets and policies: ``agents.data.spaces``.)
+"""
 
 from __future__ import annotations
 
-from typing import Any
-
 import numpy as np
 from gymnasium import spaces
-
-
-def space_to_json(space: spaces.Space) -> dict[str, Any]:
-    if isinstance(space, spaces.MultiDiscrete):
-        return {"type": "MultiDiscrete", "nvec": [int(n) for n in space.nvec]}
-    if isinstance(space, spaces.Discrete):
-        return {"type": "Discrete", "n": int(space.n)}
-    if isinstance(space, spaces.Box):
-        return {"type": "Box", "shape": list(space.shape), "low": space.low.tolist(),
-                "high": space.high.tolist()}
-    raise ValueError(f"unsupported space {space!r}: Box, Discrete or MultiDiscrete only")
-
-
-def space_from_json(data: dict[str, Any]) -> spaces.Space:
-    kind = data.get("type")
-    if kind == "MultiDiscrete":
-        return spaces.MultiDiscrete(np.asarray(data["nvec"], dtype=np.int64))
-    if kind == "Discrete":
-        return spaces.Discrete(int(data["n"]))
-    if kind == "Box":
-        low = np.asarray(data["low"], dtype=np.float32).reshape(data["shape"])
-        high = np.asarray(data["high"], dtype=np.float32).reshape(data["shape"])
-        return spaces.Box(low, high, dtype=np.float32)
-    raise ValueError(f"unsupported space type {kind!r}")
 
 
 def is_discrete(space: spaces.Space) -> bool:

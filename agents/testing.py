@@ -11,12 +11,17 @@ on fresh tasks and checks:
 
 Actions are compared over whole seeded episodes, replayed for each copy of the agent, so agents
 that read the simulator (the expert baseline) are checked the same way as learned ones.
+
+``CheckedAgent`` keeps checking a submitted agent's actions after the conformance check, at every
+step of its runs: an answer for the wrong agents, a NaN or an action outside the space raises
+``AgentFault``, and the run fails with that one line (bench/sandbox.py).
 """
 
 from __future__ import annotations
 
 import tempfile
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -24,6 +29,46 @@ import torch
 
 from roadmimic.agents.api import Agent, Task
 from roadmimic.envs import seeding
+
+
+class AgentFault(AssertionError):
+    """A (submitted) agent broke the agent contract while acting; the message says how."""
+
+
+def check_actions(name: str, live: dict[str, Any], actions: Any, space: Any) -> None:
+    """Raise ``AgentFault`` unless ``actions`` holds one action in ``space`` per live agent."""
+    if not isinstance(actions, dict) or set(actions) != set(live):
+        got = sorted(map(str, actions)) if isinstance(actions, dict) else type(actions).__name__
+        raise AgentFault(f"{name}: act() answered for {got}, the live agents are "
+                         f"{sorted(live)}")
+    for a, action in actions.items():
+        try:
+            raw = np.asarray(action)
+            # a discrete space takes whole numbers: 1.7 must not pass as 1
+            whole = raw.dtype.kind in "iub" or (raw.dtype.kind == "f" and bool(
+                np.all(np.isfinite(raw)) and np.all(raw == np.round(raw))))
+            value = np.asarray(raw, dtype=space.dtype) if whole or space.dtype.kind == "f" \
+                else None
+        except (TypeError, ValueError):
+            value = None
+        if value is None or not space.contains(value):
+            raise AgentFault(f"{name}: action {action!r} for {a} is not in {space}")
+
+
+class CheckedAgent:
+    """``agent`` with every ``act`` checked (``check_actions``); everything else is the agent's."""
+
+    def __init__(self, agent: Agent, space: Any):
+        self.agent, self.space = agent, space
+
+    def act(self, observations: dict[str, np.ndarray], deterministic: bool = True
+            ) -> dict[str, np.ndarray]:
+        actions = self.agent.act(observations, deterministic)
+        check_actions(self.agent.name, observations, actions, self.space)
+        return actions
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self.agent, name)
 
 
 def _weights(agent: Agent) -> dict[str, torch.Tensor]:
@@ -42,20 +87,16 @@ def _episode(agent: Agent, env: Any, seed: int, max_steps: int
     while env.agents and len(steps) < max_steps:
         live = {a: obs[a] for a in env.agents}
         actions = agent.act(live)
-        if set(actions) != set(live):
-            raise AssertionError(f"{agent.name}: act() answered for {sorted(actions)}, "
-                                 f"the live agents are {sorted(live)}")
-        for a, action in actions.items():
-            if not space.contains(np.asarray(action, dtype=space.dtype)):
-                raise AssertionError(f"{agent.name}: action {action!r} for {a} is not in {space}")
+        check_actions(agent.name, live, actions, space)
         steps.append((live, actions))
         obs, *_ = env.step(actions)
     return steps
 
 
 def _same_actions(a: list[dict], b: list[dict]) -> bool:
-    return all(x.keys() == y.keys() and all(np.array_equal(np.asarray(x[k]), np.asarray(y[k]))
-                                            for k in x) for x, y in zip(a, b))
+    return len(a) == len(b) and all(
+        x.keys() == y.keys() and all(np.array_equal(np.asarray(x[k]), np.asarray(y[k])) for k in x)
+        for x, y in zip(a, b))
 
 
 def check_agent(make_agent: Callable[[], Agent], make_task: Callable[[], Task], *,
@@ -78,7 +119,7 @@ def check_agent(make_agent: Callable[[], Agent], make_task: Callable[[], Task], 
         raise AssertionError(f"{first.name}: two trainings with the same seed differ in weights")
 
     # acting is not training: an uncounted env
-    env = task_a._env_factory(seeding.rollout_episode_seeds(seed, 1)[0])
+    env = task_a.uncounted_env(seeding.rollout_episode_seeds(seed, 1)[0])
     try:
         steps = _episode(first, env, seed, max_steps)
         actions = [acts for _, acts in steps]
@@ -88,8 +129,8 @@ def check_agent(make_agent: Callable[[], Agent], make_task: Callable[[], Task], 
         with tempfile.TemporaryDirectory() as tmp:
             from roadmimic.agents import load_agent
 
-            first.save(tmp)
-            reloaded = load_agent(tmp, type(first))
+            first.save(Path(tmp) / "policy")
+            reloaded = load_agent(Path(tmp) / "policy", type(first))
             again = [acts for _, acts in _episode(reloaded, env, seed, max_steps)]
             if not _same_actions(again, actions):
                 raise AssertionError(f"{first.name}: the reloaded policy acts differently")

@@ -21,6 +21,7 @@ from roadmimic.bench.submissions import SubmissionError
 from roadmimic.bench.suites import SuiteError
 from roadmimic.bench.training import TrainingError
 from roadmimic.envs.scenario import ScenarioError
+from roadmimic.envs.userinput import InputError
 
 
 class UsageError(ValueError):
@@ -325,8 +326,8 @@ def cmd_train(args: argparse.Namespace) -> int:
                          f"(known: {', '.join(agents.METHODS)})")
     scenario = envs.load_scenario(args.name)
     split = _split(scenario, args.split)
-    settings = training.parse_assignments(args.set, "--set")
-    budget = training.parse_budget(args.budget)
+    settings = training.parse_assignments(args.set)
+    budget = training.make_budget(training.parse_assignments(args.budget))
     bar = tqdm(desc=f"{args.method} on {scenario.name}", unit="epoch", file=sys.stderr,
                disable=None)
 
@@ -618,7 +619,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             # machine they oversubscribe the cores
             torch.set_num_threads(1)
         return args.func(args)
-    except (UsageError, ScenarioError, datasets.DatasetError, TrainingError, SuiteError,
+    except (InputError, UsageError, ScenarioError, datasets.DatasetError, TrainingError, SuiteError,
             LeaderboardError, SubmissionError) as exc:
         for line in str(exc).splitlines():
             print(f"roadmimic: error: {line}", file=sys.stderr)

@@ -29,7 +29,6 @@ from __future__ import annotations
 import html
 import json
 import math
-import os
 import shutil
 from collections import defaultdict
 from pathlib import Path
@@ -39,6 +38,7 @@ import numpy as np
 
 from roadmimic.bench import ranking
 from roadmimic.bench.suites import REFERENCE_METHODS
+from roadmimic.envs import outputs
 
 BOARD_SCHEMA = 1
 # A normalised metric is floored here: where the references nearly coincide (random on merge
@@ -468,7 +468,9 @@ stratified-bootstrap 95% CIs; overlapping CIs share a rank.</p>
 
 
 def build(suite: str, run_dirs: list[Path], out: Path, *, reps: int = 2000) -> dict[str, Any]:
-    """Write the board for ``suite`` from the RunResults in ``run_dirs`` into ``out``."""
+    """Write the board for ``suite`` from the RunResults in ``run_dirs`` into ``out`` (which may
+    replace only a board)."""
+    outputs.check_output(Path(out), kind="board", force=True)
     runs = load_runs([Path(d) for d in run_dirs])
     other = sorted({r["suite"] for r in runs} - {suite})
     if other:
@@ -477,24 +479,19 @@ def build(suite: str, run_dirs: list[Path], out: Path, *, reps: int = 2000) -> d
     references = score_runs(runs)
     board = aggregate(runs, reps=reps)
     out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.parent / f".{out.name}.tmp-{os.getpid()}"
-    shutil.rmtree(tmp, ignore_errors=True)
-    (tmp / "runs").mkdir(parents=True)
-    for r in runs:
-        shutil.copyfile(r["_file"], tmp / "runs" / Path(r["_file"]).name)
-    if (out / "submissions").is_dir():
-        shutil.copytree(out / "submissions", tmp / "submissions")
-    plots = render_plots(board, runs, tmp / "plots")
-    results = {"schema_version": BOARD_SCHEMA, "suite": suite, "commits": _commits(runs),
-               "references": references, "families": FAMILIES, **board,
-               "runs": [{"run_id": r["run_id"], "scenario": r["scenario"], "method": r["method"],
-                         "seed": r["seed"], "scores": r["scores"],
-                         "file": f"runs/{Path(r['_file']).name}"} for r in runs]}
-    (tmp / "results.json").write_text(json.dumps(results, indent=2, default=float) + "\n")
-    (tmp / "README.md").write_text(render_readme(suite, board, runs))
-    (tmp / "index.html").write_text(render_html(suite, board, runs, plots))
-    from roadmimic.agents.data.datasets import swap_into_place
-
-    swap_into_place(tmp, out)
+    with outputs.replacing(out, directory=True) as tmp:
+        (tmp / "runs").mkdir()
+        for r in runs:
+            shutil.copyfile(r["_file"], tmp / "runs" / Path(r["_file"]).name)
+        if (out / "submissions").is_dir():
+            shutil.copytree(out / "submissions", tmp / "submissions")
+        plots = render_plots(board, runs, tmp / "plots")
+        results = {"schema_version": BOARD_SCHEMA, "suite": suite, "commits": _commits(runs),
+                   "references": references, "families": FAMILIES, **board,
+                   "runs": [{"run_id": r["run_id"], "scenario": r["scenario"],
+                             "method": r["method"], "seed": r["seed"], "scores": r["scores"],
+                             "file": f"runs/{Path(r['_file']).name}"} for r in runs]}
+        (tmp / "results.json").write_text(json.dumps(results, indent=2, default=float) + "\n")
+        (tmp / "README.md").write_text(render_readme(suite, board, runs))
+        (tmp / "index.html").write_text(render_html(suite, board, runs, plots))
     return results

@@ -16,16 +16,61 @@ from pathlib import Path
 from typing import Any
 
 from roadmimic import agents, envs
+from roadmimic.agents import settings as method_settings
 from roadmimic.agents.api import Budget
-from roadmimic.bench.yamlfile import read_mapping
+from roadmimic.bench.training import BUDGET, DEFAULT_BUDGET
 from roadmimic.envs import seeding
+from roadmimic.envs.userinput import (
+    NAME,
+    NAME_RULE,
+    Field,
+    InputError,
+    Problem,
+    Validator,
+    name_field,
+    read_yaml,
+)
 
 SUITES_DIR = Path(__file__).with_name("suites")
 # The normalisation references every board needs (bench/leaderboard.py): expert = 1, random = 0.
 REFERENCE_METHODS = ("expert", "random")
+MAX_SEEDS = 100
+MAX_EPISODES = 10_000
+# evaluation seeds are offset per scenario split by up to this (envs.seeding.evaluation_seed)
+EVAL_SEED_SPREAD = 100_000
+
+# A suite file (docs/architecture.md#suites); settings are checked against each method's own
+SUITE: dict[str, Field] = {
+    "name": name_field("suite name", required=True),
+    "version": Field(int, "suite version", required=True, min=1, max=10**6),
+    "description": Field(str, "one-line summary", max_length=1000),
+    "scenarios": Field(list, "scenario names, or {name, splits}", required=True, min_items=1,
+                       max_items=100, items=Field(
+                           (str, dict), "a scenario", required=True, pattern=NAME,
+                           rule=NAME_RULE, schema={
+                               "name": name_field("scenario name", required=True),
+                               "splits": Field(list, "splits to evaluate on", min_items=1,
+                                               max_items=32, unique=True,
+                                               items=name_field("split", required=True))})),
+    "methods": Field(list, "methods", required=True, min_items=1, unique=True,
+                     items=Field(str, "a method", required=True, choices=tuple(agents.METHODS))),
+    "seeds": Field(int, "seeds per (scenario, method)", required=True, min=1, max=MAX_SEEDS),
+    "demonstrations": Field(dict, "expert demonstrations", required=True, schema={
+        "episodes": Field(int, "episodes", required=True, min=1, max=MAX_EPISODES),
+        "seed": Field(int, "dataset seed", required=True, min=0, max=seeding.SEED_LIMIT)}),
+    "evaluation": Field(dict, "evaluation", required=True, schema={
+        "episodes": Field(int, "episodes per split", required=True, min=1, max=MAX_EPISODES),
+        "seed": Field(int, "base evaluation seed", required=True, min=0,
+                      max=seeding.SEED_LIMIT - EVAL_SEED_SPREAD),
+        "horizons": Field(list, "compounding-error horizons [s]", min_items=1, max_items=32,
+                          unique=True, items=Field((int, float), "a horizon [s]", required=True,
+                                                   above=0, max=3600))}),
+    "budget": Field(dict, "resources per run (null: no limit)", schema=BUDGET),
+    "settings": Field(dict, "per-method settings", values=Field(dict, "settings")),
+}
 
 
-class SuiteError(ValueError):
+class SuiteError(InputError):
     """A suite file that cannot be used; the message names the file and the field."""
 
 
@@ -60,144 +105,73 @@ def available() -> list[str]:
     return sorted(p.stem for p in SUITES_DIR.glob("*.yaml"))
 
 
-def _field(data: dict, key: str, kind: type | tuple[type, ...], where: str, *,
-           default: Any = dataclasses.MISSING, minimum: float | None = None) -> Any:
-    if key not in data:
-        if default is dataclasses.MISSING:
-            raise SuiteError(f"{where}{key}: missing")
-        return default
-    value = data[key]
-    if isinstance(value, bool) and bool not in (kind if isinstance(kind, tuple) else (kind,)):
-        raise SuiteError(f"{where}{key}: expected {_kind_name(kind)}, got {value!r}")
-    if not isinstance(value, kind):
-        raise SuiteError(f"{where}{key}: expected {_kind_name(kind)}, got {value!r}")
-    if minimum is not None and value < minimum:
-        raise SuiteError(f"{where}{key}: expected at least {minimum:g}, got {value!r}")
-    return value
-
-
-def _kind_name(kind: type | tuple[type, ...]) -> str:
-    kinds = kind if isinstance(kind, tuple) else (kind,)
-    names = {int: "a whole number", float: "a number", str: "text", list: "a list",
-             dict: "a mapping"}
-    return " or ".join(names.get(k, k.__name__) for k in kinds)
-
-
-KNOWN_KEYS = {"name", "version", "description", "scenarios", "methods", "seeds",
-              "demonstrations", "evaluation", "budget", "settings"}
-
-
 def load_suite(name_or_path: str | Path) -> Suite:
-    """Read and check a suite; raises ``SuiteError`` naming the file and field of any problem."""
+    """Read and check a suite; raises ``SuiteError`` naming the file, line and field of every
+    problem."""
     path = Path(name_or_path)
     if not path.suffix:
         path = SUITES_DIR / f"{name_or_path}.yaml"
-        if not path.is_file():
-            raise SuiteError(f"suite {name_or_path!r}: no such suite (have: "
-                             f"{', '.join(available())})")
-    data = read_mapping(path, known=KNOWN_KEYS, error=SuiteError)
-    where = f"{path.name}: "
-    name = _field(data, "name", str, where)
-    version = _field(data, "version", int, where, minimum=1)
-    description = _field(data, "description", str, where, default="")
+        if not NAME.fullmatch(str(name_or_path)) or not path.is_file():
+            raise SuiteError(Problem(f"no such suite (have: {', '.join(available())})",
+                                     where=f"suite {str(name_or_path)!r}"))
+    data, lines = read_yaml(path, error=SuiteError)
+    v = Validator(str(path), lines)
+    v.mapping(data, SUITE)
+    v.raise_problems(SuiteError)
 
     scenarios = []
-    raw_scenarios = _field(data, "scenarios", list, where)
-    if not raw_scenarios:
-        raise SuiteError(f"{where}scenarios: needs at least one scenario")
-    for i, item in enumerate(raw_scenarios):
-        at = f"{where}scenarios[{i}]."
-        if isinstance(item, str):
-            item = {"name": item}
-        if not isinstance(item, dict):
-            raise SuiteError(f"{at[:-1]}: expected a scenario name or a mapping")
-        scenario_name = _field(item, "name", str, at)
+    for i, item in enumerate(data["scenarios"]):
+        item = {"name": item} if isinstance(item, str) else item
+        at = f"scenarios[{i}]"
         try:
-            scenario = envs.load_scenario(scenario_name)
+            scenario = envs.load_scenario(item["name"])
         except envs.ScenarioError as err:
-            raise SuiteError(f"{at}name: {str(err).splitlines()[0]}") from None
-        splits = tuple(_field(item, "splits", list, at, default=["train"]))
+            v.problem(f"{at}.name", err.entries[0].what)
+            continue
+        splits = tuple(item.get("splits") or ["train"])
         for split in splits:
             if split not in scenario.splits:
-                raise SuiteError(f"{at}splits: {scenario_name} has no split {split!r} "
-                                 f"(has: {', '.join(scenario.splits)})")
+                v.problem(f"{at}.splits", f"{scenario.name} has no split {split!r} "
+                                          f"(has: {', '.join(scenario.splits)})")
         if "train" not in splits:
-            raise SuiteError(f"{at}splits: must include train")
+            v.problem(f"{at}.splits", "must include train")
+        if any(sc.name == scenario.name for sc in scenarios):
+            v.problem(f"{at}.name", f"{scenario.name!r} appears twice")
         scenarios.append(SuiteScenario(scenario.name, splits))
-
-    methods = tuple(_field(data, "methods", list, where))
-    for method in methods:
-        if method not in agents.METHODS:
-            raise SuiteError(f"{where}methods: unknown method {method!r} "
-                             f"(known: {', '.join(agents.METHODS)})")
+    methods = tuple(data["methods"])
     for ref in REFERENCE_METHODS:
         if ref not in methods:
-            raise SuiteError(f"{where}methods: must include {ref!r}, the normalisation reference")
-    seeds = _field(data, "seeds", int, where, minimum=1)
-
-    demos = _field(data, "demonstrations", dict, where)
-    demo_episodes = _field(demos, "episodes", int, f"{where}demonstrations.", minimum=1)
-    demo_seed = _field(demos, "seed", int, f"{where}demonstrations.", minimum=0)
-    ev = _field(data, "evaluation", dict, where)
-    eval_episodes = _field(ev, "episodes", int, f"{where}evaluation.", minimum=1)
-    eval_seed = _field(ev, "seed", int, f"{where}evaluation.", minimum=0)
-    horizons = _field(ev, "horizons", list, f"{where}evaluation.", default=[1, 2, 4, 8])
-    if not horizons or not all(isinstance(h, (int, float)) and not isinstance(h, bool) and h > 0
-                               for h in horizons):
-        raise SuiteError(f"{where}evaluation.horizons: expected a list of seconds > 0, "
-                         f"got {horizons!r}")
-
-    raw_budget = _field(data, "budget", dict, where, default={})
-    budget = dataclasses.replace(_default_budget())
-    for key, value in raw_budget.items():
-        if key not in {f.name for f in dataclasses.fields(Budget)}:
-            raise SuiteError(f"{where}budget.{key}: unknown resource (demo_transitions, "
-                             f"env_steps, expert_queries)")
-        if value is not None:
-            _field(raw_budget, key, int, f"{where}budget.", minimum=0)
-        setattr(budget, key, value)
-
-    settings = _field(data, "settings", dict, where, default={})
+            v.problem("methods", f"must include {ref!r}, the normalisation reference")
+    settings = data.get("settings") or {}
     for method, values in settings.items():
         if method not in methods:
-            raise SuiteError(f"{where}settings.{method}: not one of this suite's methods")
-        if not isinstance(values, dict):
-            raise SuiteError(f"{where}settings.{method}: expected a mapping of settings")
-        _check_settings(method, values, f"{where}settings.{method}")
+            v.problem(f"settings.{method}", "not one of this suite's methods")
+        else:
+            method_settings.check(agents.METHODS[method].Config, values, v, f"settings.{method}")
+    v.raise_problems(SuiteError)
 
-    suite = Suite(name=name, version=version, description=description,
-                  scenarios=tuple(scenarios), methods=methods, seeds=seeds,
-                  demo_episodes=demo_episodes, demo_seed=demo_seed, eval_episodes=eval_episodes,
-                  eval_seed=eval_seed, horizons=tuple(float(h) for h in horizons),
-                  budget=budget, settings={k: dict(v) for k, v in settings.items()},
-                  file=str(path))
-    _check_seeds_disjoint(suite, where)
+    ev = data["evaluation"]
+    suite = Suite(name=data["name"], version=data["version"],
+                  description=data.get("description") or "", scenarios=tuple(scenarios),
+                  methods=methods, seeds=data["seeds"],
+                  demo_episodes=data["demonstrations"]["episodes"],
+                  demo_seed=data["demonstrations"]["seed"], eval_episodes=ev["episodes"],
+                  eval_seed=ev["seed"],
+                  horizons=tuple(float(h) for h in ev.get("horizons") or [1, 2, 4, 8]),
+                  budget=dataclasses.replace(DEFAULT_BUDGET, **(data.get("budget") or {})),
+                  settings={k: dict(v) for k, v in settings.items()}, file=str(path))
+    _check_seeds_disjoint(suite, v)
     return suite
 
 
-def _default_budget() -> Budget:
-    from roadmimic.bench.training import (
-        DEFAULT_BUDGET,  # training imports the agents; keep this lazy
-    )
-
-    return DEFAULT_BUDGET
-
-
-def _check_settings(method: str, values: dict[str, Any], where: str) -> None:
-    from roadmimic.bench.training import TrainingError, method_settings
-
-    try:
-        method_settings(method, dict(values))
-    except TrainingError as err:
-        raise SuiteError(f"{where}: {str(err).removeprefix('--set ')}") from None
-
-
-def _check_seeds_disjoint(suite: Suite, where: str) -> None:
+def _check_seeds_disjoint(suite: Suite, v: Validator) -> None:
     demo = set(seeding.dataset_episode_seeds(suite.demo_seed, suite.demo_episodes))
     for sc in suite.scenarios:
         for split in sc.splits:
             clash = demo & set(seeding.rollout_episode_seeds(suite.eval_seed_for(sc.name, split),
                                                              suite.eval_episodes))
             if clash:
-                raise SuiteError(f"{where}evaluation.seed: {sc.name}/{split} would evaluate on "
-                                 f"demonstration episode seed {min(clash)}; pick another seed")
+                v.problem("evaluation.seed", f"{sc.name}/{split} would evaluate on "
+                                             f"demonstration episode seed {min(clash)}; pick "
+                                             "another seed")
+    v.raise_problems(SuiteError)

@@ -97,10 +97,10 @@ def test_bad_metadata_is_refused(ring_demos, tmp_path):
     meta_file = target / datasets.META_FILE
     meta = json.loads(meta_file.read_text())
     meta_file.write_text("{not json")
-    with pytest.raises(datasets.DatasetError, match="metadata.json: unreadable JSON"):
+    with pytest.raises(datasets.DatasetError, match="metadata.json: not valid JSON"):
         datasets.check(target)
     meta_file.write_text(json.dumps({**meta, "counts": "many"}))
-    with pytest.raises(datasets.DatasetError, match="'counts'"):
+    with pytest.raises(datasets.DatasetError, match="metadata.json: counts: expected a mapping"):
         datasets.check(target)
     meta["counts"]["transitions"] += 1
     meta_file.write_text(json.dumps(meta))

@@ -1,6 +1,6 @@
 """Demonstration datasets: generation, the on-disk format, checking and loading.
 
-A dataset is a directory (DESIGN: files)::
+A dataset is a directory (docs/architecture.md#file-formats)::
 
     metadata.json          schema version, scenario name + content hash, split, seeds, counts,
                            spaces, package versions, sha256 of every data file
@@ -8,18 +8,25 @@ A dataset is a directory (DESIGN: files)::
 
 Rows hold the observation, action, next observation, terminated, truncated, reward, the kinematic
 record of the state the action was taken in, and ``end`` (why the agent left, on its last row).
-Generation writes into a temporary sibling directory and renames it into place, so an interrupted
-run never leaves a dataset that looks complete. The same command and seed give byte-identical
-Parquet data; the stored episode seeds replay to the same data (``relabel``).
+Generation writes into a temporary sibling directory and renames it into place
+(``envs.outputs.replacing``), so an interrupted run never leaves a dataset that looks complete, and
+``force`` replaces only another dataset. The same command and seed give byte-identical Parquet
+data; the stored episode seeds replay to the same data (``relabel``).
+
+A dataset may come from a stranger, so ``check`` trusts nothing: the metadata is checked against
+``METADATA`` and against its scenario (name, hash, spaces), the files against their checksums, and
+the data itself — finite observations, actions inside the action space — because checksums that
+match prove only that whoever wrote the metadata also wrote the data.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 import multiprocessing
 import os
-import shutil
+import re
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from importlib import metadata as importlib_metadata
@@ -29,11 +36,23 @@ from typing import Any
 import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
+from gymnasium import spaces as gym_spaces
 
 from roadmimic import envs
 from roadmimic.agents.data.drivers import DRIVERS
-from roadmimic.envs import seeding
+from roadmimic.agents.data.spaces import SPACE, space_from_json, space_to_json
+from roadmimic.envs import outputs, seeding
+from roadmimic.envs.actions import ActionCodec
+from roadmimic.envs.observation import ObservationBuilder
 from roadmimic.envs.records import KINEMATIC_FIELDS
+from roadmimic.envs.userinput import (
+    Field,
+    InputError,
+    Problem,
+    Validator,
+    name_field,
+    read_json,
+)
 
 SCHEMA_VERSION = 1
 DATA_FILE = "transitions.parquet"
@@ -44,8 +63,50 @@ _RECORD_TYPES = {"lane_index": pa.int32(), "leader_id": pa.string(), "collided":
                  "off_road": pa.bool_()}
 
 
-class DatasetError(ValueError):
+class DatasetError(InputError):
     """A dataset that is missing, truncated, corrupted or does not match; names the file."""
+
+
+_COUNT = Field(int, min=0, max=2**62)
+# metadata.json (docs/architecture.md#file-formats)
+METADATA: dict[str, Field] = {
+    "schema_version": Field(int, "format version", required=True, choices=(SCHEMA_VERSION,)),
+    "kind": Field(str, "what the directory is", required=True,
+                  choices=("roadmimic.demonstrations",)),
+    "scenario": Field(dict, "the scenario the data comes from", required=True, schema={
+        "name": name_field("scenario name", required=True),
+        "hash": Field(str, "content hash", required=True, pattern=re.compile(r"[0-9a-f]{16}"),
+                      rule="16 hexadecimal digits"),
+        "file": Field(str, "scenario file when generated"),
+        "version": Field(int, "scenario version", min=1),
+        "backend": Field(str, "simulator", choices=envs.scenario.BACKENDS),
+        "action_mode": Field(str, "action mode", required=True,
+                             choices=envs.scenario.ACTION_MODES),
+    }),
+    "split": name_field("split", required=True),
+    "policy": Field(str, "who drove", required=True, choices=tuple(DRIVERS)),
+    "seed": Field(int, "dataset seed", required=True, min=0, max=seeding.SEED_LIMIT),
+    "episode_seeds": Field(list, "env seed per episode", required=True,
+                           items=Field(int, min=0, max=seeding.SEED_LIMIT, required=True)),
+    "counts": Field(dict, "sizes", required=True, schema={
+        key: dataclasses.replace(_COUNT, required=True)
+        for key in ("episodes", "transitions", "agents", "expert_queries")}),
+    "spaces": Field(dict, "observation and action spaces", required=True, schema={
+        "observation": Field(dict, "observation space", required=True, schema={
+            "shape": Field(list, "shape", required=True, length=1,
+                           items=Field(int, min=1, max=100_000)),
+            "low": Field((int, float), "lower bound"), "high": Field((int, float), "upper bound"),
+            "features": Field(list, "feature names", items=Field(str, max_length=100),
+                              max_items=100_000)}),
+        "action": Field(dict, "action space", required=True, schema=SPACE)}),
+    "summary": Field(dict, "what the data shows"),
+    "packages": Field(dict, "package versions", values=Field(str, max_length=200)),
+    "files": Field(dict, "data files", required=True,
+                   keys=Field(str, choices=(DATA_FILE,)), values=Field(dict, required=True, schema={
+                       "sha256": Field(str, required=True, pattern=re.compile(r"[0-9a-f]{64}"),
+                                       rule="64 hexadecimal digits"),
+                       "bytes": dataclasses.replace(_COUNT, required=True)})),
+}
 
 
 def package_versions() -> dict[str, str]:
@@ -160,8 +221,9 @@ class _Sampler:
 _WORKER: _Sampler | None = None  # the sampler of a worker process
 
 
-def _start_worker(*args: Any) -> None:
+def _start_worker(parent: int, *args: Any) -> None:
     global _WORKER
+    outputs.die_with_parent(parent)
     _WORKER = _Sampler(*args)
 
 
@@ -181,12 +243,10 @@ def generate(scenario_name: str | Path, *, split: str, episodes: int, seed: int,
     ``engine="stock"``).
     """
     out = Path(out)
-    if out.exists() and not force:
-        raise DatasetError(f"{out}: already exists; pass --force to replace it")
-    if out.exists() and not (out / META_FILE).is_file():
-        raise DatasetError(f"{out}: exists and is not a dataset; refusing to replace it")
+    outputs.check_output(out, kind="dataset", force=force,
+                         inputs=[Path(scenario_name)] if Path(scenario_name).exists() else [])
     if workers < 1:
-        raise ValueError(f"workers must be >= 1, got {workers}")
+        raise DatasetError(Problem(f"must be >= 1, got {workers}", "workers"))
     scenario = envs.load_scenario(scenario_name, **overrides)
     sampler = _Sampler(scenario_name, split, policy, overrides)
     env = sampler.env
@@ -194,182 +254,203 @@ def generate(scenario_name: str | Path, *, split: str, episodes: int, seed: int,
     tasks = [(ep, seeds[ep], seeding.dataset_driver_seed(seed, ep)) for ep in range(episodes)]
     obs_size = env.observer.size
     schema = sampler.schema
-    tmp = out.parent / f".{out.name}.tmp-{os.getpid()}"
-    shutil.rmtree(tmp, ignore_errors=True)
-    try:
-        tmp.mkdir(parents=True)
-    except OSError as exc:
-        raise DatasetError(f"{out}: cannot write there: {exc.strerror}") from None
     counts = {"episodes": 0, "transitions": 0, "agents": 0, "expert_queries": 0}
     ends: dict[str, int] = {}
     speed_sum = 0.0
     writer = None
     pool = None
     try:
-        writer = pq.ParquetWriter(tmp / DATA_FILE, schema, compression="zstd",
-                                  write_statistics=False)
-        if workers == 1:
-            results: Iterable[_Episode] = map(sampler.episode, tasks)
-        else:
-            context = multiprocessing.get_context("spawn")
-            pool = context.Pool(min(workers, episodes), initializer=_start_worker,
-                                initargs=(scenario_name, split, policy, overrides))
-            results = pool.imap(_worker_episode, tasks)
-        # progress wraps the episode numbers, as it did before there were workers
-        numbers = progress(range(episodes)) if progress else range(episodes)
-        for _, result in zip(numbers, results):
-            writer.write_table(result.table)
-            counts["episodes"] += 1
-            counts["transitions"] += result.table.num_rows
-            counts["agents"] += result.agents
-            counts["expert_queries"] += result.expert_queries
-            for speed in result.speeds:
-                speed_sum += speed
-            for end in result.ends:
-                ends[end] = ends.get(end, 0) + 1
-        writer.close()
-        if pool is not None:
-            pool.close()
-            pool.join()
-        sampler.close()
-        files = {DATA_FILE: {"sha256": _sha256(tmp / DATA_FILE),
-                             "bytes": (tmp / DATA_FILE).stat().st_size}}
-        meta = {
-            "schema_version": SCHEMA_VERSION,
-            "kind": "roadmimic.demonstrations",
-            "scenario": {"name": scenario.name, "hash": scenario.hash, "file": str(scenario.file),
-                         "version": scenario.splits[split]["version"],
-                         "backend": scenario.backend, "action_mode": scenario.action_mode},
-            "split": split,
-            "policy": policy,
-            "seed": seed,
-            "episode_seeds": seeds,
-            "counts": counts,
-            "spaces": {"observation": {"shape": [obs_size], "low": float(env.observer.space.low[0]),
-                                       "high": float(env.observer.space.high[0]),
-                                       "features": env.observer.feature_names()},
-                       "action": _space_json(env.codec.space)},
-            "summary": {
-                "ends": dict(sorted(ends.items())),
-                "collision_rate": ends.get("collision", 0) / max(counts["agents"], 1),
-                "mean_speed": speed_sum / max(counts["transitions"], 1),
-            },
-            "packages": package_versions(),
-            "files": files,
-        }
-        (tmp / META_FILE).write_text(json.dumps(meta, indent=2, sort_keys=True) + "\n")
-        swap_into_place(tmp, out)
+        with outputs.replacing(out, directory=True) as tmp:
+            writer = pq.ParquetWriter(tmp / DATA_FILE, schema, compression="zstd",
+                                      write_statistics=False)
+            if workers == 1:
+                results: Iterable[_Episode] = map(sampler.episode, tasks)
+            else:
+                context = multiprocessing.get_context("spawn")
+                pool = context.Pool(min(workers, episodes), initializer=_start_worker,
+                                    initargs=(os.getpid(), scenario_name, split, policy,
+                                              overrides))
+                results = pool.imap(_worker_episode, tasks)
+            # progress wraps the episode numbers, as it did before there were workers
+            numbers = progress(range(episodes)) if progress else range(episodes)
+            for _, result in zip(numbers, results):
+                writer.write_table(result.table)
+                counts["episodes"] += 1
+                counts["transitions"] += result.table.num_rows
+                counts["agents"] += result.agents
+                counts["expert_queries"] += result.expert_queries
+                for speed in result.speeds:
+                    speed_sum += speed
+                for end in result.ends:
+                    ends[end] = ends.get(end, 0) + 1
+            writer.close()
+            if pool is not None:
+                pool.close()
+                pool.join()
+            files = {DATA_FILE: {"sha256": _sha256(tmp / DATA_FILE),
+                                 "bytes": (tmp / DATA_FILE).stat().st_size}}
+            meta = {
+                "schema_version": SCHEMA_VERSION,
+                "kind": "roadmimic.demonstrations",
+                "scenario": {"name": scenario.name, "hash": scenario.hash,
+                             "file": str(scenario.file),
+                             "version": scenario.splits[split]["version"],
+                             "backend": scenario.backend, "action_mode": scenario.action_mode},
+                "split": split,
+                "policy": policy,
+                "seed": seed,
+                "episode_seeds": seeds,
+                "counts": counts,
+                "spaces": {"observation": {"shape": [obs_size],
+                                           "low": float(env.observer.space.low[0]),
+                                           "high": float(env.observer.space.high[0]),
+                                           "features": env.observer.feature_names()},
+                           "action": space_to_json(env.codec.space)},
+                "summary": {
+                    "ends": dict(sorted(ends.items())),
+                    "collision_rate": ends.get("collision", 0) / max(counts["agents"], 1),
+                    "mean_speed": speed_sum / max(counts["transitions"], 1),
+                },
+                "packages": package_versions(),
+                "files": files,
+            }
+            (tmp / META_FILE).write_text(json.dumps(meta, indent=2, sort_keys=True,
+                                                    allow_nan=False) + "\n")
     except BaseException:
         if pool is not None:
             pool.terminate()
         if writer is not None:
             writer.close()
-        sampler.close()
-        shutil.rmtree(tmp, ignore_errors=True)
         raise
+    finally:
+        sampler.close()
     return GenerateResult(out, meta)
-
-
-def _space_json(space: Any) -> dict[str, Any]:
-    if hasattr(space, "nvec"):
-        return {"type": "MultiDiscrete", "nvec": [int(n) for n in space.nvec]}
-    return {"type": "Box", "shape": list(space.shape), "low": space.low.tolist(),
-            "high": space.high.tolist()}
-
-
-def swap_into_place(tmp: Path, out: Path) -> None:
-    """Rename ``tmp`` to ``out``; an existing ``out`` is removed only after the new one is there."""
-    if out.exists():
-        old = out.parent / f".{out.name}.old-{os.getpid()}"
-        os.replace(out, old)
-        os.replace(tmp, out)
-        shutil.rmtree(old, ignore_errors=True)
-    else:
-        os.replace(tmp, out)
 
 
 # --- checking and loading ---------------------------------------------------------------------
 
-_META_KEYS = {"schema_version": int, "kind": str, "scenario": dict, "split": str, "seed": int,
-              "episode_seeds": list, "counts": dict, "spaces": dict, "packages": dict,
-              "files": dict, "policy": str}
-
-
 def read_metadata(path: Path) -> dict[str, Any]:
+    """``metadata.json`` of a dataset directory, checked against ``METADATA``."""
     meta_file = Path(path) / META_FILE
     if not Path(path).is_dir():
-        raise DatasetError(f"{path}: not a dataset directory")
-    try:
-        meta = json.loads(meta_file.read_text())
-    except FileNotFoundError:
-        raise DatasetError(f"{meta_file}: missing (not a dataset, or an unfinished one)") from None
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise DatasetError(f"{meta_file}: unreadable JSON: {exc}") from None
-    if not isinstance(meta, dict):
-        raise DatasetError(f"{meta_file}: expected a JSON object")
-    for key, kind in _META_KEYS.items():
-        if not isinstance(meta.get(key), kind):
-            raise DatasetError(f"{meta_file}: field {key!r} missing or not a {kind.__name__}")
-    if meta["schema_version"] != SCHEMA_VERSION or meta["kind"] != "roadmimic.demonstrations":
-        raise DatasetError(f"{meta_file}: schema_version {meta['schema_version']} of "
-                           f"{meta['kind']!r} is not supported (expected {SCHEMA_VERSION})")
-    for key in ("name", "hash", "action_mode"):
-        if not isinstance(meta["scenario"].get(key), str):
-            raise DatasetError(f"{meta_file}: field 'scenario.{key}' missing")
+        raise DatasetError(Problem("not a dataset directory", where=str(path)))
+    if not meta_file.exists():
+        raise DatasetError(Problem("missing (not a dataset, or an unfinished one)",
+                                   where=str(meta_file)))
+    meta = read_json(meta_file, error=DatasetError)
+    v = Validator(str(meta_file))
+    v.mapping(meta, METADATA)
+    v.raise_problems(DatasetError)
+    if len(meta["episode_seeds"]) != meta["counts"]["episodes"]:
+        raise DatasetError(Problem(f"{len(meta['episode_seeds'])} seeds for "
+                                   f"{meta['counts']['episodes']} episodes", "episode_seeds",
+                                   str(meta_file)))
+    if DATA_FILE not in meta["files"]:
+        raise DatasetError(Problem(f"has no {DATA_FILE}", "files", str(meta_file)))
     return meta
 
 
-def check(path: Path, *, scenario_hash: bool = True) -> dict[str, Any]:
-    """Verify metadata, checksums, Parquet structure and counts; return the metadata."""
+def check(path: Path) -> dict[str, Any]:
+    """Verify the metadata, its scenario, the checksums, the Parquet structure and counts, and the
+    data (module docstring); return the metadata."""
     path = Path(path)
     meta = read_metadata(path)
-    for name, info in meta["files"].items():
-        file = path / name
-        if not file.is_file():
-            raise DatasetError(f"{file}: missing")
-        if not isinstance(info, dict) or "sha256" not in info:
-            raise DatasetError(f"{path / META_FILE}: files.{name} has no sha256")
-        if file.stat().st_size != info.get("bytes", file.stat().st_size):
-            raise DatasetError(f"{file}: {file.stat().st_size} bytes, metadata says "
-                               f"{info['bytes']} (truncated?)")
-        if _sha256(file) != info["sha256"]:
-            raise DatasetError(f"{file}: sha256 does not match metadata (corrupted or modified)")
-    if DATA_FILE not in meta["files"]:
-        raise DatasetError(f"{path / META_FILE}: files has no {DATA_FILE}")
+    scenario_of(meta, path)
     file = path / DATA_FILE
+    info = meta["files"][DATA_FILE]
+    if not file.is_file() or file.is_symlink():
+        raise DatasetError(Problem("missing (or not a regular file)", where=str(file)))
+    if file.stat().st_size != info["bytes"]:
+        raise DatasetError(Problem(f"{file.stat().st_size} bytes, metadata says "
+                                   f"{info['bytes']} (truncated?)", where=str(file)))
+    if _sha256(file) != info["sha256"]:
+        raise DatasetError(Problem("sha256 does not match metadata (corrupted or modified)",
+                                   where=str(file)))
     try:
         parquet = pq.ParquetFile(file)
     except (pa.ArrowException, OSError) as exc:
-        raise DatasetError(f"{file}: not a readable Parquet file: {exc}") from None
+        raise DatasetError(Problem(f"not a readable Parquet file: {exc}", where=str(file))
+                           ) from None
     obs_size = meta["spaces"]["observation"]["shape"][0]
     expected = _arrow_schema(obs_size, meta["scenario"]["action_mode"])
     if not parquet.schema_arrow.equals(expected):
-        raise DatasetError(f"{file}: columns do not match schema version {SCHEMA_VERSION}")
+        raise DatasetError(Problem(f"columns do not match schema version {SCHEMA_VERSION}",
+                                   where=str(file)))
     counts = meta["counts"]
-    if parquet.metadata.num_rows != counts.get("transitions"):
-        raise DatasetError(f"{file}: {parquet.metadata.num_rows} rows, metadata says "
-                           f"{counts.get('transitions')}")
-    if parquet.metadata.num_row_groups != counts.get("episodes"):
-        raise DatasetError(f"{file}: {parquet.metadata.num_row_groups} episodes, metadata says "
-                           f"{counts.get('episodes')}")
-    if scenario_hash:
-        scenario_of(meta, path)
+    if parquet.metadata.num_rows != counts["transitions"]:
+        raise DatasetError(Problem(f"{parquet.metadata.num_rows} rows, metadata says "
+                                   f"{counts['transitions']}", where=str(file)))
+    if parquet.metadata.num_row_groups != counts["episodes"]:
+        raise DatasetError(Problem(f"{parquet.metadata.num_row_groups} episodes, metadata says "
+                                   f"{counts['episodes']}", where=str(file)))
+    _check_values(parquet, meta, file)
     return meta
+
+
+def _check_values(parquet: pq.ParquetFile, meta: dict[str, Any], file: Path) -> None:
+    """Finite observations and rewards, actions inside the action space, episode numbers that
+    match the row groups."""
+    space = space_from_json(meta["spaces"]["action"], "spaces.action")
+    for group in range(parquet.metadata.num_row_groups):
+        table = parquet.read_row_group(group, columns=["episode", "obs", "next_obs", "action",
+                                                       "reward"])
+        where = f"{file}: episode {group}"
+        if not np.all(table.column("episode").to_numpy() == group):
+            raise DatasetError(Problem("rows of another episode in its row group", "episode",
+                                       where))
+        for name in ("obs", "next_obs", "reward"):
+            col = table.column(name).combine_chunks()
+            values = col.values.to_numpy(zero_copy_only=False) if name != "reward" \
+                else col.to_numpy(zero_copy_only=False)
+            if not np.all(np.isfinite(values)):
+                raise DatasetError(Problem("holds NaN or infinite values", name, where))
+        actions = np.asarray(table.column("action").combine_chunks().values.to_numpy(
+            zero_copy_only=False)).reshape(-1, 2)
+        if isinstance(space, gym_spaces.MultiDiscrete):
+            inside = np.all((actions >= 0) & (actions < space.nvec), axis=1)
+        else:  # a Box: NaN fails both comparisons
+            inside = np.all((actions >= space.low) & (actions <= space.high), axis=1)
+        if not np.all(inside):
+            bad = actions[np.flatnonzero(~inside)[0]]
+            raise DatasetError(Problem(f"{bad.tolist()} is not in {space}", "action", where))
 
 
 def scenario_of(meta: dict[str, Any], path: Path) -> envs.Scenario:
     """The scenario a dataset was made from (its file if still there, else the suite's by name),
-    refused when its content hash no longer matches the dataset's."""
+    refused when its name, content hash or spaces do not match the dataset's."""
     info = meta["scenario"]
-    source = info.get("file") if Path(info.get("file", "")).is_file() else info["name"]
+    meta_file = str(Path(path) / META_FILE)
+    source = info.get("file") if info.get("file") and Path(info["file"]).is_file() \
+        else info["name"]
     try:
         scenario = envs.load_scenario(source)
     except envs.ScenarioError as exc:
-        raise DatasetError(f"{path / META_FILE}: its scenario no longer loads: "
-                           f"{exc.problems[0]}") from None
+        raise DatasetError(Problem(f"its scenario no longer loads: {exc.problems[0]}",
+                                   "scenario", meta_file)) from None
+    if scenario.name != info["name"]:
+        raise DatasetError(Problem(f"says {info['name']!r}, but {scenario.file} is scenario "
+                                   f"{scenario.name!r}", "scenario.name", meta_file))
     if scenario.hash != info["hash"]:
-        raise DatasetError(f"{path / META_FILE}: made from scenario {info['name']} {info['hash']}, "
-                           f"but {scenario.file} now hashes to {scenario.hash} (regenerate)")
+        raise DatasetError(Problem(f"made from scenario {info['name']} {info['hash']}, but "
+                                   f"{scenario.file} now hashes to {scenario.hash} (regenerate)",
+                                   "scenario.hash", meta_file))
+    if meta["split"] not in scenario.splits:
+        raise DatasetError(Problem(f"scenario {scenario.name} has no split {meta['split']!r}",
+                                   "split", meta_file))
+    cfg = scenario.config(meta["split"])
+    codec = ActionCodec(cfg["action"])
+    observer = ObservationBuilder(cfg["observation"], codec.accel_range)
+    if info["action_mode"] != scenario.action_mode:
+        raise DatasetError(Problem(f"{info['action_mode']!r}, but scenario {scenario.name} acts "
+                                   f"in {scenario.action_mode!r}", "scenario.action_mode",
+                                   meta_file))
+    if meta["spaces"]["observation"]["shape"] != [observer.size]:
+        raise DatasetError(Problem(f"{meta['spaces']['observation']['shape']}, but scenario "
+                                   f"{scenario.name} observes {observer.size} features",
+                                   "spaces.observation.shape", meta_file))
+    if meta["spaces"]["action"] != space_to_json(codec.space):
+        raise DatasetError(Problem(f"not scenario {scenario.name}'s {codec.space}",
+                                   "spaces.action", meta_file))
     return scenario
 
 
