@@ -1,31 +1,104 @@
 """The ``roadmimic`` command line.
 
-Exit codes: 0 success; 2 bad input (scenario files, dataset directories, arguments), one line per
-problem on stderr and no traceback; 1 a bug (with its traceback).
+Exit codes: 0 success; 2 bad input (a file, a directory, an argument, an output that must not be
+replaced), one line per problem on stderr naming the option, or the file and field, and no
+traceback; 1 a check that did not pass (``run`` with failed runs, ``verify``, ``perf identity``)
+or a bug (with its traceback).
+
+Library code raises ``envs.userinput.InputError`` naming fields and parameters (``out``,
+``settings.hidden``); this module alone words them as options (``OPTIONS``: ``--out``, ``--set
+hidden``). Every command returns an ``Output`` and ``emit`` prints it, as JSON with ``--json`` or
+as text; progress lines go through ``_progress`` (to stderr with ``--json``). Options shared by
+several commands are added by the ``_*_option`` helpers, so they read and check the same
+everywhere.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
+import dataclasses
 import json
+import os
 import sys
-from collections.abc import Sequence
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
 from roadmimic import envs
 from roadmimic.agents.data import datasets
 from roadmimic.agents.data.drivers import DRIVERS
-from roadmimic.bench.leaderboard import LeaderboardError
-from roadmimic.bench.submissions import SubmissionError
-from roadmimic.bench.suites import SuiteError
-from roadmimic.bench.training import TrainingError
+from roadmimic.envs.outputs import OutputError
 from roadmimic.envs.scenario import ScenarioError
-from roadmimic.envs.userinput import InputError
+from roadmimic.envs.userinput import InputError, Problem
+
+# library parameter -> the option (or argument) that gives it on the command line
+OPTIONS = {
+    "out": "--out", "force": "--force", "demos": "--demos", "settings": "--set",
+    "budget": "--budget", "split": "--split", "episodes": "--episodes", "seed": "--seed",
+    "workers": "--workers", "executor": "--executor", "runs": "--runs", "reps": "--reps",
+    "methods": "--methods", "seeds": "--seeds", "agent": "--agent", "board": "--board",
+    "policy_dir": "POLICY_DIR", "method": "METHOD",
+    "entry_point": "METHOD",
+}
+MAX_EPISODES = 10_000
+MAX_WORKERS = 256
 
 
-class UsageError(ValueError):
+class UsageError(InputError):
     """Bad command-line input; the message is the one line shown."""
+
+
+@dataclasses.dataclass
+class Output:
+    """What a command produced: ``data`` for ``--json``, ``text`` lines otherwise, the exit
+    code."""
+
+    data: Any
+    text: list[str]
+    code: int = 0
+
+
+def _write(text: str, stream: Any) -> None:
+    """Print and flush, a full disk or a closed pipe becoming one line (``OutputError``)."""
+    try:
+        print(text, file=stream, flush=True)
+    except BrokenPipeError:
+        raise
+    except OSError as exc:
+        raise OutputError(Problem(exc.strerror or str(exc), where=getattr(stream, "name",
+                                                                          "output"))) from None
+
+
+def emit(out: Output, as_json: bool) -> None:
+    """The one place a command's result is printed."""
+    if as_json:
+        _write(json.dumps(out.data, indent=2, sort_keys=True), sys.stdout)
+    elif out.text:
+        _write("\n".join(out.text), sys.stdout)
+
+
+def _progress(args: argparse.Namespace) -> Callable[[str], None]:
+    """Where progress lines go: stdout, or stderr when stdout carries JSON."""
+    stream = sys.stderr if getattr(args, "json", False) else sys.stdout
+    return lambda line: _write(line, stream)
+
+
+def _message(problem: Problem) -> str:
+    """A library problem as the command line words it: a parameter as its option."""
+    head, _, rest = problem.field.partition(".")
+    if not problem.where and head in OPTIONS:
+        problem = Problem(problem.what, rest, OPTIONS[head], problem.mentions)
+    return problem.render(lambda name: OPTIONS.get(name, name))
+
+
+@contextlib.contextmanager
+def _given_as(field: str) -> Iterator[None]:
+    """Problems raised in the block are about the values of parameter ``field``."""
+    try:
+        yield
+    except InputError as err:
+        raise type(err).of(err, field) from None
 
 
 class _Parser(argparse.ArgumentParser):
@@ -33,101 +106,189 @@ class _Parser(argparse.ArgumentParser):
         raise UsageError(f"{self.prog}: {message}")
 
 
-def _positive(name: str):
+def _whole(name: str, lo: int, hi: int) -> Callable[[str], int]:
     def parse(text: str) -> int:
         try:
             value = int(text)
         except ValueError:
-            message = f"{name} must be a whole number, got {text!r}"
-            raise argparse.ArgumentTypeError(message) from None
-        if value < 1:
-            raise argparse.ArgumentTypeError(f"{name} must be >= 1, got {value}")
+            raise argparse.ArgumentTypeError(f"{name} must be a whole number, got {text!r}"
+                                             ) from None
+        if not lo <= value <= hi:
+            raise argparse.ArgumentTypeError(f"{name} must be in [{lo}, {hi}], got {value}")
         return value
     return parse
 
 
-def _seed(text: str) -> int:
+def _number(name: str, lo: float, hi: float) -> Callable[[str], float]:
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{name} must be a number, got {text!r}") from None
+        if not lo < value <= hi:  # also refuses nan
+            raise argparse.ArgumentTypeError(f"{name} must be in ({lo:g}, {hi:g}], got {text}")
+        return value
+    return parse
+
+
+def _workers_list(text: str) -> list[int]:
+    parse = _whole("--workers", 1, MAX_WORKERS)
     try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"--seed must be a whole number, got {text!r}") from None
-    if not 0 <= value < 2**31:
-        raise argparse.ArgumentTypeError(f"--seed must be in [0, 2^31), got {value}")
-    return value
+        counts = [parse(part) for part in text.split(",")]
+    except argparse.ArgumentTypeError:
+        raise argparse.ArgumentTypeError(f"--workers must be whole numbers in [1, "
+                                         f"{MAX_WORKERS}] separated by commas, got {text!r}"
+                                         ) from None
+    return counts
+
+
+# --- options shared by several commands ---------------------------------------------------------
+
+
+def _json_option(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--json", action="store_true", help="machine-readable output")
+
+
+def _scenario_option(p: argparse.ArgumentParser, split: bool = True) -> None:
+    p.add_argument("name", metavar="NAME", help="scenario name or file")
+    if split:
+        p.add_argument("--split", default="train")
+
+
+def _seed_option(p: argparse.ArgumentParser, *, required: bool = False, default: int = 0,
+                 help: str | None = None) -> None:
+    p.add_argument("--seed", type=_whole("--seed", 0, 2**31 - 1), required=required,
+                   default=None if required else default, help=help)
+
+
+def _episodes_option(p: argparse.ArgumentParser, *, required: bool = False,
+                     default: int | None = None, name: str = "--episodes") -> None:
+    p.add_argument(name, type=_whole(name, 1, MAX_EPISODES), required=required, default=default)
+
+
+def _out_option(p: argparse.ArgumentParser, *, metavar: str, required: bool = True,
+                help: str | None = None) -> None:
+    p.add_argument("--out", required=required, default=None, metavar=metavar, help=help)
+
+
+def _force_option(p: argparse.ArgumentParser, what: str) -> None:
+    p.add_argument("--force", action="store_true",
+                   help=f"replace an existing {what} (never anything else)")
+
+
+def _suite_option(p: argparse.ArgumentParser, default: str | None = None) -> None:
+    p.add_argument("--suite", required=default is None, default=default,
+                   help="smoke, quick, standard or a suite file")
+
+
+def _methods_option(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--methods", default=None, metavar="A,B", help="a subset of the suite's")
+    p.add_argument("--seeds", type=_whole("--seeds", 1, 100), default=None,
+                   help="seeds per (scenario, method) (default: the suite's)")
+
+
+def _executor_options(p: argparse.ArgumentParser, workers: bool = True) -> None:
+    p.add_argument("--executor", choices=("local", "ray"), default="local")
+    if workers:
+        p.add_argument("--workers", type=_whole("--workers", 1, MAX_WORKERS), default=1,
+                       help="runs at once (local processes, or CPUs of a local Ray cluster)")
+    p.add_argument("--address", default=None,
+                   help="Ray cluster address for ray.init (default: start a local cluster)")
+
+
+def _limits_options(p: argparse.ArgumentParser) -> None:
+    from roadmimic.bench.sandbox import DEFAULT_LIMITS
+
+    p.add_argument("--time-limit", type=_number("--time-limit", 0, 7 * 24 * 3600),
+                   default=DEFAULT_LIMITS.seconds, metavar="SECONDS",
+                   help=f"wall clock per sandboxed job (default {DEFAULT_LIMITS.seconds:g})")
+    p.add_argument("--memory-limit", type=_number("--memory-limit", 0.25, 16_384),
+                   default=DEFAULT_LIMITS.memory / 2**30, metavar="GIB",
+                   help=f"memory per sandboxed job (default "
+                        f"{DEFAULT_LIMITS.memory / 2**30:g} GiB)")
+
+
+def _limits(args: argparse.Namespace) -> Any:
+    from roadmimic.bench.sandbox import Limits
+
+    return Limits(seconds=args.time_limit, memory=int(args.memory_limit * 2**30))
 
 
 def _split(scenario: envs.Scenario, split: str) -> str:
     if split not in scenario.splits:
-        raise UsageError(f"--split: scenario {scenario.name} has no split {split!r} "
-                         f"(have {', '.join(scenario.splits)})")
+        raise UsageError(Problem(f"scenario {scenario.name} has no split {split!r} "
+                                 f"(have {', '.join(scenario.splits)})", where="--split"))
     return split
 
 
-def _print_json(data: Any) -> None:
-    print(json.dumps(data, indent=2, sort_keys=True))
+def _suite_methods(text: str | None, suite: Any) -> list[str] | None:
+    if text is None:
+        return None
+    chosen = [m.strip() for m in text.split(",") if m.strip()]
+    unknown = [m for m in chosen if m not in suite.methods]
+    if not chosen or unknown:
+        raise UsageError(Problem(f"{unknown[0] if unknown else text!r} is not a method of "
+                                 f"suite {suite.name} (has: {', '.join(suite.methods)})",
+                                 where="--methods"))
+    return chosen
 
 
-# --- scenarios --------------------------------------------------------------------------------
+# --- scenarios ---------------------------------------------------------------------------------
 
 
-def cmd_scenarios_list(args: argparse.Namespace) -> int:
+def cmd_scenarios_list(args: argparse.Namespace) -> Output:
     rows = [{"name": s.name, "backend": s.backend, "splits": list(s.splits),
              "action": s.action_mode, "max_agents": s.max_agents, "file": str(s.file),
              "hash": s.hash, "description": s.description} for s in envs.iter_scenarios()]
-    if args.json:
-        _print_json(rows)
-        return 0
-    print(f"{'name':<14}{'backend':<9}{'action':<13}{'agents':>6}  splits")
-    for r in rows:
-        print(f"{r['name']:<14}{r['backend']:<9}{r['action']:<13}{r['max_agents']:>6}  "
-              f"{', '.join(r['splits'])}")
-    return 0
+    text = [f"{'name':<14}{'backend':<9}{'action':<13}{'agents':>6}  splits"]
+    text += [f"{r['name']:<14}{r['backend']:<9}{r['action']:<13}{r['max_agents']:>6}  "
+             f"{', '.join(r['splits'])}" for r in rows]
+    return Output(rows, text)
 
 
-def cmd_scenarios_validate(args: argparse.Namespace) -> int:
-    problems: list[str] = []
+def cmd_scenarios_validate(args: argparse.Namespace) -> Output:
+    problems: list[Problem] = []
+    rows = []
     for file in args.files:
         try:
             scenario = envs.load_scenario(Path(file))
         except ScenarioError as exc:
-            problems.extend(exc.problems)
+            problems.extend(exc.entries)
         else:
-            print(f"{file}: ok ({scenario.name}, {scenario.backend}, splits "
-                  f"{', '.join(scenario.splits)}, hash {scenario.hash})")
+            rows.append({"file": file, "name": scenario.name, "backend": scenario.backend,
+                         "splits": list(scenario.splits), "hash": scenario.hash})
+            if not args.json:
+                _write(f"{file}: ok ({scenario.name}, {scenario.backend}, splits "
+                       f"{', '.join(scenario.splits)}, hash {scenario.hash})", sys.stdout)
     if problems:
         raise ScenarioError(problems)
-    return 0
+    return Output(rows, [])
 
 
-def cmd_scenarios_show(args: argparse.Namespace) -> int:
+def cmd_scenarios_show(args: argparse.Namespace) -> Output:
+    import yaml
+
     scenario = envs.load_scenario(args.name)
     cfg = scenario.config(_split(scenario, args.split))
     cfg["hash"] = scenario.hash
-    if args.json:
-        _print_json(cfg)
-    else:
-        import yaml
-
-        print(yaml.safe_dump(cfg, sort_keys=False), end="")
-    return 0
+    return Output(cfg, [yaml.safe_dump(cfg, sort_keys=False).rstrip("\n")])
 
 
-def cmd_scenarios_preview(args: argparse.Namespace) -> int:
+def cmd_scenarios_preview(args: argparse.Namespace) -> Output:
     from roadmimic.bench.preview import preview
 
     scenario = envs.load_scenario(args.name)
     if Path(args.out).suffix.lower() != ".gif":
-        raise UsageError(f"--out: expected a .gif file name, got {args.out}")
+        raise UsageError(Problem(f"expected a .gif file name, got {args.out}", where="--out"))
     frames = preview(args.name, Path(args.out), split=_split(scenario, args.split),
                      steps=args.steps, seed=args.seed)
-    print(f"wrote {args.out} ({frames} frames)")
-    return 0
+    return Output({"out": args.out, "frames": frames}, [f"wrote {args.out} ({frames} frames)"])
 
 
-# --- demonstrations ---------------------------------------------------------------------------
+# --- demonstrations ----------------------------------------------------------------------------
 
 
-def cmd_demos_generate(args: argparse.Namespace) -> int:
+def cmd_demos_generate(args: argparse.Namespace) -> Output:
     from tqdm import tqdm
 
     scenario = envs.load_scenario(args.name)
@@ -141,21 +302,21 @@ def cmd_demos_generate(args: argparse.Namespace) -> int:
                                out=Path(args.out), policy=args.policy, force=args.force,
                                progress=progress, workers=args.workers,
                                **_engine(scenario, args.engine))
-    _summary_line(result.path, result.metadata)
-    return 0
+    return Output({"path": str(result.path), **result.metadata},
+                  [_summary_line(result.path, result.metadata)])
 
 
-def _summary_line(path: Path, meta: dict[str, Any]) -> None:
+def _summary_line(path: Path, meta: dict[str, Any]) -> str:
     c, s = meta["counts"], meta.get("summary", {})
-    print(f"{path}: {meta['scenario']['name']}/{meta['split']} {meta['policy']}: "
-          f"{c['episodes']} episodes, {c['transitions']} transitions, {c['agents']} agents, "
-          f"collision rate {s.get('collision_rate', float('nan')):.3f}, "
-          f"mean speed {s.get('mean_speed', float('nan')):.2f} m/s")
+    return (f"{path}: {meta['scenario']['name']}/{meta['split']} {meta['policy']}: "
+            f"{c['episodes']} episodes, {c['transitions']} transitions, {c['agents']} agents, "
+            f"collision rate {s.get('collision_rate', float('nan')):.3f}, "
+            f"mean speed {s.get('mean_speed', float('nan')):.2f} m/s")
 
 
-def cmd_demos_check(args: argparse.Namespace) -> int:
-    problems = []
-    results = []
+def cmd_demos_check(args: argparse.Namespace) -> Output:
+    problems: list[Problem] = []
+    results, text = [], []
     for directory in args.dirs:
         try:
             meta = datasets.check(Path(directory))
@@ -164,23 +325,21 @@ def cmd_demos_check(args: argparse.Namespace) -> int:
             if args.relabel:
                 entry["relabel"] = datasets.relabel(Path(directory), episodes=args.relabel)
         except datasets.DatasetError as exc:
-            problems.append(str(exc))
+            problems.extend(exc.entries)
             continue
         results.append(entry)
-        if not args.json:
-            _summary_line(Path(directory), meta)
-            if args.relabel:
-                r = entry["relabel"]
-                print(f"  relabel: {r['exact']:.4f} exact over {r['states']} states, "
-                      f"max |diff| {r['max_abs_diff']:.2e}")
-    if args.json:
-        _print_json(results)
+        text.append(_summary_line(Path(directory), meta))
+        if args.relabel:
+            r = entry["relabel"]
+            text.append(f"  relabel: {r['exact']:.4f} exact over {r['states']} states, "
+                        f"max |diff| {r['max_abs_diff']:.2e}")
     if problems:
-        raise datasets.DatasetError("\n".join(problems))
-    return 0
+        emit(Output(results, text), args.json)  # the good ones, then one line per problem
+        raise datasets.DatasetError(problems)
+    return Output(results, text)
 
 
-# --- performance ------------------------------------------------------------------------------
+# --- performance -------------------------------------------------------------------------------
 
 
 def _engine(scenario: envs.Scenario, engine: str | None) -> dict[str, str]:
@@ -193,22 +352,12 @@ def _engine(scenario: envs.Scenario, engine: str | None) -> dict[str, str]:
 
 def _highway_only(scenario: envs.Scenario, option: str) -> None:
     if scenario.backend != "highway":
-        raise UsageError(f"{option}: scenario {scenario.name} runs on {scenario.backend}; only "
-                         "highway-env scenarios have a fast and a stock engine")
+        raise UsageError(Problem(f"scenario {scenario.name} runs on {scenario.backend}; only "
+                                 "highway-env scenarios have a fast and a stock engine",
+                                 where=option))
 
 
-def _workers(text: str) -> list[int]:
-    try:
-        counts = [int(part) for part in text.split(",")]
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"--workers must be whole numbers separated by commas, "
-                                         f"got {text!r}") from None
-    if not counts or min(counts) < 1:
-        raise argparse.ArgumentTypeError(f"--workers must be >= 1, got {text!r}")
-    return counts
-
-
-def cmd_perf_env(args: argparse.Namespace) -> int:
+def cmd_perf_env(args: argparse.Namespace) -> Output:
     from roadmimic.bench.perf import measure_env
 
     scenario = envs.load_scenario(args.name)
@@ -217,31 +366,30 @@ def cmd_perf_env(args: argparse.Namespace) -> int:
         _highway_only(scenario, "--compare-stock")
     result = measure_env(args.name, split=split, steps=args.steps, seed=args.seed,
                          compare_stock=args.compare_stock, **_engine(scenario, args.engine))
-    if args.json:
-        _print_json(result)
-        return 0
-    print(f"{result['scenario']}: wrapper {result['wrapper_agent_steps_per_s']:.0f} "
-          f"agent-steps/s, raw {result['raw_agent_steps_per_s']:.0f} agent-steps/s, "
-          f"ratio raw/wrapper {result['ratio']:.2f}")
+    text = [f"{result['scenario']}: wrapper {result['wrapper_agent_steps_per_s']:.0f} "
+            f"agent-steps/s, raw {result['raw_agent_steps_per_s']:.0f} agent-steps/s, "
+            f"ratio raw/wrapper {result['ratio']:.2f}"]
     if args.compare_stock:
-        print(f"{result['scenario']}: fast {result['fast_agent_steps_per_s']:.0f} agent-steps/s, "
-              f"stock {result['stock_agent_steps_per_s']:.0f} agent-steps/s, "
-              f"speed-up {result['speedup']:.1f}x")
-    return 0
+        text.append(f"{result['scenario']}: fast {result['fast_agent_steps_per_s']:.0f} "
+                    f"agent-steps/s, stock {result['stock_agent_steps_per_s']:.0f} agent-steps/s, "
+                    f"speed-up {result['speedup']:.1f}x")
+    return Output(result, text)
 
 
-def cmd_perf_identity(args: argparse.Namespace) -> int:
+def cmd_perf_identity(args: argparse.Namespace) -> Output:
     from roadmimic.bench.perf import HIGHWAY_POLICIES, identity
 
     names = args.names or [s.name for s in envs.iter_scenarios() if s.backend == "highway"]
     policies = args.policy.split(",")
     bad = [p for p in policies if p not in HIGHWAY_POLICIES]
     if bad:
-        raise UsageError(f"--policy: {bad[0]!r} is not one of {', '.join(HIGHWAY_POLICIES)}")
+        raise UsageError(Problem(f"{bad[0]!r} is not one of {', '.join(HIGHWAY_POLICIES)}",
+                                 where="--policy"))
     scenarios = [envs.load_scenario(name) for name in names]
     for scenario in scenarios:
         _highway_only(scenario, "perf identity")
         _split(scenario, args.split)
+    progress = _progress(args)
     results = []
     for scenario in scenarios:
         for policy in policies:
@@ -249,85 +397,73 @@ def cmd_perf_identity(args: argparse.Namespace) -> int:
                               steps=args.steps, split=args.split, first_seed=args.seed)
             result["scenario"] = scenario.name
             results.append(result)
-            if not args.json:
-                m = result["mismatch"]
-                verdict = "identical" if m is None else (
-                    f"DIFFERENT at seed {m['seed']} step {m['step']}: {m['field']} [{m['key']}]")
-                print(f"{scenario.name}/{policy}: {result['seeds']} seeds, "
-                      f"{result['policy_steps']} policy steps, {result['episodes']} episodes, "
-                      f"{result['agent_steps']} agent-steps: {verdict}", flush=True)
+            m = result["mismatch"]
+            verdict = "identical" if m is None else (
+                f"DIFFERENT at seed {m['seed']} step {m['step']}: {m['field']} [{m['key']}]")
+            progress(f"{scenario.name}/{policy}: {result['seeds']} seeds, "
+                     f"{result['policy_steps']} policy steps, {result['episodes']} episodes, "
+                     f"{result['agent_steps']} agent-steps: {verdict}")
             if result["mismatch"] is not None:
                 break
         if results[-1]["mismatch"] is not None:
             break
-    if args.json:
-        _print_json(results)
-    return 0 if all(r["mismatch"] is None for r in results) else 1
+    return Output(results, [], 0 if all(r["mismatch"] is None for r in results) else 1)
 
 
-def cmd_perf_sample(args: argparse.Namespace) -> int:
+def cmd_perf_sample(args: argparse.Namespace) -> Output:
     from roadmimic.bench.perf import measure_sampling
 
     scenario = envs.load_scenario(args.name)
     results = measure_sampling(args.name, split=_split(scenario, args.split),
                                episodes=args.episodes, seed=args.seed, workers=args.workers,
                                **_engine(scenario, args.engine))
-    if args.json:
-        _print_json(results)
-        return 0
-    for r in results:
-        print(f"{r['scenario']}: {r['workers']} worker(s): {r['agent_steps_per_s']:.0f} "
-              f"agent-steps/s ({r['transitions']} transitions, {r['episodes']} episodes, "
-              f"{r['seconds']:.1f} s)")
-    return 0
+    return Output(results, [f"{r['scenario']}: {r['workers']} worker(s): "
+                            f"{r['agent_steps_per_s']:.0f} agent-steps/s ({r['transitions']} "
+                            f"transitions, {r['episodes']} episodes, {r['seconds']:.1f} s)"
+                            for r in results])
 
 
-def cmd_perf_grid(args: argparse.Namespace) -> int:
+def cmd_perf_grid(args: argparse.Namespace) -> Output:
     from roadmimic.bench.perf import measure_grid
     from roadmimic.bench.suites import load_suite
 
     suite = load_suite(args.suite)
     results = measure_grid(args.suite, executor=args.executor, workers=args.workers,
-                           methods=_methods_option(args.methods, suite), seeds=args.seeds)
-    if args.json:
-        _print_json(results)
-        return 0
-    for r in results:
-        print(f"{r['suite']} ({r['runs']} runs), {r['executor']} executor, {r['workers']} "
-              f"worker(s): {r['seconds']:.1f} s, {r['runs_per_minute']:.1f} runs/min, speedup "
-              f"{r['speedup']:.2f}")
-    return 0
+                           methods=_suite_methods(args.methods, suite), seeds=args.seeds)
+    return Output(results, [f"{r['suite']} ({r['runs']} runs), {r['executor']} executor, "
+                            f"{r['workers']} worker(s): {r['seconds']:.1f} s, "
+                            f"{r['runs_per_minute']:.1f} runs/min, speedup {r['speedup']:.2f}"
+                            for r in results])
 
 
-# --- methods, training, evaluation -------------------------------------------------------------
+# --- methods, training, evaluation --------------------------------------------------------------
 
 
-def cmd_methods_list(args: argparse.Namespace) -> int:
+def cmd_methods_list(args: argparse.Namespace) -> Output:
     from roadmimic import agents
 
     rows = [{"name": name, "needs": sorted(cls.needs), "action_modes": list(cls.action_modes),
              "summary": cls.summary} for name, cls in agents.METHODS.items()]
-    if args.json:
-        _print_json(rows)
-    else:
-        for r in rows:
-            print(f"{r['name']:18} needs {', '.join(r['needs']) or 'nothing':45} {r['summary']}")
-    return 0
+    return Output(rows, [f"{r['name']:18} needs {', '.join(r['needs']) or 'nothing':45} "
+                         f"{r['summary']}" for r in rows])
 
 
-def cmd_train(args: argparse.Namespace) -> int:
+def cmd_train(args: argparse.Namespace) -> Output:
     from tqdm import tqdm
 
     from roadmimic import agents
     from roadmimic.bench import training
 
     if args.method not in agents.METHODS:
-        raise UsageError(f"METHOD: unknown method {args.method!r} "
-                         f"(known: {', '.join(agents.METHODS)})")
+        raise UsageError(Problem(f"unknown method {args.method!r} "
+                                 f"(known: {', '.join(agents.METHODS)})", where="METHOD"))
     scenario = envs.load_scenario(args.name)
     split = _split(scenario, args.split)
-    settings = training.parse_assignments(args.set)
-    budget = training.make_budget(training.parse_assignments(args.budget))
+    with _given_as("settings"):
+        settings = training.parse_assignments(args.set)
+        training.method_settings(args.method, dict(settings))
+    with _given_as("budget"):
+        budget = training.make_budget(training.parse_assignments(args.budget))
     bar = tqdm(desc=f"{args.method} on {scenario.name}", unit="epoch", file=sys.stderr,
                disable=None)
 
@@ -342,67 +478,60 @@ def cmd_train(args: argparse.Namespace) -> int:
     finally:
         bar.close()
     u = agent.usage
-    print(f"{args.out}: {agent.name} on {scenario.name}/{split}: {len(agent.curve)} epochs/rounds, "
-          f"{u.demo_transitions} demo transitions, {u.env_steps} env agent-steps, "
-          f"{u.expert_queries} expert queries, {u.wall_seconds:.1f} s")
-    return 0
+    return Output({"out": args.out, "method": agent.name, "usage": dataclasses.asdict(u),
+                   "curve": agent.curve},
+                  [f"{args.out}: {agent.name} on {scenario.name}/{split}: {len(agent.curve)} "
+                   f"epochs/rounds, {u.demo_transitions} demo transitions, {u.env_steps} env "
+                   f"agent-steps, {u.expert_queries} expert queries, {u.wall_seconds:.1f} s"])
 
 
-def cmd_evaluate(args: argparse.Namespace) -> int:
+def cmd_evaluate(args: argparse.Namespace) -> Output:
     from roadmimic.bench import training
 
     scenario = envs.load_scenario(args.name)
     result = training.evaluate(Path(args.policy_dir), args.name, split=_split(scenario, args.split),
-                               episodes=args.episodes, seed=args.seed)
-    training.write_json(Path(args.out), result)
+                               episodes=args.episodes, seed=args.seed, out=Path(args.out))
     m = result["metrics"]
-    print(f"{args.out}: {result['method']} on {scenario.name}/{args.split}: collision rate "
-          f"{m['collision_rate']:.3f}, off-road {m['off_road_rate']:.3f}, progress "
-          f"{m['progress']:.3f}, agreement on own states {m['agreement_on_policy']:.3f}, "
-          f"on expert states {m['agreement_expert_states']:.3f}")
-    return 0
+    return Output(result, [f"{args.out}: {result['method']} on {scenario.name}/{args.split}: "
+                           f"collision rate {m['collision_rate']:.3f}, off-road "
+                           f"{m['off_road_rate']:.3f}, progress {m['progress']:.3f}, agreement "
+                           f"on own states {m['agreement_on_policy']:.3f}, on expert states "
+                           f"{m['agreement_expert_states']:.3f}"])
 
 
-# --- suites, boards, submissions --------------------------------------------------------------
+# --- suites, boards, submissions ----------------------------------------------------------------
 
 
-def _methods_option(text: str | None, suite: Any) -> list[str] | None:
-    if text is None:
-        return None
-    chosen = [m.strip() for m in text.split(",") if m.strip()]
-    unknown = [m for m in chosen if m not in suite.methods]
-    if not chosen or unknown:
-        raise UsageError(f"--methods: {unknown[0] if unknown else text!r} is not a method of "
-                         f"suite {suite.name} (has: {', '.join(suite.methods)})")
-    return chosen
+def _grid_text(summary: dict[str, Any]) -> list[str]:
+    return [f"{summary['ran']} runs done, {summary['skipped']} skipped (already finished), "
+            f"{len(summary['failed'])} failed, in {summary['wall_seconds']:.0f} s: "
+            f"{summary['runs_dir']}"]
 
 
-def cmd_run(args: argparse.Namespace) -> int:
+def cmd_run(args: argparse.Namespace) -> Output:
     from roadmimic.bench import leaderboard, runner
     from roadmimic.bench.suites import load_suite
 
     suite = load_suite(args.suite)
     out = Path(args.out or Path("out") / "suites" / suite.name)
-    methods = _methods_option(args.methods, suite)
-    specs = runner.plan(suite, out, methods=methods, seeds=args.seeds)
+    specs = runner.plan(suite, out, methods=_suite_methods(args.methods, suite),
+                        seeds=args.seeds)
     summary = runner.run_grid(suite, specs, out, executor=args.executor, workers=args.workers,
-                              address=args.address)
-    print(f"{summary['ran']} runs done, {summary['skipped']} skipped (already finished), "
-          f"{len(summary['failed'])} failed, in {summary['wall_seconds']:.0f} s: "
-          f"{summary['runs_dir']}")
+                              address=args.address, log=_progress(args))
+    text = _grid_text(summary)
     if summary["failed"]:
-        print("failed: " + ", ".join(summary["failed"]), file=sys.stderr)
-        return 1
+        for run_id, reason in summary["failed"].items():
+            _write(f"failed: {run_id}: {reason}", sys.stderr)
+        return Output(summary, text, 1)
     if not args.no_board:
         board = Path(args.board or Path("leaderboards") / suite.name)
-        # the board's own runs first (submissions stay on it), this grid's replace same ids
-        dirs = [d for d in (board / "runs", Path(summary["runs_dir"])) if d.is_dir()]
-        leaderboard.build(suite.name, dirs, board)
-        print(f"board: {board / 'README.md'}")
-    return 0
+        leaderboard.update(suite.name, board, Path(summary["runs_dir"]))
+        summary["board"] = str(board)
+        text.append(f"board: {board / 'README.md'}")
+    return Output(summary, text)
 
 
-def cmd_leaderboard_build(args: argparse.Namespace) -> int:
+def cmd_leaderboard_build(args: argparse.Namespace) -> Output:
     from roadmimic.bench import leaderboard
     from roadmimic.bench.suites import load_suite
 
@@ -414,198 +543,210 @@ def cmd_leaderboard_build(args: argparse.Namespace) -> int:
         dirs = [d for d in (board / "runs", Path("out") / "suites" / suite.name / "runs")
                 if d.is_dir()]
         if not dirs:
-            raise UsageError(f"--runs: no runs for suite {suite.name} (run `roadmimic run "
-                             f"--suite {suite.name}` first, or pass --runs DIR)")
+            raise UsageError(Problem(f"no runs for suite {suite.name} (run `roadmimic run "
+                                     f"--suite {suite.name}` first, or pass --runs DIR)",
+                                     where="--runs"))
     results = leaderboard.build(suite.name, dirs, board, reps=args.reps)
+    text = []
     for m in results["order"]:
         p, lo, hi = results["methods"][m]["headline"]
-        print(f"{results['ranks'][m]:>3}  {m:20} {p:6.2f} [{lo:.2f}, {hi:.2f}]")
-    print(f"board: {board / 'README.md'} ({len(results['runs'])} runs)")
-    return 0
+        text.append(f"{results['ranks'][m]:>3}  {m:20} {p:6.2f} [{lo:.2f}, {hi:.2f}]")
+    text.append(f"board: {board / 'README.md'} ({len(results['runs'])} runs)")
+    return Output({"board": str(board), "ranks": results["ranks"], "order": results["order"]},
+                  text)
 
 
-def cmd_submit(args: argparse.Namespace) -> int:
+def cmd_submit(args: argparse.Namespace) -> Output:
     from roadmimic.bench import submissions
 
     report = submissions.submit(Path(args.file), out=Path(args.out) if args.out else None,
                                 executor=args.executor, workers=args.workers,
-                                address=args.address)
-    print(f"{report['submission']}: rank {report['rank']} on {report['board']}/README.md "
-          f"({report['ran']} runs, {report['wall_seconds']:.0f} s)")
-    return 0
+                                address=args.address, limits=_limits(args), log=_progress(args))
+    return Output(report, [f"{report['submission']}: rank {report['rank']} on "
+                           f"{report['board']}/README.md ({report['ran']} runs, "
+                           f"{report['wall_seconds']:.0f} s)"])
 
 
-def cmd_verify(args: argparse.Namespace) -> int:
+def cmd_verify(args: argparse.Namespace) -> Output:
     from roadmimic.bench import submissions
 
-    report = submissions.verify(Path(args.directory), sample=args.sample, seed=args.seed)
-    print(f"{report['reproduced']} of {report['checked']} runs reproduced")
-    return 0 if report["reproduced"] == report["checked"] else 1
+    report = submissions.verify(Path(args.directory), sample=args.sample, seed=args.seed,
+                                agent=args.agent, limits=_limits(args), log=_progress(args))
+    return Output(report, [f"{report['reproduced']} of {report['checked']} runs reproduced"],
+                  0 if report["reproduced"] == report["checked"] else 1)
 
 
-def _executor_options(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--executor", choices=("local", "ray"), default="local")
-    p.add_argument("--workers", type=_positive("--workers"), default=1,
-                   help="runs at once (local processes, or CPUs of a local Ray cluster)")
-    p.add_argument("--address", default=None,
-                   help="Ray cluster address for ray.init (default: start a local cluster)")
+# --- parser ------------------------------------------------------------------------------------
 
 
-# --- parser -----------------------------------------------------------------------------------
-
-
-def build_parser() -> argparse.ArgumentParser:
-    parser = _Parser(prog="roadmimic", description=__doc__.splitlines()[0])
-    top = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
-
+def _add_scenarios(top: Any) -> None:
     sc = top.add_parser("scenarios", help="list, validate, show and preview scenarios")
-    sc_sub = sc.add_subparsers(dest="action", required=True, parser_class=_Parser)
-    p = sc_sub.add_parser("list", help="the default suite")
-    p.add_argument("--json", action="store_true", help="machine-readable output")
+    sub = sc.add_subparsers(dest="action", required=True, parser_class=_Parser)
+    p = sub.add_parser("list", help="the default suite")
+    _json_option(p)
     p.set_defaults(func=cmd_scenarios_list)
-    p = sc_sub.add_parser("validate", help="check scenario files; exit 2 naming every problem")
+    p = sub.add_parser("validate", help="check scenario files; exit 2 naming every problem")
     p.add_argument("files", nargs="+", metavar="FILE")
+    _json_option(p)
     p.set_defaults(func=cmd_scenarios_validate)
-    p = sc_sub.add_parser("show", help="print the resolved configuration of a split")
-    p.add_argument("name", metavar="NAME")
-    p.add_argument("--split", default="train")
-    p.add_argument("--json", action="store_true")
+    p = sub.add_parser("show", help="print the resolved configuration of a split")
+    _scenario_option(p)
+    _json_option(p)
     p.set_defaults(func=cmd_scenarios_show)
-    p = sc_sub.add_parser("preview", help="render a short expert rollout to a GIF")
-    p.add_argument("name", metavar="NAME")
-    p.add_argument("--split", default="train")
-    p.add_argument("--out", required=True, metavar="FILE.gif")
-    p.add_argument("--steps", type=_positive("--steps"), default=40, help="policy steps")
-    p.add_argument("--seed", type=_seed, default=0)
+    p = sub.add_parser("preview", help="render a short expert rollout to a GIF")
+    _scenario_option(p)
+    _out_option(p, metavar="FILE.gif")
+    p.add_argument("--steps", type=_whole("--steps", 1, 10_000), default=40, help="policy steps")
+    _seed_option(p)
+    _json_option(p)
     p.set_defaults(func=cmd_scenarios_preview)
 
+
+def _add_demos(top: Any) -> None:
     de = top.add_parser("demos", help="expert demonstration datasets")
-    de_sub = de.add_subparsers(dest="action", required=True, parser_class=_Parser)
-    p = de_sub.add_parser("generate", help="roll out the expert and write a dataset directory")
-    p.add_argument("name", metavar="NAME")
-    p.add_argument("--split", default="train")
-    p.add_argument("--episodes", type=_positive("--episodes"), required=True)
-    p.add_argument("--seed", type=_seed, required=True)
-    p.add_argument("--out", required=True, metavar="DIR")
+    sub = de.add_subparsers(dest="action", required=True, parser_class=_Parser)
+    p = sub.add_parser("generate", help="roll out the expert and write a dataset directory")
+    _scenario_option(p)
+    _episodes_option(p, required=True)
+    _seed_option(p, required=True)
+    _out_option(p, metavar="DIR")
     p.add_argument("--policy", default="expert", choices=sorted(DRIVERS),
                    help="who drives the controlled vehicles (default: the expert)")
-    p.add_argument("--force", action="store_true", help="replace an existing dataset")
-    p.add_argument("--workers", type=_positive("--workers"), default=1,
+    _force_option(p, "dataset")
+    p.add_argument("--workers", type=_whole("--workers", 1, MAX_WORKERS), default=1,
                    help="sample episodes in this many processes (same dataset, byte for byte)")
     p.add_argument("--engine", choices=("fast", "stock"), default=None,
                    help="highway-env engine (default: the scenario's, fast)")
+    _json_option(p)
     p.set_defaults(func=cmd_demos_generate)
-    p = de_sub.add_parser("check", help="verify datasets (checksums, schema, counts)")
+    p = sub.add_parser("check", help="verify datasets (checksums, schema, counts, values)")
     p.add_argument("dirs", nargs="+", metavar="DIR")
-    p.add_argument("--relabel", type=_positive("--relabel"), metavar="EPISODES", default=None,
-                   help="also replay this many episodes and compare expert labels")
-    p.add_argument("--json", action="store_true")
+    _episodes_option(p, name="--relabel")
+    _json_option(p)
     p.set_defaults(func=cmd_demos_check)
 
+
+def _add_methods(top: Any) -> None:
     me = top.add_parser("methods", help="the imitation methods and baselines")
-    me_sub = me.add_subparsers(dest="action", required=True, parser_class=_Parser)
-    p = me_sub.add_parser("list", help="name, needs, action modes and a one-line summary")
-    p.add_argument("--json", action="store_true")
+    sub = me.add_subparsers(dest="action", required=True, parser_class=_Parser)
+    p = sub.add_parser("list", help="name, needs, action modes and a one-line summary")
+    _json_option(p)
     p.set_defaults(func=cmd_methods_list)
 
     p = top.add_parser("train", help="fit a method on demonstrations; write a policy directory")
     p.add_argument("method", metavar="METHOD")
-    p.add_argument("name", metavar="NAME", help="scenario name or file")
+    _scenario_option(p)
     p.add_argument("--demos", required=True, metavar="DIR")
-    p.add_argument("--out", required=True, metavar="DIR")
-    p.add_argument("--seed", type=_seed, required=True)
-    p.add_argument("--split", default="train")
+    _out_option(p, metavar="DIR")
+    _seed_option(p, required=True)
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="a method setting (see the method's docstring), repeatable")
     p.add_argument("--budget", action="append", default=[], metavar="KEY=VALUE",
                    help="demo_transitions, env_steps or expert_queries, repeatable")
-    p.add_argument("--force", action="store_true", help="replace an existing policy directory")
+    _force_option(p, "policy directory")
+    _json_option(p)
     p.set_defaults(func=cmd_train)
 
     p = top.add_parser("evaluate", help="run a policy closed-loop; write metrics JSON")
     p.add_argument("policy_dir", metavar="POLICY_DIR")
-    p.add_argument("name", metavar="NAME", help="scenario name or file")
-    p.add_argument("--split", default="train")
-    p.add_argument("--episodes", type=_positive("--episodes"), required=True)
-    p.add_argument("--seed", type=_seed, required=True)
-    p.add_argument("--out", required=True, metavar="FILE.json")
+    _scenario_option(p)
+    _episodes_option(p, required=True)
+    _seed_option(p, required=True)
+    _out_option(p, metavar="FILE.json", help="replaces only an earlier evaluation result")
+    _json_option(p)
     p.set_defaults(func=cmd_evaluate)
 
+
+def _add_benchmark(top: Any) -> None:
     p = top.add_parser("run", help="the main job: a suite's grid of runs, then its board")
-    p.add_argument("--suite", required=True, help="smoke, quick, standard or a suite file")
-    p.add_argument("--methods", default=None, metavar="A,B", help="a subset of the suite's")
-    p.add_argument("--seeds", type=_positive("--seeds"), default=None,
-                   help="seeds per (scenario, method) (default: the suite's)")
+    _suite_option(p)
+    _methods_option(p)
     _executor_options(p)
-    p.add_argument("--out", default=None, metavar="DIR", help="default out/suites/<suite>")
+    _out_option(p, metavar="DIR", required=False, help="default out/suites/<suite>")
     p.add_argument("--board", default=None, metavar="DIR", help="default leaderboards/<suite>")
     p.add_argument("--no-board", action="store_true", help="only the runs")
+    _json_option(p)
     p.set_defaults(func=cmd_run)
 
     lb = top.add_parser("leaderboard", help="ranked boards from RunResults")
-    lb_sub = lb.add_subparsers(dest="action", required=True, parser_class=_Parser)
-    p = lb_sub.add_parser("build", help="README.md, results.json, index.html, runs/")
-    p.add_argument("--suite", required=True)
+    sub = lb.add_subparsers(dest="action", required=True, parser_class=_Parser)
+    p = sub.add_parser("build", help="README.md, results.json, index.html, runs/")
+    _suite_option(p)
     p.add_argument("--runs", action="append", default=[], metavar="DIR",
                    help="RunResult directories, repeatable (default: the board's runs/ and "
                         "out/suites/<suite>/runs)")
-    p.add_argument("--out", default=None, metavar="DIR", help="default leaderboards/<suite>")
-    p.add_argument("--reps", type=_positive("--reps"), default=2000, help="bootstrap replicates")
+    _out_option(p, metavar="DIR", required=False,
+                help="default leaderboards/<suite>; replaces only a board")
+    p.add_argument("--reps", type=_whole("--reps", 1, 100_000), default=2000,
+                   help="bootstrap replicates")
+    _json_option(p)
     p.set_defaults(func=cmd_leaderboard_build)
 
     p = top.add_parser("submit", help="validate, check and run a submission; add it to the board")
     p.add_argument("file", metavar="FILE.yaml")
     _executor_options(p)
-    p.add_argument("--out", default=None, metavar="DIR", help="default out/suites/<suite>")
+    _limits_options(p)
+    _out_option(p, metavar="DIR", required=False, help="default out/suites/<suite>")
+    _json_option(p)
     p.set_defaults(func=cmd_submit)
 
     p = top.add_parser("verify", help="re-run a sample of a board's runs; do they reproduce?")
     p.add_argument("directory", metavar="DIR", help="a board or a runs directory")
-    p.add_argument("--sample", type=_positive("--sample"), default=2)
-    p.add_argument("--seed", type=_seed, default=0)
+    p.add_argument("--sample", type=_whole("--sample", 1, 10_000), default=2)
+    _seed_option(p)
+    p.add_argument("--agent", default=None, metavar="MODULE:CLASS",
+                   help="the code to re-run submitted agents with (never taken from the files)")
+    _limits_options(p)
+    _json_option(p)
     p.set_defaults(func=cmd_verify)
 
+
+def _add_perf(top: Any) -> None:
     pe = top.add_parser("perf", help="throughput figures against the raw simulator")
-    pe_sub = pe.add_subparsers(dest="action", required=True, parser_class=_Parser)
-    p = pe_sub.add_parser("env", help="env agent-steps/s vs the raw simulator, same run")
-    p.add_argument("name", metavar="NAME")
-    p.add_argument("--split", default="train")
-    p.add_argument("--steps", type=_positive("--steps"), default=200, help="policy steps")
-    p.add_argument("--seed", type=_seed, default=0)
+    sub = pe.add_subparsers(dest="action", required=True, parser_class=_Parser)
+    p = sub.add_parser("env", help="env agent-steps/s vs the raw simulator, same run")
+    _scenario_option(p)
+    p.add_argument("--steps", type=_whole("--steps", 1, 10**6), default=200, help="policy steps")
+    _seed_option(p)
     p.add_argument("--engine", choices=("fast", "stock"), default=None,
                    help="highway-env engine for the wrapper figures (default: the scenario's)")
     p.add_argument("--compare-stock", action="store_true",
                    help="highway-env: also the stock engine, same run (speedup = fast / stock)")
-    p.add_argument("--json", action="store_true")
+    _json_option(p)
     p.set_defaults(func=cmd_perf_env)
-    p = pe_sub.add_parser("identity", help="highway-env: fast and stock engines, bit for bit")
+    p = sub.add_parser("identity", help="highway-env: fast and stock engines, bit for bit")
     p.add_argument("names", nargs="*", metavar="NAME",
                    help="highway-env scenarios (default: all of the suite's)")
     p.add_argument("--split", default="train")
-    p.add_argument("--seeds", type=_positive("--seeds"), default=20)
-    p.add_argument("--steps", type=_positive("--steps"), default=200,
+    p.add_argument("--seeds", type=_whole("--seeds", 1, 10_000), default=20)
+    p.add_argument("--steps", type=_whole("--steps", 1, 10**6), default=200,
                    help="policy steps per seed (episodes that end are followed by the next)")
-    p.add_argument("--seed", type=_seed, default=0, help="first seed")
+    _seed_option(p, help="first seed")
     p.add_argument("--policy", default="expert,random", help="expert, random or both")
-    p.add_argument("--json", action="store_true")
+    _json_option(p)
     p.set_defaults(func=cmd_perf_identity)
-    p = pe_sub.add_parser("grid", help="a suite's grid: wall time per worker count, same run")
-    p.add_argument("--suite", default="smoke")
+    p = sub.add_parser("grid", help="a suite's grid: wall time per worker count, same run")
+    _suite_option(p, default="smoke")
     p.add_argument("--executor", choices=("local", "ray"), default="local")
-    p.add_argument("--workers", type=_workers, default=[1, 2], metavar="N[,N...]")
-    p.add_argument("--methods", default=None, metavar="A,B")
-    p.add_argument("--seeds", type=_positive("--seeds"), default=None)
-    p.add_argument("--json", action="store_true")
+    p.add_argument("--workers", type=_workers_list, default=[1, 2], metavar="N[,N...]")
+    _methods_option(p)
+    _json_option(p)
     p.set_defaults(func=cmd_perf_grid)
-    p = pe_sub.add_parser("sample", help="dataset sampling agent-steps/s per worker count")
-    p.add_argument("name", metavar="NAME")
-    p.add_argument("--split", default="train")
-    p.add_argument("--workers", type=_workers, default=[1, 2], metavar="N[,N...]")
-    p.add_argument("--episodes", type=_positive("--episodes"), default=4)
-    p.add_argument("--seed", type=_seed, default=0)
+    p = sub.add_parser("sample", help="dataset sampling agent-steps/s per worker count")
+    _scenario_option(p)
+    p.add_argument("--workers", type=_workers_list, default=[1, 2], metavar="N[,N...]")
+    _episodes_option(p, default=4)
+    _seed_option(p)
     p.add_argument("--engine", choices=("fast", "stock"), default=None)
-    p.add_argument("--json", action="store_true")
+    _json_option(p)
     p.set_defaults(func=cmd_perf_sample)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(prog="roadmimic", description=__doc__.splitlines()[0])
+    top = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    for add in (_add_scenarios, _add_demos, _add_methods, _add_benchmark, _add_perf):
+        add(top)
     return parser
 
 
@@ -618,17 +759,28 @@ def main(argv: Sequence[str] | None = None) -> int:
             # the networks are small: extra threads only add overhead, and on a shared
             # machine they oversubscribe the cores
             torch.set_num_threads(1)
-        return args.func(args)
-    except (InputError, UsageError, ScenarioError, datasets.DatasetError, TrainingError, SuiteError,
-            LeaderboardError, SubmissionError) as exc:
-        for line in str(exc).splitlines():
-            print(f"roadmimic: error: {line}", file=sys.stderr)
+        out = args.func(args)
+        emit(out, getattr(args, "json", False))
+        return out.code
+    except InputError as exc:
+        for problem in exc.entries:
+            print(f"roadmimic: error: {_message(problem)}", file=sys.stderr)
+        if exc.entries and exc.entries[0].where == "<stdout>":
+            _silence_stdout()
         return 2
     except KeyboardInterrupt:
         print("roadmimic: interrupted", file=sys.stderr)
         return 130
     except BrokenPipeError:
+        _silence_stdout()
         return 0
+
+
+def _silence_stdout() -> None:
+    """Point stdout at /dev/null, so the interpreter's last flush cannot fail again."""
+    with contextlib.suppress(OSError, ValueError):
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
 
 
 if __name__ == "__main__":

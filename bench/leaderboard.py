@@ -20,14 +20,16 @@ pairwise probability of improvement; methods whose headline CIs overlap share a 
 
 Output: ``README.md`` (ranked table), ``results.json`` (everything machine-readable), ``index.html``
 and ``plots/`` (compounding-error curves, mistakes-so-far, per-family CIs, realism histograms,
-probability of improvement), and ``runs/`` (the raw RunResults the board was built from). The
-board directory is written under a temporary name and swapped in whole.
+probability of improvement), ``runs/`` (the raw RunResults the board was built from) and
+``submissions/`` (the files of the submissions on it). The board directory is written under a
+temporary name and swapped in whole (``envs.outputs.replacing``), so it changes whole or not at
+all; ``update`` is the one board update of ``roadmimic run`` and ``roadmimic submit``. Every
+RunResult is checked first (bench/results.py).
 """
 
 from __future__ import annotations
 
 import html
-import json
 import math
 import shutil
 from collections import defaultdict
@@ -36,9 +38,10 @@ from typing import Any
 
 import numpy as np
 
-from roadmimic.bench import ranking
+from roadmimic.bench import ranking, results
 from roadmimic.bench.suites import REFERENCE_METHODS
 from roadmimic.envs import outputs
+from roadmimic.envs.userinput import InputError, Problem, to_json
 
 BOARD_SCHEMA = 1
 # A normalised metric is floored here: where the references nearly coincide (random on merge
@@ -46,11 +49,9 @@ BOARD_SCHEMA = 1
 # the headline. -1 = "as far below random as random is below the expert".
 SCORE_FLOOR = -1.0
 FAMILIES = ("covariate_shift", "compounding", "occupancy", "realism", "safety")
-REQUIRED_KEYS = ("schema_version", "run_id", "suite", "scenario", "method", "seed", "splits",
-                 "resources", "provenance")
 
 
-class LeaderboardError(ValueError):
+class LeaderboardError(InputError):
     """RunResults that cannot make a board; the message names the file."""
 
 
@@ -69,26 +70,19 @@ def family_metrics(metrics: dict[str, float]) -> dict[str, list[str]]:
 
 
 def load_runs(directories: list[Path]) -> list[dict[str, Any]]:
+    """Every RunResult in ``directories``, each checked; a later directory's run replaces an
+    earlier one with the same run id."""
     runs: dict[str, dict[str, Any]] = {}
     for directory in directories:
         if not Path(directory).is_dir():
-            raise LeaderboardError(f"--runs {directory}: no such directory")
+            raise LeaderboardError(Problem(f"{directory}: no such directory", "runs"))
         for path in sorted(Path(directory).glob("*.json")):
-            try:
-                data = json.loads(path.read_text())
-            except (json.JSONDecodeError, UnicodeDecodeError) as err:
-                raise LeaderboardError(f"{path}: not valid JSON ({err})") from None
-            if not isinstance(data, dict):
-                raise LeaderboardError(f"{path}: expected a RunResult object")
-            missing = [k for k in REQUIRED_KEYS if k not in data]
-            if missing:
-                raise LeaderboardError(f"{path}: {missing[0]}: missing (not a RunResult)")
-            if "train" not in data["splits"]:
-                raise LeaderboardError(f"{path}: splits.train: missing")
+            data = results.load_run(path)
             data["_file"] = str(path)
-            runs[data["run_id"]] = data  # later directories win: a re-run replaces
+            runs[data["run_id"]] = data
     if not runs:
-        raise LeaderboardError(f"no RunResult files in {', '.join(map(str, directories))}")
+        raise LeaderboardError(Problem(f"no RunResult files in "
+                                       f"{', '.join(map(str, directories))}", "runs"))
     return list(runs.values())
 
 
@@ -136,8 +130,8 @@ def score_runs(runs: list[dict[str, Any]]) -> dict[str, Any]:
         for split, s in r["splits"].items():
             ref = refs.get((scenario, split), {})
             if not all(m in ref for m in REFERENCE_METHODS):
-                raise LeaderboardError(f"{r['_file']}: no expert and random runs for "
-                                       f"{scenario}/{split} to normalise against")
+                raise LeaderboardError(Problem(f"no expert and random runs for {scenario}/{split}"
+                                               " to normalise against", where=r["_file"]))
             r["scores"][split] = _family_scores(s["metrics"], ref)
         shift = [r["scores"][sp]["headline"] for sp in r["scores"] if sp != "train"]
         r["scores"]["shift"] = {"headline": _finite_mean(shift)}
@@ -467,15 +461,24 @@ stratified-bootstrap 95% CIs; overlapping CIs share a rank.</p>
 """
 
 
-def build(suite: str, run_dirs: list[Path], out: Path, *, reps: int = 2000) -> dict[str, Any]:
+def update(suite: str, board: Path, runs: Path, *,
+           submission: tuple[str, Path] | None = None) -> dict[str, Any]:
+    """The board after a grid: its own runs (submissions stay on it) and those in ``runs`` (a
+    run with the same id replaces the board's), with ``submission`` (name, file) added."""
+    dirs = [d for d in (Path(board) / "runs", Path(runs)) if d.is_dir()]
+    return build(suite, dirs, board, submission=submission)
+
+
+def build(suite: str, run_dirs: list[Path], out: Path, *, reps: int = 2000,
+          submission: tuple[str, Path] | None = None) -> dict[str, Any]:
     """Write the board for ``suite`` from the RunResults in ``run_dirs`` into ``out`` (which may
-    replace only a board)."""
+    replace only a board), with ``submission`` (name, file) added to its submissions."""
     outputs.check_output(Path(out), kind="board", force=True)
     runs = load_runs([Path(d) for d in run_dirs])
     other = sorted({r["suite"] for r in runs} - {suite})
     if other:
-        raise LeaderboardError(f"--runs: results from another suite ({', '.join(other)}); "
-                               f"this board is {suite}")
+        raise LeaderboardError(Problem(f"results from another suite ({', '.join(other)}); "
+                                       f"this board is {suite}", "runs"))
     references = score_runs(runs)
     board = aggregate(runs, reps=reps)
     out = Path(out)
@@ -485,13 +488,17 @@ def build(suite: str, run_dirs: list[Path], out: Path, *, reps: int = 2000) -> d
             shutil.copyfile(r["_file"], tmp / "runs" / Path(r["_file"]).name)
         if (out / "submissions").is_dir():
             shutil.copytree(out / "submissions", tmp / "submissions")
+        if submission is not None:
+            name, file = submission
+            (tmp / "submissions").mkdir(exist_ok=True)
+            shutil.copyfile(file, outputs.inside(tmp, "submissions", f"{name}.yaml"))
         plots = render_plots(board, runs, tmp / "plots")
-        results = {"schema_version": BOARD_SCHEMA, "suite": suite, "commits": _commits(runs),
+        board_json = {"schema_version": BOARD_SCHEMA, "suite": suite, "commits": _commits(runs),
                    "references": references, "families": FAMILIES, **board,
                    "runs": [{"run_id": r["run_id"], "scenario": r["scenario"],
                              "method": r["method"], "seed": r["seed"], "scores": r["scores"],
                              "file": f"runs/{Path(r['_file']).name}"} for r in runs]}
-        (tmp / "results.json").write_text(json.dumps(results, indent=2, default=float) + "\n")
+        (tmp / "results.json").write_text(to_json(board_json))
         (tmp / "README.md").write_text(render_readme(suite, board, runs))
         (tmp / "index.html").write_text(render_html(suite, board, runs, plots))
-    return results
+    return board_json

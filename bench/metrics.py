@@ -1,4 +1,5 @@
-"""Metrics of covariate shift between a learner's rollouts and the expert's (DESIGN: Metrics).
+"""Metrics of covariate shift between a learner's rollouts and the expert's
+(docs/architecture.md#metrics-and-the-theory-they-stand-on).
 
 Every function is pure: numpy arrays in, floats or arrays out, no simulator and no files (except
 the realism configuration). Inputs are built by ``bench.evaluation`` from the uniform kinematic
@@ -25,7 +26,7 @@ from typing import Any, NamedTuple
 import numpy as np
 from scipy.spatial.distance import cdist
 
-from roadmimic.bench.yamlfile import read_mapping
+from roadmimic.envs.userinput import Field, Validator, read_yaml
 
 FEATURES: tuple[str, ...] = (
     "speed",
@@ -145,73 +146,45 @@ class RealismConfig:
     features: dict[str, FeatureBins]
 
 
-def _is_number(value: Any) -> bool:
-    return isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value)
-
-
-def _is_whole(value: Any) -> bool:
-    return isinstance(value, int) and not isinstance(value, bool)
+_FEATURE_BINS = Field(dict, "histogram of one feature", required=True, schema={
+    "range": Field(list, "[lo, hi] in SI units", required=True, length=2,
+                   items=Field((int, float), required=True)),
+    "bins": Field(int, "equal-width bins", required=True, min=1, max=10_000),
+    "weight": Field((int, float), "weight in the meta-metric", required=True, min=0, max=1e6)})
+# bench/realism.yaml (docs/architecture.md#realism)
+REALISM_SCHEMA: dict[str, Field] = {
+    "version": Field(int, "configuration version", required=True, min=1),
+    "smoothing": Field((int, float), "pseudo-count per bin", required=True, above=0, max=1e6),
+    "features": Field(dict, "one histogram per feature", required=True,
+                      schema={name: _FEATURE_BINS for name in FEATURES}),
+}
 
 
 def load_realism_config(path: str | Path | None = None) -> RealismConfig:
     """Read and validate a realism configuration; ``None`` reads the packaged ``realism.yaml``.
 
     Raises:
-        ValueError: one line naming the file and the field path, e.g.
-            ``realism.yaml: features.speed.bins: expected a whole number > 0, got -3``.
+        InputError: one line per problem naming the file, line and field path, e.g.
+            ``realism.yaml:24: features.speed.bins: must be >= 1, got -3``.
     """
     file = Path(path) if path is not None else REALISM_CONFIG
-
-    def fail(field: str, what: str) -> ValueError:
-        return ValueError(f"{file}: {field}: {what}")
-
-    data = read_mapping(file, known=("version", "smoothing", "features"),
-                        required=("version", "smoothing", "features"))
-
-    version, smoothing, features = data["version"], data["smoothing"], data["features"]
-    if not _is_whole(version) or version < 1:
-        raise fail("version", f"expected a whole number >= 1, got {version!r}")
-    if not _is_number(smoothing) or smoothing <= 0:
-        raise fail("smoothing", f"expected a number > 0, got {smoothing!r}")
-    if not isinstance(features, dict):
-        raise fail("features", f"expected a mapping, got {type(features).__name__}")
-    for name in features:
-        if name not in FEATURES:
-            expected = ", ".join(FEATURES)
-            raise fail(f"features.{name}", f"unknown feature (expected one of {expected})")
-
-    bins_of: dict[str, FeatureBins] = {}
-    for name in FEATURES:
-        where = f"features.{name}"
-        entry = features.get(name)
-        if entry is None:
-            raise fail(where, "missing")
-        if not isinstance(entry, dict):
-            raise fail(where, f"expected a mapping, got {type(entry).__name__}")
-        for key in ("range", "bins", "weight"):
-            if key not in entry:
-                raise fail(f"{where}.{key}", "missing")
-        for key in entry:
-            if key not in ("range", "bins", "weight"):
-                raise fail(f"{where}.{key}", "unknown field (expected range, bins, weight)")
-        value_range, bins, weight = entry["range"], entry["bins"], entry["weight"]
-        if not (
-            isinstance(value_range, list)
-            and len(value_range) == 2
-            and all(_is_number(v) for v in value_range)
-        ):
-            raise fail(f"{where}.range", f"expected [lo, hi] (two numbers), got {value_range!r}")
-        lo, hi = value_range
+    data, lines = read_yaml(file)
+    v = Validator(str(file), lines)
+    v.mapping(data, REALISM_SCHEMA)
+    v.raise_problems()
+    for name, entry in data["features"].items():
+        lo, hi = entry["range"]
         if lo >= hi:
-            raise fail(f"{where}.range", f"expected lo < hi, got [{lo}, {hi}]")
-        if not _is_whole(bins) or bins < 1:
-            raise fail(f"{where}.bins", f"expected a whole number > 0, got {bins!r}")
-        if not _is_number(weight) or weight < 0:
-            raise fail(f"{where}.weight", f"expected a number >= 0, got {weight!r}")
-        bins_of[name] = FeatureBins(float(lo), float(hi), bins, float(weight))
-    if sum(b.weight for b in bins_of.values()) <= 0:
-        raise fail("features", "weights sum to 0; the meta-metric needs a positive weight")
-    return RealismConfig(version=version, smoothing=float(smoothing), features=bins_of)
+            v.problem(f"features.{name}.range", f"expected lo < hi, got [{lo}, {hi}]")
+    if sum(entry["weight"] for entry in data["features"].values()) <= 0:
+        v.problem("features", "weights sum to 0; the meta-metric needs a positive weight")
+    v.raise_problems()
+    bins_of = {name: FeatureBins(float(data["features"][name]["range"][0]),
+                                 float(data["features"][name]["range"][1]),
+                                 data["features"][name]["bins"],
+                                 float(data["features"][name]["weight"])) for name in FEATURES}
+    return RealismConfig(version=data["version"], smoothing=float(data["smoothing"]),
+                         features=bins_of)
 
 
 def _bin_index(values: np.ndarray, bins: FeatureBins) -> np.ndarray:

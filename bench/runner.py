@@ -9,7 +9,12 @@ plain-dict ``RunSpec`` and return the RunResult to the driver, which alone write
 so the two executors give the same files.
 
 Layout under ``--out`` (default ``out/suites/<suite>``): ``demos/<scenario>/`` (one expert
-dataset per scenario), ``policies/<run id>/`` (safetensors + JSON), ``runs/<run id>.json``.
+dataset per scenario), ``policies/<run id>/`` (safetensors + JSON), ``runs/<run id>.json``, and
+``.scratch/`` (simulator and sandbox working files). One grid at a time writes into an output
+directory (``envs.outputs.lock``); at start it removes the temporaries of killed runs, never those
+of a live one. Worker processes die with the driver. A submitted agent's runs go through the
+sandbox (bench/sandbox.py), with its time and memory limits; a run that fails there is a failed
+run with its one-line reason.
 """
 
 from __future__ import annotations
@@ -21,7 +26,6 @@ import json
 import multiprocessing
 import os
 import platform
-import shutil
 import subprocess
 import sys
 import time
@@ -29,12 +33,14 @@ from collections.abc import Callable, Iterable, Iterator
 from pathlib import Path
 from typing import Any
 
-from roadmimic import envs
+from roadmimic import agents, envs
 from roadmimic.agents.data import datasets
-from roadmimic.bench import evaluation
+from roadmimic.bench import evaluation, results, sandbox
+from roadmimic.bench.results import RESULT_SCHEMA
 from roadmimic.bench.suites import Suite
+from roadmimic.envs import outputs
+from roadmimic.envs.userinput import InputError, Problem, Validator
 
-RESULT_SCHEMA = 1
 # beside the simulators datasets record: what training and scoring depend on
 TRAINING_PACKAGES = ("torch", "stable-baselines3", "scikit-learn", "scipy", "safetensors")
 REPO = Path(__file__).resolve().parent.parent
@@ -66,11 +72,14 @@ class RunSpec:
         return f"{self.scenario}__{self.method}__s{self.seed}"
 
     @classmethod
-    def from_dict(cls, data: dict[str, Any]) -> RunSpec:
-        fields = {f.name for f in dataclasses.fields(cls)}
-        data = {k: v for k, v in data.items() if k in fields}
+    def from_dict(cls, data: Any, where: str = "spec") -> RunSpec:
+        """The spec ``data`` describes, checked against ``results.RUN_SPEC`` (``ResultError``)."""
+        v = Validator(where)
+        v.mapping(data, results.RUN_SPEC)
+        v.raise_problems(results.ResultError)
+        data = dict(data)
         data["splits"] = tuple(data["splits"])
-        data["horizons"] = tuple(data["horizons"])
+        data["horizons"] = tuple(float(h) for h in data["horizons"])
         return cls(**data)
 
 
@@ -94,9 +103,10 @@ def plan(suite: Suite, out: Path, *, methods: Iterable[str] | None = None,
                     eval_seeds={s: suite.eval_seed_for(sc.name, s) for s in sc.splits},
                     eval_episodes=suite.eval_episodes, horizons=suite.horizons,
                     budget=dataclasses.asdict(suite.budget),
-                    demos=str(out / "demos" / sc.name), demo_episodes=suite.demo_episodes,
-                    demo_seed=suite.demo_seed,
-                    policy_dir=str(out / "policies" / f"{sc.name}__{method}__s{seed}"),
+                    demos=str(outputs.inside(out, "demos", sc.name)),
+                    demo_episodes=suite.demo_episodes, demo_seed=suite.demo_seed,
+                    policy_dir=str(outputs.inside(out, "policies",
+                                                  f"{sc.name}__{method}__s{seed}")),
                     submission=submission)
                 specs.append(spec)
     return specs
@@ -130,34 +140,56 @@ def provenance(demos: Path | None = None) -> dict[str, Any]:
 
 
 def run_one(spec_data: dict[str, Any]) -> dict[str, Any]:
-    """Train and evaluate one run; returns its RunResult (the driver writes it)."""
+    """Train and evaluate one run; returns its RunResult (the driver writes it). A submitted
+    agent's actions are checked at every step (``agents.testing.CheckedAgent``)."""
     import torch
 
     from roadmimic.agents.api import Budget
+    from roadmimic.agents.testing import CheckedAgent
     from roadmimic.bench import training
 
     torch.set_num_threads(1)  # one core per run: the executor parallelises across runs
     spec = RunSpec.from_dict(spec_data)
     scenario = envs.load_scenario(spec.scenario)
-    agent = training.train(spec.agent, spec.scenario, demos=Path(spec.demos),
-                           out=Path(spec.policy_dir), seed=spec.seed, settings=spec.settings,
-                           budget=Budget(**spec.budget), force=True)
+    trained = training.train(spec.agent, spec.scenario, demos=Path(spec.demos),
+                             out=Path(spec.policy_dir), seed=spec.seed, settings=spec.settings,
+                             budget=Budget(**spec.budget), force=True)
+    agent = CheckedAgent(trained, trained.action_space) if agents.is_entry_point(spec.agent) \
+        else trained
     splits = {}
     for split in spec.splits:
         splits[split] = evaluation.evaluate_policy(
             agent, scenario, split=split, episodes=spec.eval_episodes,
             seed=spec.eval_seeds[split], horizons=spec.horizons)
-    usage = dataclasses.asdict(agent.usage)
+    usage = dataclasses.asdict(trained.usage)
     return {
         "schema_version": RESULT_SCHEMA, "run_id": spec.run_id, "suite": spec.suite,
         "scenario": {"name": scenario.name, "hash": scenario.hash}, "method": spec.method,
-        "agent": spec.agent, "config": dataclasses.asdict(agent.config), "seed": spec.seed,
+        "agent": spec.agent, "config": dataclasses.asdict(trained.config), "seed": spec.seed,
         "budget": spec.budget, "submission": spec.submission,
         "resources": {**usage, "train_seconds": usage["wall_seconds"],
                       "eval_seconds": sum(s["wall_seconds"] for s in splits.values())},
         "splits": splits, "spec": dataclasses.asdict(spec),
         "provenance": provenance(Path(spec.demos)),
     }
+
+
+def sandboxed(spec: RunSpec) -> bool:
+    """Does this run go through the sandbox? A submission's runs and any entry point do."""
+    return spec.submission is not None or agents.is_entry_point(spec.agent)
+
+
+def run_task(task: dict[str, Any]) -> dict[str, Any]:
+    """One grid task (``{"spec": ..., "limits": ...}``): ``run_one`` here, or in the sandbox for a
+    submitted agent (``sandboxed``), whose answer is checked as a RunResult."""
+    spec = RunSpec.from_dict(task["spec"])
+    if not sandboxed(spec) or sandbox.inside():
+        return run_one(task["spec"])
+    answer = sandbox.run("run", task["spec"], limits=sandbox.Limits(**task["limits"]))
+    result = results.check_run(answer, f"the sandbox's answer for {spec.run_id}")
+    if result["spec"] != json.loads(json.dumps(task["spec"])):
+        raise sandbox.AgentFailure(f"{spec.run_id}: the answer is for another run")
+    return result
 
 
 def make_demos(args: dict[str, Any]) -> str:
@@ -175,9 +207,12 @@ Outcome = tuple[dict, Any, BaseException | None]
 
 def local_executor(fn: Callable[[dict], Any], tasks: list[dict], workers: int
                    ) -> Iterator[Outcome]:
-    """Spawned processes: each has its own simulator (libsumo allows one per process)."""
+    """Spawned processes: each has its own simulator (libsumo allows one per process), and
+    dies with the driver."""
     ctx = multiprocessing.get_context("spawn")
-    with concurrent.futures.ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
+    with concurrent.futures.ProcessPoolExecutor(max_workers=workers, mp_context=ctx,
+                                                initializer=outputs.die_with_parent,
+                                                initargs=(os.getpid(),)) as pool:
         futures = {pool.submit(fn, t): t for t in tasks}
         for fut in concurrent.futures.as_completed(futures):
             error = fut.exception()
@@ -197,8 +232,11 @@ def ray_executor(fn: Callable[[dict], Any], tasks: list[dict], workers: int,
         else:
             # the working directory too: a submission's module:Class may live there
             path = os.pathsep.join([str(REPO), os.getcwd()])
+            env = {"PYTHONPATH": path}
+            if outputs.SCRATCH_ENV in os.environ:
+                env[outputs.SCRATCH_ENV] = os.environ[outputs.SCRATCH_ENV]
             ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False,
-                     runtime_env={"env_vars": {"PYTHONPATH": path}})
+                     runtime_env={"env_vars": env})
     try:
         remote = ray.remote(num_cpus=1)(fn)
         pending = {remote.remote(t): t for t in tasks}
@@ -221,44 +259,56 @@ def executor_for(name: str, workers: int, address: str | None = None
         return lambda fn, tasks: local_executor(fn, tasks, workers)
     if name == "ray":
         return lambda fn, tasks: ray_executor(fn, tasks, workers, address)
-    raise ValueError(f"--executor: unknown executor {name!r} (local, ray)")
+    raise InputError(Problem(f"unknown executor {name!r} (local, ray)", "executor"))
 
 
 # ---- the grid ----
 
 def result_path(out: Path, spec: RunSpec) -> Path:
-    return out / "runs" / f"{spec.run_id}.json"
+    return outputs.inside(out, "runs", f"{spec.run_id}.json")
 
 
 def finished(path: Path, spec: RunSpec) -> bool:
     """A complete result for this run (atomic writes mean a file is whole or absent; a file
     from another spec — other settings, seeds or budget — is not this run's)."""
     try:
-        data = json.loads(path.read_text())
-    except (OSError, json.JSONDecodeError, UnicodeDecodeError):
+        data = results.load_run(path)
+    except InputError:
         return False
-    return (isinstance(data, dict) and data.get("schema_version") == RESULT_SCHEMA
-            and data.get("spec") == json.loads(json.dumps(dataclasses.asdict(spec))))
-
-
-def _sweep_temporaries(out: Path) -> None:
-    """Remove what a killed run left half-written (never a finished file)."""
-    for sub in ("runs", "policies", "demos"):
-        for tmp in (out / sub).glob(".*.tmp-*"):
-            shutil.rmtree(tmp, ignore_errors=True) if tmp.is_dir() else tmp.unlink(missing_ok=True)
+    return data["spec"] == json.loads(json.dumps(dataclasses.asdict(spec)))
 
 
 def run_grid(suite: Suite, specs: list[RunSpec], out: Path, *, executor: str = "local",
              workers: int = 1, address: str | None = None,
+             limits: sandbox.Limits = sandbox.DEFAULT_LIMITS,
              log: Callable[[str], None] = print) -> dict[str, Any]:
-    """Run every spec not yet finished; returns counts and wall time."""
-    from roadmimic.bench.training import write_json
-
+    """Run every spec not yet finished, holding ``out``'s lock; returns counts and wall time,
+    and the one-line reason of each failed run."""
     out = Path(out)
+    with outputs.lock(out, f"roadmimic grid {suite.name}"):
+        scratch = out / ".scratch"
+        previous = os.environ.get(outputs.SCRATCH_ENV)
+        os.environ[outputs.SCRATCH_ENV] = str(scratch)  # the workers' simulators work there
+        try:
+            return _run_grid(suite, specs, out, executor, workers, address, limits, log)
+        finally:
+            if previous is None:
+                os.environ.pop(outputs.SCRATCH_ENV, None)
+            else:
+                os.environ[outputs.SCRATCH_ENV] = previous
+
+
+def _run_grid(suite: Suite, specs: list[RunSpec], out: Path, executor: str, workers: int,
+              address: str | None, limits: sandbox.Limits, log: Callable[[str], None]
+              ) -> dict[str, Any]:
     start = time.perf_counter()
-    for sub in ("runs", "policies", "demos"):
-        (out / sub).mkdir(parents=True, exist_ok=True)
-    _sweep_temporaries(out)
+    for sub in ("runs", "policies", "demos", ".scratch"):
+        try:
+            (out / sub).mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise outputs.OutputError(Problem(f"{out / sub}: cannot write there: "
+                                              f"{exc.strerror}", "out")) from None
+        outputs.sweep(out / sub)  # what killed runs left half-written
     run = executor_for(executor, workers, address)
 
     todo = [s for s in specs if not finished(result_path(out, s), s)]
@@ -283,14 +333,17 @@ def run_grid(suite: Suite, specs: list[RunSpec], out: Path, *, executor: str = "
             log(f"  demos {task['scenario']}: {task['out']}")
 
     done = 0
-    failed: list[str] = []
-    for task, result, error in run(run_one, [dataclasses.asdict(s) for s in todo]):
-        spec = RunSpec.from_dict(task)
+    failed: dict[str, str] = {}
+    tasks = [{"spec": dataclasses.asdict(s), "limits": dataclasses.asdict(limits)} for s in todo]
+    for task, result, error in run(run_task, tasks):
+        spec = RunSpec.from_dict(task["spec"])
         if error is not None:
-            failed.append(spec.run_id)
-            log(f"[failed] {spec.run_id}: {type(error).__name__}: {error}")
+            reason = str(error) if isinstance(error, sandbox.AgentFailure | InputError) \
+                else f"{type(error).__name__}: {error}"
+            failed[spec.run_id] = reason.splitlines()[0] if reason else type(error).__name__
+            log(f"[failed] {spec.run_id}: {failed[spec.run_id]}")
             continue
-        write_json(result_path(out, spec), result)
+        results.write_run(result_path(out, spec), result)
         done += 1
         train_metrics = result["splits"]["train"]["metrics"]
         log(f"[{skipped + done}/{len(specs)}] {spec.run_id}: error on own states "

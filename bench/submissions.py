@@ -12,42 +12,68 @@ the suite and seeds to run::
     suite: quick
     seeds: 2                      # optional, default: the suite's
 
-The file is read with ``yaml.safe_load`` and only ever as data: nothing in it is evaluated, and
-no pickle is ever loaded (policies are safetensors + JSON). Submitting validates the file, runs
-the public conformance check (``agents.testing.check_agent``) on the agent, runs the suite's grid
-for it, copies the file to ``leaderboards/<suite>/submissions/`` and rebuilds the board.
+The file is read by the strict reader of ``envs.userinput`` and only ever as data: nothing in it
+is evaluated, and no pickle is ever loaded (policies are safetensors + JSON). Submitting validates
+the file (``SUBMISSION``), runs the public conformance check (``agents.testing.check_agent``) on the
+agent and then the suite's grid for it — both in the sandbox (bench/sandbox.py), with a
+wall-clock and a memory limit, since the agent's code is a stranger's — and, only when every run
+succeeded, rebuilds the board with the submission file in it (``leaderboard.update``): the board
+changes whole or not at all.
 
 ``verify`` re-runs a seeded sample of a directory's runs from the specs recorded in their
-RunResults and reports, per run, whether every metric reproduces.
+RunResults and reports, per run, whether every metric reproduces. It never imports code a
+RunResult names: a run of a submitted agent is re-run only with the code the user names
+(``agent="module:Class"``, ``verify --agent``), in the sandbox.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import json
 import math
 import re
-import shutil
-import tempfile
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from roadmimic import agents
+from roadmimic.agents import settings as method_settings
 from roadmimic.agents.data import datasets
-from roadmimic.bench import runner
-from roadmimic.bench.suites import REFERENCE_METHODS, Suite, SuiteError, load_suite
-from roadmimic.bench.yamlfile import read_mapping
+from roadmimic.bench import results, runner, sandbox
+from roadmimic.bench.suites import MAX_SEEDS, REFERENCE_METHODS, Suite, SuiteError, load_suite
+from roadmimic.envs import outputs
+from roadmimic.envs.userinput import (
+    Field,
+    InputError,
+    Problem,
+    Validator,
+    name_field,
+    read_yaml,
+)
 
-NAME = re.compile(r"^[a-z0-9][a-z0-9_-]{0,39}$")
-ENTRY_POINT = re.compile(r"^[A-Za-z_][\w.]*:[A-Za-z_]\w*$")
-KNOWN_KEYS = {"name", "authors", "agent", "suite", "seeds", "description", "contact"}
 # Metrics that measure the machine, not the method: left out of reproduction checks.
 UNTIMED = ("wall_seconds", "train_seconds", "eval_seconds")
 
+SUBMISSION: dict[str, Field] = {
+    "name": name_field("the name on the board", required=True),
+    "authors": Field(list, "authors", required=True, min_items=1, max_items=100,
+                     items=Field(str, "an author", required=True, max_length=200,
+                                 pattern=re.compile(r"[^\n]*\S[^\n]*"), rule="a name")),
+    "agent": Field(dict, "the agent: method or entry_point, and settings", required=True,
+                   schema={
+                       "method": Field(str, "a built-in method", choices=tuple(agents.METHODS)),
+                       "entry_point": Field(str, "an agents.Agent subclass",
+                                            pattern=agents.ENTRY_POINT, rule="module:Class",
+                                            max_length=300),
+                       "settings": Field(dict, "the agent's settings")}),
+    "suite": name_field("the suite to run", required=True),
+    "seeds": Field(int, "seeds per scenario (default: the suite's)", min=1, max=MAX_SEEDS),
+    "description": Field(str, "what the method is", max_length=2000),
+    "contact": Field(str, "how to reach the authors", max_length=200),
+}
 
-class SubmissionError(ValueError):
+
+class SubmissionError(InputError):
     """A submission file or directory that cannot be used; names the file and field."""
 
 
@@ -63,120 +89,82 @@ class Submission:
 
 
 def load_submission(path: str | Path) -> Submission:
+    """Read and check a submission file, without running any of it: an entry point's settings
+    are checked by the conformance check, in the sandbox."""
     path = Path(path)
-    where = f"{path.name}: "
     if path.suffix not in (".yaml", ".yml"):
-        raise SubmissionError(f"{path}: expected a .yaml submission file")
-    data = read_mapping(path, known=KNOWN_KEYS, error=SubmissionError)
-    name = data.get("name")
-    if not isinstance(name, str) or not NAME.match(name):
-        raise SubmissionError(f"{where}name: expected lower-case letters, digits, - or _ "
-                              f"(at most 40), got {name!r}")
-    if name in agents.METHODS:
-        raise SubmissionError(f"{where}name: {name!r} is a built-in method; pick a new name")
-    authors = data.get("authors")
-    if not (isinstance(authors, list) and authors
-            and all(isinstance(a, str) and a.strip() for a in authors)):
-        raise SubmissionError(f"{where}authors: expected a non-empty list of names")
-    agent = data.get("agent")
-    if not isinstance(agent, dict):
-        raise SubmissionError(f"{where}agent: expected a mapping with method or entry_point")
-    extra = sorted(set(agent) - {"method", "entry_point", "settings"})
-    if extra:
-        raise SubmissionError(f"{where}agent.{extra[0]}: unknown field "
-                              f"(known: entry_point, method, settings)")
+        raise SubmissionError(Problem("expected a .yaml submission file", where=str(path)))
+    data, lines = read_yaml(path, error=SubmissionError)
+    v = Validator(str(path), lines)
+    v.mapping(data, SUBMISSION)
+    v.raise_problems(SubmissionError)
+    if data["name"] in agents.METHODS:
+        v.problem("name", f"{data['name']!r} is a built-in method; pick a new name")
+    agent = data["agent"]
     if ("method" in agent) == ("entry_point" in agent):
-        raise SubmissionError(f"{where}agent: give exactly one of method or entry_point")
+        v.problem("agent", "give exactly one of method or entry_point")
+    v.raise_problems(SubmissionError)
+    settings = agent.get("settings") or {}
     if "method" in agent:
-        spec = agent["method"]
-        if spec not in agents.METHODS:
-            raise SubmissionError(f"{where}agent.method: unknown method {spec!r} "
-                                  f"(known: {', '.join(agents.METHODS)})")
-    else:
-        spec = agent["entry_point"]
-        if not isinstance(spec, str) or not ENTRY_POINT.match(spec):
-            raise SubmissionError(f"{where}agent.entry_point: expected module:Class, got {spec!r}")
-    settings = agent.get("settings", {})
-    if not isinstance(settings, dict):
-        raise SubmissionError(f"{where}agent.settings: expected a mapping")
-    suite_name = data.get("suite")
-    if not isinstance(suite_name, str):
-        raise SubmissionError(f"{where}suite: expected a suite name, got {suite_name!r}")
+        method_settings.check(agents.METHODS[agent["method"]].Config, settings, v,
+                              "agent.settings")
     try:
-        suite = load_suite(suite_name)
+        suite = load_suite(data["suite"])
     except SuiteError as err:
-        raise SubmissionError(f"{where}suite: {err}") from None
-    seeds = data.get("seeds", suite.seeds)
-    if isinstance(seeds, bool) or not isinstance(seeds, int) or not 1 <= seeds <= 100:
-        raise SubmissionError(f"{where}seeds: expected a whole number in 1..100, got {seeds!r}")
-    try:
-        agent_cls = agents.resolve_method(spec)
-    except ValueError as err:
-        raise SubmissionError(f"{where}agent.entry_point: {err}") from None
-    from roadmimic.bench.training import TrainingError, method_settings
-
-    try:
-        method_settings(agent_cls, dict(settings))
-    except TrainingError as err:
-        raise SubmissionError(f"{where}agent.settings: {str(err).removeprefix('--set ')}") \
-            from None
-    return Submission(name=name, authors=tuple(authors), agent=spec, settings=dict(settings),
-                      suite=suite, seeds=seeds, file=path)
+        v.problem("suite", err.entries[0].render())
+        suite = None
+    v.raise_problems(SubmissionError)
+    return Submission(name=data["name"], authors=tuple(data["authors"]),
+                      agent=agent.get("method") or agent["entry_point"], settings=dict(settings),
+                      suite=suite, seeds=data.get("seeds") or suite.seeds, file=path)
 
 
-def conformance(sub: Submission, work: Path) -> dict[str, Any]:
-    """``check_agent`` on the suite's first scenario, with two demonstration episodes and a
-    small budget: needs honoured, valid actions, seeded determinism, save/load equivalence."""
-    from roadmimic.agents.api import Budget
-    from roadmimic.agents.tasks import scenario_task
-    from roadmimic.agents.testing import check_agent
-    from roadmimic.bench.training import method_settings
-
+def conformance(sub: Submission, *, limits: sandbox.Limits = sandbox.DEFAULT_LIMITS
+                ) -> dict[str, Any]:
+    """The conformance check of the submitted agent, in the sandbox, on the suite's first
+    scenario with two demonstration episodes (made here, by our own code)."""
     scenario = sub.suite.scenarios[0].name
-    demos = work / "conformance-demos"
-    datasets.generate(scenario, split="train", episodes=2, seed=sub.suite.demo_seed, out=demos,
-                      force=True)
-    data = datasets.load(demos)
-    agent_cls = agents.resolve_method(sub.agent)
-    config = method_settings(agent_cls, dict(sub.settings))
-
-    def make_task():
-        return scenario_task(scenario, demonstrations=data, seed=0,
-                             budget=Budget(env_steps=2048, expert_queries=2048))
-
+    scratch = outputs.scratch_dir("conformance")
     try:
-        return check_agent(lambda: agent_cls(config, seed=0), make_task, max_steps=50)
-    except AssertionError as err:
-        raise SubmissionError(f"{sub.file.name}: conformance check failed: {err}") from None
+        demos = scratch / "demos"
+        datasets.generate(scenario, split="train", episodes=2, seed=sub.suite.demo_seed,
+                          out=demos)
+        return sandbox.run("conformance", {"agent": sub.agent, "settings": sub.settings,
+                                           "scenario": scenario, "demos": str(demos)},
+                           limits=limits)
+    except sandbox.AgentFailure as err:
+        raise SubmissionError(Problem(f"conformance check failed: {err}", "agent",
+                                      str(sub.file))) from None
+    finally:
+        outputs.remove(scratch)
 
 
 def submit(path: Path, *, out: Path | None = None, boards: Path = Path("leaderboards"),
            executor: str = "local", workers: int = 1, address: str | None = None,
-           log=print) -> dict[str, Any]:
+           limits: sandbox.Limits = sandbox.DEFAULT_LIMITS, log=print) -> dict[str, Any]:
+    """Check, run and add a submission to its suite's board (module docstring)."""
     from roadmimic.bench import leaderboard
 
     sub = load_submission(path)
     out = Path(out or Path("out") / "suites" / sub.suite.name)
-    with tempfile.TemporaryDirectory() as tmp:
-        report = conformance(sub, Path(tmp))
+    board = outputs.inside(boards, sub.suite.name)
+    report = conformance(sub, limits=limits)
     log(f"{sub.name}: conformance check passed ({report['steps_checked']} steps checked)")
     specs = runner.plan(sub.suite, out, methods=[sub.name], seeds=sub.seeds,
                         agent_for={sub.name: sub.agent}, settings_for={sub.name: sub.settings},
                         submission=sub.name)
-    board = boards / sub.suite.name
     if not ((board / "runs").is_dir() and any((board / "runs").glob("*__expert__*.json"))):
         # no board yet: the normalisation references run with the submission
         specs += runner.plan(sub.suite, out, methods=list(REFERENCE_METHODS))
     summary = runner.run_grid(sub.suite, specs, out, executor=executor, workers=workers,
-                              address=address, log=log)
+                              address=address, limits=limits, log=log)
     if summary["failed"]:
-        raise SubmissionError(f"{sub.file.name}: runs failed: {', '.join(summary['failed'])}; "
-                              f"the board is unchanged")
-    (board / "submissions").mkdir(parents=True, exist_ok=True)
-    shutil.copyfile(sub.file, board / "submissions" / f"{sub.name}.yaml")
-    dirs = [d for d in (board / "runs", out / "runs") if d.is_dir()]
-    results = leaderboard.build(sub.suite.name, dirs, board)
-    return {"submission": sub.name, "board": str(board), "rank": results["ranks"].get(sub.name),
+        first, reason = next(iter(summary["failed"].items()))
+        raise SubmissionError(Problem(f"{len(summary['failed'])} run(s) failed, the board is "
+                                      f"unchanged; {first}: {reason}", where=str(sub.file)))
+    built = leaderboard.update(sub.suite.name, board, Path(summary["runs_dir"]),
+                               submission=(sub.name, sub.file))
+    return {"submission": sub.name, "board": str(board), "rank": built["ranks"].get(sub.name),
             **summary}
 
 
@@ -209,43 +197,63 @@ def _close(a: Any, b: Any, path: str = "") -> str | None:
     return None if a == b else path.rstrip(".")
 
 
-def verify(directory: Path, *, sample: int = 2, seed: int = 0, log=print) -> dict[str, Any]:
-    """Re-run ``sample`` runs (seeded choice) of a runs directory or board; compare metrics."""
+def verify(directory: Path, *, sample: int = 2, seed: int = 0, agent: str | None = None,
+           limits: sandbox.Limits = sandbox.DEFAULT_LIMITS, log=print) -> dict[str, Any]:
+    """Re-run ``sample`` runs (seeded choice) of a runs directory or board; compare metrics.
+
+    Demonstrations are regenerated from each spec's episodes and seed (the dataset's sha256 must
+    match the recorded one); a run of a submitted agent is re-run with ``agent``, the entry point
+    the user names, and is refused without it."""
     directory = Path(directory)
+    if agent is not None and not agents.is_entry_point(agent):
+        raise SubmissionError(Problem(f"expected module:Class, got {agent!r}", "agent"))
     runs_dir = directory / "runs" if (directory / "runs").is_dir() else directory
-    files = sorted(runs_dir.glob("*.json"))
+    files = sorted(f for f in runs_dir.glob("*.json") if f.is_file())
     if not files:
-        raise SubmissionError(f"{directory}: no RunResult files (expected *.json or runs/*.json)")
+        raise SubmissionError(Problem("no RunResult files (expected *.json or runs/*.json)",
+                                      where=str(directory)))
     chosen = [files[i] for i in sorted(np.random.default_rng(seed).choice(
         len(files), size=min(sample, len(files)), replace=False))]
+    checked = []
+    for path in chosen:  # every chosen file is checked before anything runs
+        result = results.load_run(path)
+        spec = runner.RunSpec.from_dict(result["spec"], f"{path}: spec")
+        if agents.is_entry_point(spec.agent):
+            if agent is None:
+                raise SubmissionError(Problem(
+                    f"names code to run ({spec.agent}); verify runs only code you name "
+                    "yourself ({} module:Class)", "spec.agent", str(path), mentions=("agent",)))
+            spec = dataclasses.replace(spec, agent=agent)
+        checked.append((result, spec))
     rows = []
-    with tempfile.TemporaryDirectory() as tmp:
-        for path in chosen:
-            try:
-                result = json.loads(path.read_text())
-                spec = runner.RunSpec.from_dict(result["spec"])
-            except (json.JSONDecodeError, UnicodeDecodeError, KeyError, TypeError) as err:
-                raise SubmissionError(f"{path}: not a RunResult with a spec ({err})") from None
-            demos = Path(spec.demos)
-            try:
-                datasets.check(demos)
-            except datasets.DatasetError:
-                demos = Path(tmp) / "demos" / spec.scenario
-                if not demos.exists():
-                    log(f"{spec.run_id}: regenerating demonstrations ({spec.demo_episodes} "
-                        f"episodes, seed {spec.demo_seed})")
-                    datasets.generate(spec.scenario, split="train", episodes=spec.demo_episodes,
-                                      seed=spec.demo_seed, out=demos)
+    scratch = outputs.scratch_dir("verify")
+    try:
+        for result, spec in checked:
+            demos = outputs.inside(scratch, "demos",
+                                   f"{spec.scenario}-{spec.demo_episodes}-{spec.demo_seed}")
+            if not demos.exists():
+                log(f"{spec.run_id}: regenerating demonstrations ({spec.demo_episodes} "
+                    f"episodes, seed {spec.demo_seed})")
+                datasets.generate(spec.scenario, split="train", episodes=spec.demo_episodes,
+                                  seed=spec.demo_seed, out=demos)
             spec = dataclasses.replace(spec, demos=str(demos),
-                                       policy_dir=str(Path(tmp) / "policies" / spec.run_id))
-            again = runner.run_one(dataclasses.asdict(spec))
-            diff = None
-            recorded = result["provenance"].get("dataset_sha256")
-            if recorded is not None and again["provenance"].get("dataset_sha256") != recorded:
-                diff = "provenance.dataset_sha256"
-            diff = diff or _close(result["splits"], again["splits"], "splits.")
+                                       policy_dir=str(outputs.inside(scratch, "policies",
+                                                                     spec.run_id)))
+            try:
+                again = runner.run_task({"spec": dataclasses.asdict(spec),
+                                         "limits": dataclasses.asdict(limits)})
+            except sandbox.AgentFailure as err:
+                diff = f"failed: {err}"
+            else:
+                diff = None
+                recorded = result["provenance"].get("dataset_sha256")
+                if recorded is not None and again["provenance"].get("dataset_sha256") != recorded:
+                    diff = "provenance.dataset_sha256"
+                diff = diff or _close(result["splits"], again["splits"], "splits.")
             rows.append({"run_id": spec.run_id, "reproduced": diff is None,
                          "first_difference": diff})
             log(f"{spec.run_id}: " + ("reproduced" if diff is None else f"DIFFERS at {diff}"))
+    finally:
+        outputs.remove(scratch)
     return {"directory": str(directory), "checked": len(rows),
             "reproduced": sum(r["reproduced"] for r in rows), "runs": rows}

@@ -24,6 +24,7 @@ import contextlib
 import ctypes
 import errno
 import fcntl
+import itertools
 import json
 import os
 import re
@@ -85,12 +86,13 @@ def sweep(directory: Path, name: str | None = None) -> list[Path]:
         m = TEMPORARY.match(path.name)
         if not m or (name is not None and m["name"] != name) or owner_alive(int(m["pid"])):
             continue
-        _remove(path)
+        remove(path)
         removed.append(path)
     return removed
 
 
-def _remove(path: Path) -> None:
+def remove(path: Path) -> None:
+    """Remove a file or a directory tree (nothing if it is gone)."""
     if path.is_dir() and not path.is_symlink():
         shutil.rmtree(path, ignore_errors=True)
     else:
@@ -155,6 +157,17 @@ def check_output(target: Path, *, kind: str | None = None, force: bool = False,
                                   mentions=("force",)))
 
 
+def inside(base: Path, *parts: str) -> Path:
+    """``base / parts...``, refused (``OutputError``) unless it stays inside ``base``: a name from
+    a file must never climb out of its output directory."""
+    path = Path(base).joinpath(*parts)
+    root = _resolved(Path(base))
+    if any(part in ("", ".", "..") or "/" in part or "\0" in part for part in parts) or (
+            root != _resolved(path) and root not in _resolved(path).parents):
+        raise OutputError(Problem(f"{path}: leaves its output directory {base}", "out"))
+    return path
+
+
 def _resolved(path: Path) -> Path:
     try:
         return path.resolve()
@@ -173,7 +186,7 @@ def replacing(target: Path, *, directory: bool = False) -> Iterator[Path]:
     try:
         target.parent.mkdir(parents=True, exist_ok=True)
         sweep(target.parent, target.name)
-        _remove(tmp)
+        remove(tmp)
         if directory:
             tmp.mkdir()
     except OSError as exc:
@@ -182,20 +195,20 @@ def replacing(target: Path, *, directory: bool = False) -> Iterator[Path]:
         yield tmp
         _swap(tmp, target)
     except OSError as exc:
-        _remove(tmp)
+        remove(tmp)
         raise _write_error(target, exc) from None
     except BaseException:
-        _remove(tmp)
+        remove(tmp)
         raise
 
 
 def _swap(tmp: Path, target: Path) -> None:
     if tmp.is_dir() and target.is_dir() and not target.is_symlink():
         old = temporary_name(target, "old")
-        _remove(old)
+        remove(old)
         os.replace(target, old)
         os.replace(tmp, target)
-        _remove(old)
+        remove(old)
     else:
         os.replace(tmp, target)
 
@@ -258,10 +271,16 @@ def scratch_dir(prefix: str) -> Path:
                 / f"roadmimic-{os.getuid()}")
     base.mkdir(parents=True, exist_ok=True)
     sweep(base)
-    path = temporary_name(base / prefix)
-    _remove(path)
-    path.mkdir()
-    return path
+    while True:  # a fresh name: one process may hold several (two SUMO envs, say)
+        path = temporary_name(base / f"{prefix}-{next(_SCRATCH_NUMBERS)}")
+        try:
+            path.mkdir()
+            return path
+        except FileExistsError:
+            continue
+
+
+_SCRATCH_NUMBERS = itertools.count()
 
 
 _PR_SET_PDEATHSIG = 1

@@ -39,6 +39,7 @@ MAX_NODES = 20_000  # values a YAML document may expand to, aliases included
 MAX_DEPTH = 40  # nesting of mappings and lists
 NAME = re.compile(r"[a-z0-9][a-z0-9_-]{0,63}")  # suite, scenario and submission names
 NAME_RULE = "a plain name: lower-case letters, digits, - and _, at most 64"
+ANY = (dict, list, str, int, float, bool)  # any JSON value
 
 
 # --- the error ---------------------------------------------------------------------------------
@@ -117,6 +118,7 @@ class Field:
     pattern: re.Pattern | None = None  # strings: the whole string must match
     rule: str = ""  # what ``pattern`` allows, in words
     schema: Mapping[str, Field] | None = None  # a mapping with these keys
+    others: Field | None = None  # ... and any other key, each value like this (else refused)
     keys: Field | None = None  # a mapping with free keys: what each key is
     values: Field | None = None  # ... and what each value is
     items: Field | None = None  # a list of these
@@ -181,13 +183,13 @@ class Validator:
             raise error(list(dict.fromkeys(self.problems)))
 
     def mapping(self, data: Any, schema: Mapping[str, Field], path: str = "",
-                partial: bool = False) -> None:
+                partial: bool = False, others: Field | None = None) -> None:
         if not isinstance(data, dict):
             self.problem(path, f"expected a mapping, got {type_name(data)}")
             return
         for key, value in data.items():
             sub = join_field(path, str(key))
-            spec = schema.get(key)
+            spec = schema.get(key, others)
             if spec is None:
                 close = difflib.get_close_matches(str(key), list(schema), n=1)
                 hint = f"; did you mean {close[0]!r}?" if close else ""
@@ -208,6 +210,8 @@ class Validator:
         """Check one value; ``True`` when it had no problem."""
         before = len(self.problems)
         kinds = spec.kind if isinstance(spec.kind, tuple) else (spec.kind,)
+        if list in kinds:  # Python callers pass tuples where a file has lists
+            kinds = (*kinds, tuple)
         if value is None and not spec.required:
             return True
         # bool is an int in Python; a YAML `yes` must not pass as a number.
@@ -236,15 +240,15 @@ class Validator:
                 self.problem(path, f"must be > {spec.above}, got {value}")
         if isinstance(value, dict):
             if spec.schema is not None:
-                self.mapping(value, spec.schema, path, partial)
+                self.mapping(value, spec.schema, path, partial, spec.others)
             for key, item in value.items():
                 sub = join_field(path, str(key))
                 if spec.keys is not None:
                     self.value(key, spec.keys, sub)
                 if spec.values is not None:
                     self.value(item, spec.values, sub, partial)
-        if isinstance(value, list):
-            self.sequence(value, spec, path, partial)
+        if isinstance(value, list | tuple):
+            self.sequence(list(value), spec, path, partial)
         return len(self.problems) == before
 
     def sequence(self, value: list, spec: Field, path: str, partial: bool) -> None:
@@ -488,6 +492,6 @@ def _finite_or_null(value: Any) -> Any:
         return {k: _finite_or_null(v) for k, v in value.items()}
     if isinstance(value, (list, tuple)):
         return [_finite_or_null(v) for v in value]
-    if hasattr(value, "item") and callable(value.item):  # numpy scalars
-        return _finite_or_null(value.item())
+    if hasattr(value, "tolist") and callable(value.tolist):  # numpy arrays and scalars
+        return _finite_or_null(value.tolist())
     return value

@@ -22,14 +22,13 @@ from __future__ import annotations
 
 import math
 import shutil
-import tempfile
 from bisect import bisect_right
-from pathlib import Path
 from typing import Any
 
 import libsumo
 import numpy as np
 
+from roadmimic.envs import outputs
 from roadmimic.envs.actions import Command
 from roadmimic.envs.base import Backend
 from roadmimic.envs.observation import Snapshot
@@ -113,7 +112,8 @@ class SumoBackend(Backend):
         b_max = -float(cfg["action"]["accel_range"][0])
         self.lookahead = max(float(cfg["observation"]["radius"]),
                              v_top ** 2 / (2 * b_max) + v_top * self.policy_step + 20.0)
-        self._tmp = Path(tempfile.mkdtemp(prefix="roadmimic-sumo-"))
+        # routes and the like; inside the grid's output directory when there is one
+        self._tmp = outputs.scratch_dir("sumo")
         self._started = False
         self._closed = False
         self._lane_cache: dict[str, tuple[list[float], list[float], int, int]] = {}
