@@ -99,13 +99,13 @@ def load_agent(directory: str | Path, agent_cls: type[Agent] | None = None) -> A
         raise AgentFileError(Problem(f"no {CONFIG_FILE} (not a policy directory)",
                                      where=str(directory)))
     saved = read_json(config_file, error=AgentFileError)
+    known = {**METHODS, **({agent_cls.name: agent_cls} if agent_cls is not None else {})}
+    method = saved.get("method") if isinstance(saved, dict) else None
+    if isinstance(method, str) and method not in known:  # before the rest: nothing to load it
+        raise AgentFileError(Problem(f"unknown method {method!r}", "method", str(config_file)))
     v = Validator(str(config_file))
     v.mapping(saved, POLICY_FILE)
     v.raise_problems(AgentFileError)
-    known = {**METHODS, **({agent_cls.name: agent_cls} if agent_cls is not None else {})}
-    if saved["method"] not in known:
-        raise AgentFileError(Problem(f"unknown method {saved['method']!r}", "method",
-                                     str(config_file)))
     try:
         agent = known[saved["method"]].from_config(saved)
     except InputError as err:

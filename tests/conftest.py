@@ -3,13 +3,11 @@
 from __future__ import annotations
 
 import os
-import re
-from pathlib import Path
 
 import pytest
 import torch
 
-from roadmimic.envs.scenario import SCENARIO_DIR
+from tests.helpers import short_copy
 
 os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
 os.environ.setdefault("MPLBACKEND", "Agg")
@@ -17,16 +15,12 @@ os.environ.setdefault("MPLBACKEND", "Agg")
 torch.set_num_threads(1)
 
 
-def short_copy(directory: Path, name: str, horizon: float) -> Path:
-    """A copy of suite scenario ``name`` with the base horizon set to ``horizon`` seconds."""
-    text = (SCENARIO_DIR / f"{name}.yaml").read_text()
-    text, n = re.subn(r"(?m)^  horizon: .*$", f"  horizon: {horizon}", text, count=1)
-    assert n == 1, f"{name}.yaml has no base timing.horizon"
-    path = directory / f"{name}.yaml"
-    path.write_text(text)
-    return path
-
-
 @pytest.fixture
 def short_scenario(tmp_path):
     return lambda name, horizon=10: short_copy(tmp_path, name, horizon)
+
+
+@pytest.fixture(scope="session")
+def scenario_copy():
+    """``short_copy`` for module-scoped fixtures (which cannot use ``short_scenario``)."""
+    return short_copy

@@ -24,23 +24,11 @@ from roadmimic.agents.data.rollout import collect
 from roadmimic.agents.tasks import gym_task, scenario_task
 from roadmimic.agents.testing import check_agent
 from roadmimic.agents.vec import LearnedReward, SlotVecEnv, make_ppo
+from tests.helpers import cartpole_task, mean_return
 
 TINY_RL = {"env_steps": 512, "rollout_steps": 256, "batch_size": 64, "n_epochs": 2}
 TINY = {"bc": {"epochs": 3, "hidden": (32, 32)},
         "dagger": {"epochs": 3, "rounds": 2, "episodes_per_round": 1, "hidden": (32, 32)}}
-
-
-def cartpole_task(seed: int = 0, budget: Budget | None = None, episodes: int = 4):
-    return gym_task("CartPole-v1", cartpole_expert, demo_episodes=episodes, seed=seed,
-                    budget=budget)
-
-
-def mean_return(agent, episodes: int = 10) -> float:
-    env = GymParallelEnv(gym.make("CartPole-v1"))
-    agent.bind(env)
-    roll = collect(env, lambda obs, labels: agent.act(obs), episodes=episodes, seed=777,
-                   on_reset=agent.reset)
-    return float(np.mean(roll.returns))
 
 
 def test_one_agent_adapter_passes_pettingzoo_api_test():
@@ -131,8 +119,8 @@ def test_gaifo_never_uses_expert_actions():
     def train(scramble: bool):
         task = cartpole_task(seed=2)
         if scramble:
-            demos = task._demonstrations
-            task._demonstrations = dataclasses.replace(demos, actions=1 - demos.actions)
+            demos = task.demonstrations()
+            task = task.with_demonstrations(dataclasses.replace(demos, actions=1 - demos.actions))
         return make_agent("gaifo", seed=0, **TINY_RL).train(task)
 
     a, b = train(False), train(True)
@@ -212,8 +200,7 @@ def test_categorical_bc_does_not_average_two_modes():
 
     demos = Transitions(obs=obs, actions=acts, next_obs=obs, done=np.zeros(n, bool),
                         traj=np.arange(n) // 100, step=np.arange(n) % 100)
-    task = pendulum_task()
-    task._demonstrations = demos
+    task = pendulum_task().with_demonstrations(demos)
     for head, near_mode in (("gaussian", False), ("categorical", True), ("mixture", True)):
         agent = make_agent("bc", seed=0, head=head, epochs=15, hidden=(32, 32)).train(task)
         chosen = np.array([agent.act({"a": o})["a"][0] for o in obs[:200]])

@@ -32,7 +32,9 @@ def test_random_is_seeded_and_makes_less_progress_than_the_expert(short_scenario
     ring = short_scenario("ring", 30)
     first, _, progress = _rollout(ring, "random", seed=3)
     again, _, _ = _rollout(ring, "random", seed=3)
-    assert all(np.array_equal(a[k], b[k]) for a, b in zip(first, again) for k in a)
+    assert len(first) == len(again) > 0
+    assert all(a.keys() == b.keys() and all(np.array_equal(a[k], b[k]) for k in a)
+               for a, b in zip(first, again))
     _, expert_ends, expert_progress = _rollout(ring, "expert", seed=3)
     assert "collision" not in expert_ends and progress < expert_progress
 
@@ -40,4 +42,5 @@ def test_random_is_seeded_and_makes_less_progress_than_the_expert(short_scenario
 def test_constant_velocity_holds_speed_and_lane(short_scenario):
     actions, _, _ = _rollout(short_scenario("ring", 5), "constant_velocity")
     env = envs.make("ring")
+    assert actions and all(step for step in actions)
     assert all(env.codec.decode(a) == (0.0, 0.0) for step in actions for a in step.values())

@@ -11,12 +11,10 @@ from roadmimic.bench.cli import main
 
 
 @pytest.fixture(scope="module")
-def ring(tmp_path_factory):
+def ring(tmp_path_factory, scenario_copy):
     """A 20 s ring with 6 episodes of demonstrations, shared by the tests of this module."""
-    from tests.conftest import short_copy
-
     root = tmp_path_factory.mktemp("ring")
-    path = short_copy(root, "ring", 20)
+    path = scenario_copy(root, "ring", 20)
     demos = root / "demos"
     assert main(["demos", "generate", str(path), "--episodes", "6", "--seed", "0",
                  "--out", str(demos)]) == 0
@@ -62,10 +60,10 @@ def test_train_then_evaluate_bc_on_the_ring(ring, tmp_path, capsys):
 
 @pytest.mark.parametrize("extra, message", [
     (["--set", "head=bogus"], "head must be one of"),
-    (["--set", "epochs=many"], "--set epochs: expected int"),
-    (["--set", "rounds=3"], "--set rounds: bc has no setting 'rounds'"),
-    (["--budget", "env_steps=-1"], "--budget env_steps: expected a whole number >= 0"),
-    (["--budget", "gpu_hours=3"], "--budget gpu_hours: unknown resource"),
+    (["--set", "epochs=many"], "--set epochs: expected an integer"),
+    (["--set", "rounds=3"], "--set rounds: unknown field 'rounds'"),
+    (["--budget", "env_steps=-1"], "--budget env_steps: must be >= 0"),
+    (["--budget", "gpu_hours=3"], "--budget gpu_hours: unknown field"),
 ])
 def test_train_refuses_bad_settings(ring, tmp_path, capsys, extra, message):
     path, demos = ring

@@ -13,11 +13,9 @@ from roadmimic.bench.cli import main
 
 
 @pytest.fixture(scope="module")
-def ring_demos(tmp_path_factory):
-    from tests.conftest import short_copy
-
+def ring_demos(tmp_path_factory, scenario_copy):
     root = tmp_path_factory.mktemp("ring")
-    scenario = short_copy(root, "ring", 10)
+    scenario = scenario_copy(root, "ring", 10)
     out = root / "demos"
     datasets.generate(scenario, split="train", episodes=3, seed=7, out=out)
     return scenario, out

@@ -105,9 +105,10 @@ def test_highway_frame_lanes_count_from_the_right_and_left_is_positive_y():
         # highway-env lane 0 (its leftmost) is at y = 0; lane k at y = 4k, i.e. ours -4k.
         assert rec["lane_index"] == lanes - 1 - round(-rec["y"] / 4.0)
         assert snap.side_lanes[sid] == (rec["lane_index"] < lanes - 1, rec["lane_index"] > 0)
+        ego = next(v for v in backend.road.vehicles if v.roadmimic_id == sid)
         for other in backend.road.vehicles:
             # highway-env lane ids grow to the right: id - 1 is the lane to our left
-            if other.lane_index[2] == backend._by_id[sid].lane_index[2] - 1:
+            if other.lane_index[2] == ego.lane_index[2] - 1:
                 dx, dy = snap.xy[row[other.roadmimic_id]] - np.array([rec["x"], rec["y"]])
                 ego_dy = -np.sin(rec["heading"]) * dx + np.cos(rec["heading"]) * dy
                 assert ego_dy > 2.0
@@ -210,8 +211,9 @@ def test_expert_drives_without_collisions(name, episodes, overrides):
     env = envs.make(name, **overrides)
     agents = collisions = 0
     for seed in range(episodes):
-        result = ends(rollout(env, 100 + seed, expert_policy))
-        agents += len(env._agent_of)
+        steps = rollout(env, 100 + seed, expert_policy)
+        result = ends(steps)
+        agents += len({a for _, _, infos, _ in steps for a in infos})
         collisions += sum(r in ("collision", "off_road") for r in result.values())
     print(f"{name}: expert collision/off-road {collisions}/{agents} agents")
     assert collisions == 0

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from roadmimic.agents import Budget, make_agent
-from tests.test_agents import cartpole_task, mean_return
+from tests.helpers import cartpole_task, mean_return
 
 pytestmark = pytest.mark.learning
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import re
 from dataclasses import replace
 
 import numpy as np
@@ -166,14 +167,16 @@ _GOOD = metrics.REALISM_CONFIG.read_text()
     ("old", "new", "message"),
     [
         ("bins: 40, weight: 1.0}  # [m/s]", "bins: -3, weight: 1.0}  # [m/s]",
-         "features.speed.bins: expected a whole number > 0, got -3"),
+         "features.speed.bins: must be >= 1, got -3"),
         ("range: [0.0, 40.0]", "range: [40.0, 0.0]", "features.speed.range: expected lo < hi"),
         ("bins: 50, weight: 2.0}", "bins: 50, weight: -1}",
-         "features.distance_ahead.weight: expected a number >= 0, got -1"),
-        ("  lane_offset:", "  lane_ofset:", "features.lane_ofset: unknown feature"),
-        ("smoothing: 0.1", "", "smoothing: missing"),
-        ("range: [-8.0, 4.0],   bins: 24, ", "bins: 24, ", "features.acceleration.range: missing"),
-        ("version: 1", "version: one", "version: expected a whole number >= 1, got 'one'"),
+         "features.distance_ahead.weight: must be >= 0, got -1"),
+        ("  lane_offset:", "  lane_ofset:", "features.lane_ofset: unknown field 'lane_ofset'; did you mean 'lane_offset'?"),
+        ("smoothing: 0.1", "", "smoothing: missing required field"),
+        ("range: [-8.0, 4.0],   bins: 24, ", "bins: 24, ", "features.acceleration.range: missing required field"),
+        ("version: 1", "version: one", "version: expected an integer, got a string ('one')"),
+        ("version: 1", "version: 1\nversion: 2", "version: duplicate key"),
+        ("smoothing: 0.1", "smoothing: .nan", "smoothing: must be a finite number"),
     ],
 )
 def test_load_realism_config_refuses_bad_files(tmp_path, old, new, message):
@@ -182,14 +185,14 @@ def test_load_realism_config_refuses_bad_files(tmp_path, old, new, message):
     path.write_text(_GOOD.replace(old, new, 1))
     with pytest.raises(ValueError) as info:
         load_realism_config(path)
-    assert str(info.value).startswith(f"{path}: {message}")
-    assert "\n" not in str(info.value)
+    first = str(info.value).splitlines()[0]  # one line per problem, the named one first
+    assert re.match(rf"{re.escape(str(path))}:\d+: {re.escape(message)}", first), first
 
 
 def test_load_realism_config_refuses_a_non_mapping(tmp_path):
     path = tmp_path / "list.yaml"
     path.write_text("- 1\n- 2\n")
-    with pytest.raises(ValueError, match=r"list\.yaml: <root>: expected a mapping, got list"):
+    with pytest.raises(ValueError, match=r"list\.yaml:1: <root>: the document must be a mapping"):
         load_realism_config(path)
 
 

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import math
-import time
 
 import numpy as np
 import pytest
@@ -123,12 +122,32 @@ def test_vectorised_iqm_agrees_with_calling_the_statistic_per_replicate():
     np.testing.assert_allclose(fast, looped, rtol=1e-12)
 
 
-def test_bootstrap_of_2000_reps_is_fast():
+def test_bootstrap_replicates_are_computed_in_one_pass_not_one_call_each(monkeypatch):
+    """2000 replicates cost a handful of vectorised calls, whatever the number of replicates
+    (the speed itself is measured, not asserted in a timed test)."""
+    import scipy.stats
+
+    from roadmimic.bench import ranking
+
+    calls = {"trim_mean": 0, "wins": 0}
+    trim_mean, wins = scipy.stats.trim_mean, ranking._wins
+
+    def counted_trim_mean(*args, **kwargs):
+        calls["trim_mean"] += 1
+        return trim_mean(*args, **kwargs)
+
+    def counted_wins(*args, **kwargs):
+        calls["wins"] += 1
+        return wins(*args, **kwargs)
+
+    monkeypatch.setattr(scipy.stats, "trim_mean", counted_trim_mean)
+    monkeypatch.setattr(ranking, "_wins", counted_wins)
     scores = np.random.default_rng(0).normal(size=(10, 8))
-    start = time.perf_counter()
-    stratified_bootstrap_ci(scores, reps=2000)
-    probability_of_improvement_ci(scores, scores + 0.1, reps=2000)
-    assert time.perf_counter() - start < 1.0
+    point, lo, hi = stratified_bootstrap_ci(scores, reps=2000)
+    poi = probability_of_improvement_ci(scores, scores + 0.1, reps=2000)
+    assert lo <= point <= hi and poi[1] <= poi[0] <= poi[2]
+    assert calls["trim_mean"] <= 2  # the point and all 2000 replicates
+    assert calls["wins"] <= 2 * scores.shape[1]  # per task, not per replicate
 
 
 @pytest.mark.parametrize(

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import shutil
 import signal
 import subprocess
@@ -14,14 +15,15 @@ from pathlib import Path
 
 import pytest
 
-from roadmimic.bench import leaderboard
+from roadmimic.bench import leaderboard, runner
 from roadmimic.bench.cli import main
 from roadmimic.bench.suites import SuiteError, load_suite
 
 # one xdist worker runs the whole module, so the smoke grid fixture runs once
 pytestmark = pytest.mark.xdist_group("smoke_grid")
 CHROMIUM = "/usr/bin/chromium"
-SMOKE_RUNS = 10  # ring × (expert, random, constant_velocity, bc, dagger) × 2 seeds
+SMOKE = load_suite("smoke")
+SMOKE_RUNS = len(runner.plan(SMOKE, Path("out")))  # scenarios x methods x seeds
 
 
 def _results(runs: Path) -> dict[str, dict]:
@@ -50,7 +52,10 @@ def test_grid_writes_one_result_per_run_with_provenance(smoke):
     assert r["scenario"]["name"] == "ring" and len(r["scenario"]["hash"]) == 16
     assert r["seed"] == 1 and r["budget"]["env_steps"] == 2000
     prov = r["provenance"]
-    assert len(prov["git_commit"]) == 40 and "torch" in prov["packages"]
+    # the commit when run from a git checkout, "unknown" from a source archive
+    in_git = (runner.REPO / ".git").exists()
+    assert (len(prov["git_commit"]) == 40) if in_git else prov["git_commit"] == "unknown"
+    assert "torch" in prov["packages"]
     assert prov["dataset_sha256"] and all(len(v) == 64 for v in prov["dataset_sha256"].values())
     assert set(r["splits"]) == {"train", "crowded"}
     # evaluation seeds are per split, disjoint from the demonstrations'
@@ -79,23 +84,55 @@ def test_rerun_skips_finished_runs(smoke, capsys):
     assert after == before
 
 
+KILL_AFTER = 3
+# the grid's driver, killed with SIGKILL by itself right after its third result is written (so
+# the test does not race the grid); first it notes its worker processes
+KILLED_GRID = """
+import os, signal, sys
+from pathlib import Path
+from roadmimic.bench import runner
+from roadmimic.bench.suites import load_suite
+
+out, pids = Path(sys.argv[1]), Path(sys.argv[2])
+suite = load_suite("smoke")
+
+def log(line):
+    if line.startswith("[%d/" % int(sys.argv[3])):
+        me = os.getpid()
+        children = open(f"/proc/{me}/task/{me}/children").read().split()
+        pids.write_text(" ".join(children))
+        os.kill(me, signal.SIGKILL)
+
+runner.run_grid(suite, runner.plan(suite, out), out, workers=2, log=log)
+"""
+
+
+def _alive(pid: int) -> bool:
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except (FileNotFoundError, IndexError):
+        return False
+    return state != "Z"
+
+
 def test_kill_9_then_resume_loses_and_duplicates_nothing(smoke, tmp_path):
-    out = tmp_path / "out"
-    cmd = [sys.executable, "-m", "roadmimic.bench.cli", "run", "--suite", "smoke", "--out", str(out),
-           "--no-board"]
-    proc = subprocess.Popen(cmd, start_new_session=True, stdout=subprocess.DEVNULL,
-                            stderr=subprocess.DEVNULL)
-    deadline = time.time() + 300
-    while len(list((out / "runs").glob("*.json"))) < 3 and time.time() < deadline:
-        time.sleep(0.2)
-    os.killpg(proc.pid, signal.SIGKILL)  # the grid and its worker processes
-    proc.wait()
-    partial = len(list((out / "runs").glob("*.json")))
-    assert 3 <= partial < SMOKE_RUNS
+    out, pids = tmp_path / "out", tmp_path / "pids"
+    proc = subprocess.run([sys.executable, "-c", KILLED_GRID, str(out), str(pids),
+                           str(KILL_AFTER)], capture_output=True, timeout=600)
+    assert proc.returncode == -signal.SIGKILL, proc.stderr.decode()[-2000:]
+    assert len(list((out / "runs").glob("*.json"))) == KILL_AFTER
+    workers = [int(p) for p in pids.read_text().split()]
+    assert workers, "the grid had worker processes"
+    deadline = time.monotonic() + 30  # the kernel kills them at once; reaping takes a moment
+    while any(_alive(p) for p in workers) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert not [p for p in workers if _alive(p)], "workers outlived the killed driver"
     assert main(["run", "--suite", "smoke", "--out", str(out), "--no-board"]) == 0
     files = sorted(p.name for p in (out / "runs").iterdir())
     assert files == sorted(p.name for p in (smoke / "out" / "runs").glob("*.json"))
     assert _results(out / "runs") == _results(smoke / "out" / "runs")
+    # nothing half-written is left, and nothing of the killed run outside the output directory
+    assert not [p for p in out.rglob(".*.tmp-*")]
 
 
 @pytest.mark.slow
@@ -233,25 +270,26 @@ def test_entry_point_submission_passes_conformance(tmp_path, monkeypatch):
     sub = submissions.load_submission(_write(tmp_path / "tiny.yaml", SUBMISSION.replace(
         "method: bc", "entry_point: my_agent:TinyClone").replace("bc-small", "tiny")))
     assert sub.agent == "my_agent:TinyClone"
-    report = submissions.conformance(sub, tmp_path)
+    report = submissions.conformance(sub)  # in the sandbox, which imports my_agent
     assert report["method"] == "tiny_clone" and report["steps_checked"] > 0
+    assert "my_agent" not in sys.modules  # never imported by the process checking it
 
 
 @pytest.mark.parametrize("text, message", [
     ("name: Bad Name\nauthors: [a]\nagent: {method: bc}\nsuite: smoke\n", "name: expected"),
     ("name: bc\nauthors: [a]\nagent: {method: bc}\nsuite: smoke\n", "name: 'bc' is a built-in"),
-    ("name: x\nauthors: []\nagent: {method: bc}\nsuite: smoke\n", "authors: expected"),
+    ("name: x\nauthors: []\nagent: {method: bc}\nsuite: smoke\n", "authors: needs at least 1 item"),
     ("name: x\nauthors: [a]\nagent: {method: bc, entry_point: 'a:B'}\nsuite: smoke\n",
      "agent: give exactly one"),
     ("name: x\nauthors: [a]\nagent: {entry_point: 'os:path'}\nsuite: smoke\n",
-     "agent.entry_point: entry point os:path: path is not an agents.Agent subclass"),
+     "agent: conformance check failed: conformance: entry_point: os:path: path is not an agents.Agent subclass"),
     ("name: x\nauthors: [a]\nagent: {method: bc, settings: {wings: 2}}\nsuite: smoke\n",
-     "agent.settings: wings: bc has no setting 'wings'"),
+     "agent.settings.wings: unknown field 'wings'"),
     ("name: x\nauthors: [a]\nagent: {method: bc}\nsuite: nope\n", "suite: suite 'nope'"),
-    ("name: x\nauthors: [a]\nagent: {method: bc}\nsuite: smoke\nseeds: 0\n", "seeds: expected"),
+    ("name: x\nauthors: [a]\nagent: {method: bc}\nsuite: smoke\nseeds: 0\n", "seeds: must be >= 1"),
     ("name: x\nauthors: [a]\nagent: {method: bc}\nsuite: smoke\nrun: rm -rf /\n",
      "run: unknown field"),
-    ("name: !!python/object/apply:os.system ['echo hacked']\n", "not valid YAML"),
+    ("name: !!python/object/apply:os.system ['echo hacked']\n", "is not allowed (plain YAML only)"),
 ])
 def test_bad_submissions_exit_2_naming_the_field(tmp_path, capsys, text, message):
     sub = _write(tmp_path / "sub.yaml", text)
@@ -264,21 +302,24 @@ def test_bad_submissions_exit_2_naming_the_field(tmp_path, capsys, text, message
 @pytest.mark.parametrize("change, message", [
     (("methods: [expert, random, constant_velocity, bc, dagger]", "methods: [expert, bc]"),
      "methods: must include 'random'"),
-    (("methods: [expert, random", "methods: [expert, random, wizard"), "unknown method 'wizard'"),
+    (("methods: [expert, random", "methods: [expert, random, wizard"), "'wizard' is not one of"),
     (("splits: [train, crowded]", "splits: [train, rainy]"), "ring has no split 'rainy'"),
-    (("seeds: 2", "seeds: two"), "seeds: expected a whole number, got 'two'"),
+    (("seeds: 2", "seeds: two"), "seeds: expected an integer, got a string ('two')"),
     (("seeds: 2", "seeds: 2\ncolour: blue"), "colour: unknown field"),
-    (("bc: {epochs: 4", "bc: {epochs: 4, wings: 1"), "settings.bc: wings: bc has no setting"),
-    (("episodes: 1, seed: 1000", "episodes: 1, seed: -1"), "evaluation.seed: expected at least"),
+    (("bc: {epochs: 4", "bc: {epochs: 4, wings: 1"), "settings.bc.wings: unknown field"),
+    (("episodes: 1, seed: 1000", "episodes: 1, seed: -1"), "evaluation.seed: must be >= 0"),
 ])
 def test_bad_suites_are_refused_naming_the_field(tmp_path, capsys, change, message):
     text = (Path(__file__).parent.parent / "bench" / "suites" / "smoke.yaml").read_text()
     assert change[0] in text
     bad = _write(tmp_path / "bad.yaml", text.replace(change[0], change[1]))
-    with pytest.raises(SuiteError, match=message.replace("[", r"\[").replace("(", r"\(")):
+    with pytest.raises(SuiteError, match=re.escape(message)):
         load_suite(bad)
     assert main(["run", "--suite", str(bad), "--out", str(tmp_path / "out")]) == 2
-    assert len(capsys.readouterr().err.strip().splitlines()) == 1
+    lines = capsys.readouterr().err.strip().splitlines()
+    # one line per problem, each naming the file, the line and the field
+    assert any(message in line for line in lines), lines
+    assert all(re.match(rf"roadmimic: error: {re.escape(str(bad))}:\d+: \w", line) for line in lines)
     assert not (tmp_path / "out").exists()
 
 
