@@ -408,6 +408,8 @@ def parse_yaml(text: str, where: str, *, mapping: bool = True) -> tuple[Any, dic
         data = builder.value(root, "")
     except yaml.YAMLError as exc:
         raise _yaml_error(exc, where, "cannot read value") from None
+    except (ValueError, OverflowError) as exc:  # a scalar PyYAML cannot build (2001-02-30)
+        raise InputError(Problem(f"cannot read value: {exc}", "<root>", where)) from None
     if builder.problems:
         raise InputError(builder.problems)
     return data, builder.lines

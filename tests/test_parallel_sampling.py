@@ -8,6 +8,7 @@ import pytest
 
 from roadmimic.agents.data import datasets
 from roadmimic.bench.cli import main
+from roadmimic.envs.outputs import OutputError
 
 
 @pytest.mark.parametrize("name,horizon,policy", [("ring", 10, "expert"),
@@ -26,7 +27,7 @@ def test_two_workers_write_the_same_dataset_as_one(short_scenario, tmp_path, nam
     assert made[2].metadata["counts"]["episodes"] == 3
     assert datasets.check(two)["counts"] == made[1].metadata["counts"]
     # --force keeps its meaning with workers: refused without it, replaced with it
-    with pytest.raises(datasets.DatasetError, match="already exists"):
+    with pytest.raises(OutputError, match="already exists"):
         datasets.generate(scenario, split="train", episodes=1, seed=5, out=two, workers=2)
     datasets.generate(scenario, split="train", episodes=1, seed=6, out=two, workers=2,
                       force=True)
@@ -58,7 +59,7 @@ def test_perf_sample_reports_each_worker_count(short_scenario, capsys):
 
 @pytest.mark.parametrize("argv,message", [
     (["demos", "generate", "ring", "--episodes", "1", "--seed", "0", "--out", "x",
-      "--workers", "0"], "--workers must be >= 1"),
+      "--workers", "0"], "--workers must be in [1, 256], got 0"),
     (["perf", "sample", "ring", "--workers", "1,two"], "--workers must be whole numbers"),
     (["perf", "env", "ring", "--compare-stock"], "only highway-env scenarios"),
 ])
