@@ -233,8 +233,8 @@ def ray_executor(fn: Callable[[dict], Any], tasks: list[dict], workers: int,
             # the working directory too: a submission's module:Class may live there
             path = os.pathsep.join([str(REPO), os.getcwd()])
             env = {"PYTHONPATH": path}
-            if outputs.SCRATCH_ENV in os.environ:
-                env[outputs.SCRATCH_ENV] = os.environ[outputs.SCRATCH_ENV]
+            env.update({k: os.environ[k] for k in (outputs.SCRATCH_ENV, "SB3_LOGDIR")
+                        if k in os.environ})
             ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False,
                      runtime_env={"env_vars": env})
     try:
@@ -286,16 +286,19 @@ def run_grid(suite: Suite, specs: list[RunSpec], out: Path, *, executor: str = "
     and the one-line reason of each failed run."""
     out = Path(out)
     with outputs.lock(out, f"roadmimic grid {suite.name}"):
-        scratch = out / ".scratch"
-        previous = os.environ.get(outputs.SCRATCH_ENV)
-        os.environ[outputs.SCRATCH_ENV] = str(scratch)  # the workers' simulators work there
+        # the workers' working files (simulators, SB3's log folder) stay in the output directory
+        scratch = {outputs.SCRATCH_ENV: str(out / ".scratch"),
+                   "SB3_LOGDIR": str(out / ".scratch" / "sb3")}
+        previous = {key: os.environ.get(key) for key in scratch}
+        os.environ.update(scratch)
         try:
             return _run_grid(suite, specs, out, executor, workers, address, limits, log)
         finally:
-            if previous is None:
-                os.environ.pop(outputs.SCRATCH_ENV, None)
-            else:
-                os.environ[outputs.SCRATCH_ENV] = previous
+            for key, value in previous.items():
+                if value is None:
+                    os.environ.pop(key, None)
+                else:
+                    os.environ[key] = value
 
 
 def _run_grid(suite: Suite, specs: list[RunSpec], out: Path, executor: str, workers: int,
