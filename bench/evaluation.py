@@ -1,5 +1,5 @@
 """Closed-loop evaluation of a policy on one scenario split: the paired rollouts every metric
-reads, and the metrics of one run (DESIGN.md, "Metrics").
+reads, and the metrics of one run (docs/architecture.md#metrics-and-the-theory-they-stand-on).
 
 For each seeded episode the learner drives with the expert labelling every state it visits, and
 the expert drives from the same initial state with the learner asked what it would do at each of
@@ -23,7 +23,7 @@ from roadmimic.agents.data.rollout import Rollouts, collect
 from roadmimic.agents.spaces import actions_agree
 from roadmimic.bench import metrics
 
-HARD_BRAKE = -3.0  # [m/s²] DESIGN.md's hard-brake threshold
+HARD_BRAKE = -3.0  # [m/s²] the hard-brake threshold (docs/architecture.md#metrics-and-the-theory-they-stand-on)
 GAP_CAP = 150.0  # [m] "no leader" and far leaders look alike to the occupancy features
 HEADWAY_CAP = 10.0  # [s]
 CURVE_POINTS = 60  # J(t) is stored at most at this many ages, for the board's plots

@@ -1,4 +1,5 @@
-"""The two action modes (DESIGN: action modes) and the translation between actions and commands.
+"""The two action modes (docs/architecture.md#the-agent-api) and the translation between
+actions and commands.
 
 A *command* is what a backend executes for one policy step: ``(acceleration [m/s^2], lateral)``
 where ``lateral`` is a lane change (+1 left, 0 keep, -1 right) in ``accel_lane`` mode and a steering

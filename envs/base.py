@@ -187,7 +187,7 @@ class RoadmimicEnv(ParallelEnv):
 
 
 class Expert:
-    """The scenario's rule-based expert as a queryable oracle (DESIGN: ``envs.expert_for``).
+    """The scenario's rule-based expert as a queryable oracle (docs/architecture.md#the-agent-api).
 
     ``label()`` returns, for live agents, the action the expert would take in the env's *current*
     state, without changing it. Every labelled agent-state counts as one expert query.

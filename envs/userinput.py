@@ -385,9 +385,29 @@ def _yaml_error(exc: yaml.YAMLError, where: str, what: str) -> InputError:
     return InputError(Problem(f"{what}: {detail}", "<root>", at))
 
 
+_OPEN = (yaml.BlockMappingStartToken, yaml.BlockSequenceStartToken,
+         yaml.FlowMappingStartToken, yaml.FlowSequenceStartToken)
+_CLOSE = (yaml.BlockEndToken, yaml.FlowMappingEndToken, yaml.FlowSequenceEndToken)
+
+
+def _check_depth(text: str, where: str) -> None:
+    """Refuse nesting deeper than ``MAX_DEPTH`` from the tokens, before the (recursive) composer
+    meets it."""
+    depth = 0
+    for token in yaml.scan(text, Loader=yaml.SafeLoader):
+        if isinstance(token, _OPEN):
+            depth += 1
+            if depth > MAX_DEPTH:
+                raise InputError(Problem(f"nested more than {MAX_DEPTH} levels deep", "<root>",
+                                         f"{where}:{token.start_mark.line + 1}"))
+        elif isinstance(token, _CLOSE):
+            depth -= 1
+
+
 def parse_yaml(text: str, where: str, *, mapping: bool = True) -> tuple[Any, dict[str, int]]:
     """One YAML document as plain data and the line of every field path (module docstring)."""
     try:
+        _check_depth(text, where)
         nodes = list(yaml.compose_all(text, Loader=yaml.SafeLoader))
     except yaml.YAMLError as exc:
         raise _yaml_error(exc, where, "YAML syntax error") from None

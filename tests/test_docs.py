@@ -1,0 +1,74 @@
+"""docs/architecture.md is kept true by the code that cites it: every cited section exists, the
+file-format tables list exactly the fields of the schemas, and the documented limits are the
+code's."""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import pytest
+
+from roadmimic.agents.api import POLICY_FILE
+from roadmimic.agents.data.datasets import METADATA
+from roadmimic.bench.results import RUN_RESULT
+from roadmimic.bench.sandbox import DEFAULT_LIMITS
+from roadmimic.bench.submissions import SUBMISSION
+from roadmimic.bench.suites import SUITE
+from roadmimic.envs import userinput
+
+ROOT = Path(__file__).resolve().parent.parent
+DOCS = ROOT / "docs"
+CITATION = re.compile(r"docs/([\w-]+\.md)(?:#([\w-]+))?")
+
+
+def _slug(heading: str) -> str:
+    """The anchor GitHub gives a heading."""
+    text = re.sub(r"[^\w\- ]", "", heading.strip().lower())
+    return text.replace(" ", "-")
+
+
+def _anchors(page: Path) -> set[str]:
+    return {_slug(m) for m in re.findall(r"(?m)^#+ (.+)$", page.read_text())}
+
+
+def test_every_cited_section_exists():
+    cited = []
+    for folder in ("envs", "agents", "bench"):
+        for path in sorted((ROOT / folder).rglob("*.py")):
+            for page, anchor in CITATION.findall(path.read_text()):
+                cited.append((path, page, anchor))
+    assert len(cited) >= 10
+    missing = [f"{path.relative_to(ROOT)}: docs/{page}#{anchor}" for path, page, anchor in cited
+               if not (DOCS / page).is_file() or (anchor and anchor not in _anchors(DOCS / page))]
+    assert not missing, "citations of sections that do not exist:\n" + "\n".join(missing)
+
+
+def test_no_docstring_cites_a_design_page_outside_the_repository():
+    stale = [str(p.relative_to(ROOT)) for folder in ("envs", "agents", "bench")
+             for p in (ROOT / folder).rglob("*.py") if "DESIGN" in p.read_text()]
+    assert not stale
+
+
+def _table_fields(section: str) -> list[str]:
+    """The first-column field names of the table under heading ``section``."""
+    text = (DOCS / "architecture.md").read_text()
+    body = text.split(f"\n### {section}\n", 1)[1].split("\n#", 1)[0]
+    return re.findall(r"(?m)^\| `(\w+)` \|", body)
+
+
+@pytest.mark.parametrize("section, schema", [
+    ("Suites", SUITE), ("Submissions", SUBMISSION), ("Dataset directory", METADATA),
+    ("Policy directory", POLICY_FILE), ("RunResult", RUN_RESULT)])
+def test_file_format_tables_list_exactly_the_schema_fields(section, schema):
+    assert _table_fields(section) == list(schema)
+
+
+def test_documented_limits_are_the_code_limits():
+    text = (DOCS / "architecture.md").read_text()
+    assert f"| wall clock per job | {DEFAULT_LIMITS.seconds:g} s |" in text
+    assert f"| memory (address space) per job | {DEFAULT_LIMITS.memory / 2**30:g} GiB |" in text
+    assert f"at most {userinput.MAX_FILE_BYTES // 1_000_000} MB" in text
+    assert f"at most {userinput.MAX_NODES:,} values" in text
+    assert f"{userinput.MAX_DEPTH}\n  levels of nesting" in text or \
+        f"{userinput.MAX_DEPTH} levels of nesting" in text
