@@ -759,7 +759,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             # the networks are small: extra threads only add overhead, and on a shared
             # machine they oversubscribe the cores
             torch.set_num_threads(1)
-        out = args.func(args)
+        with _working_files():
+            out = args.func(args)
         emit(out, getattr(args, "json", False))
         return out.code
     except InputError as exc:
@@ -774,6 +775,25 @@ def main(argv: Sequence[str] | None = None) -> int:
     except BrokenPipeError:
         _silence_stdout()
         return 0
+
+
+@contextlib.contextmanager
+def _working_files() -> Iterator[None]:
+    """SB3's log folder in a scratch directory removed at the end (SB3 otherwise leaves an
+    ``SB3-<date>`` folder in the system temporary directory per ``learn``); a grid puts it in
+    its own output directory instead."""
+    from roadmimic.envs import outputs
+
+    if "SB3_LOGDIR" in os.environ:
+        yield
+        return
+    scratch = outputs.scratch_dir("sb3")
+    os.environ["SB3_LOGDIR"] = str(scratch)
+    try:
+        yield
+    finally:
+        os.environ.pop("SB3_LOGDIR", None)
+        outputs.remove(scratch)
 
 
 def _silence_stdout() -> None:

@@ -23,7 +23,8 @@ from roadmimic.agents.data.rollout import Rollouts, collect
 from roadmimic.agents.spaces import actions_agree
 from roadmimic.bench import metrics
 
-HARD_BRAKE = -3.0  # [m/s²] the hard-brake threshold (docs/architecture.md#metrics-and-the-theory-they-stand-on)
+# [m/s²] the hard-brake threshold (docs/architecture.md#metrics-and-the-theory-they-stand-on)
+HARD_BRAKE = -3.0
 GAP_CAP = 150.0  # [m] "no leader" and far leaders look alike to the occupancy features
 HEADWAY_CAP = 10.0  # [s]
 CURVE_POINTS = 60  # J(t) is stored at most at this many ages, for the board's plots

@@ -516,7 +516,7 @@ def load(path: Path, *, split: str | None = None, episodes: Iterable[int] | None
 
 def relabel(path: Path, *, episodes: int | None = None) -> dict[str, float]:
     """Replay stored episodes from their stored seeds and actions, asking the expert to label every
-    visited state; compare with the stored actions (the expert's labels reproduce the demonstrations)."""
+    visited state; compare with the stored actions (the expert's labels should reproduce them)."""
     demos = load(path)
     meta = demos.metadata
     env = envs.make(scenario_of(meta, Path(path)), split=meta["split"])

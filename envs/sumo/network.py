@@ -18,7 +18,6 @@ import math
 import os
 import shutil
 import subprocess
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -26,6 +25,7 @@ from xml.etree import ElementTree
 
 import sumo
 
+from roadmimic.envs import outputs
 from roadmimic.envs.records import LANE_WIDTH
 
 SUMO_HOME = Path(sumo.SUMO_HOME)
@@ -76,7 +76,10 @@ def build_network(road: dict[str, Any]) -> Network:
     final = cache_root() / key
     if not (final / "net.net.xml").exists():
         final.parent.mkdir(parents=True, exist_ok=True)
-        tmp = Path(tempfile.mkdtemp(prefix=f".{key}-", dir=final.parent))
+        outputs.sweep(final.parent, key)  # what a killed build left
+        tmp = outputs.temporary_name(final)
+        outputs.remove(tmp)
+        tmp.mkdir()
         try:
             meta = _BUILDERS[road["type"]](road, tmp)
             meta["edge_lengths"] = _edge_lengths(tmp / "net.net.xml")
