@@ -57,6 +57,7 @@ GENERIC: dict[type, Field] = {
     float: Field((int, float), min=-1e12, max=1e12),
     str: Field(str, max_length=200),
     tuple: Field((list, tuple), items=Field((int, float), min=-1e6, max=1e6), max_items=64),
+    list: Field((list, tuple), items=Field((int, float), min=-1e6, max=1e6), max_items=64),
 }
 
 

@@ -36,24 +36,32 @@ from pathlib import Path
 from typing import Any
 
 from roadmimic.envs import outputs
-from roadmimic.envs.userinput import Field, InputError, read_json, to_json
+from roadmimic.envs.userinput import Field, InputError, Validator, read_json, to_json
 
 _INSIDE = "ROADMIMIC_SANDBOX"  # set in the sandbox's environment
 
 
+LIMITS: dict[str, Field] = {
+    "seconds": Field((int, float), "wall-clock limit [s]", required=True, above=0,
+                     max=7 * 24 * 3600),
+    "memory": Field(int, "memory limit [bytes]", required=True, min=2**28, max=2**44),
+}
+
+
 @dataclasses.dataclass(frozen=True)
 class Limits:
-    """What one sandboxed job may use."""
+    """What one sandboxed job may use (checked against ``LIMITS``)."""
 
     seconds: float = 3600.0  # wall clock, from process start to answer
     memory: int = 8 * 2**30  # bytes of address space (torch and a simulator take ~2 GiB)
 
+    def __post_init__(self) -> None:
+        v = Validator()
+        v.mapping(dataclasses.asdict(self), LIMITS, "limits")
+        v.raise_problems()
+
 
 DEFAULT_LIMITS = Limits()
-LIMITS: dict[str, Field] = {
-    "seconds": Field((int, float), "wall-clock limit [s]", above=0, max=7 * 24 * 3600),
-    "memory": Field(int, "memory limit [bytes]", min=2**28, max=2**44),
-}
 
 
 class AgentFailure(Exception):

@@ -8,7 +8,7 @@ submissions, the realism weights, dataset metadata, policy configs and RunResult
   where (a file and line, or — added only by the CLI — a command-line option), the field path
   (``traffic.density``, ``settings.bc.hidden[0]``) and what is wrong. Library code never words a
   message for the command line: it names fields, and whoever embeds the input in a larger one
-  re-locates the problems (``InputError.within``).
+  re-locates the problems (``InputError.of``).
 - ``Field`` is one value of a schema: its type, bounds, choices, pattern, nested fields.
   ``Validator`` checks data against a schema and collects every problem, with line numbers when
   the data came from ``read_yaml``.
@@ -95,9 +95,6 @@ class InputError(ValueError):
         (kept where a problem already names its own place)."""
         return cls([Problem(p.what, join_field(field, p.field), p.where or (where or ""),
                             p.mentions) for p in error.entries])
-
-    def within(self, field: str = "", where: str | None = None) -> InputError:
-        return type(self).of(self, field, where)
 
 
 # --- declarative schemas -----------------------------------------------------------------------
@@ -269,19 +266,6 @@ class Validator:
         if spec.items is not None:
             for i, item in enumerate(value):
                 self.value(item, spec.items, f"{path}[{i}]", partial)
-
-
-def validate(data: Any, spec: Field | Mapping[str, Field], *, where: str | Path = "",
-             lines: Mapping[str, int] | None = None, error: type[InputError] = InputError,
-             partial: bool = False) -> None:
-    """Raise ``error`` with every problem of ``data`` against ``spec`` (a field or a mapping
-    schema)."""
-    v = Validator(str(where), lines)
-    if isinstance(spec, Field):
-        v.value(data, spec, "", partial)
-    else:
-        v.mapping(data, spec, "", partial)
-    v.raise_problems(error)
 
 
 # --- reading files -----------------------------------------------------------------------------

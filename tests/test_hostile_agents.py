@@ -274,7 +274,7 @@ def test_a_lock_holder_that_dies_releases_the_lock(tmp_path):
 
 
 AREAS = {"submitted agents": len(AGENT_CASES) + len(BAD_ACTIONS), "locks and sweeps": 3,
-         "killed commands and workers": 2, "litter": 2}
+         "killed commands and workers": 2, "litter": 2}  # and the kill -9 grid: test_suites_boards
 
 
 def test_the_corpus_counts_its_cases():

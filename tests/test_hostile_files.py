@@ -726,10 +726,12 @@ def test_settings_refuse_anything_a_method_cannot_take(values):
         assert all(1 <= h <= 4096 for h in config.hidden) and 1 <= config.epochs <= 100_000
 
 
-AREAS = {"suites": len(SUITE_CASES) + 3, "submissions": len(SUBMISSION_CASES) + 2,
-         "scenarios": len(SCENARIO_CASES) + 1, "datasets": len(DATASET_CASES) + 2,
-         "run results": len(RESULT_CASES) + 2 * 2, "policy directories": len(POLICY_CASES),
-         "command line": len(CLI_CASES), "outputs": 15 + 5}
+AREAS = {  # cases per area, the single-case tests counted by hand
+    "suites": len(SUITE_CASES) + 3, "submissions": len(SUBMISSION_CASES) + 2,
+    "scenarios": len(SCENARIO_CASES) + 1, "datasets": len(DATASET_CASES) + 2,
+    "run results and verify": len(RESULT_CASES) + 3, "policy directories": len(POLICY_CASES),
+    "command line": len(CLI_CASES) + 1, "outputs": 4 + 2 + 4 + 3 + 2 + 5,
+    "properties (hypothesis)": 4}
 
 
 def test_the_corpus_counts_its_cases():
