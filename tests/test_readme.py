@@ -1,6 +1,7 @@
 """The README's Python code runs as written, from a directory that has its own ``envs/`` and
 ``agents/`` packages (a researcher's repository often does): ours are imported as roadmimic.*."""
 
+import os
 import re
 import subprocess
 import sys
@@ -30,7 +31,10 @@ def test_readme_python_runs_verbatim_beside_user_packages(tmp_path):
     for i, code in enumerate(blocks):
         script = tmp_path / f"readme_block_{i}.py"  # run as a file: its folder is sys.path[0]
         script.write_text(code)
+        # one torch thread, as the CLI uses: on a machine shared with other test workers, idle
+        # OpenMP threads spinning for work would oversubscribe the cores many times over
+        env = {**os.environ, "OMP_NUM_THREADS": "1"}
         done = subprocess.run([sys.executable, str(script)], cwd=tmp_path, capture_output=True,
-                              text=True, timeout=600)
+                              text=True, timeout=600, env=env)
         assert done.returncode == 0, f"README python block {i} failed:\n{done.stderr[-3000:]}"
     assert (tmp_path / "policies" / "ring-dagger" / "config.json").is_file()

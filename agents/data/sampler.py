@@ -24,11 +24,14 @@ from __future__ import annotations
 import dataclasses
 import multiprocessing
 import multiprocessing.connection
+import os
 import traceback
 from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
+
+from roadmimic.envs import outputs
 
 # why a vehicle left, as small integers in the step result
 ENDS = ("", "collision", "off_road", "arrived", "horizon", "done")
@@ -159,9 +162,10 @@ class EnvGroup:
 
 def _worker(conn: multiprocessing.connection.Connection, make_env: Callable[[int], Any],
             seeds: Sequence[int], first_env: int, auto_reset: bool,
-            make_oracle: Callable[[Any], Any] | None) -> None:
+            make_oracle: Callable[[Any], Any] | None, learner: int) -> None:
     """A worker process: builds its envs, then answers commands until told to close or until
-    the learner's end of the pipe is gone."""
+    the learner's end of the pipe is gone; the kernel kills it if the learner dies mid-step."""
+    outputs.die_with_parent(learner)
     try:
         group = EnvGroup(make_env, seeds, first_env, auto_reset, make_oracle)
         conn.send(("ok", (group.max_agents, group.obs_dim)))
@@ -220,7 +224,7 @@ class Sampler:
                 mine, theirs = ctx.Pipe()
                 proc = ctx.Process(target=_worker, name=f"roadmimic-sampler-{w}", daemon=True,
                                    args=(theirs, make_env, list(seeds[w * per:(w + 1) * per]),
-                                         w * per, auto_reset, make_oracle))
+                                         w * per, auto_reset, make_oracle, os.getpid()))
                 proc.start()
                 theirs.close()
                 self._procs.append(proc)
