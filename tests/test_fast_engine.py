@@ -8,6 +8,7 @@ import subprocess
 import sys
 import textwrap
 
+import numpy as np
 import pytest
 
 from roadmimic import envs
@@ -15,6 +16,7 @@ from roadmimic.bench.cli import main
 from roadmimic.bench.perf import identity
 from roadmimic.envs.highway import HighwayBackend
 from roadmimic.envs.highway import fast as fast_engine
+from roadmimic.envs.highway import kernels
 from roadmimic.envs.highway.scenes import JoinedLanesRoad
 
 SCENARIOS = ("highway", "merge", "roundabout", "intersection")
@@ -46,9 +48,14 @@ def test_fast_engine_is_bit_identical_to_stock(name, policy):
 
 def test_identity_check_reports_the_first_difference(monkeypatch, capsys):
     # a fast engine whose background drivers are off by 1e-9 m/s^2 is caught at the first step
-    exact = fast_engine.FastVehicle.acceleration
-    monkeypatch.setattr(fast_engine.FastBackgroundVehicle, "acceleration",
-                        lambda self, *args, **kwargs: exact(self, *args, **kwargs) + 1e-9)
+    exact = kernels.act
+
+    def off(lanes, cars, n, *args):
+        exact(lanes, cars, n, *args)
+        acc = cars["acceleration"]
+        acc[:n] = np.where(cars["kind"][:n] == kernels.BACKGROUND, acc[:n] + 1e-9, acc[:n])
+
+    monkeypatch.setattr(kernels, "act", off)
     result = identity("merge", policy="expert", seeds=1, steps=3)
     assert not result["identical"]
     assert result["mismatch"]["field"] == "vehicles" and result["mismatch"]["step"] == 1

@@ -120,10 +120,8 @@ class HighwayBackend(Backend):
         are background vehicles leaving the map (``Scene.leaving``)."""
         for sid, command in commands.items():
             self._by_id[sid].set_command(command)
-        road, dt = self.road, self.dt
-        for _ in range(self.frames):
-            road.act()
-            road.step(dt)
+        road = self.road
+        road.simulate(self.frames, self.dt)
         ended: dict[str, str] = {}
         self._ended = {}
         gone: list[Vehicle] = []
@@ -252,9 +250,7 @@ def raw_benchmark(cfg: dict[str, Any], scenario: Scenario, steps: int, seed: int
             road.vehicles[i] = idm
             n_agents += 1
     start = time.perf_counter()
-    for _ in range(steps * backend.frames):
-        road.act()
-        road.step(backend.dt)
+    road.simulate(steps * backend.frames, backend.dt)
     seconds = time.perf_counter() - start
     backend.close()
     return {"agent_steps": n_agents * steps, "seconds": seconds}

@@ -42,6 +42,7 @@ from highway_env.vehicle.objects import Landmark
 
 from roadmimic.envs.highway.backend import HighwayBackend
 from roadmimic.envs.highway.scenes import JoinedLanesRoad, PriorityRoad
+from roadmimic.envs.highway.traffic import Conflicts, Traffic
 from roadmimic.envs.highway.vehicles import BackgroundVehicle, CommandVehicle
 
 # What every filter gives away: work is skipped only when a bound computed in another order misses
@@ -384,6 +385,36 @@ class FastRoad(JoinedLanesRoad):
     def moved(self) -> None:
         self._epoch += 1
 
+    def simulate(self, frames: int, dt: float) -> None:
+        """``JoinedLanesRoad.simulate`` on the compiled kernels (``envs.highway.traffic``), or
+        frame by frame in Python where they do not model the road."""
+        traffic = self._traffic()
+        if traffic is None:
+            super().simulate(frames, dt)
+            return
+        traffic.gather()
+        regulate = self._regulation(traffic, dt)
+        try:
+            for _ in range(frames):
+                traffic.frame(dt, regulate)
+        finally:
+            traffic.scatter()
+
+    def _traffic(self) -> Traffic | None:
+        """This road as arrays (built once per network), bound to its vehicles and objects."""
+        graph = self.network.graph
+        cached = self.__dict__.get("_traffic_of")
+        if cached is None or cached[0] is not graph:
+            cached = self._traffic_of = (graph, Traffic.build(self))
+        traffic = cached[1]
+        if traffic is None or not traffic.bind(self._vehicles, self.objects):
+            return None
+        return traffic
+
+    def _regulation(self, traffic: Traffic, dt: float) -> Any:
+        """What ``step`` does before the vehicles move; a plain road, nothing."""
+        return None
+
     def lane_table(self) -> list[tuple[tuple, AbstractLane]]:
         """Every lane with its index, in ``get_closest_lane_index``'s order (and its bounds)."""
         if self.__dict__.get("_lane_graph") is not self.network.graph:
@@ -510,6 +541,25 @@ class FastPriorityRoad(FastRoad, PriorityRoad):
     """``PriorityRoad`` on the fast engine: regulation as ``RegulatedRoad.step`` does it, with
     memoised predictions and a vectorised pre-check in the conflict test."""
 
+    _conflicts: Conflicts | None = None  # while the kernels' regulation runs
+
+    def _regulation(self, traffic: Traffic, dt: float) -> Any:
+        """``RegulatedRoad.step``'s regulation: highway-env's ``enforce_road_rules`` on the vehicle
+        objects, its conflict test fed by the kernels' predictions (``Traffic.conflicts``)."""
+
+        def regulate() -> None:
+            self.steps += 1
+            if self.steps % int(1 / dt / self.REGULATION_FREQUENCY) == 0:
+                traffic.scatter()
+                self._conflicts = traffic.conflicts(self.CONFLICT_HORIZON, 0.25)
+                try:
+                    self.enforce_road_rules()
+                finally:
+                    self._conflicts = None
+                traffic.gather_target_speeds()
+
+        return regulate
+
     def step(self, dt: float) -> None:
         """``RegulatedRoad.step``'s regulation, then ``FastRoad.step`` (``Road.step``)."""
         self.steps += 1
@@ -517,12 +567,16 @@ class FastPriorityRoad(FastRoad, PriorityRoad):
             self.enforce_road_rules()
         FastRoad.step(self, dt)
 
-    @staticmethod
-    def is_conflict_possible(v1: Any, v2: Any, horizon: float = PriorityRoad.CONFLICT_HORIZON,
+    def is_conflict_possible(self, v1: Any, v2: Any,
+                             horizon: float = PriorityRoad.CONFLICT_HORIZON,
                              step: float = 0.25) -> bool | None:
-        """``RegulatedRoad.is_conflict_possible``: the same predictions (memoised) and, at each
+        """``RegulatedRoad.is_conflict_possible``, from the kernels' predictions during their
+        regulation (``_regulation``); else the same predictions (memoised) and, at each
         time in order, the same distance pre-check and rectangle test; times where the vectorised
         distance exceeds ``LENGTH + MARGIN`` are skipped, as the exact pre-check would skip them."""
+        if (self._conflicts is not None and horizon == self.CONFLICT_HORIZON
+                and step == 0.25):
+            return self._conflicts.possible(v1, v2)
         if not (isinstance(v1, FastVehicle) and isinstance(v2, FastVehicle)):
             return PriorityRoad.is_conflict_possible(v1, v2, horizon, step)
         times = np.arange(step, horizon, step)

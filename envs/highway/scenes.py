@@ -99,6 +99,12 @@ class JoinedLanesRoad(Road):
                 links.append((prev_lane, -prev_lane.length))
         return links
 
+    def simulate(self, frames: int, dt: float) -> None:
+        """``frames`` frames of ``act(); step(dt)``, as ``AbstractEnv._simulate`` runs them."""
+        for _ in range(frames):
+            self.act()
+            self.step(dt)
+
     def neighbour_vehicles(self, vehicle, lane_index=None):
         """As ``Road.neighbour_vehicles`` (front and rear on a lane), over the joined lanes."""
         lane_index = lane_index or vehicle.lane_index
@@ -368,9 +374,7 @@ class IntersectionScene(Scene):
                     road.vehicles.append(other)
                     background.append(other)
                     break
-        for _ in range(int(round(self.WARMUP / dt))):
-            road.act()
-            road.step(dt)
+        road.simulate(int(round(self.WARMUP / dt)), dt)
         agents = []
         for i in range(n_agents):
             corner = i % 4

@@ -1,0 +1,390 @@
+"""A fast road's vehicles as arrays, stepped frame by frame by the compiled kernels
+(``envs.highway.kernels``), with the numpy calls the kernels leave out made here for all vehicles at
+once.
+
+``FastRoad.simulate`` reads the vehicles into the arrays (``gather``), runs the frames and writes
+the result back (``scatter``): between two ``simulate`` calls the vehicle objects are the state, as
+in stock highway-env, and everything else (the expert, snapshots, the scenes) reads them. Inside a
+frame, what happens rarely or needs highway-env's own objects runs on the objects, with the arrays
+written back before and read after: ``RoadNetwork.next_lane`` where a target lane ends,
+``RegulatedRoad.enforce_road_rules`` on priority roads, and ``handle_collisions`` for the pairs the
+broad phase cannot rule out.
+
+A road whose lanes, vehicles or objects the kernels do not model (``Traffic.build``,
+``Traffic.bind``), or a machine on which the kernels' arithmetic does not reproduce numpy's
+(``calibrated``), runs the Python engine instead.
+"""
+
+from __future__ import annotations
+
+import functools
+import operator
+from typing import Any
+
+import numpy as np
+from highway_env import utils
+from highway_env.road.lane import CircularLane, SineLane, StraightLane
+from highway_env.vehicle.kinematics import Vehicle
+from highway_env.vehicle.objects import Landmark
+
+from roadmimic.envs.highway import kernels as K
+
+_KINDS = {StraightLane: K.STRAIGHT, SineLane: K.SINE, CircularLane: K.CIRCULAR}
+
+
+@functools.cache
+def calibrated() -> bool:
+    """Whether the kernels' arithmetic gives numpy's doubles on this machine: ``dot2`` against
+    ``np.dot`` (numpy's BLAS may not fuse), the C library's ``cos``/``sin`` against numpy's,
+    ``wrap_to_pi``'s ``%`` against numpy's ``remainder``, ``np.power(x, 2)`` against ``x * x``, and
+    each numpy function the stages call on arrays against its scalar call."""
+    rng = np.random.default_rng(0)
+    a = np.concatenate([rng.uniform(-1e3, 1e3, (400, 2)), np.round(rng.uniform(-50, 50, (50, 2))),
+                        [[0.0, -0.0], [-0.0, 0.0], [1e-300, 3.0]]])
+    b = np.concatenate([rng.uniform(-1, 1, (400, 2)), [[1.0, 0.0]] * 25, [[-0.0, 1.0]] * 25,
+                        [[0.5, -0.5], [1.0, 1.0], [2.0, 1e-300]]])
+    x = rng.uniform(-40, 40, 400)
+    if any(np.dot(p, q).tobytes() != np.float64(K.dot2(p[0], p[1], q[0], q[1])).tobytes()
+           for p, q in zip(a, b)):
+        return False
+    cos_sin = K.cos_sin(x)
+    if not (np.array_equal(cos_sin[0], np.cos(x)) and np.array_equal(cos_sin[1], np.sin(x))):
+        return False
+    if any(K.wrap_to_pi(v) != ((np.float64(v) + np.pi) % (2 * np.pi)) - np.pi for v in x):
+        return False
+    u = rng.uniform(-1, 1, 200)
+    checks = [(np.arctan, (x,)), (np.tan, (u,)), (np.arcsin, (u,)), (np.arctan2, (x[:200], u)),
+              (np.power, (np.abs(x), 4.0)), (np.power, (np.abs(u), 2))]
+    for f, args in checks:
+        batch = f(*args)
+        scalars = [f(*(float(arg[i]) if isinstance(arg, np.ndarray) else arg for arg in args))
+                   for i in range(len(batch))]
+        if np.asarray(scalars).tobytes() != batch.tobytes():
+            return False
+    return bool(np.array_equal(np.power(u, 2), u * u))
+
+
+class Traffic:
+    """The arrays of one road (``kernels.LANE`` rows for its lanes; ``kernels.CAR`` rows for its
+    vehicles, then its objects) and the frame (``frame``) as highway-env computes it."""
+
+    def __init__(self, road: Any, table: list[tuple[tuple, Any]], lanes: np.ndarray,
+                 centers: np.ndarray, n_sine: int, roads: dict[tuple[str, str], int],
+                 road_rows: np.ndarray):
+        self.road = road
+        self.roads, self.road_rows = roads, road_rows
+        self.graph = road.network.graph
+        self.lane_indices = [index for index, _ in table]
+        self.lane_objects = [lane for _, lane in table]
+        self.row = {index: k for k, index in enumerate(self.lane_indices)}
+        self.lanes = lanes
+        self.centers = centers
+        self.n_sine = n_sine
+        links = [road._links(index) for index in self.lane_indices]
+        lane_row = {id(lane): k for k, lane in enumerate(self.lane_objects)}
+        self.links = (np.cumsum([0] + [len(ln) for ln in links]).astype(np.int64),
+                      np.array([lane_row[id(lane)] for ln in links for lane, _ in ln],
+                               dtype=np.int64),
+                      np.array([offset for ln in links for _, offset in ln], dtype=float))
+        self.vehicles: list = []
+        self.objects: list = []
+
+    @classmethod
+    def build(cls, road: Any) -> Traffic | None:
+        """The lane arrays of ``road``, or ``None`` if a lane is of a kind the kernels do not
+        model (only highway-env's straight, sine and circular lanes, not subclasses)."""
+        table = [((_from, _to, _id), lane) for _from, tos in road.network.graph.items()
+                 for _to, lanes in tos.items() for _id, lane in enumerate(lanes)]
+        if any(type(lane) not in _KINDS for _, lane in table) or not calibrated():
+            return None
+        nodes: dict[str, int] = {}
+        roads: dict[tuple[str, str], int] = {}
+        centers: dict[tuple[float, float], int] = {}
+        lanes = np.zeros(len(table), dtype=K.LANE)
+        n_sine = 0
+        for k, ((_from, _to, _id), lane) in enumerate(table):
+            row = lanes[k]
+            kind = row["kind"] = _KINDS[type(lane)]
+            row["origin"] = nodes.setdefault(_from, len(nodes))
+            row["destination"] = nodes.setdefault(_to, len(nodes))
+            row["road"] = roads.setdefault((_from, _to), len(roads))
+            row["id"] = _id
+            count = len(road.network.graph[_from][_to])
+            row["left"] = k - 1 if _id > 0 else -1  # lanes of a road are consecutive rows
+            row["right"] = k + 1 if _id < count - 1 else -1
+            row["forbidden"] = bool(lane.forbidden)
+            row["has_limit"] = lane.speed_limit is not None
+            row["speed_limit"] = lane.speed_limit if lane.speed_limit is not None else 0.0
+            row["length"], row["width"] = lane.length, lane.width
+            row["vehicle_length"] = lane.VEHICLE_LENGTH
+            row["center"] = row["sine"] = -1
+            if kind == K.CIRCULAR:
+                row["cx"], row["cy"] = lane.center
+                row["center"] = centers.setdefault((float(lane.center[0]),
+                                                    float(lane.center[1])), len(centers))
+                row["radius"], row["start_phase"] = lane.radius, lane.start_phase
+                row["orientation"] = lane.direction
+            else:
+                row["sx"], row["sy"] = lane.start
+                row["ux"], row["uy"] = lane.direction
+                row["nx"], row["ny"] = lane.direction_lateral
+                row["heading"] = lane.heading
+                if kind == K.SINE:
+                    row["amplitude"], row["pulsation"] = lane.amplitude, lane.pulsation
+                    row["phase"] = lane.phase
+                    row["sine"] = n_sine
+                    n_sine += 1
+        road_rows = np.zeros((len(roads), 2), dtype=np.int64)  # first row, lane count
+        for k in range(len(table) - 1, -1, -1):
+            road_rows[lanes[k]["road"]] = k, len(road.network.graph[table[k][0][0]]
+                                                 [table[k][0][1]])
+        return cls(road, table, lanes, np.array(list(centers), dtype=float).reshape(-1, 2),
+                   n_sine, roads, road_rows)
+
+    # --- binding vehicles and objects to rows -------------------------------------------------
+
+    def bind(self, vehicles: list, objects: list) -> bool:
+        """Rows for ``vehicles`` (then ``objects``, whose rows do not change) and scratch arrays;
+        ``False`` if one of them is not of a class the kernels model."""
+        from roadmimic.envs.highway.fast import FastBackgroundVehicle, FastCommandVehicle
+
+        if (len(vehicles) == len(self.vehicles) and len(objects) == len(self.objects)
+                and all(map(operator.is_, vehicles, self.vehicles))
+                and all(map(operator.is_, objects, self.objects))):
+            return True
+        if any(type(v) not in (FastBackgroundVehicle, FastCommandVehicle) for v in vehicles):
+            return False
+        if any(isinstance(o, Vehicle) for o in objects):
+            return False
+        self.vehicles, self.objects = list(vehicles), list(objects)
+        n, e = len(vehicles), len(vehicles) + len(objects)
+        self.n = n
+        self.cars = np.zeros(e, dtype=K.CAR)
+        self.cs = np.zeros((e, len(self.lanes)))
+        self.cl = np.zeros((e, len(self.lanes)))
+        self.phi = np.zeros((e, len(self.centers)))
+        self.slopes = np.zeros((e, self.n_sine))
+        self.sine_atan = np.zeros((e, self.n_sine))
+        self.dx = np.zeros((n, len(self.centers)))
+        self.dy = np.zeros((n, len(self.centers)))
+        for name in ("bases", "betas", "slopes1", "atan1", "asin1", "heading_commands", "asin2",
+                     "slips", "angles", "steerings", "scratch"):
+            setattr(self, name, np.zeros(n))
+        self.steers = np.zeros(n, dtype=np.bool_)
+        self.ends = np.zeros(n, dtype=np.int64)
+        self.pairs = np.zeros((max(4 * e, 16), 2), dtype=np.int64)
+        self.routes = np.zeros((n, 1, 2), dtype=np.int64)
+        self.route_lengths = np.zeros(n, dtype=np.int64)
+        cars = self.cars
+        for j, o in enumerate(objects, start=n):
+            car = cars[j]
+            car["kind"] = K.LANDMARK if isinstance(o, Landmark) else K.OBSTACLE
+            car["lane"] = self.row[o.lane_index] if o.lane_index is not None else -1
+            car["x"], car["y"] = o.position
+            car["heading"], car["speed"] = o.heading, o.speed
+            car["length"], car["width"], car["diagonal"] = o.LENGTH, o.WIDTH, o.diagonal
+        if objects:  # objects do not move: their coordinates once
+            xy = np.array([o.position for o in objects], dtype=float)
+            self.phi[n:] = np.arctan2(xy[:, 1:] - self.centers[:, 1],
+                                      xy[:, :1] - self.centers[:, 0])
+            K.coordinates(self.lanes, cars, self.phi, n, e, self.cs, self.cl, self.slopes)
+        return True
+
+    # --- objects <-> arrays -------------------------------------------------------------------
+
+    def gather(self) -> None:
+        """Read every vehicle's state and constants into its row, and its coordinates."""
+        from roadmimic.envs.highway.fast import FastCommandVehicle
+
+        row, cars, n = self.row, self.cars, self.n
+        deltas: dict[float, int] = {}
+        rows = []
+        for v in self.vehicles:
+            agent = isinstance(v, FastCommandVehicle)
+            if agent:
+                kind = K.AGENT_STEER if v.mode == "accel_steer" else K.AGENT_LANE
+                command_acc, command_lat = float(v.command[0]), float(v.command[1])
+                sim_step = v.sim_step
+            else:
+                kind, command_acc, command_lat, sim_step = K.BACKGROUND, 0.0, 0.0, 1.0
+            route = v.route
+            impact = v.impact
+            position, action = v.position, v.action
+            rows.append((
+                kind, row[v.lane_index], row[v.target_lane_index], 0,
+                int(route[0][2]) if route and route[0][2] is not None else -1,
+                deltas.setdefault(float(v.DELTA), len(deltas)), bool(v.crashed),
+                impact is not None, bool(v.enable_lane_change),
+                position[0], position[1], v.heading, v.speed, v.timer, action["steering"],
+                action["acceleration"], impact[0] if impact is not None else 0.0,
+                impact[1] if impact is not None else 0.0, v.target_speed, command_acc,
+                command_lat, sim_step, v.COMFORT_ACC_MAX, v.COMFORT_ACC_MIN, v.DISTANCE_WANTED,
+                v.TIME_WANTED, v.DELTA, v.POLITENESS, v.LANE_CHANGE_MIN_ACC_GAIN,
+                v.LANE_CHANGE_MAX_BRAKING_IMPOSED, v.ACC_MAX, v.MAX_STEERING_ANGLE, v.KP_LATERAL,
+                v.KP_HEADING, v.TAU_PURSUIT, v.LANE_CHANGE_DELAY, v.MAX_SPEED, v.MIN_SPEED,
+                v.LENGTH, v.WIDTH, v.diagonal))
+        if rows:
+            cars[:n] = rows
+        if len(self.centers):  # RoadObject position less each circle centre (for arctan2)
+            np.subtract(cars["x"][:n, None], self.centers[:, 0], out=self.dx)
+            np.subtract(cars["y"][:n, None], self.centers[:, 1], out=self.dy)
+        self.deltas = list(deltas)
+        self.powers = np.zeros((len(deltas), n))
+        self._coordinates()
+
+    def scatter(self) -> None:
+        """Write the rows back to the vehicles (position in place, as ``Vehicle.step`` does)."""
+        fields = ["x", "y", "heading", "speed", "lane", "target", "timer", "crashed",
+                  "has_impact", "impact_x", "impact_y", "steering", "acceleration"]
+        indices, lanes = self.lane_indices, self.lane_objects
+        for v, (x, y, heading, speed, lane, target, timer, crashed, has_impact, ix, iy, steering,
+                acc) in zip(self.vehicles, self.cars[:self.n][fields].tolist()):
+            position = v.position
+            position[0] = x
+            position[1] = y
+            v.heading, v.speed, v.timer, v.crashed = heading, speed, timer, crashed
+            v.lane_index, v.lane, v.target_lane_index = indices[lane], lanes[lane], indices[target]
+            v.impact = np.array([ix, iy]) if has_impact else None
+            action = v.action
+            action["steering"], action["acceleration"] = steering, acc
+            v._memo = {}
+        self.road.moved()
+
+    def gather_target_speeds(self) -> None:
+        self.cars["target_speed"][:self.n] = [v.target_speed for v in self.vehicles]
+
+    # --- the frame ----------------------------------------------------------------------------
+
+    def _coordinates(self) -> None:
+        """Every vehicle's coordinates on every lane, with ``np.arctan2`` for the circles."""
+        n = self.n
+        if len(self.centers):
+            np.arctan2(self.dy, self.dx, out=self.phi[:n])
+        K.coordinates(self.lanes, self.cars, self.phi, 0, n, self.cs, self.cl, self.slopes)
+
+    def frame(self, dt: float, regulate: Any = None) -> None:
+        """``road.act(); road.step(dt)`` (``regulate``: what ``road.step`` does before the vehicles
+        move, ``RegulatedRoad``'s rules)."""
+        lanes, cars, n, cs, cl = self.lanes, self.cars, self.n, self.cs, self.cl
+        if n == 0:
+            return
+        # act
+        K.free_road_bases(lanes, cars, n, self.bases)
+        for g, delta in enumerate(self.deltas):
+            np.power(self.bases, delta, out=self.powers[g])
+        ends = K.follow(lanes, cars, n, cs, self.ends)
+        if ends:
+            self._next_lanes(ends)
+        K.act(lanes, cars, n, cs, cl, self.links, self.powers, self.slopes1, self.asin1,
+              self.steers)
+        np.arctan(self.slopes1, out=self.atan1)
+        np.arcsin(self.asin1, out=self.heading_commands)
+        K.steer_heading(lanes, cars, n, cs, self.steers, self.atan1, self.heading_commands,
+                        self.asin2)
+        np.arcsin(self.asin2, out=self.slips)
+        np.tan(self.slips, out=self.scratch)
+        np.multiply(self.scratch, 2, out=self.scratch)
+        np.arctan(self.scratch, out=self.angles)
+        K.steer_finish(cars, n, self.steers, self.angles, self.steerings)
+        # step
+        if regulate is not None:
+            regulate()
+        np.tan(self.steerings, out=self.scratch)
+        np.multiply(self.scratch, 1 / 2, out=self.scratch)
+        np.arctan(self.scratch, out=self.betas)
+        K.move(cars, n, dt, self.betas, self.centers, self.dx, self.dy)
+        self._coordinates()
+        if self.n_sine:
+            np.arctan(self.slopes[:n], out=self.sine_atan[:n])
+        K.locate(lanes, cars, n, cs, cl, self.sine_atan)
+        count = K.collision_candidates(cars, n, dt, self.pairs)
+        while count < 0:
+            self.pairs = np.zeros((2 * len(self.pairs), 2), dtype=np.int64)
+            count = K.collision_candidates(cars, n, dt, self.pairs)
+        if count:
+            self._collide(count, dt)
+
+    def conflicts(self, horizon: float, step: float) -> Conflicts:
+        """What ``is_conflict_possible(v1, v2, horizon, step)`` needs of every pair of vehicles now:
+        their predicted trajectories and the times to test (``kernels.conflict_candidates``)."""
+        n = self.n
+        times = np.arange(step, horizon, step)
+        self._encode_routes()
+        px, py, ph, slopes = (np.zeros((n, len(times))) for _ in range(4))
+        K.predict(self.lanes, self.cars, n, self.cs, self.road_rows, self.routes,
+                  self.route_lengths, times, px, py, ph, slopes)
+        sine = ~np.isnan(slopes)
+        if sine.any():  # SineLane.heading_at: heading + np.arctan(slope)
+            ph[sine] = ph[sine] + np.arctan(slopes[sine])
+        out = np.zeros((max(n * n, 16), 3), dtype=np.int64)
+        count = K.conflict_candidates(self.cars, n, px, py, ph, out)
+        while count < 0:
+            out = np.zeros((2 * len(out), 3), dtype=np.int64)
+            count = K.conflict_candidates(self.cars, n, px, py, ph, out)
+        candidates: dict[tuple[int, int], list[int]] = {}
+        for i, j, t in out[:count].tolist():
+            candidates.setdefault((i, j), []).append(t)
+        return Conflicts({id(v): i for i, v in enumerate(self.vehicles)}, candidates, px, py, ph)
+
+    def _encode_routes(self) -> None:
+        """Each vehicle's route as (road, lane id or -1) rows for ``kernels.predict``."""
+        roads = self.roads
+        encoded = [[(roads[(f, t)], -1 if i is None else int(i)) for f, t, i in v.route or ()]
+                   for v in self.vehicles]
+        width = max(1, max(map(len, encoded), default=1))
+        if self.routes.shape[1] < width:
+            self.routes = np.zeros((self.n, width, 2), dtype=np.int64)
+        for i, route in enumerate(encoded):
+            self.route_lengths[i] = len(route)
+            if route:
+                self.routes[i, :len(route)] = route
+
+    def _next_lanes(self, count: int) -> None:
+        """``follow_road`` where the target lane ends: ``RoadNetwork.next_lane`` (which also pops
+        the route's first road once driven)."""
+        network, rng, cars = self.road.network, self.road.np_random, self.cars
+        for i in self.ends[:count].tolist():
+            v, car = self.vehicles[i], cars[i]
+            position = np.array([car["x"], car["y"]])
+            index = network.next_lane(self.lane_indices[car["next_target"]], route=v.route,
+                                      position=position, np_random=rng)
+            car["next_target"] = self.row[index]
+            route = v.route
+            car["route_lane"] = (int(route[0][2]) if route and route[0][2] is not None
+                                 else -1)
+
+    def _collide(self, count: int, dt: float) -> None:
+        """``handle_collisions`` on the objects, for the candidate pairs in ``Road.step``'s
+        order; crashes and impacts read back."""
+        self.scatter()
+        vehicles, everything = self.vehicles, self.vehicles + self.objects
+        for i, j in self.pairs[:count].tolist():
+            vehicles[i].handle_collisions(everything[j], dt)
+        cars = self.cars
+        for i, v in enumerate(vehicles):
+            car = cars[i]
+            car["crashed"] = bool(v.crashed)
+            impact = v.impact
+            car["has_impact"] = impact is not None
+            if impact is not None:
+                car["impact_x"], car["impact_y"] = impact[0], impact[1]
+
+
+class Conflicts:
+    """``RegulatedRoad.is_conflict_possible`` for the vehicles of one ``Traffic.conflicts`` call:
+    highway-env's ``rotated_rectangles_intersect`` at the candidate times, in order."""
+
+    def __init__(self, rows: dict[int, int], candidates: dict[tuple[int, int], list[int]],
+                 px: np.ndarray, py: np.ndarray, ph: np.ndarray):
+        self.rows, self.candidates = rows, candidates
+        self.px, self.py, self.ph = px, py, ph
+
+    def possible(self, v1: Any, v2: Any) -> bool | None:
+        i, j = self.rows[id(v1)], self.rows[id(v2)]
+        px, py, ph = self.px, self.py, self.ph
+        for t in self.candidates.get((i, j), ()):
+            if utils.rotated_rectangles_intersect(
+                    (np.array([px[i, t], py[i, t]]), 1.5 * v1.LENGTH, 0.9 * v1.WIDTH, ph[i, t]),
+                    (np.array([px[j, t], py[j, t]]), 1.5 * v2.LENGTH, 0.9 * v2.WIDTH, ph[j, t])):
+                return True
+        return None
