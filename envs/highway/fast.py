@@ -143,11 +143,18 @@ class FastVehicle:
 
     def lane_coordinates(self, lane: AbstractLane) -> tuple[float, float]:
         """``lane.local_coordinates(self.position)``: a pure function of the lane and a position
-        that only ``step`` changes, so computed once per lane and step."""
+        that only ``step`` changes, so computed once per lane and step, or read from the road's
+        fresh arrays (``Traffic.coordinates``)."""
         memo = self._memo
         value = memo.get(lane)
         if value is None:
-            value = memo[lane] = lane.local_coordinates(self.position)
+            road = self.road
+            traffic = road.fresh_traffic() if isinstance(road, FastRoad) else None
+            if traffic is not None:
+                value = traffic.coordinates(self, lane)
+            if value is None:
+                value = lane.local_coordinates(self.position)
+            memo[lane] = value
         return value
 
     def step(self, dt: float) -> None:
@@ -379,8 +386,11 @@ class FastRoad(JoinedLanesRoad):
 
     @vehicles.setter
     def vehicles(self, value: list) -> None:
+        traffic = self.fresh_traffic()
         self._vehicles = _Vehicles(value)
         self.moved()
+        if traffic is not None:  # vehicles removed: the arrays stay the state
+            traffic.keep(self._vehicles)
 
     def moved(self) -> None:
         self._epoch += 1
@@ -399,6 +409,13 @@ class FastRoad(JoinedLanesRoad):
                 traffic.frame(dt, regulate)
         finally:
             traffic.scatter()
+
+    def fresh_traffic(self) -> Traffic | None:
+        """The arrays, if they are the vehicles' state now (``Traffic.fresh``)."""
+        cached = self.__dict__.get("_traffic_of")
+        if cached is None or cached[1] is None or not cached[1].fresh():
+            return None
+        return cached[1]
 
     def _traffic(self) -> Traffic | None:
         """This road as arrays (built once per network), bound to its vehicles and objects."""
@@ -467,7 +484,8 @@ class FastRoad(JoinedLanesRoad):
             v.locate(table, row)
 
     def neighbour_vehicles(self, vehicle, lane_index=None):
-        """``JoinedLanesRoad.neighbour_vehicles`` from the buckets of the joined lanes.
+        """``JoinedLanesRoad.neighbour_vehicles``: the kernels' search on fresh arrays
+        (``Traffic.neighbours``), else from the buckets of the joined lanes.
 
         The stock search visits every object in list order, places it on the first joined lane
         it is on and keeps the nearest ahead (the last of equals) and behind (the first of
@@ -477,6 +495,11 @@ class FastRoad(JoinedLanesRoad):
         lane_index = lane_index or vehicle.lane_index
         if not lane_index:
             return None, None
+        traffic = self.fresh_traffic()
+        if traffic is not None:
+            found = traffic.neighbours(vehicle, lane_index)
+            if found is not None:
+                return found
         links = self._links(lane_index)
         s = _coordinates(vehicle, links[0][0])[0]
         if len(links) == 1:
@@ -635,3 +658,7 @@ class FastHighwayBackend(HighwayBackend):
     def __init__(self, *args: Any, **kwargs: Any):
         super().__init__(*args, **kwargs)
         self.road_class = FAST_ROADS[self.road_class or self.scene.road_class]
+
+    def reset(self, seed: int) -> None:
+        super().reset(seed)
+        self.road.moved()  # drivers were configured after populating: the arrays read them anew

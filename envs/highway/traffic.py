@@ -27,9 +27,48 @@ from highway_env.road.lane import CircularLane, SineLane, StraightLane
 from highway_env.vehicle.kinematics import Vehicle
 from highway_env.vehicle.objects import Landmark
 
+from roadmimic.envs.highway import fast  # circular: its classes are read at call time
 from roadmimic.envs.highway import kernels as K
 
 _KINDS = {StraightLane: K.STRAIGHT, SineLane: K.SINE, CircularLane: K.CIRCULAR}
+
+# CAR fields read from the highway-env attribute of the same meaning (IDMVehicle,
+# ControlledVehicle and Vehicle constants; apply_driver shadows some per vehicle)
+_CONSTANT_FIELDS = ("comfort_acc_max", "comfort_acc_min", "distance_wanted", "time_wanted",
+                    "delta", "politeness", "min_acc_gain", "max_braking_imposed", "acc_max",
+                    "max_steering", "kp_lateral", "kp_heading", "tau_pursuit",
+                    "lane_change_delay", "max_speed", "min_speed", "length", "width",
+                    "diagonal", "lane_change", "kind", "sim_step")
+_ATTRIBUTES = operator.attrgetter(
+    "COMFORT_ACC_MAX", "COMFORT_ACC_MIN", "DISTANCE_WANTED", "TIME_WANTED", "DELTA",
+    "POLITENESS", "LANE_CHANGE_MIN_ACC_GAIN", "LANE_CHANGE_MAX_BRAKING_IMPOSED", "ACC_MAX",
+    "MAX_STEERING_ANGLE", "KP_LATERAL", "KP_HEADING", "TAU_PURSUIT", "LANE_CHANGE_DELAY",
+    "MAX_SPEED", "MIN_SPEED", "LENGTH", "WIDTH", "diagonal", "enable_lane_change")
+_STATE_FIELDS = ("x", "y", "heading", "speed", "timer", "target_speed", "steering",
+                 "acceleration", "lane", "target", "crashed", "has_impact", "impact_x",
+                 "impact_y", "route_lane", "command_acc", "command_lat", "delta_group")
+
+
+def _constants(v: Any) -> tuple:
+    if type(v) is fast.FastCommandVehicle:
+        kind = K.AGENT_STEER if v.mode == "accel_steer" else K.AGENT_LANE
+        return (*_ATTRIBUTES(v), kind, v.sim_step)
+    return (*_ATTRIBUTES(v), K.BACKGROUND, 1.0)
+
+
+def _state(v: Any, row: dict, deltas: dict[float, int]) -> tuple:
+    position, action, impact, route = v.position, v.action, v.impact, v.route
+    command = v.command if type(v) is fast.FastCommandVehicle else (0.0, 0.0)
+    return (position[0], position[1], v.heading, v.speed, v.timer, v.target_speed,
+            action["steering"], action["acceleration"], row[v.lane_index],
+            row[v.target_lane_index], v.crashed, impact is not None,
+            impact[0] if impact is not None else 0.0, impact[1] if impact is not None else 0.0,
+            _route_lane(route), command[0], command[1], deltas.setdefault(v.DELTA, len(deltas)))
+
+
+def _route_lane(route: list | None) -> int:
+    """``IDMVehicle.mobil``'s ``route[0][2]`` if ``route and route[0][2] is not None``, else -1."""
+    return int(route[0][2]) if route and route[0][2] is not None else -1
 
 
 @functools.cache
@@ -81,13 +120,14 @@ class Traffic:
         self.centers = centers
         self.n_sine = n_sine
         links = [road._links(index) for index in self.lane_indices]
-        lane_row = {id(lane): k for k, lane in enumerate(self.lane_objects)}
+        self.lane_row = lane_row = {id(lane): k for k, lane in enumerate(self.lane_objects)}
         self.links = (np.cumsum([0] + [len(ln) for ln in links]).astype(np.int64),
                       np.array([lane_row[id(lane)] for ln in links for lane, _ in ln],
                                dtype=np.int64),
                       np.array([offset for ln in links for _, offset in ln], dtype=float))
         self.vehicles: list = []
         self.objects: list = []
+        self.deltas: list[float] = []  # the DELTA of each group of powers
 
     @classmethod
     def build(cls, road: Any) -> Traffic | None:
@@ -144,37 +184,29 @@ class Traffic:
     # --- binding vehicles and objects to rows -------------------------------------------------
 
     def bind(self, vehicles: list, objects: list) -> bool:
-        """Rows for ``vehicles`` (then ``objects``, whose rows do not change) and scratch arrays;
-        ``False`` if one of them is not of a class the kernels model."""
-        from roadmimic.envs.highway.fast import FastBackgroundVehicle, FastCommandVehicle
-
+        """Rows for ``vehicles`` (then ``objects``, whose rows do not change); ``False`` if one of
+        them is not of a class the kernels model. Rebinding the same vehicles keeps the rows."""
         if (len(vehicles) == len(self.vehicles) and len(objects) == len(self.objects)
                 and all(map(operator.is_, vehicles, self.vehicles))
                 and all(map(operator.is_, objects, self.objects))):
             return True
-        if any(type(v) not in (FastBackgroundVehicle, FastCommandVehicle) for v in vehicles):
+        kinds = (fast.FastBackgroundVehicle, fast.FastCommandVehicle)
+        if any(type(v) not in kinds for v in vehicles):
             return False
         if any(isinstance(o, Vehicle) for o in objects):
             return False
         self.vehicles, self.objects = list(vehicles), list(objects)
+        self.everything = self.vehicles + self.objects
+        self.rows = {id(v): i for i, v in enumerate(self.everything)}
+        self._fresh = None
         n, e = len(vehicles), len(vehicles) + len(objects)
-        self.n = n
         self.cars = np.zeros(e, dtype=K.CAR)
         self.cs = np.zeros((e, len(self.lanes)))
         self.cl = np.zeros((e, len(self.lanes)))
         self.phi = np.zeros((e, len(self.centers)))
         self.slopes = np.zeros((e, self.n_sine))
         self.sine_atan = np.zeros((e, self.n_sine))
-        self.dx = np.zeros((n, len(self.centers)))
-        self.dy = np.zeros((n, len(self.centers)))
-        for name in ("bases", "betas", "slopes1", "atan1", "asin1", "heading_commands", "asin2",
-                     "slips", "angles", "steerings", "scratch"):
-            setattr(self, name, np.zeros(n))
-        self.steers = np.zeros(n, dtype=np.bool_)
-        self.ends = np.zeros(n, dtype=np.int64)
-        self.pairs = np.zeros((max(4 * e, 16), 2), dtype=np.int64)
-        self.routes = np.zeros((n, 1, 2), dtype=np.int64)
-        self.route_lengths = np.zeros(n, dtype=np.int64)
+        self._allocate(n)
         cars = self.cars
         for j, o in enumerate(objects, start=n):
             car = cars[j]
@@ -190,46 +222,87 @@ class Traffic:
             K.coordinates(self.lanes, cars, self.phi, n, e, self.cs, self.cl, self.slopes)
         return True
 
+    def _allocate(self, n: int) -> None:
+        """Scratch arrays for ``n`` vehicles."""
+        self.n = n
+        self.agents = [i for i, v in enumerate(self.vehicles) if type(v) is fast.FastCommandVehicle]
+        self.dx = np.zeros((n, len(self.centers)))
+        self.dy = np.zeros((n, len(self.centers)))
+        for name in ("bases", "betas", "slopes1", "atan1", "asin1", "heading_commands", "asin2",
+                     "slips", "angles", "steerings", "scratch"):
+            setattr(self, name, np.zeros(n))
+        self.steers = np.zeros(n, dtype=np.bool_)
+        self.ends = np.zeros(n, dtype=np.int64)
+        self.pairs = np.zeros((max(4 * len(self.cars), 16), 2), dtype=np.int64)
+        self.routes = np.zeros((n, 1, 2), dtype=np.int64)
+        self.route_lengths = np.zeros(n, dtype=np.int64)
+        self.powers = np.zeros((len(self.deltas), n))
+
+    def keep(self, vehicles: list) -> None:
+        """The road's vehicle list was replaced by ``vehicles``: if they are some of the bound ones
+        in the same order (vehicles removed), drop the others' rows and stay fresh; else unbind."""
+        bound = self.vehicles
+        if len(vehicles) == len(bound) and all(map(operator.is_, vehicles, bound)):
+            self._mark_fresh()
+            return
+        rows, i = [], 0
+        for v in vehicles:
+            while i < len(bound) and bound[i] is not v:
+                i += 1
+            if i == len(bound):
+                self.vehicles = []  # not a subsequence: bind anew
+                self._fresh = None
+                return
+            rows.append(i)
+            i += 1
+        n = len(self.vehicles)
+        keep = np.array(rows + list(range(n, len(self.cars))), dtype=np.int64)
+        self.vehicles = list(vehicles)
+        self.everything = self.vehicles + self.objects
+        self.rows = {id(v): i for i, v in enumerate(self.everything)}
+        for name in ("cars", "cs", "cl", "phi", "slopes", "sine_atan"):
+            setattr(self, name, getattr(self, name)[keep])
+        dx, dy = self.dx[rows], self.dy[rows]
+        self._allocate(len(rows))
+        self.dx, self.dy = dx, dy
+        self._mark_fresh()
+
     # --- objects <-> arrays -------------------------------------------------------------------
 
-    def gather(self) -> None:
-        """Read every vehicle's state and constants into its row, and its coordinates."""
-        from roadmimic.envs.highway.fast import FastCommandVehicle
+    def fresh(self) -> bool:
+        """Whether the rows are the vehicles' state: nothing moved them (``FastRoad.moved``) or
+        changed the road's vehicle list since the last ``scatter``."""
+        road = self.road
+        return self._fresh == (road._epoch, id(road._vehicles), road._vehicles.version)
 
-        row, cars, n = self.row, self.cars, self.n
+    def _mark_fresh(self) -> None:
+        road = self.road
+        self._fresh = (road._epoch, id(road._vehicles), road._vehicles.version)
+
+    def gather(self) -> None:
+        """Read the vehicles into their rows: all of their state and constants, or, while the rows
+        are ``fresh``, only what the backend sets between frames (the agents' commands and target
+        lanes, ``CommandVehicle.set_command``)."""
+        cars, row = self.cars, self.row
+        if self.fresh():
+            for i in self.agents:
+                v, car = self.vehicles[i], cars[i]
+                car["target"] = row[v.target_lane_index]
+                car["command_acc"], car["command_lat"] = v.command
+            return
+        n = self.n
         deltas: dict[float, int] = {}
-        rows = []
-        for v in self.vehicles:
-            agent = isinstance(v, FastCommandVehicle)
-            if agent:
-                kind = K.AGENT_STEER if v.mode == "accel_steer" else K.AGENT_LANE
-                command_acc, command_lat = float(v.command[0]), float(v.command[1])
-                sim_step = v.sim_step
-            else:
-                kind, command_acc, command_lat, sim_step = K.BACKGROUND, 0.0, 0.0, 1.0
-            route = v.route
-            impact = v.impact
-            position, action = v.position, v.action
-            rows.append((
-                kind, row[v.lane_index], row[v.target_lane_index], 0,
-                int(route[0][2]) if route and route[0][2] is not None else -1,
-                deltas.setdefault(float(v.DELTA), len(deltas)), bool(v.crashed),
-                impact is not None, bool(v.enable_lane_change),
-                position[0], position[1], v.heading, v.speed, v.timer, action["steering"],
-                action["acceleration"], impact[0] if impact is not None else 0.0,
-                impact[1] if impact is not None else 0.0, v.target_speed, command_acc,
-                command_lat, sim_step, v.COMFORT_ACC_MAX, v.COMFORT_ACC_MIN, v.DISTANCE_WANTED,
-                v.TIME_WANTED, v.DELTA, v.POLITENESS, v.LANE_CHANGE_MIN_ACC_GAIN,
-                v.LANE_CHANGE_MAX_BRAKING_IMPOSED, v.ACC_MAX, v.MAX_STEERING_ANGLE, v.KP_LATERAL,
-                v.KP_HEADING, v.TAU_PURSUIT, v.LANE_CHANGE_DELAY, v.MAX_SPEED, v.MIN_SPEED,
-                v.LENGTH, v.WIDTH, v.diagonal))
-        if rows:
-            cars[:n] = rows
+        for field, column in zip(_CONSTANT_FIELDS, zip(*map(_constants, self.vehicles))):
+            cars[field][:n] = column
+        for field, column in zip(_STATE_FIELDS, zip(*[_state(v, row, deltas)
+                                                      for v in self.vehicles])):
+            cars[field][:n] = column
+        if list(deltas) != self.deltas:
+            self.deltas = list(deltas)
+            self.powers = np.zeros((len(deltas), n))
         if len(self.centers):  # RoadObject position less each circle centre (for arctan2)
             np.subtract(cars["x"][:n, None], self.centers[:, 0], out=self.dx)
             np.subtract(cars["y"][:n, None], self.centers[:, 1], out=self.dy)
-        self.deltas = list(deltas)
-        self.powers = np.zeros((len(deltas), n))
         self._coordinates()
 
     def scatter(self) -> None:
@@ -249,9 +322,32 @@ class Traffic:
             action["steering"], action["acceleration"] = steering, acc
             v._memo = {}
         self.road.moved()
+        self._mark_fresh()
 
     def gather_target_speeds(self) -> None:
         self.cars["target_speed"][:self.n] = [v.target_speed for v in self.vehicles]
+
+    # --- queries on fresh rows (the expert, snapshots) ----------------------------------------
+
+    def neighbours(self, vehicle: Any, lane_index: tuple) -> tuple[Any, Any] | None:
+        """``JoinedLanesRoad.neighbour_vehicles(vehicle, lane_index)`` (``kernels.neighbours``),
+        or ``None`` if ``vehicle`` or the lane has no row."""
+        i, k = self.rows.get(id(vehicle)), self.row.get(lane_index)
+        if i is None or k is None:
+            return None
+        link_ptr, link_lane, link_offset = self.links
+        front, rear = K.neighbours(self.lanes, self.cars, self.cs, self.cl, link_ptr, link_lane,
+                                   link_offset, i, k)
+        everything = self.everything
+        return (everything[front] if front >= 0 else None,
+                everything[rear] if rear >= 0 else None)
+
+    def coordinates(self, obj: Any, lane: Any) -> tuple[float, float] | None:
+        """``lane.local_coordinates(obj.position)``, or ``None`` without a row."""
+        i, k = self.rows.get(id(obj)), self.lane_row.get(id(lane))
+        if i is None or k is None:
+            return None
+        return float(self.cs[i, k]), float(self.cl[i, k])
 
     # --- the frame ----------------------------------------------------------------------------
 
@@ -349,9 +445,7 @@ class Traffic:
             index = network.next_lane(self.lane_indices[car["next_target"]], route=v.route,
                                       position=position, np_random=rng)
             car["next_target"] = self.row[index]
-            route = v.route
-            car["route_lane"] = (int(route[0][2]) if route and route[0][2] is not None
-                                 else -1)
+            car["route_lane"] = _route_lane(v.route)
 
     def _collide(self, count: int, dt: float) -> None:
         """``handle_collisions`` on the objects, for the candidate pairs in ``Road.step``'s
