@@ -153,7 +153,7 @@ class HighwayBackend(Backend):
         network = self.road.network
         lane_index = v.lane_index
         lane = v.lane
-        s, lateral = lane.local_coordinates(v.position)
+        s, lateral = v.lane_coordinates(lane)
         n_lanes = len(network.graph[lane_index[0]][lane_index[1]])
         front, _ = self.road.neighbour_vehicles(v, lane_index)
         if front is None:

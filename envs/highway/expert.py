@@ -65,7 +65,7 @@ def changing_to(vehicle: CommandVehicle) -> LaneIndex | None:
     """The side lane a freely steered vehicle is changing to: it is more than ``LANE_CHANGE_COMMIT``
     off its lane centre and heading further that way (highway-env: lateral > 0 is right)."""
     lane = vehicle.lane
-    s, lateral = lane.local_coordinates(vehicle.position)
+    s, lateral = vehicle.lane_coordinates(lane)
     angle = lane.local_angle(vehicle.heading, s)
     if abs(lateral) < LANE_CHANGE_COMMIT or lateral * angle <= 0:
         return None
@@ -171,7 +171,7 @@ def yield_acceleration(vehicle: CommandVehicle) -> float | None:
     graph = network.graph
     _from, _to, _ = vehicle.lane_index
     lane = vehicle.lane
-    ahead = lane.length - lane.local_coordinates(vehicle.position)[0]
+    ahead = lane.length - vehicle.lane_coordinates(lane)[0]
     roads = [(_from, _to)]
     nxt = next((r[:2] for r in (vehicle.route or []) if r[0] == _to), None)
     if nxt is not None:
@@ -194,7 +194,7 @@ def yield_acceleration(vehicle: CommandVehicle) -> float | None:
             key = other.lane_index[:2]
             if other is vehicle or key not in before:
                 continue
-            s = other.lane.local_coordinates(other.position)[0]
+            s = other.lane_coordinates(other.lane)[0]
             d_other = before[key] - s
             t_other = d_other / max(other.speed, 0.1)
             if d_other < YIELD_OCCUPIED or t_ego - YIELD_BEFORE < t_other < t_ego + YIELD_AFTER:
@@ -219,7 +219,7 @@ def crossing_acceleration(vehicle: CommandVehicle) -> float | None:
     _from, _to, _ = vehicle.lane_index
     if len(graph.get(_to, {})) < 3:
         return None
-    dist = vehicle.lane.length - vehicle.lane.local_coordinates(vehicle.position)[0]
+    dist = vehicle.lane.length - vehicle.lane_coordinates(vehicle.lane)[0]
     if dist > CROSSING_LOOKAHEAD or vehicle.speed ** 2 / (2 * CROSSING_DECEL) > dist:
         return None
     path = next((r for r in (vehicle.route or []) if r[0] == _to), None)
@@ -291,7 +291,7 @@ def expert_command(vehicle: CommandVehicle, accel_range: tuple[float, float]) ->
             if should_abort(vehicle):
                 lateral = float(np.sign(target[2] - lane_index[2]))  # back toward our lane
                 target = lane_index
-        elif abs(vehicle.lane.local_coordinates(vehicle.position)[1]) <= LANE_CENTRED:
+        elif abs(vehicle.lane_coordinates(vehicle.lane)[1]) <= LANE_CENTRED:
             # MOBIL only once centred: the stateless stand-in for change_lane_policy's timer,
             # which otherwise lets a vehicle turn back right after crossing the line
             chosen = mobil_lane(vehicle)

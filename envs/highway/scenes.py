@@ -183,14 +183,14 @@ class Scene:
         _from, _to, _ = vehicle.lane_index
         if self.env.road.network.graph.get(_to):
             return False
-        return vehicle.lane.local_coordinates(vehicle.position)[0] >= vehicle.lane.length
+        return vehicle.lane_coordinates(vehicle.lane)[0] >= vehicle.lane.length
 
     def leaving(self, vehicle: Vehicle) -> bool:
         """A background vehicle about to leave the map (removed, as IntersectionEnv does)."""
         _from, _to, _ = vehicle.lane_index
         if self.env.road.network.graph.get(_to):
             return False
-        s = vehicle.lane.local_coordinates(vehicle.position)[0]
+        s = vehicle.lane_coordinates(vehicle.lane)[0]
         return s >= vehicle.lane.length - 4 * vehicle.LENGTH
 
     @classmethod
@@ -341,7 +341,7 @@ class RoundaboutScene(Scene):
         _from, _to, _ = vehicle.lane_index
         if self.env.road.network.graph.get(_to):
             return False
-        return vehicle.lane.local_coordinates(vehicle.position)[0] >= self.EXIT_DISTANCE
+        return vehicle.lane_coordinates(vehicle.lane)[0] >= self.EXIT_DISTANCE
 
 
 class IntersectionScene(Scene):
@@ -398,7 +398,7 @@ class IntersectionScene(Scene):
     def leaving(self, vehicle):
         """IntersectionEnv._clear_vehicles: on an exit lane, within 4 lengths of its end."""
         _from, _to, _ = vehicle.lane_index
-        s = vehicle.lane.local_coordinates(vehicle.position)[0]
+        s = vehicle.lane_coordinates(vehicle.lane)[0]
         return ("il" in _from and "o" in _to
                 and s >= vehicle.lane.length - 4 * vehicle.LENGTH) or vehicle.route is None
 

@@ -42,14 +42,28 @@ class RoadUser:
       negative gap and an IDM braking without end.
     - Speeds never become negative: a stock IDM vehicle told to yield (target speed 0 by
       ``RegulatedRoad``) or braking hard otherwise drives backwards (``Vehicle.MIN_SPEED = -40``).
+
+    ``lane_coordinates`` is the one place our code asks for a vehicle's coordinates on a lane (the
+    fast engine answers it from memory).
     """
+
+    def lane_coordinates(self, lane: Any) -> tuple[float, float]:
+        """``lane.local_coordinates(self.position)``."""
+        return lane.local_coordinates(self.position)
+
+    @property
+    def on_road(self) -> bool:
+        """``RoadObject.on_road``, on ``lane_coordinates``."""
+        lane = self.lane
+        s, r = self.lane_coordinates(lane)
+        return lane.on_lane(self.position, s, r)
 
     def lane_distance_to(self, other: Any, lane: Any = None) -> float:
         if not other:
             return np.nan
         mine, theirs = self.lane_index, getattr(other, "lane_index", None)
         if lane is None and theirs is not None and theirs[:2] != mine[:2]:
-            s_self = self.lane.local_coordinates(self.position)[0]
+            s_self = self.lane_coordinates(self.lane)[0]
             s_other = other.lane.local_coordinates(other.position)[0]
             if theirs[0] == mine[1]:  # on a lane that follows ours
                 return float(self.lane.length - s_self + s_other)
