@@ -215,17 +215,27 @@ def cmd_perf_env(args: argparse.Namespace) -> int:
     if args.compare_stock:
         _highway_only(scenario, "--compare-stock")
     result = measure_env(args.name, split=split, steps=args.steps, seed=args.seed,
-                         compare_stock=args.compare_stock, **_engine(scenario, args.engine))
+                         compare_stock=args.compare_stock, repeats=args.repeats,
+                         **_engine(scenario, args.engine))
     if args.json:
         _print_json(result)
         return 0
-    print(f"{result['scenario']}: wrapper {result['wrapper_agent_steps_per_s']:.0f} "
-          f"agent-steps/s, raw {result['raw_agent_steps_per_s']:.0f} agent-steps/s, "
-          f"ratio raw/wrapper {result['ratio']:.2f}")
-    if args.compare_stock:
-        print(f"{result['scenario']}: fast {result['fast_agent_steps_per_s']:.0f} agent-steps/s, "
-              f"stock {result['stock_agent_steps_per_s']:.0f} agent-steps/s, "
-              f"speed-up {result['speedup']:.1f}x")
+    runs = result["runs"]
+    rows = [("", result)] if len(runs) == 1 else [(f" median of {len(runs)}", result)] + [
+        (f" run {i}", run) for i, run in enumerate(runs, 1)]
+    for label, r in rows:
+        line = (f"{result['scenario']}{label}: wrapper {r['wrapper_agent_steps_per_s']:.0f} "
+                f"agent-steps/s, raw {r['raw_agent_steps_per_s']:.0f}, ratio raw/wrapper "
+                f"{r['ratio']:.2f}")
+        if "raw_stock_agent_steps_per_s" in r:
+            line += (f"; stock raw {r['raw_stock_agent_steps_per_s']:.0f}, ratio "
+                     f"{r['ratio_stock_raw']:.2f}")
+        if args.compare_stock:
+            line += (f"; fast {r['fast_agent_steps_per_s']:.0f}, stock "
+                     f"{r['stock_agent_steps_per_s']:.0f}, speed-up {r['speedup']:.1f}x")
+        print(line)
+    print(f"{result['scenario']}: first env, reset and step {result['warmup_s']:.1f} s "
+          f"(not timed above)")
     return 0
 
 
@@ -575,6 +585,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="highway-env engine for the wrapper figures (default: the scenario's)")
     p.add_argument("--compare-stock", action="store_true",
                    help="highway-env: also the stock engine, same run (speedup = fast / stock)")
+    p.add_argument("--repeats", type=_positive("--repeats"), default=1,
+                   help="runs, interleaved; the figures are their medians")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_perf_env)
     p = pe_sub.add_parser("identity", help="highway-env: fast and stock engines, bit for bit")

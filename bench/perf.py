@@ -57,36 +57,68 @@ def _env_rate(scenario: envs.Scenario, split: str, steps: int, seed: int,
 
 
 def measure_env(name: str, *, split: str = "train", steps: int = 200, seed: int = 0,
-                compare_stock: bool = False, **overrides: Any) -> dict[str, Any]:
-    """Wrapper vs raw figures; with ``compare_stock`` (highway-env) the fast and the stock engine
-    too, on the same seed and steps in the same run: ``speedup`` = fast / stock agent-steps/s."""
+                compare_stock: bool = False, repeats: int = 1, **overrides: Any) -> dict[str, Any]:
+    """Wrapper vs raw figures, ``repeats`` times in one run, interleaved; each figure is the median
+    over the runs (ratios: the median of each run's ratio) and ``runs`` holds every run.
+
+    ``raw`` is the bare simulator with the wrapper's engine; on highway-env's fast engine also
+    ``raw_stock`` (stock highway-env) and ``ratio_stock_raw``. With ``compare_stock``
+    (highway-env) the fast and the stock engine's env on the same seed and steps in each run:
+    ``speedup`` = fast / stock agent-steps/s. ``warmup_s``: the first env creation, reset and
+    step of the process (the fast engine loads or compiles its kernels then), not timed in the
+    figures."""
     scenario = envs.load_scenario(name, **overrides)
-    run = _env_rate(scenario, split, steps, seed, **overrides)
-    raw = _raw_benchmark(scenario.backend)(scenario.config(split), scenario, steps, seed)
-    wrapper_rate = run["agent_steps"] / run["step_s"]
-    raw_rate = raw["agent_steps"] / raw["seconds"]
-    result = {
-        "scenario": scenario.name, "split": split, "backend": scenario.backend,
-        "policy_steps": run["env_steps"], "episodes": run["episodes"],
-        "wrapper_env_steps_per_s": run["env_steps"] / run["step_s"],
-        "wrapper_agent_steps_per_s": wrapper_rate,
-        "raw_agent_steps_per_s": raw_rate,
-        "ratio": raw_rate / wrapper_rate,
-        "expert_queries_per_s": run["agent_steps"] / run["label_s"] if run["label_s"] else None,
-    }
-    if scenario.backend == "highway":
-        result["engine"] = scenario.config(split)["engine"]
-    if compare_stock:
-        rates = {}
-        for engine in ("fast", "stock"):
-            if engine == result["engine"]:
-                rates[engine] = wrapper_rate
-            else:
-                other = _env_rate(scenario, split, steps, seed, **{**overrides, "engine": engine})
-                rates[engine] = other["agent_steps"] / other["step_s"]
-        result.update(fast_agent_steps_per_s=rates["fast"], stock_agent_steps_per_s=rates["stock"],
-                      speedup=rates["fast"] / rates["stock"])
+    config = scenario.config(split)
+    highway = scenario.backend == "highway"
+    engine = config["engine"] if highway else None
+    other = {"fast": "stock", "stock": "fast"}.get(engine)
+    raw_benchmark = _raw_benchmark(scenario.backend)
+    warmup_s = _warm_up(scenario, split, seed, **overrides)
+    runs = []
+    for _ in range(repeats):
+        run = _env_rate(scenario, split, steps, seed, **overrides)
+        wrapper = run["agent_steps"] / run["step_s"]
+        figures = {"policy_steps": run["env_steps"], "episodes": run["episodes"],
+                   "wrapper_env_steps_per_s": run["env_steps"] / run["step_s"],
+                   "wrapper_agent_steps_per_s": wrapper,
+                   "expert_queries_per_s": (run["agent_steps"] / run["label_s"]
+                                            if run["label_s"] else None)}
+        if compare_stock:
+            alt = _env_rate(scenario, split, steps, seed, **{**overrides, "engine": other})
+            rates = {engine: wrapper, other: alt["agent_steps"] / alt["step_s"]}
+            figures.update(fast_agent_steps_per_s=rates["fast"],
+                           stock_agent_steps_per_s=rates["stock"],
+                           speedup=rates["fast"] / rates["stock"])
+        raw = raw_benchmark(config, scenario, steps, seed)
+        figures["raw_agent_steps_per_s"] = raw["agent_steps"] / raw["seconds"]
+        figures["ratio"] = figures["raw_agent_steps_per_s"] / wrapper
+        if engine == "fast":
+            stock = raw_benchmark({**config, "engine": "stock"}, scenario, steps, seed)
+            figures["raw_stock_agent_steps_per_s"] = stock["agent_steps"] / stock["seconds"]
+            figures["ratio_stock_raw"] = figures["raw_stock_agent_steps_per_s"] / wrapper
+        runs.append(figures)
+    result = {"scenario": scenario.name, "split": split, "backend": scenario.backend,
+              "repeats": repeats, "warmup_s": warmup_s}
+    if highway:
+        result["engine"] = engine
+    for key, value in runs[0].items():
+        values = [r[key] for r in runs]
+        result[key] = float(np.median(values)) if value is not None else None
+    result["runs"] = runs
     return result
+
+
+def _warm_up(scenario: envs.Scenario, split: str, seed: int, **overrides: Any) -> float:
+    """Seconds to create the process's first env of ``scenario``, reset it and step it once."""
+    start = time.perf_counter()
+    env = envs.make(scenario.file if overrides else scenario, split=split, seed=seed,
+                    **overrides)
+    try:
+        env.reset(seed=seed)
+        env.step(envs.expert_for(env).label())
+    finally:
+        env.close()
+    return time.perf_counter() - start
 
 
 def measure_sampling(name: str, *, split: str = "train", episodes: int = 4, seed: int = 0,

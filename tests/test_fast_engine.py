@@ -4,6 +4,7 @@ policy) is ``roadmimic perf identity``; here a short version of it."""
 
 from __future__ import annotations
 
+import json
 import subprocess
 import sys
 import textwrap
@@ -14,9 +15,8 @@ import pytest
 from roadmimic import envs
 from roadmimic.bench.cli import main
 from roadmimic.bench.perf import identity
-from roadmimic.envs.highway import HighwayBackend
+from roadmimic.envs.highway import HighwayBackend, kernels
 from roadmimic.envs.highway import fast as fast_engine
-from roadmimic.envs.highway import kernels
 from roadmimic.envs.highway.scenes import JoinedLanesRoad
 
 SCENARIOS = ("highway", "merge", "roundabout", "intersection")
@@ -134,3 +134,22 @@ def test_stock_highway_env_is_unaffected_by_a_fast_env():
     out = subprocess.run([sys.executable, "-c", PROBE], capture_output=True, text=True,
                          check=True).stdout
     assert out.strip().splitlines()[-1] == '{"same": true, "changed": []}'
+
+
+def test_perf_env_compares_the_engines_over_interleaved_repeats(capsys):
+    assert main(["perf", "env", "merge", "--compare-stock", "--repeats", "3", "--steps", "4",
+                 "--json"]) == 0
+    result = json.loads(capsys.readouterr().out)
+    assert result["engine"] == "fast" and result["repeats"] == 3 and len(result["runs"]) == 3
+    assert result["speedup"] == sorted(r["speedup"] for r in result["runs"])[1]  # the median
+    for run in result["runs"]:  # the wrapper against the fast engine's raw step and stock's
+        assert run["ratio"] == run["raw_agent_steps_per_s"] / run["wrapper_agent_steps_per_s"]
+        assert run["ratio_stock_raw"] == (run["raw_stock_agent_steps_per_s"]
+                                          / run["wrapper_agent_steps_per_s"])
+        assert run["speedup"] == run["fast_agent_steps_per_s"] / run["stock_agent_steps_per_s"]
+    assert result["warmup_s"] > 0
+    assert main(["perf", "env", "merge", "--repeats", "2", "--steps", "2"]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert lines[0].startswith("merge median of 2: wrapper ")
+    assert [line.split(":")[0] for line in lines[1:3]] == ["merge run 1", "merge run 2"]
+    assert main(["perf", "env", "merge", "--repeats", "0"]) == 2

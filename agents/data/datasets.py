@@ -20,6 +20,7 @@ import json
 import multiprocessing
 import os
 import shutil
+import sys
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from importlib import metadata as importlib_metadata
@@ -169,14 +170,23 @@ def _worker_episode(task: tuple[int, int, int]) -> _Episode:
     return _WORKER.episode(task)
 
 
+def _start_method(scenario: envs.Scenario) -> str:
+    """How worker processes start: forked from this one on Linux for highway-env, which then
+    starts in milliseconds with everything imported and compiled; spawned for SUMO, as libsumo
+    runs one simulation per process (and elsewhere)."""
+    if scenario.backend == "highway" and sys.platform.startswith("linux"):
+        return "fork"
+    return "spawn"
+
+
 def generate(scenario_name: str | Path, *, split: str, episodes: int, seed: int, out: Path,
              policy: str = "expert", force: bool = False, workers: int = 1,
              progress: Callable[[Iterable], Iterable] | None = None,
              **overrides: Any) -> GenerateResult:
     """Roll out ``policy`` (default: the expert) for ``episodes`` episodes and write a dataset.
 
-    ``workers > 1`` samples episodes in that many processes (``multiprocessing``, "spawn": each
-    its own simulator, as libsumo needs); episodes are independent and written in order, so the
+    ``workers > 1`` samples episodes in that many processes (``multiprocessing``, each its own
+    simulator; ``_start_method``); episodes are independent and written in order, so the
     dataset is byte-identical to one process's. ``overrides`` go to ``envs.load_scenario`` (e.g.
     ``engine="stock"``).
     """
@@ -211,7 +221,7 @@ def generate(scenario_name: str | Path, *, split: str, episodes: int, seed: int,
         if workers == 1:
             results: Iterable[_Episode] = map(sampler.episode, tasks)
         else:
-            context = multiprocessing.get_context("spawn")
+            context = multiprocessing.get_context(_start_method(scenario))
             pool = context.Pool(min(workers, episodes), initializer=_start_worker,
                                 initargs=(scenario_name, split, policy, overrides))
             results = pool.imap(_worker_episode, tasks)

@@ -235,20 +235,23 @@ class HighwayBackend(Backend):
 
 
 def raw_benchmark(cfg: dict[str, Any], scenario: Scenario, steps: int, seed: int) -> dict:
-    """Stock highway-env speed on the same scene: the backend's road and vehicles after
-    ``reset(seed)``, agents replaced by plain ``IDMVehicle``s with the expert's parameters
-    (``IDMVehicle.create_from``), then ``steps`` policy steps of ``road.act(); road.step(dt)``
-    frames. No observations, experts or records; agent-steps = agents x policy steps."""
-    backend = HighwayBackend(cfg, scenario)
+    """The bare simulator's speed on the same scene, with the configured ``engine``: the backend's
+    road and vehicles after ``reset(seed)``, agents replaced by the engine's IDM drivers with the
+    expert's parameters (``IDMVehicle.create_from``), then ``steps`` policy steps of
+    ``road.simulate``. No observations, experts or records; agent-steps = agents x policy steps."""
+    from roadmimic.envs.highway import backend_class
+
+    backend = backend_class(cfg)(cfg, scenario)
     backend.reset(seed)
     road = backend.road
     n_agents = 0
     for i, v in enumerate(road.vehicles):
         if isinstance(v, CommandVehicle):
-            idm = IDMVehicle.create_from(v)
+            idm = backend.background_class.create_from(v)
             apply_driver(idm, cfg["expert"])
             road.vehicles[i] = idm
             n_agents += 1
+    road.simulate(backend.frames, backend.dt)  # untimed: the first frame loads compiled code
     start = time.perf_counter()
     road.simulate(steps * backend.frames, backend.dt)
     seconds = time.perf_counter() - start

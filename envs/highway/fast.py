@@ -422,7 +422,8 @@ class FastRoad(JoinedLanesRoad):
         graph = self.network.graph
         cached = self.__dict__.get("_traffic_of")
         if cached is None or cached[0] is not graph:
-            cached = self._traffic_of = (graph, Traffic.build(self))
+            cached = self._traffic_of = (graph, Traffic.build(self, FastBackgroundVehicle,
+                                                              FastCommandVehicle))
         traffic = cached[1]
         if traffic is None or not traffic.bind(self._vehicles, self.objects):
             return None

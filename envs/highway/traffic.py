@@ -27,7 +27,6 @@ from highway_env.road.lane import CircularLane, SineLane, StraightLane
 from highway_env.vehicle.kinematics import Vehicle
 from highway_env.vehicle.objects import Landmark
 
-from roadmimic.envs.highway import fast  # circular: its classes are read at call time
 from roadmimic.envs.highway import kernels as K
 
 _KINDS = {StraightLane: K.STRAIGHT, SineLane: K.SINE, CircularLane: K.CIRCULAR}
@@ -49,16 +48,16 @@ _STATE_FIELDS = ("x", "y", "heading", "speed", "timer", "target_speed", "steerin
                  "impact_y", "route_lane", "command_acc", "command_lat", "delta_group")
 
 
-def _constants(v: Any) -> tuple:
-    if type(v) is fast.FastCommandVehicle:
+def _constants(v: Any, agent: bool) -> tuple:
+    if agent:
         kind = K.AGENT_STEER if v.mode == "accel_steer" else K.AGENT_LANE
         return (*_ATTRIBUTES(v), kind, v.sim_step)
     return (*_ATTRIBUTES(v), K.BACKGROUND, 1.0)
 
 
-def _state(v: Any, row: dict, deltas: dict[float, int]) -> tuple:
+def _state(v: Any, agent: bool, row: dict, deltas: dict[float, int]) -> tuple:
     position, action, impact, route = v.position, v.action, v.impact, v.route
-    command = v.command if type(v) is fast.FastCommandVehicle else (0.0, 0.0)
+    command = v.command if agent else (0.0, 0.0)
     return (position[0], position[1], v.heading, v.speed, v.timer, v.target_speed,
             action["steering"], action["acceleration"], row[v.lane_index],
             row[v.target_lane_index], v.crashed, impact is not None,
@@ -109,8 +108,9 @@ class Traffic:
 
     def __init__(self, road: Any, table: list[tuple[tuple, Any]], lanes: np.ndarray,
                  centers: np.ndarray, n_sine: int, roads: dict[tuple[str, str], int],
-                 road_rows: np.ndarray):
+                 road_rows: np.ndarray, background_class: type, agent_class: type):
         self.road = road
+        self.background_class, self.agent_class = background_class, agent_class
         self.roads, self.road_rows = roads, road_rows
         self.graph = road.network.graph
         self.lane_indices = [index for index, _ in table]
@@ -130,9 +130,11 @@ class Traffic:
         self.deltas: list[float] = []  # the DELTA of each group of powers
 
     @classmethod
-    def build(cls, road: Any) -> Traffic | None:
+    def build(cls, road: Any, background_class: type, agent_class: type) -> Traffic | None:
         """The lane arrays of ``road``, or ``None`` if a lane is of a kind the kernels do not
-        model (only highway-env's straight, sine and circular lanes, not subclasses)."""
+        model (only highway-env's straight, sine and circular lanes, not subclasses). The
+        kernels model vehicles of exactly ``background_class`` (``BackgroundVehicle``'s
+        behaviour) and ``agent_class`` (``CommandVehicle``'s)."""
         table = [((_from, _to, _id), lane) for _from, tos in road.network.graph.items()
                  for _to, lanes in tos.items() for _id, lane in enumerate(lanes)]
         if any(type(lane) not in _KINDS for _, lane in table) or not calibrated():
@@ -179,7 +181,7 @@ class Traffic:
             road_rows[lanes[k]["road"]] = k, len(road.network.graph[table[k][0][0]]
                                                  [table[k][0][1]])
         return cls(road, table, lanes, np.array(list(centers), dtype=float).reshape(-1, 2),
-                   n_sine, roads, road_rows)
+                   n_sine, roads, road_rows, background_class, agent_class)
 
     # --- binding vehicles and objects to rows -------------------------------------------------
 
@@ -190,7 +192,7 @@ class Traffic:
                 and all(map(operator.is_, vehicles, self.vehicles))
                 and all(map(operator.is_, objects, self.objects))):
             return True
-        kinds = (fast.FastBackgroundVehicle, fast.FastCommandVehicle)
+        kinds = (self.background_class, self.agent_class)
         if any(type(v) not in kinds for v in vehicles):
             return False
         if any(isinstance(o, Vehicle) for o in objects):
@@ -225,7 +227,7 @@ class Traffic:
     def _allocate(self, n: int) -> None:
         """Scratch arrays for ``n`` vehicles."""
         self.n = n
-        self.agents = [i for i, v in enumerate(self.vehicles) if type(v) is fast.FastCommandVehicle]
+        self.agents = [i for i, v in enumerate(self.vehicles) if type(v) is self.agent_class]
         self.dx = np.zeros((n, len(self.centers)))
         self.dy = np.zeros((n, len(self.centers)))
         for name in ("bases", "betas", "slopes1", "atan1", "asin1", "heading_commands", "asin2",
@@ -292,10 +294,11 @@ class Traffic:
             return
         n = self.n
         deltas: dict[float, int] = {}
-        for field, column in zip(_CONSTANT_FIELDS, zip(*map(_constants, self.vehicles))):
+        agent = [type(v) is self.agent_class for v in self.vehicles]
+        for field, column in zip(_CONSTANT_FIELDS, zip(*map(_constants, self.vehicles, agent))):
             cars[field][:n] = column
-        for field, column in zip(_STATE_FIELDS, zip(*[_state(v, row, deltas)
-                                                      for v in self.vehicles])):
+        for field, column in zip(_STATE_FIELDS, zip(*[_state(v, a, row, deltas)
+                                                      for v, a in zip(self.vehicles, agent)])):
             cars[field][:n] = column
         if list(deltas) != self.deltas:
             self.deltas = list(deltas)
@@ -358,6 +361,14 @@ class Traffic:
             np.arctan2(self.dy, self.dx, out=self.phi[:n])
         K.coordinates(self.lanes, self.cars, self.phi, 0, n, self.cs, self.cl, self.slopes)
 
+    def idm_powers(self) -> np.ndarray:
+        """``powers[g, e]``: IDM's ``np.power(max(speed, 0) / abs(not_zero(target_speed)), DELTA)``
+        for vehicle ``e`` as the ego and the DELTA of group ``g`` (``kernels.acceleration``)."""
+        K.free_road_bases(self.lanes, self.cars, self.n, self.bases)
+        for g, delta in enumerate(self.deltas):
+            np.power(self.bases, delta, out=self.powers[g])
+        return self.powers
+
     def frame(self, dt: float, regulate: Any = None) -> None:
         """``road.act(); road.step(dt)`` (``regulate``: what ``road.step`` does before the vehicles
         move, ``RegulatedRoad``'s rules)."""
@@ -365,9 +376,7 @@ class Traffic:
         if n == 0:
             return
         # act
-        K.free_road_bases(lanes, cars, n, self.bases)
-        for g, delta in enumerate(self.deltas):
-            np.power(self.bases, delta, out=self.powers[g])
+        self.idm_powers()
         ends = K.follow(lanes, cars, n, cs, self.ends)
         if ends:
             self._next_lanes(ends)

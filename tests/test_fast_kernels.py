@@ -1,0 +1,109 @@
+"""The fast engine's compiled kernels against the highway-env functions they stand for, value by
+value and bit for bit, on states of every highway-env scenario; and the Python path they fall
+back to. ``test_fast_engine`` checks whole trajectories."""
+
+from __future__ import annotations
+
+import struct
+
+import numpy as np
+import pytest
+from highway_env.road.regulation import RegulatedRoad
+from highway_env.vehicle.behavior import IDMVehicle
+from highway_env.vehicle.controller import ControlledVehicle
+
+from roadmimic import envs
+from roadmimic.bench.perf import identity
+from roadmimic.envs.highway import kernels as K
+from roadmimic.envs.highway import traffic as traffic_module
+from roadmimic.envs.highway.scenes import JoinedLanesRoad, PriorityRoad
+
+SCENARIOS = ("highway", "merge", "roundabout", "intersection")
+
+
+def _bits(x) -> bytes:
+    return struct.pack("<d", float(x))
+
+
+def _states(name: str, steps: int = 12, seed: int = 3):
+    """(env, traffic) after each of ``steps`` expert steps, the arrays fresh."""
+    env = envs.make(name)
+    expert = envs.expert_for(env)
+    env.reset(seed=seed)
+    for _ in range(steps):
+        if not env.agents:
+            env.reset()
+        env.step(expert.label())
+        traffic = env.backend.road.fresh_traffic()
+        assert traffic is not None, "the fast engine runs on its kernels"
+        yield env, traffic
+
+
+def test_the_kernels_reproduce_numpy_on_this_machine():
+    assert traffic_module.calibrated()
+
+
+@pytest.mark.parametrize("name", SCENARIOS)
+def test_lane_coordinates_and_closest_lanes(name):
+    for env, traffic in _states(name):
+        network = env.backend.road.network
+        for i, v in enumerate(traffic.vehicles):
+            for k, lane in enumerate(traffic.lane_objects):
+                s, r = lane.local_coordinates(v.position)
+                assert (_bits(traffic.cs[i, k]), _bits(traffic.cl[i, k])) == (_bits(s), _bits(r))
+            assert v.lane_index == network.get_closest_lane_index(v.position, v.heading)
+
+
+@pytest.mark.parametrize("name", SCENARIOS)
+def test_neighbours_and_idm_accelerations(name):
+    for env, traffic in _states(name):
+        road = env.backend.road
+        powers = traffic.idm_powers()
+        vehicles = traffic.vehicles
+        for i, v in enumerate(vehicles):
+            lanes = {v.lane_index, v.target_lane_index, *road.network.side_lanes(v.lane_index)}
+            for lane_index in lanes:
+                expected = JoinedLanesRoad.neighbour_vehicles(road, v, lane_index)
+                assert traffic.neighbours(v, lane_index) == expected
+            front, rear = JoinedLanesRoad.neighbour_vehicles(road, v, v.lane_index)
+            rows = traffic.rows
+            for ego, other in ((v, front), (rear, v), (v, None)):
+                if ego is None:
+                    continue
+                expected = IDMVehicle.acceleration(v, ego, other)
+                got = K.acceleration(traffic.lanes, traffic.cars, traffic.cs, powers, i,
+                                     rows[id(ego)], rows[id(other)] if other is not None else -1)
+                assert _bits(got) == _bits(expected)
+            if v.lane_index == v.target_lane_index:  # IDMVehicle.mobil as MOBIL calls it
+                for lane_index in road.network.side_lanes(v.lane_index):
+                    got = K.mobil(traffic.lanes, traffic.cars, traffic.cs, traffic.cl,
+                                  traffic.links, powers, i, traffic.row[lane_index])
+                    assert got == bool(IDMVehicle.mobil(v, lane_index))
+
+
+@pytest.mark.parametrize("name", ["roundabout", "intersection"])
+def test_conflict_predictions(name):
+    for _, traffic in _states(name):
+        conflicts = traffic.conflicts(PriorityRoad.CONFLICT_HORIZON, 0.25)
+        times = np.arange(0.25, PriorityRoad.CONFLICT_HORIZON, 0.25)
+        vehicles = traffic.vehicles
+        for i, v in enumerate(vehicles):
+            positions, headings = ControlledVehicle.predict_trajectory_constant_speed(v, times)
+            assert np.array(positions)[:, 0].tobytes() == conflicts.px[i].tobytes()
+            assert np.array(positions)[:, 1].tobytes() == conflicts.py[i].tobytes()
+            assert np.array(headings, dtype=float).tobytes() == conflicts.ph[i].tobytes()
+            for other in vehicles[i + 1:]:
+                expected = RegulatedRoad.is_conflict_possible(v, other,
+                                                              PriorityRoad.CONFLICT_HORIZON)
+                assert bool(conflicts.possible(v, other)) == bool(expected)
+
+
+@pytest.mark.parametrize("name", ["merge", "roundabout"])
+def test_without_the_kernels_the_python_engine_is_identical_too(name, monkeypatch):
+    # a machine whose numpy the kernels do not reproduce (calibrated() false) runs in Python
+    monkeypatch.setattr(traffic_module, "calibrated", lambda: False)
+    env = envs.make(name)
+    env.reset(seed=0)
+    assert env.backend.road._traffic() is None
+    result = identity(name, policy="expert", seeds=1, steps=30)
+    assert result["identical"], result["mismatch"]
