@@ -50,9 +50,10 @@ def _contested(vehicle: CommandVehicle, lane_index: LaneIndex) -> bool:
     """Someone else is changing into ``lane_index`` within their desired gap of us, ahead or
     behind: ``change_lane_policy``'s abort test, applied before starting (MOBIL only looks at
     vehicles already in the lane)."""
-    for other in vehicle.road.vehicles:
-        if (other is not vehicle and isinstance(other, ControlledVehicle)
-                and other.lane_index != lane_index and other.target_lane_index == lane_index):
+    for other in vehicle.road.vehicles:  # the cheap tests first (ABC isinstance is slow)
+        if (other is not vehicle and other.lane_index != lane_index
+                and getattr(other, "target_lane_index", None) == lane_index
+                and isinstance(other, ControlledVehicle)):
             d = vehicle.lane_distance_to(other)
             gap = vehicle.desired_gap(vehicle, other) if d > 0 else vehicle.desired_gap(other,
                                                                                       vehicle)
@@ -88,7 +89,8 @@ def should_abort(vehicle: CommandVehicle) -> bool:
         return False
     for other in vehicle.road.vehicles:
         if (other is not vehicle and other.lane_index != target
-                and isinstance(other, ControlledVehicle) and other.target_lane_index == target):
+                and getattr(other, "target_lane_index", None) == target
+                and isinstance(other, ControlledVehicle)):
             d = vehicle.lane_distance_to(other)
             if 0 < d < vehicle.desired_gap(vehicle, other):
                 return True
@@ -101,8 +103,8 @@ def _cutting_in(vehicle: CommandVehicle) -> ControlledVehicle | None:
     lane_index = vehicle.lane_index
     best, best_d = None, np.inf
     for other in vehicle.road.vehicles:
-        if (other is vehicle or not isinstance(other, ControlledVehicle)
-                or other.target_lane_index != lane_index or other.lane_index == lane_index):
+        if (other is vehicle or getattr(other, "target_lane_index", None) != lane_index
+                or other.lane_index == lane_index or not isinstance(other, ControlledVehicle)):
             continue
         d = vehicle.lane_distance_to(other)
         if 0 < d < best_d:

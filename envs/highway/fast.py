@@ -40,6 +40,7 @@ from highway_env.vehicle.behavior import IDMVehicle
 from highway_env.vehicle.kinematics import Vehicle
 from highway_env.vehicle.objects import Landmark
 
+from roadmimic.envs.highway import kernels as K
 from roadmimic.envs.highway.backend import HighwayBackend
 from roadmimic.envs.highway.scenes import JoinedLanesRoad, PriorityRoad
 from roadmimic.envs.highway.traffic import Conflicts, Traffic
@@ -230,11 +231,27 @@ class FastVehicle:
             value.flags.writeable = False
         return value
 
+    def _rows(self, *others: Any) -> tuple | None:
+        """(fresh arrays, this vehicle's row, the rows of ``others``; -1 for ``None``), or
+        ``None`` where the arrays cannot answer: the expert's questions on the kernels."""
+        road = self.road
+        traffic = road.fresh_traffic() if isinstance(road, FastRoad) else None
+        if traffic is None:
+            return None
+        rows = traffic.rows
+        found = [rows.get(id(self))] + [-1 if o is None else rows.get(id(o)) for o in others]
+        return None if None in found else (traffic, *found)
+
     def lane_distance_to(self, other: Any, lane: Any = None) -> float:
-        """``RoadUser.lane_distance_to`` (then ``RoadObject.lane_distance_to``) on memoised
-        coordinates: the same subtractions of the same numbers."""
+        """``RoadUser.lane_distance_to`` (then ``RoadObject.lane_distance_to``):
+        ``kernels.lane_distance`` on fresh arrays, else on memoised coordinates, the same
+        subtractions of the same numbers."""
         if not other:
             return np.nan
+        found = self._rows(other) if lane is None else None
+        if found is not None:
+            traffic, i, j = found
+            return float(K.lane_distance(traffic.lanes, traffic.cars, traffic.cs, i, j))
         mine, theirs = self.lane_index, getattr(other, "lane_index", None)
         if lane is None and theirs is not None and theirs[:2] != mine[:2]:
             s_self = self.lane_coordinates(self.lane)[0]
@@ -296,9 +313,15 @@ class FastVehicle:
 
     def acceleration(self, ego_vehicle: Any, front_vehicle: Any = None,
                      rear_vehicle: Any = None) -> float:
-        """``IDMVehicle.acceleration`` line by line."""
+        """``IDMVehicle.acceleration``: ``kernels.acceleration`` on fresh arrays, else line by
+        line."""
         if not ego_vehicle or not isinstance(ego_vehicle, Vehicle):
             return 0
+        found = self._rows(ego_vehicle, front_vehicle)
+        if found is not None:
+            traffic, i, e, f = found
+            return K.acceleration(traffic.lanes, traffic.cars, traffic.cs,
+                                  traffic.expert_powers(), i, e, f)
         ego_target_speed = getattr(ego_vehicle, "target_speed", 0)
         if ego_vehicle.lane and ego_vehicle.lane.speed_limit is not None:
             ego_target_speed = _clip(ego_target_speed, 0, ego_vehicle.lane.speed_limit)
@@ -309,6 +332,28 @@ class FastVehicle:
             acceleration -= self.COMFORT_ACC_MAX * np.power(
                 self.desired_gap(ego_vehicle, front_vehicle) / utils.not_zero(d), 2)
         return acceleration
+
+
+    def desired_gap(self, ego_vehicle: Any, front_vehicle: Any = None,
+                    projected: bool = True) -> float:
+        """``IDMVehicle.desired_gap``: ``kernels.desired_gap`` on fresh arrays."""
+        found = self._rows(ego_vehicle, front_vehicle) if projected and front_vehicle else None
+        if found is not None:
+            traffic, i, e, f = found
+            return K.desired_gap(traffic.cars, i, e, f)
+        return super().desired_gap(ego_vehicle, front_vehicle, projected)
+
+    def mobil(self, lane_index: Any) -> bool:
+        """``IDMVehicle.mobil``: ``kernels.mobil`` on fresh arrays (which hold this vehicle's
+        target lane), else highway-env's."""
+        found = self._rows()
+        if found is not None:
+            traffic, i = found
+            k = traffic.row.get(lane_index)
+            if k is not None and traffic.cars[i]["target"] == traffic.row[self.target_lane_index]:
+                return bool(K.mobil(traffic.lanes, traffic.cars, traffic.cs, traffic.cl,
+                                    traffic.links, traffic.expert_powers(), i, k))
+        return super().mobil(lane_index)
 
 
 class FastBackgroundVehicle(FastVehicle, BackgroundVehicle):

@@ -128,6 +128,7 @@ class Traffic:
         self.vehicles: list = []
         self.objects: list = []
         self.deltas: list[float] = []  # the DELTA of each group of powers
+        self._powers_fresh = False  # expert_powers: the powers are those of the state now
 
     @classmethod
     def build(cls, road: Any, background_class: type, agent_class: type) -> Traffic | None:
@@ -326,6 +327,7 @@ class Traffic:
             v._memo = {}
         self.road.moved()
         self._mark_fresh()
+        self._powers_fresh = False
 
     def gather_target_speeds(self) -> None:
         self.cars["target_speed"][:self.n] = [v.target_speed for v in self.vehicles]
@@ -360,6 +362,13 @@ class Traffic:
         if len(self.centers):
             np.arctan2(self.dy, self.dx, out=self.phi[:n])
         K.coordinates(self.lanes, self.cars, self.phi, 0, n, self.cs, self.cl, self.slopes)
+
+    def expert_powers(self) -> np.ndarray:
+        """``idm_powers`` of the vehicles' state now, computed once after each ``scatter``."""
+        if not self._powers_fresh:
+            self.idm_powers()
+            self._powers_fresh = True
+        return self.powers
 
     def idm_powers(self) -> np.ndarray:
         """``powers[g, e]``: IDM's ``np.power(max(speed, 0) / abs(not_zero(target_speed)), DELTA)``
