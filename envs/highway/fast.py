@@ -42,8 +42,8 @@ from highway_env.vehicle.objects import Landmark
 
 from roadmimic.envs.highway import kernels as K
 from roadmimic.envs.highway.backend import HighwayBackend
-from roadmimic.envs.highway.scenes import JoinedLanesRoad, PriorityRoad
-from roadmimic.envs.highway.traffic import Conflicts, Traffic
+from roadmimic.envs.highway.scenes import JoinedLanesRoad, PriorityRoad, RouteNetwork
+from roadmimic.envs.highway.traffic import Conflicts, Lanes, Traffic
 from roadmimic.envs.highway.vehicles import BackgroundVehicle, CommandVehicle
 
 # What every filter gives away: work is skipped only when a bound computed in another order misses
@@ -139,6 +139,31 @@ class FastVehicle:
     def __init__(self, *args: Any, **kwargs: Any):
         self._memo: dict[Any, Any] = {}
         super().__init__(*args, **kwargs)
+
+    @classmethod
+    def create_random(cls, road: Any, speed: float | None = None, lane_from: str | None = None,
+                      lane_to: str | None = None, lane_id: int | None = None,
+                      spacing: float = 1) -> FastVehicle:
+        """``Vehicle.create_random`` line by line, the longitudinal positions of the vehicles
+        already on the road memoised (``_coordinates``): a reset places each vehicle behind all
+        the others, which asks every vehicle's position on the lane once per new vehicle."""
+        _from = lane_from or road.np_random.choice(list(road.network.graph.keys()))
+        _to = lane_to or road.np_random.choice(list(road.network.graph[_from].keys()))
+        _id = (lane_id if lane_id is not None
+               else road.np_random.choice(len(road.network.graph[_from][_to])))
+        lane = road.network.get_lane((_from, _to, _id))
+        if speed is None:
+            if lane.speed_limit is not None:
+                speed = road.np_random.uniform(0.7 * lane.speed_limit, 0.8 * lane.speed_limit)
+            else:
+                speed = road.np_random.uniform(Vehicle.DEFAULT_INITIAL_SPEEDS[0],
+                                               Vehicle.DEFAULT_INITIAL_SPEEDS[1])
+        default_spacing = 12 + 1.0 * speed
+        offset = spacing * default_spacing * np.exp(-5 / 40 * len(road.network.graph[_from][_to]))
+        x0 = (np.max([_coordinates(v, lane)[0] for v in road.vehicles]) if len(road.vehicles)
+              else 3 * offset)
+        x0 += offset * road.np_random.uniform(0.9, 1.1)
+        return cls(road, lane.position(x0, 0), lane.heading_at(x0), speed)
 
     # --- memoised geometry --------------------------------------------------------------------
 
@@ -415,8 +440,26 @@ for _name in ("append", "extend", "insert", "remove", "pop", "clear", "sort", "r
     setattr(_Vehicles, _name, _counting(_name))
 
 
+class FastRouteNetwork(RouteNetwork):
+    """``RouteNetwork`` whose closest-lane search with a heading runs on the kernels
+    (``Lanes.closest``), for the vehicles a reset creates."""
+
+    def get_closest_lane_index(self, position: np.ndarray, heading: float | None = None):
+        if heading is not None:
+            graph = self.graph
+            key = (graph, sum(len(lanes) for tos in graph.values() for lanes in tos.values()))
+            cached = self.__dict__.get("_lanes_of")
+            if cached is None or cached[0] is not key[0] or cached[1] != key[1]:
+                cached = self._lanes_of = (*key, Lanes.of(self))
+            if cached[2] is not None:
+                return cached[2].closest(position, heading)
+        return super().get_closest_lane_index(position, heading)
+
+
 class FastRoad(JoinedLanesRoad):
     """``JoinedLanesRoad`` with bucketed neighbour search and a collision broad phase."""
+
+    network_class = FastRouteNetwork
 
     def __init__(self, *args: Any, **kwargs: Any):
         self._epoch = 0  # bumped whenever a vehicle moves
@@ -461,6 +504,15 @@ class FastRoad(JoinedLanesRoad):
         if cached is None or cached[1] is None or not cached[1].fresh():
             return None
         return cached[1]
+
+    def adopt(self) -> None:
+        """Read the vehicles into the arrays now (constants included), so that the questions
+        asked before the first ``simulate`` are answered by the kernels too."""
+        self.moved()
+        traffic = self._traffic()
+        if traffic is not None:
+            traffic.gather()
+            traffic.mark_fresh()
 
     def _traffic(self) -> Traffic | None:
         """This road as arrays (built once per network), bound to its vehicles and objects."""
@@ -707,4 +759,4 @@ class FastHighwayBackend(HighwayBackend):
 
     def reset(self, seed: int) -> None:
         super().reset(seed)
-        self.road.moved()  # drivers were configured after populating: the arrays read them anew
+        self.road.adopt()  # the drivers are configured now: the arrays read them

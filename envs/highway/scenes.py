@@ -63,6 +63,7 @@ class JoinedLanesRoad(Road):
     """
 
     JOIN = 5.0  # [m]
+    network_class: type[RoadNetwork] = RouteNetwork  # what Scene builds the network as
 
     def _links(self, lane_index) -> list:
         cache = self.__dict__.setdefault("_lane_links", {})
@@ -162,7 +163,7 @@ class Scene:
 
     def _wrap(self, made: Road, road_class: type[Road]) -> Road:
         # Positional: Road and RegulatedRoad name their third argument differently.
-        network = RouteNetwork()
+        network = road_class.network_class()
         network.graph = made.network.graph
         # Neighbours on the joined lane segments too: IDM sees leaders past a segment's end.
         road = road_class(network, None, made.objects, self.env.np_random, record_history=False,
@@ -218,8 +219,7 @@ class HighwayScene(Scene):
         density = float(self.cfg["traffic"]["density"])
         agents, background = [], []
         for others in near_split(n_background, num_bins=n_agents):
-            v = Vehicle.create_random(road, speed=25.0, spacing=self.EGO_SPACING)
-            agent = agent_cls(road, v.position, v.heading, v.speed)
+            agent = agent_cls.create_random(road, speed=25.0, spacing=self.EGO_SPACING)
             road.vehicles.append(agent)
             agents.append(agent)
             for _ in range(others):

@@ -102,41 +102,31 @@ def calibrated() -> bool:
     return bool(np.array_equal(np.power(u, 2), u * u))
 
 
-class Traffic:
-    """The arrays of one road (``kernels.LANE`` rows for its lanes; ``kernels.CAR`` rows for its
-    vehicles, then its objects) and the frame (``frame``) as highway-env computes it."""
+class Lanes:
+    """A road network's lanes as ``kernels.LANE`` rows, in ``get_closest_lane_index``'s order
+    (``of``), and the closest-lane search of one position on them (``closest``)."""
 
-    def __init__(self, road: Any, table: list[tuple[tuple, Any]], lanes: np.ndarray,
-                 centers: np.ndarray, n_sine: int, roads: dict[tuple[str, str], int],
-                 road_rows: np.ndarray, background_class: type, agent_class: type):
-        self.road = road
-        self.background_class, self.agent_class = background_class, agent_class
-        self.roads, self.road_rows = roads, road_rows
-        self.graph = road.network.graph
-        self.lane_indices = [index for index, _ in table]
-        self.lane_objects = [lane for _, lane in table]
-        self.row = {index: k for k, index in enumerate(self.lane_indices)}
-        self.lanes = lanes
-        self.centers = centers
-        self.n_sine = n_sine
-        links = [road._links(index) for index in self.lane_indices]
-        self.lane_row = lane_row = {id(lane): k for k, lane in enumerate(self.lane_objects)}
-        self.links = (np.cumsum([0] + [len(ln) for ln in links]).astype(np.int64),
-                      np.array([lane_row[id(lane)] for ln in links for lane, _ in ln],
-                               dtype=np.int64),
-                      np.array([offset for ln in links for _, offset in ln], dtype=float))
-        self.vehicles: list = []
-        self.objects: list = []
-        self.deltas: list[float] = []  # the DELTA of each group of powers
-        self._powers_fresh = False  # expert_powers: the powers are those of the state now
+    def __init__(self, table: list[tuple[tuple, Any]], lanes: np.ndarray, centers: np.ndarray,
+                 n_sine: int, roads: dict[tuple[str, str], int], road_rows: np.ndarray):
+        self.indices = [index for index, _ in table]
+        self.objects = [lane for _, lane in table]
+        self.row = {index: k for k, index in enumerate(self.indices)}  # by lane index
+        self.lane_row = {id(lane): k for k, lane in enumerate(self.objects)}  # by lane
+        self.lanes, self.centers, self.n_sine = lanes, centers, n_sine
+        self.roads, self.road_rows = roads, road_rows  # road ids; first row and lane count
+        self._probe = np.zeros(1, dtype=K.CAR)
+        self._probe_cs = np.zeros((1, len(lanes)))
+        self._probe_cl = np.zeros((1, len(lanes)))
+        self._probe_slopes = np.zeros((1, n_sine))
+        self._probe_atan = np.zeros((1, n_sine))
 
     @classmethod
-    def build(cls, road: Any, background_class: type, agent_class: type) -> Traffic | None:
-        """The lane arrays of ``road``, or ``None`` if a lane is of a kind the kernels do not
-        model (only highway-env's straight, sine and circular lanes, not subclasses). The
-        kernels model vehicles of exactly ``background_class`` (``BackgroundVehicle``'s
-        behaviour) and ``agent_class`` (``CommandVehicle``'s)."""
-        table = [((_from, _to, _id), lane) for _from, tos in road.network.graph.items()
+    def of(cls, network: Any) -> Lanes | None:
+        """The rows of ``network``'s lanes, or ``None`` if a lane is of a kind the kernels do
+        not model (only highway-env's straight, sine and circular lanes, not subclasses) or the
+        kernels do not reproduce numpy here (``calibrated``)."""
+        graph = network.graph
+        table = [((_from, _to, _id), lane) for _from, tos in graph.items()
                  for _to, lanes in tos.items() for _id, lane in enumerate(lanes)]
         if any(type(lane) not in _KINDS for _, lane in table) or not calibrated():
             return None
@@ -152,7 +142,7 @@ class Traffic:
             row["destination"] = nodes.setdefault(_to, len(nodes))
             row["road"] = roads.setdefault((_from, _to), len(roads))
             row["id"] = _id
-            count = len(road.network.graph[_from][_to])
+            count = len(graph[_from][_to])
             row["left"] = k - 1 if _id > 0 else -1  # lanes of a road are consecutive rows
             row["right"] = k + 1 if _id < count - 1 else -1
             row["forbidden"] = bool(lane.forbidden)
@@ -177,12 +167,70 @@ class Traffic:
                     row["phase"] = lane.phase
                     row["sine"] = n_sine
                     n_sine += 1
-        road_rows = np.zeros((len(roads), 2), dtype=np.int64)  # first row, lane count
+        road_rows = np.zeros((len(roads), 2), dtype=np.int64)
         for k in range(len(table) - 1, -1, -1):
-            road_rows[lanes[k]["road"]] = k, len(road.network.graph[table[k][0][0]]
-                                                 [table[k][0][1]])
-        return cls(road, table, lanes, np.array(list(centers), dtype=float).reshape(-1, 2),
-                   n_sine, roads, road_rows, background_class, agent_class)
+            (_from, _to, _), _ = table[k]
+            road_rows[lanes[k]["road"]] = k, len(graph[_from][_to])
+        return cls(table, lanes, np.array(list(centers), dtype=float).reshape(-1, 2), n_sine,
+                   roads, road_rows)
+
+    def links(self, road: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``road._links`` of every lane as CSR arrays (row pointers, lane rows, offsets); they
+        depend on the geometry only, so they are computed once per geometry."""
+        key = (tuple(self.indices), self.lanes.tobytes())
+        links = _LINKS.get(key)
+        if links is None:
+            found = [road._links(index) for index in self.indices]
+            lane_row = self.lane_row
+            links = _LINKS[key] = (
+                np.cumsum([0] + [len(ln) for ln in found]).astype(np.int64),
+                np.array([lane_row[id(lane)] for ln in found for lane, _ in ln], dtype=np.int64),
+                np.array([offset for ln in found for _, offset in ln], dtype=float))
+            while len(_LINKS) > 32:
+                del _LINKS[next(iter(_LINKS))]
+        return links
+
+    def closest(self, position: np.ndarray, heading: float) -> tuple:
+        """``RoadNetwork.get_closest_lane_index(position, heading)`` (``kernels.locate``)."""
+        probe = self._probe
+        probe[0]["x"], probe[0]["y"], probe[0]["heading"] = position[0], position[1], heading
+        phi = np.arctan2(position[1] - self.centers[:, 1], position[0] - self.centers[:, 0])
+        K.coordinates(self.lanes, probe, phi.reshape(1, -1), 0, 1, self._probe_cs,
+                      self._probe_cl, self._probe_slopes)
+        if self.n_sine:
+            np.arctan(self._probe_slopes, out=self._probe_atan)
+        K.locate(self.lanes, probe, 1, self._probe_cs, self._probe_cl, self._probe_atan)
+        return self.indices[probe[0]["lane"]]
+
+
+_LINKS: dict[tuple, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}  # Lanes.links, by geometry
+
+
+class Traffic:
+    """The arrays of one road (``Lanes`` for its lanes; ``kernels.CAR`` rows for its vehicles,
+    then its objects) and the frame (``frame``) as highway-env computes it."""
+
+    def __init__(self, road: Any, lanes: Lanes, background_class: type, agent_class: type):
+        self.road = road
+        self.background_class, self.agent_class = background_class, agent_class
+        self.roads, self.road_rows = lanes.roads, lanes.road_rows
+        self.graph = road.network.graph
+        self.lane_indices, self.lane_objects = lanes.indices, lanes.objects
+        self.row, self.lane_row = lanes.row, lanes.lane_row
+        self.lanes, self.centers, self.n_sine = lanes.lanes, lanes.centers, lanes.n_sine
+        self.links = lanes.links(road)
+        self.vehicles: list = []
+        self.objects: list = []
+        self.deltas: list[float] = []  # the DELTA of each group of powers
+        self._powers_fresh = False  # expert_powers: the powers are those of the state now
+
+    @classmethod
+    def build(cls, road: Any, background_class: type, agent_class: type) -> Traffic | None:
+        """The arrays of ``road``, or ``None`` where ``Lanes.of`` cannot model its lanes. The
+        kernels model vehicles of exactly ``background_class`` (``BackgroundVehicle``'s
+        behaviour) and ``agent_class`` (``CommandVehicle``'s)."""
+        lanes = Lanes.of(road.network)
+        return None if lanes is None else cls(road, lanes, background_class, agent_class)
 
     # --- binding vehicles and objects to rows -------------------------------------------------
 
@@ -246,7 +294,7 @@ class Traffic:
         in the same order (vehicles removed), drop the others' rows and stay fresh; else unbind."""
         bound = self.vehicles
         if len(vehicles) == len(bound) and all(map(operator.is_, vehicles, bound)):
-            self._mark_fresh()
+            self.mark_fresh()
             return
         rows, i = [], 0
         for v in vehicles:
@@ -268,7 +316,7 @@ class Traffic:
         dx, dy = self.dx[rows], self.dy[rows]
         self._allocate(len(rows))
         self.dx, self.dy = dx, dy
-        self._mark_fresh()
+        self.mark_fresh()
 
     # --- objects <-> arrays -------------------------------------------------------------------
 
@@ -278,9 +326,11 @@ class Traffic:
         road = self.road
         return self._fresh == (road._epoch, id(road._vehicles), road._vehicles.version)
 
-    def _mark_fresh(self) -> None:
+    def mark_fresh(self) -> None:
+        """The rows are the vehicles' state (after ``scatter``, or a ``gather`` of everything)."""
         road = self.road
         self._fresh = (road._epoch, id(road._vehicles), road._vehicles.version)
+        self._powers_fresh = False
 
     def gather(self) -> None:
         """Read the vehicles into their rows: all of their state and constants, or, while the rows
@@ -326,8 +376,7 @@ class Traffic:
             action["steering"], action["acceleration"] = steering, acc
             v._memo = {}
         self.road.moved()
-        self._mark_fresh()
-        self._powers_fresh = False
+        self.mark_fresh()
 
     def gather_target_speeds(self) -> None:
         self.cars["target_speed"][:self.n] = [v.target_speed for v in self.vehicles]
