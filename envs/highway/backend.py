@@ -25,7 +25,7 @@ from roadmimic.envs.base import Backend
 from roadmimic.envs.highway.expert import expert_command
 from roadmimic.envs.highway.scenes import SCENES, Scene
 from roadmimic.envs.highway.vehicles import BackgroundVehicle, CommandVehicle, apply_driver
-from roadmimic.envs.observation import Snapshot, wrap_angle
+from roadmimic.envs.observation import Snapshot
 from roadmimic.envs.records import KinematicRecord
 from roadmimic.envs.scenario import Scenario
 
@@ -39,6 +39,12 @@ _CONSTRUCTION = {  # the scene highway-env builds in its constructor: as small a
 
 
 _State = tuple[KinematicRecord, np.ndarray, float, float, tuple[bool, bool]]
+
+
+def _wrapped(angle: float) -> float:
+    """``observation.wrap_angle`` of one number, without numpy (Python's ``%`` rounds as
+    numpy's ``remainder``)."""
+    return (float(angle) + math.pi) % (2 * math.pi) - math.pi
 
 
 class HighwayBackend(Backend):
@@ -161,14 +167,14 @@ class HighwayBackend(Backend):
         else:  # IDMVehicle.acceleration's distance, minus half of each length
             leader = getattr(front, "roadmimic_id", "")
             gap = float(v.lane_distance_to(front) - (v.LENGTH + front.LENGTH) / 2)
-        heading = float(wrap_angle(-v.heading))
+        heading = _wrapped(-v.heading)
         record = KinematicRecord(
             x=float(v.position[0]), y=-float(v.position[1]), heading=heading,
             speed=float(v.speed), accel=float(v.action["acceleration"]),
             lane_index=int(n_lanes - 1 - lane_index[2]), lane_offset=-float(lateral),
             length=float(v.LENGTH), width=float(v.WIDTH), leader_id=leader, gap=gap,
             collided=bool(v.crashed), off_road=not v.on_road)
-        lane_heading = float(wrap_angle(-lane.heading_at(s)))
+        lane_heading = _wrapped(-lane.heading_at(s))
         side = (lane_index[2] > 0, lane_index[2] < n_lanes - 1)
         return record, np.array([record["x"], record["y"]]), heading, lane_heading, side
 

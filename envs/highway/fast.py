@@ -2,6 +2,15 @@
 with less work. Selected by the scenario field ``engine: fast`` (the default; ``stock`` is
 ``HighwayBackend`` as it is).
 
+The frames run on compiled kernels: ``FastRoad.simulate`` steps the road's vehicles as arrays
+(``envs.highway.traffic``, ``envs.highway.kernels``), highway-env's arithmetic line by line with
+numpy's own transcendental functions called once per frame for all vehicles. Between frames the
+vehicle objects are the state again, and while nothing has moved them the arrays answer the
+expert's and the snapshot's questions too (neighbours, lane coordinates, IDM, MOBIL). Where the
+kernels do not model a road (another lane or vehicle class, or a machine whose numpy they do not
+reproduce: ``traffic.calibrated``), the road steps in Python with the levers below, which serve the
+expert and ``road.act()``/``road.step()`` callers as well.
+
 Every lever keeps trajectories bit-identical to the stock engine: it either *memoises* a pure
 function of state that does not change between two moves (calling highway-env's own function once
 instead of many times), *skips* work whose outcome is known without changing any value (a
@@ -19,12 +28,16 @@ levers, each documented where defined:
 - a broad phase before highway-env's collision test (``FastRoad.step``);
 - constant-speed predictions memoised per vehicle state and a vectorised pre-check before the
   exact conflict test of ``RegulatedRoad`` (``FastPriorityRoad.is_conflict_possible``);
-- ``np.clip`` of one number as two comparisons (``_clip``) in the decisions, copied line by line.
+- ``np.clip`` of one number as two comparisons (``_clip``) in the decisions, copied line by line;
+- resets: ``create_random`` on memoised coordinates, the closest lane of new vehicles on the kernels
+  (``FastRouteNetwork``).
 
 Nothing in highway-env is patched: the fast classes subclass ours and are injected through
-``HighwayBackend``'s ``agent_class``, ``background_class`` and ``road_class``. The memos assume
-what highway-env's simulation loop guarantees: a vehicle's position, heading and lane change only in
-its ``step`` (``road.step``), and vehicles join or leave only through ``road.vehicles``.
+``HighwayBackend``'s ``agent_class``, ``background_class`` and ``road_class``. The memos and arrays
+assume what highway-env's simulation loop guarantees: a vehicle's position, heading and lane change
+only in its ``step`` (``road.step``), vehicles join or leave only through ``road.vehicles``, and
+between two frames only the agents' commands change (``CommandVehicle.set_command``); whoever
+changes more calls ``road.moved()``.
 """
 
 from __future__ import annotations

@@ -4,11 +4,13 @@ once.
 
 ``FastRoad.simulate`` reads the vehicles into the arrays (``gather``), runs the frames and writes
 the result back (``scatter``): between two ``simulate`` calls the vehicle objects are the state, as
-in stock highway-env, and everything else (the expert, snapshots, the scenes) reads them. Inside a
-frame, what happens rarely or needs highway-env's own objects runs on the objects, with the arrays
-written back before and read after: ``RoadNetwork.next_lane`` where a target lane ends,
-``RegulatedRoad.enforce_road_rules`` on priority roads, and ``handle_collisions`` for the pairs the
-broad phase cannot rule out.
+in stock highway-env, and everything else (the expert, snapshots, the scenes) reads them. While
+nothing has moved them since (``Traffic.fresh``), the arrays equal them: they answer neighbour,
+coordinate and IDM/MOBIL questions on the kernels, and the next ``gather`` reads only the agents'
+commands. Inside a frame, what happens rarely or needs highway-env's own objects runs on the
+objects, with the arrays written back before and read after: ``RoadNetwork.next_lane`` where a
+target lane ends, ``RegulatedRoad.enforce_road_rules`` on priority roads (its conflict test on the
+kernels' predictions), and ``handle_collisions`` for the pairs the broad phase cannot rule out.
 
 A road whose lanes, vehicles or objects the kernels do not model (``Traffic.build``,
 ``Traffic.bind``), or a machine on which the kernels' arithmetic does not reproduce numpy's
@@ -214,7 +216,6 @@ class Traffic:
         self.road = road
         self.background_class, self.agent_class = background_class, agent_class
         self.roads, self.road_rows = lanes.roads, lanes.road_rows
-        self.graph = road.network.graph
         self.lane_indices, self.lane_objects = lanes.indices, lanes.objects
         self.row, self.lane_row = lanes.row, lanes.lane_row
         self.lanes, self.centers, self.n_sine = lanes.lanes, lanes.centers, lanes.n_sine
