@@ -535,9 +535,9 @@ class FastRoad(JoinedLanesRoad):
             cached = self._traffic_of = (graph, Traffic.build(self, FastBackgroundVehicle,
                                                               FastCommandVehicle))
         traffic = cached[1]
-        if traffic is None or not traffic.bind(self._vehicles, self.objects):
+        if traffic is None or self.record_history:  # the kernels keep no history
             return None
-        return traffic
+        return traffic if traffic.bind(self._vehicles, self.objects) else None
 
     def _regulation(self, traffic: Traffic, dt: float) -> Any:
         """What ``step`` does before the vehicles move; a plain road, nothing."""
