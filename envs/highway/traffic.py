@@ -364,9 +364,11 @@ class Traffic:
         """Write the rows back to the vehicles (position in place, as ``Vehicle.step`` does)."""
         fields = ["x", "y", "heading", "speed", "lane", "target", "timer", "crashed",
                   "has_impact", "impact_x", "impact_y", "steering", "acceleration"]
-        indices, lanes = self.lane_indices, self.lane_objects
+        indices, lanes, n = self.lane_indices, self.lane_objects, self.n
+        rows = self.cars["lane"][:n]
+        own = zip(self.cs[np.arange(n), rows].tolist(), self.cl[np.arange(n), rows].tolist())
         for v, (x, y, heading, speed, lane, target, timer, crashed, has_impact, ix, iy, steering,
-                acc) in zip(self.vehicles, self.cars[:self.n][fields].tolist()):
+                acc), coordinates in zip(self.vehicles, self.cars[:n][fields].tolist(), own):
             position = v.position
             position[0] = x
             position[1] = y
@@ -375,7 +377,7 @@ class Traffic:
             v.impact = np.array([ix, iy]) if has_impact else None
             action = v.action
             action["steering"], action["acceleration"] = steering, acc
-            v._memo = {}
+            v._memo = {lanes[lane]: coordinates}  # FastVehicle.lane_coordinates on its lane
         self.road.moved()
         self.mark_fresh()
 
