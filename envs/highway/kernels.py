@@ -39,7 +39,7 @@ LANE = np.dtype([
     ("kind", _i), ("center", _i), ("sine", _i),  # index among the circle centres / sine lanes
     ("road", _i), ("origin", _i), ("destination", _i), ("id", _i),  # graph nodes and road
     ("left", _i), ("right", _i),  # RoadNetwork.side_lanes (-1: none)
-    ("forbidden", _b), ("has_limit", _b),
+    ("forbidden", _b), ("has_limit", _b), ("dead_end", _b),  # dead end: no road leaves the end
     ("sx", _f), ("sy", _f), ("ux", _f), ("uy", _f), ("nx", _f), ("ny", _f),  # start, directions
     ("cx", _f), ("cy", _f), ("radius", _f), ("start_phase", _f), ("orientation", _f),  # circles
     ("amplitude", _f), ("pulsation", _f), ("phase", _f),  # sine lanes
@@ -48,6 +48,7 @@ LANE = np.dtype([
 CAR = np.dtype([
     ("kind", _i), ("lane", _i), ("target", _i), ("next_target", _i), ("route_lane", _i),
     ("delta_group", _i), ("crashed", _b), ("has_impact", _b), ("lane_change", _b),
+    ("has_route", _b),
     ("x", _f), ("y", _f), ("heading", _f), ("speed", _f), ("timer", _f),
     ("steering", _f), ("acceleration", _f), ("impact_x", _f), ("impact_y", _f),
     ("target_speed", _f), ("command_acc", _f), ("command_lat", _f), ("sim_step", _f),
@@ -370,7 +371,9 @@ def change_lane_policy(lanes, cars, cs, cl, links, powers, n, i):
 def follow(lanes, cars, n, cs, ends):
     """The target lane before ``follow_road`` (``CommandVehicle.act`` in ``accel_steer`` mode first
     tracks the lane driven) as ``next_target``, and in ``ends`` the vehicles whose target lane
-    ends there (``after_end``), for ``RoadNetwork.next_lane`` to replace it. Returns how many."""
+    ends there (``after_end``), for ``RoadNetwork.next_lane`` to replace it. Returns how many.
+    Without a route at a dead end, ``next_lane`` returns the lane itself and changes nothing: not
+    in ``ends``."""
     count = 0
     for i in range(n):
         car = cars[i]
@@ -381,7 +384,8 @@ def follow(lanes, cars, n, cs, ends):
             target = car.lane
         car.next_target = target
         lane = lanes[target]
-        if cs[i, target] > lane.length - lane.vehicle_length / 2:
+        if cs[i, target] > lane.length - lane.vehicle_length / 2 and (
+                car.has_route or not lane.dead_end):
             ends[count] = i
             count += 1
     return count
@@ -625,11 +629,23 @@ def _separated(xa, ya, ha, la, wa, xb, yb, hb, lb, wb):
 
 
 @njit(cache=True)
+def _centre_inside(xa, ya, xb, yb, hb, lb, wb):
+    """``point_in_rotated_rectangle(centre a, centre b, lb, wb, hb)`` (its offset turned by
+    ``R(+hb)``, as highway-env does) true by more than ``MARGIN``: a's centre is one of the points
+    ``has_corner_inside`` tests, so it is certainly true."""
+    c, s = math.cos(hb), math.sin(hb)
+    dx, dy = xa - xb, ya - yb
+    return (abs(c * dx - s * dy) < lb / 2 - MARGIN) and (abs(s * dx + c * dy) < wb / 2 - MARGIN)
+
+
+@njit(cache=True)
 def conflict_candidates(cars, n, px, py, ph, out):
     """For each pair ``i < j`` in ``enforce_road_rules``' order, the prediction times at which
     ``is_conflict_possible`` would run ``rotated_rectangles_intersect``
-    (``np.linalg.norm(p2 - p1) <= v1.LENGTH``), less those where the rectangles are
-    ``_separated``: rows ``(i, j, t)`` of ``out``. Returns how many (-1: ``out`` is full)."""
+    (``np.linalg.norm(p2 - p1) <= v1.LENGTH``), less those where it must be false, neither
+    rectangle's points being able to lie in the region it tests them in (``_separated``): rows
+    ``(i, j, t, sure)`` of ``out``, ``sure`` where it must be true (``_centre_inside``), after
+    which the pair has no more rows. Returns how many (-1: ``out`` is full)."""
     count = 0
     for i in range(n - 1):
         a = cars[i]
@@ -650,6 +666,11 @@ def conflict_candidates(cars, n, px, py, ph, out):
                     continue
                 if count == len(out):
                     return -1
-                out[count, 0], out[count, 1], out[count, 2] = i, j, t
+                sure = (_centre_inside(px[i, t], py[i, t], px[j, t], py[j, t], ph[j, t], lb, wb)
+                        or _centre_inside(px[j, t], py[j, t], px[i, t], py[i, t], ph[i, t],
+                                          la, wa))
+                out[count, 0], out[count, 1], out[count, 2], out[count, 3] = i, j, t, sure
                 count += 1
+                if sure:
+                    break
     return count

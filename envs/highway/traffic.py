@@ -47,7 +47,8 @@ _ATTRIBUTES = operator.attrgetter(
     "MAX_SPEED", "MIN_SPEED", "LENGTH", "WIDTH", "diagonal", "enable_lane_change")
 _STATE_FIELDS = ("x", "y", "heading", "speed", "timer", "target_speed", "steering",
                  "acceleration", "lane", "target", "crashed", "has_impact", "impact_x",
-                 "impact_y", "route_lane", "command_acc", "command_lat", "delta_group")
+                 "impact_y", "route_lane", "has_route", "command_acc", "command_lat",
+                 "delta_group")
 
 
 def _constants(v: Any, agent: bool) -> tuple:
@@ -64,7 +65,8 @@ def _state(v: Any, agent: bool, row: dict, deltas: dict[float, int]) -> tuple:
             action["steering"], action["acceleration"], row[v.lane_index],
             row[v.target_lane_index], v.crashed, impact is not None,
             impact[0] if impact is not None else 0.0, impact[1] if impact is not None else 0.0,
-            _route_lane(route), command[0], command[1], deltas.setdefault(v.DELTA, len(deltas)))
+            _route_lane(route), bool(route), command[0], command[1],
+            deltas.setdefault(v.DELTA, len(deltas)))
 
 
 def _route_lane(route: list | None) -> int:
@@ -148,6 +150,7 @@ class Lanes:
             row["left"] = k - 1 if _id > 0 else -1  # lanes of a road are consecutive rows
             row["right"] = k + 1 if _id < count - 1 else -1
             row["forbidden"] = bool(lane.forbidden)
+            row["dead_end"] = _to not in graph  # RoadNetwork.next_lane: KeyError
             row["has_limit"] = lane.speed_limit is not None
             row["speed_limit"] = lane.speed_limit if lane.speed_limit is not None else 0.0
             row["length"], row["width"] = lane.length, lane.width
@@ -482,14 +485,14 @@ class Traffic:
         sine = ~np.isnan(slopes)
         if sine.any():  # SineLane.heading_at: heading + np.arctan(slope)
             ph[sine] = ph[sine] + np.arctan(slopes[sine])
-        out = np.zeros((max(n * n, 16), 3), dtype=np.int64)
+        out = np.zeros((max(n * n, 16), 4), dtype=np.int64)
         count = K.conflict_candidates(self.cars, n, px, py, ph, out)
         while count < 0:
-            out = np.zeros((2 * len(out), 3), dtype=np.int64)
+            out = np.zeros((2 * len(out), 4), dtype=np.int64)
             count = K.conflict_candidates(self.cars, n, px, py, ph, out)
         candidates: dict[tuple[int, int], list[int]] = {}
-        for i, j, t in out[:count].tolist():
-            candidates.setdefault((i, j), []).append(t)
+        for i, j, t, sure in out[:count].tolist():
+            candidates.setdefault((i, j), []).append(-1 if sure else t)
         return Conflicts({id(v): i for i, v in enumerate(self.vehicles)}, candidates, px, py, ph)
 
     def _encode_routes(self) -> None:
@@ -515,7 +518,7 @@ class Traffic:
             index = network.next_lane(self.lane_indices[car["next_target"]], route=v.route,
                                       position=position, np_random=rng)
             car["next_target"] = self.row[index]
-            car["route_lane"] = _route_lane(v.route)
+            car["route_lane"], car["has_route"] = _route_lane(v.route), bool(v.route)
 
     def _collide(self, count: int, dt: float) -> None:
         """``handle_collisions`` on the objects, for the candidate pairs in ``Road.step``'s
@@ -536,7 +539,8 @@ class Traffic:
 
 class Conflicts:
     """``RegulatedRoad.is_conflict_possible`` for the vehicles of one ``Traffic.conflicts`` call:
-    highway-env's ``rotated_rectangles_intersect`` at the candidate times, in order."""
+    highway-env's ``rotated_rectangles_intersect`` at the candidate times, in order (-1: a time at
+    which it is certainly true)."""
 
     def __init__(self, rows: dict[int, int], candidates: dict[tuple[int, int], list[int]],
                  px: np.ndarray, py: np.ndarray, ph: np.ndarray):
@@ -547,7 +551,7 @@ class Conflicts:
         i, j = self.rows[id(v1)], self.rows[id(v2)]
         px, py, ph = self.px, self.py, self.ph
         for t in self.candidates.get((i, j), ()):
-            if utils.rotated_rectangles_intersect(
+            if t < 0 or utils.rotated_rectangles_intersect(
                     (np.array([px[i, t], py[i, t]]), 1.5 * v1.LENGTH, 0.9 * v1.WIDTH, ph[i, t]),
                     (np.array([px[j, t], py[j, t]]), 1.5 * v2.LENGTH, 0.9 * v2.WIDTH, ph[j, t])):
                 return True
