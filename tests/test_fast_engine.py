@@ -5,6 +5,7 @@ policy) is ``roadmimic perf identity``; here a short version of it."""
 from __future__ import annotations
 
 import json
+import struct
 import subprocess
 import sys
 import textwrap
@@ -153,3 +154,25 @@ def test_perf_env_compares_the_engines_over_interleaved_repeats(capsys):
     assert lines[0].startswith("merge median of 2: wrapper ")
     assert [line.split(":")[0] for line in lines[1:3]] == ["merge run 1", "merge run 2"]
     assert main(["perf", "env", "merge", "--repeats", "0"]) == 2
+
+
+@pytest.mark.parametrize("name,frames", [("roundabout", 400), ("merge", 400), ("highway", 100)])
+def test_roads_stepped_alone_stay_identical_for_long(name, frames):
+    """No env around the roads: vehicles drive off the ends of the map, crash and stay, priority
+    rules keep running; every frame, every vehicle equal bit for bit."""
+    roads = {}
+    for engine in ("fast", "stock"):
+        env = envs.make(name, engine=engine)
+        env.reset(seed=1)
+        env.step(envs.expert_for(env).label())  # agents keep this command from now on
+        roads[engine] = env.backend.road
+
+    def state(road):
+        return [(v.position.tobytes(), struct.pack("<2d", v.heading, v.speed), v.lane_index,
+                 v.target_lane_index, v.crashed) for v in road.vehicles]
+
+    for frame in range(frames):
+        for road in roads.values():
+            road.simulate(1, 0.1)
+        assert state(roads["fast"]) == state(roads["stock"]), f"frame {frame}"
+    assert roads["fast"].fresh_traffic() is not None  # the kernels ran
