@@ -365,14 +365,25 @@ def cmd_perf_env(args: argparse.Namespace) -> Output:
     if args.compare_stock:
         _highway_only(scenario, "--compare-stock")
     result = measure_env(args.name, split=split, steps=args.steps, seed=args.seed,
-                         compare_stock=args.compare_stock, **_engine(scenario, args.engine))
-    text = [f"{result['scenario']}: wrapper {result['wrapper_agent_steps_per_s']:.0f} "
-            f"agent-steps/s, raw {result['raw_agent_steps_per_s']:.0f} agent-steps/s, "
-            f"ratio raw/wrapper {result['ratio']:.2f}"]
-    if args.compare_stock:
-        text.append(f"{result['scenario']}: fast {result['fast_agent_steps_per_s']:.0f} "
-                    f"agent-steps/s, stock {result['stock_agent_steps_per_s']:.0f} agent-steps/s, "
-                    f"speed-up {result['speedup']:.1f}x")
+                         compare_stock=args.compare_stock, repeats=args.repeats,
+                         **_engine(scenario, args.engine))
+    runs = result["runs"]
+    rows = [("", result)] if len(runs) == 1 else [(f" median of {len(runs)}", result)] + [
+        (f" run {i}", run) for i, run in enumerate(runs, 1)]
+    text = []
+    for label, r in rows:
+        line = (f"{result['scenario']}{label}: wrapper {r['wrapper_agent_steps_per_s']:.0f} "
+                f"agent-steps/s, raw {r['raw_agent_steps_per_s']:.0f}, ratio raw/wrapper "
+                f"{r['ratio']:.2f}")
+        if "raw_stock_agent_steps_per_s" in r:
+            line += (f"; stock raw {r['raw_stock_agent_steps_per_s']:.0f}, ratio "
+                     f"{r['ratio_stock_raw']:.2f}")
+        if args.compare_stock:
+            line += (f"; fast {r['fast_agent_steps_per_s']:.0f}, stock "
+                     f"{r['stock_agent_steps_per_s']:.0f}, speed-up {r['speedup']:.1f}x")
+        text.append(line)
+    text.append(f"{result['scenario']}: first env, reset and step {result['warmup_s']:.1f} s "
+                f"(not timed above)")
     return Output(result, text)
 
 
@@ -768,6 +779,8 @@ def _add_perf(top: Any) -> None:
                    help="highway-env engine for the wrapper figures (default: the scenario's)")
     p.add_argument("--compare-stock", action="store_true",
                    help="highway-env: also the stock engine, same run (speedup = fast / stock)")
+    p.add_argument("--repeats", type=_whole("--repeats", 1, 1000), default=1,
+                   help="runs, interleaved; the figures are their medians")
     _json_option(p)
     p.set_defaults(func=cmd_perf_env)
     p = sub.add_parser("identity", help="highway-env: fast and stock engines, bit for bit")

@@ -4,16 +4,19 @@ policy) is ``roadmimic perf identity``; here a short version of it."""
 
 from __future__ import annotations
 
+import json
+import struct
 import subprocess
 import sys
 import textwrap
 
+import numpy as np
 import pytest
 
 from roadmimic import envs
 from roadmimic.bench.cli import main
 from roadmimic.bench.perf import identity
-from roadmimic.envs.highway import HighwayBackend
+from roadmimic.envs.highway import HighwayBackend, kernels
 from roadmimic.envs.highway import fast as fast_engine
 from roadmimic.envs.highway.scenes import JoinedLanesRoad
 
@@ -46,9 +49,14 @@ def test_fast_engine_is_bit_identical_to_stock(name, policy):
 
 def test_identity_check_reports_the_first_difference(monkeypatch, capsys):
     # a fast engine whose background drivers are off by 1e-9 m/s^2 is caught at the first step
-    exact = fast_engine.FastVehicle.acceleration
-    monkeypatch.setattr(fast_engine.FastBackgroundVehicle, "acceleration",
-                        lambda self, *args, **kwargs: exact(self, *args, **kwargs) + 1e-9)
+    exact = kernels.act
+
+    def off(lanes, cars, n, *args):
+        exact(lanes, cars, n, *args)
+        acc = cars["acceleration"]
+        acc[:n] = np.where(cars["kind"][:n] == kernels.BACKGROUND, acc[:n] + 1e-9, acc[:n])
+
+    monkeypatch.setattr(kernels, "act", off)
     result = identity("merge", policy="expert", seeds=1, steps=3)
     assert not result["identical"]
     assert result["mismatch"]["field"] == "vehicles" and result["mismatch"]["step"] == 1
@@ -127,3 +135,44 @@ def test_stock_highway_env_is_unaffected_by_a_fast_env():
     out = subprocess.run([sys.executable, "-c", PROBE], capture_output=True, text=True,
                          check=True).stdout
     assert out.strip().splitlines()[-1] == '{"same": true, "changed": []}'
+
+
+def test_perf_env_compares_the_engines_over_interleaved_repeats(capsys):
+    assert main(["perf", "env", "merge", "--compare-stock", "--repeats", "3", "--steps", "4",
+                 "--json"]) == 0
+    result = json.loads(capsys.readouterr().out)
+    assert result["engine"] == "fast" and result["repeats"] == 3 and len(result["runs"]) == 3
+    assert result["speedup"] == sorted(r["speedup"] for r in result["runs"])[1]  # the median
+    for run in result["runs"]:  # the wrapper against the fast engine's raw step and stock's
+        assert run["ratio"] == run["raw_agent_steps_per_s"] / run["wrapper_agent_steps_per_s"]
+        assert run["ratio_stock_raw"] == (run["raw_stock_agent_steps_per_s"]
+                                          / run["wrapper_agent_steps_per_s"])
+        assert run["speedup"] == run["fast_agent_steps_per_s"] / run["stock_agent_steps_per_s"]
+    assert result["warmup_s"] > 0
+    assert main(["perf", "env", "merge", "--repeats", "2", "--steps", "2"]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert lines[0].startswith("merge median of 2: wrapper ")
+    assert [line.split(":")[0] for line in lines[1:3]] == ["merge run 1", "merge run 2"]
+    assert main(["perf", "env", "merge", "--repeats", "0"]) == 2
+
+
+@pytest.mark.parametrize("name,frames", [("roundabout", 400), ("merge", 400), ("highway", 100)])
+def test_roads_stepped_alone_stay_identical_for_long(name, frames):
+    """No env around the roads: vehicles drive off the ends of the map, crash and stay, priority
+    rules keep running; every frame, every vehicle equal bit for bit."""
+    roads = {}
+    for engine in ("fast", "stock"):
+        env = envs.make(name, engine=engine)
+        env.reset(seed=1)
+        env.step(envs.expert_for(env).label())  # agents keep this command from now on
+        roads[engine] = env.backend.road
+
+    def state(road):
+        return [(v.position.tobytes(), struct.pack("<2d", v.heading, v.speed), v.lane_index,
+                 v.target_lane_index, v.crashed) for v in road.vehicles]
+
+    for frame in range(frames):
+        for road in roads.values():
+            road.simulate(1, 0.1)
+        assert state(roads["fast"]) == state(roads["stock"]), f"frame {frame}"
+    assert roads["fast"].fresh_traffic() is not None  # the kernels ran

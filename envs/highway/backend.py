@@ -25,7 +25,7 @@ from roadmimic.envs.base import Backend
 from roadmimic.envs.highway.expert import expert_command
 from roadmimic.envs.highway.scenes import SCENES, Scene
 from roadmimic.envs.highway.vehicles import BackgroundVehicle, CommandVehicle, apply_driver
-from roadmimic.envs.observation import Snapshot, wrap_angle
+from roadmimic.envs.observation import Snapshot
 from roadmimic.envs.records import KinematicRecord
 from roadmimic.envs.scenario import Scenario
 
@@ -39,6 +39,12 @@ _CONSTRUCTION = {  # the scene highway-env builds in its constructor: as small a
 
 
 _State = tuple[KinematicRecord, np.ndarray, float, float, tuple[bool, bool]]
+
+
+def _wrapped(angle: float) -> float:
+    """``observation.wrap_angle`` of one number, without numpy (Python's ``%`` rounds as
+    numpy's ``remainder``)."""
+    return (float(angle) + math.pi) % (2 * math.pi) - math.pi
 
 
 class HighwayBackend(Backend):
@@ -120,10 +126,8 @@ class HighwayBackend(Backend):
         are background vehicles leaving the map (``Scene.leaving``)."""
         for sid, command in commands.items():
             self._by_id[sid].set_command(command)
-        road, dt = self.road, self.dt
-        for _ in range(self.frames):
-            road.act()
-            road.step(dt)
+        road = self.road
+        road.simulate(self.frames, self.dt)
         ended: dict[str, str] = {}
         self._ended = {}
         gone: list[Vehicle] = []
@@ -155,7 +159,7 @@ class HighwayBackend(Backend):
         network = self.road.network
         lane_index = v.lane_index
         lane = v.lane
-        s, lateral = lane.local_coordinates(v.position)
+        s, lateral = v.lane_coordinates(lane)
         n_lanes = len(network.graph[lane_index[0]][lane_index[1]])
         front, _ = self.road.neighbour_vehicles(v, lane_index)
         if front is None:
@@ -163,14 +167,14 @@ class HighwayBackend(Backend):
         else:  # IDMVehicle.acceleration's distance, minus half of each length
             leader = getattr(front, "roadmimic_id", "")
             gap = float(v.lane_distance_to(front) - (v.LENGTH + front.LENGTH) / 2)
-        heading = float(wrap_angle(-v.heading))
+        heading = _wrapped(-v.heading)
         record = KinematicRecord(
             x=float(v.position[0]), y=-float(v.position[1]), heading=heading,
             speed=float(v.speed), accel=float(v.action["acceleration"]),
             lane_index=int(n_lanes - 1 - lane_index[2]), lane_offset=-float(lateral),
             length=float(v.LENGTH), width=float(v.WIDTH), leader_id=leader, gap=gap,
             collided=bool(v.crashed), off_road=not v.on_road)
-        lane_heading = float(wrap_angle(-lane.heading_at(s)))
+        lane_heading = _wrapped(-lane.heading_at(s))
         side = (lane_index[2] > 0, lane_index[2] < n_lanes - 1)
         return record, np.array([record["x"], record["y"]]), heading, lane_heading, side
 
@@ -237,24 +241,25 @@ class HighwayBackend(Backend):
 
 
 def raw_benchmark(cfg: dict[str, Any], scenario: Scenario, steps: int, seed: int) -> dict:
-    """Stock highway-env speed on the same scene: the backend's road and vehicles after
-    ``reset(seed)``, agents replaced by plain ``IDMVehicle``s with the expert's parameters
-    (``IDMVehicle.create_from``), then ``steps`` policy steps of ``road.act(); road.step(dt)``
-    frames. No observations, experts or records; agent-steps = agents x policy steps."""
-    backend = HighwayBackend(cfg, scenario)
+    """The bare simulator's speed on the same scene, with the configured ``engine``: the backend's
+    road and vehicles after ``reset(seed)``, agents replaced by the engine's IDM drivers with the
+    expert's parameters (``IDMVehicle.create_from``), then ``steps`` policy steps of
+    ``road.simulate``. No observations, experts or records; agent-steps = agents x policy steps."""
+    from roadmimic.envs.highway import backend_class
+
+    backend = backend_class(cfg)(cfg, scenario)
     backend.reset(seed)
     road = backend.road
     n_agents = 0
     for i, v in enumerate(road.vehicles):
         if isinstance(v, CommandVehicle):
-            idm = IDMVehicle.create_from(v)
+            idm = backend.background_class.create_from(v)
             apply_driver(idm, cfg["expert"])
             road.vehicles[i] = idm
             n_agents += 1
+    road.simulate(backend.frames, backend.dt)  # untimed: the first frame loads compiled code
     start = time.perf_counter()
-    for _ in range(steps * backend.frames):
-        road.act()
-        road.step(backend.dt)
+    road.simulate(steps * backend.frames, backend.dt)
     seconds = time.perf_counter() - start
     backend.close()
     return {"agent_steps": n_agents * steps, "seconds": seconds}

@@ -2,6 +2,15 @@
 with less work. Selected by the scenario field ``engine: fast`` (the default; ``stock`` is
 ``HighwayBackend`` as it is).
 
+The frames run on compiled kernels: ``FastRoad.simulate`` steps the road's vehicles as arrays
+(``envs.highway.traffic``, ``envs.highway.kernels``), highway-env's arithmetic line by line with
+numpy's own transcendental functions called once per frame for all vehicles. Between frames the
+vehicle objects are the state again, and while nothing has moved them the arrays answer the
+expert's and the snapshot's questions too (neighbours, lane coordinates, IDM, MOBIL). Where the
+kernels do not model a road (another lane or vehicle class, or a machine whose numpy they do not
+reproduce: ``traffic.calibrated``), the road steps in Python with the levers below, which serve the
+expert and ``road.act()``/``road.step()`` callers as well.
+
 Every lever keeps trajectories bit-identical to the stock engine: it either *memoises* a pure
 function of state that does not change between two moves (calling highway-env's own function once
 instead of many times), *skips* work whose outcome is known without changing any value (a
@@ -19,12 +28,16 @@ levers, each documented where defined:
 - a broad phase before highway-env's collision test (``FastRoad.step``);
 - constant-speed predictions memoised per vehicle state and a vectorised pre-check before the
   exact conflict test of ``RegulatedRoad`` (``FastPriorityRoad.is_conflict_possible``);
-- ``np.clip`` of one number as two comparisons (``_clip``) in the decisions, copied line by line.
+- ``np.clip`` of one number as two comparisons (``_clip``) in the decisions, copied line by line;
+- resets: ``create_random`` on memoised coordinates, the closest lane of new vehicles on the kernels
+  (``FastRouteNetwork``).
 
 Nothing in highway-env is patched: the fast classes subclass ours and are injected through
-``HighwayBackend``'s ``agent_class``, ``background_class`` and ``road_class``. The memos assume
-what highway-env's simulation loop guarantees: a vehicle's position, heading and lane change only in
-its ``step`` (``road.step``), and vehicles join or leave only through ``road.vehicles``.
+``HighwayBackend``'s ``agent_class``, ``background_class`` and ``road_class``. The memos and arrays
+assume what highway-env's simulation loop guarantees: a vehicle's position, heading and lane change
+only in its ``step`` (``road.step``), vehicles join or leave only through ``road.vehicles``, and
+between two frames only the agents' commands change (``CommandVehicle.set_command``); whoever
+changes more calls ``road.moved()``.
 """
 
 from __future__ import annotations
@@ -40,8 +53,10 @@ from highway_env.vehicle.behavior import IDMVehicle
 from highway_env.vehicle.kinematics import Vehicle
 from highway_env.vehicle.objects import Landmark
 
+from roadmimic.envs.highway import kernels as K
 from roadmimic.envs.highway.backend import HighwayBackend
-from roadmimic.envs.highway.scenes import JoinedLanesRoad, PriorityRoad
+from roadmimic.envs.highway.scenes import JoinedLanesRoad, PriorityRoad, RouteNetwork
+from roadmimic.envs.highway.traffic import Conflicts, Lanes, Traffic
 from roadmimic.envs.highway.vehicles import BackgroundVehicle, CommandVehicle
 
 # What every filter gives away: work is skipped only when a bound computed in another order misses
@@ -138,15 +153,47 @@ class FastVehicle:
         self._memo: dict[Any, Any] = {}
         super().__init__(*args, **kwargs)
 
+    @classmethod
+    def create_random(cls, road: Any, speed: float | None = None, lane_from: str | None = None,
+                      lane_to: str | None = None, lane_id: int | None = None,
+                      spacing: float = 1) -> FastVehicle:
+        """``Vehicle.create_random`` line by line, the longitudinal positions of the vehicles
+        already on the road memoised (``_coordinates``): a reset places each vehicle behind all
+        the others, which asks every vehicle's position on the lane once per new vehicle."""
+        _from = lane_from or road.np_random.choice(list(road.network.graph.keys()))
+        _to = lane_to or road.np_random.choice(list(road.network.graph[_from].keys()))
+        _id = (lane_id if lane_id is not None
+               else road.np_random.choice(len(road.network.graph[_from][_to])))
+        lane = road.network.get_lane((_from, _to, _id))
+        if speed is None:
+            if lane.speed_limit is not None:
+                speed = road.np_random.uniform(0.7 * lane.speed_limit, 0.8 * lane.speed_limit)
+            else:
+                speed = road.np_random.uniform(Vehicle.DEFAULT_INITIAL_SPEEDS[0],
+                                               Vehicle.DEFAULT_INITIAL_SPEEDS[1])
+        default_spacing = 12 + 1.0 * speed
+        offset = spacing * default_spacing * np.exp(-5 / 40 * len(road.network.graph[_from][_to]))
+        x0 = (np.max([_coordinates(v, lane)[0] for v in road.vehicles]) if len(road.vehicles)
+              else 3 * offset)
+        x0 += offset * road.np_random.uniform(0.9, 1.1)
+        return cls(road, lane.position(x0, 0), lane.heading_at(x0), speed)
+
     # --- memoised geometry --------------------------------------------------------------------
 
     def lane_coordinates(self, lane: AbstractLane) -> tuple[float, float]:
         """``lane.local_coordinates(self.position)``: a pure function of the lane and a position
-        that only ``step`` changes, so computed once per lane and step."""
+        that only ``step`` changes, so computed once per lane and step, or read from the road's
+        fresh arrays (``Traffic.coordinates``)."""
         memo = self._memo
         value = memo.get(lane)
         if value is None:
-            value = memo[lane] = lane.local_coordinates(self.position)
+            road = self.road
+            traffic = road.fresh_traffic() if isinstance(road, FastRoad) else None
+            if traffic is not None:
+                value = traffic.coordinates(self, lane)
+            if value is None:
+                value = lane.local_coordinates(self.position)
+            memo[lane] = value
         return value
 
     def step(self, dt: float) -> None:
@@ -222,11 +269,27 @@ class FastVehicle:
             value.flags.writeable = False
         return value
 
+    def _rows(self, *others: Any) -> tuple | None:
+        """(fresh arrays, this vehicle's row, the rows of ``others``; -1 for ``None``), or
+        ``None`` where the arrays cannot answer: the expert's questions on the kernels."""
+        road = self.road
+        traffic = road.fresh_traffic() if isinstance(road, FastRoad) else None
+        if traffic is None:
+            return None
+        rows = traffic.rows
+        found = [rows.get(id(self))] + [-1 if o is None else rows.get(id(o)) for o in others]
+        return None if None in found else (traffic, *found)
+
     def lane_distance_to(self, other: Any, lane: Any = None) -> float:
-        """``RoadUser.lane_distance_to`` (then ``RoadObject.lane_distance_to``) on memoised
-        coordinates: the same subtractions of the same numbers."""
+        """``RoadUser.lane_distance_to`` (then ``RoadObject.lane_distance_to``):
+        ``kernels.lane_distance`` on fresh arrays, else on memoised coordinates, the same
+        subtractions of the same numbers."""
         if not other:
             return np.nan
+        found = self._rows(other) if lane is None else None
+        if found is not None:
+            traffic, i, j = found
+            return float(K.lane_distance(traffic.lanes, traffic.cars, traffic.cs, i, j))
         mine, theirs = self.lane_index, getattr(other, "lane_index", None)
         if lane is None and theirs is not None and theirs[:2] != mine[:2]:
             s_self = self.lane_coordinates(self.lane)[0]
@@ -288,9 +351,15 @@ class FastVehicle:
 
     def acceleration(self, ego_vehicle: Any, front_vehicle: Any = None,
                      rear_vehicle: Any = None) -> float:
-        """``IDMVehicle.acceleration`` line by line."""
+        """``IDMVehicle.acceleration``: ``kernels.acceleration`` on fresh arrays, else line by
+        line."""
         if not ego_vehicle or not isinstance(ego_vehicle, Vehicle):
             return 0
+        found = self._rows(ego_vehicle, front_vehicle)
+        if found is not None:
+            traffic, i, e, f = found
+            return K.acceleration(traffic.lanes, traffic.cars, traffic.cs,
+                                  traffic.expert_powers(), i, e, f)
         ego_target_speed = getattr(ego_vehicle, "target_speed", 0)
         if ego_vehicle.lane and ego_vehicle.lane.speed_limit is not None:
             ego_target_speed = _clip(ego_target_speed, 0, ego_vehicle.lane.speed_limit)
@@ -301,6 +370,28 @@ class FastVehicle:
             acceleration -= self.COMFORT_ACC_MAX * np.power(
                 self.desired_gap(ego_vehicle, front_vehicle) / utils.not_zero(d), 2)
         return acceleration
+
+
+    def desired_gap(self, ego_vehicle: Any, front_vehicle: Any = None,
+                    projected: bool = True) -> float:
+        """``IDMVehicle.desired_gap``: ``kernels.desired_gap`` on fresh arrays."""
+        found = self._rows(ego_vehicle, front_vehicle) if projected and front_vehicle else None
+        if found is not None:
+            traffic, i, e, f = found
+            return K.desired_gap(traffic.cars, i, e, f)
+        return super().desired_gap(ego_vehicle, front_vehicle, projected)
+
+    def mobil(self, lane_index: Any) -> bool:
+        """``IDMVehicle.mobil``: ``kernels.mobil`` on fresh arrays (which hold this vehicle's
+        target lane), else highway-env's."""
+        found = self._rows()
+        if found is not None:
+            traffic, i = found
+            k = traffic.row.get(lane_index)
+            if k is not None and traffic.cars[i]["target"] == traffic.row[self.target_lane_index]:
+                return bool(K.mobil(traffic.lanes, traffic.cars, traffic.cs, traffic.cl,
+                                    traffic.links, traffic.expert_powers(), i, k))
+        return super().mobil(lane_index)
 
 
 class FastBackgroundVehicle(FastVehicle, BackgroundVehicle):
@@ -362,8 +453,26 @@ for _name in ("append", "extend", "insert", "remove", "pop", "clear", "sort", "r
     setattr(_Vehicles, _name, _counting(_name))
 
 
+class FastRouteNetwork(RouteNetwork):
+    """``RouteNetwork`` whose closest-lane search with a heading runs on the kernels
+    (``Lanes.closest``), for the vehicles a reset creates."""
+
+    def get_closest_lane_index(self, position: np.ndarray, heading: float | None = None):
+        if heading is not None:
+            graph = self.graph
+            key = (graph, sum(len(lanes) for tos in graph.values() for lanes in tos.values()))
+            cached = self.__dict__.get("_lanes_of")
+            if cached is None or cached[0] is not key[0] or cached[1] != key[1]:
+                cached = self._lanes_of = (*key, Lanes.of(self))
+            if cached[2] is not None:
+                return cached[2].closest(position, heading)
+        return super().get_closest_lane_index(position, heading)
+
+
 class FastRoad(JoinedLanesRoad):
     """``JoinedLanesRoad`` with bucketed neighbour search and a collision broad phase."""
+
+    network_class = FastRouteNetwork
 
     def __init__(self, *args: Any, **kwargs: Any):
         self._epoch = 0  # bumped whenever a vehicle moves
@@ -378,11 +487,61 @@ class FastRoad(JoinedLanesRoad):
 
     @vehicles.setter
     def vehicles(self, value: list) -> None:
+        traffic = self.fresh_traffic()
         self._vehicles = _Vehicles(value)
         self.moved()
+        if traffic is not None:  # vehicles removed: the arrays stay the state
+            traffic.keep(self._vehicles)
 
     def moved(self) -> None:
         self._epoch += 1
+
+    def simulate(self, frames: int, dt: float) -> None:
+        """``JoinedLanesRoad.simulate`` on the compiled kernels (``envs.highway.traffic``), or
+        frame by frame in Python where they do not model the road."""
+        traffic = self._traffic()
+        if traffic is None:
+            super().simulate(frames, dt)
+            return
+        traffic.gather()
+        regulate = self._regulation(traffic, dt)
+        try:
+            for _ in range(frames):
+                traffic.frame(dt, regulate)
+        finally:
+            traffic.scatter()
+
+    def fresh_traffic(self) -> Traffic | None:
+        """The arrays, if they are the vehicles' state now (``Traffic.fresh``)."""
+        cached = self.__dict__.get("_traffic_of")
+        if cached is None or cached[1] is None or not cached[1].fresh():
+            return None
+        return cached[1]
+
+    def adopt(self) -> None:
+        """Read the vehicles into the arrays now (constants included), so that the questions
+        asked before the first ``simulate`` are answered by the kernels too."""
+        self.moved()
+        traffic = self._traffic()
+        if traffic is not None:
+            traffic.gather()
+            traffic.mark_fresh()
+
+    def _traffic(self) -> Traffic | None:
+        """This road as arrays (built once per network), bound to its vehicles and objects."""
+        graph = self.network.graph
+        cached = self.__dict__.get("_traffic_of")
+        if cached is None or cached[0] is not graph:
+            cached = self._traffic_of = (graph, Traffic.build(self, FastBackgroundVehicle,
+                                                              FastCommandVehicle))
+        traffic = cached[1]
+        if traffic is None or self.record_history:  # the kernels keep no history
+            return None
+        return traffic if traffic.bind(self._vehicles, self.objects) else None
+
+    def _regulation(self, traffic: Traffic, dt: float) -> Any:
+        """What ``step`` does before the vehicles move; a plain road, nothing."""
+        return None
 
     def lane_table(self) -> list[tuple[tuple, AbstractLane]]:
         """Every lane with its index, in ``get_closest_lane_index``'s order (and its bounds)."""
@@ -436,7 +595,8 @@ class FastRoad(JoinedLanesRoad):
             v.locate(table, row)
 
     def neighbour_vehicles(self, vehicle, lane_index=None):
-        """``JoinedLanesRoad.neighbour_vehicles`` from the buckets of the joined lanes.
+        """``JoinedLanesRoad.neighbour_vehicles``: the kernels' search on fresh arrays
+        (``Traffic.neighbours``), else from the buckets of the joined lanes.
 
         The stock search visits every object in list order, places it on the first joined lane
         it is on and keeps the nearest ahead (the last of equals) and behind (the first of
@@ -446,6 +606,11 @@ class FastRoad(JoinedLanesRoad):
         lane_index = lane_index or vehicle.lane_index
         if not lane_index:
             return None, None
+        traffic = self.fresh_traffic()
+        if traffic is not None:
+            found = traffic.neighbours(vehicle, lane_index)
+            if found is not None:
+                return found
         links = self._links(lane_index)
         s = _coordinates(vehicle, links[0][0])[0]
         if len(links) == 1:
@@ -510,6 +675,25 @@ class FastPriorityRoad(FastRoad, PriorityRoad):
     """``PriorityRoad`` on the fast engine: regulation as ``RegulatedRoad.step`` does it, with
     memoised predictions and a vectorised pre-check in the conflict test."""
 
+    _conflicts: Conflicts | None = None  # while the kernels' regulation runs
+
+    def _regulation(self, traffic: Traffic, dt: float) -> Any:
+        """``RegulatedRoad.step``'s regulation: highway-env's ``enforce_road_rules`` on the vehicle
+        objects, its conflict test fed by the kernels' predictions (``Traffic.conflicts``)."""
+
+        def regulate() -> None:
+            self.steps += 1
+            if self.steps % int(1 / dt / self.REGULATION_FREQUENCY) == 0:
+                traffic.scatter()
+                self._conflicts = traffic.conflicts(self.CONFLICT_HORIZON, 0.25)
+                try:
+                    self.enforce_road_rules()
+                finally:
+                    self._conflicts = None
+                traffic.gather_target_speeds()
+
+        return regulate
+
     def step(self, dt: float) -> None:
         """``RegulatedRoad.step``'s regulation, then ``FastRoad.step`` (``Road.step``)."""
         self.steps += 1
@@ -517,12 +701,16 @@ class FastPriorityRoad(FastRoad, PriorityRoad):
             self.enforce_road_rules()
         FastRoad.step(self, dt)
 
-    @staticmethod
-    def is_conflict_possible(v1: Any, v2: Any, horizon: float = PriorityRoad.CONFLICT_HORIZON,
+    def is_conflict_possible(self, v1: Any, v2: Any,
+                             horizon: float = PriorityRoad.CONFLICT_HORIZON,
                              step: float = 0.25) -> bool | None:
-        """``RegulatedRoad.is_conflict_possible``: the same predictions (memoised) and, at each
+        """``RegulatedRoad.is_conflict_possible``, from the kernels' predictions during their
+        regulation (``_regulation``); else the same predictions (memoised) and, at each
         time in order, the same distance pre-check and rectangle test; times where the vectorised
         distance exceeds ``LENGTH + MARGIN`` are skipped, as the exact pre-check would skip them."""
+        if (self._conflicts is not None and horizon == self.CONFLICT_HORIZON
+                and step == 0.25):
+            return self._conflicts.possible(v1, v2)
         if not (isinstance(v1, FastVehicle) and isinstance(v2, FastVehicle)):
             return PriorityRoad.is_conflict_possible(v1, v2, horizon, step)
         times = np.arange(step, horizon, step)
@@ -581,3 +769,7 @@ class FastHighwayBackend(HighwayBackend):
     def __init__(self, *args: Any, **kwargs: Any):
         super().__init__(*args, **kwargs)
         self.road_class = FAST_ROADS[self.road_class or self.scene.road_class]
+
+    def reset(self, seed: int) -> None:
+        super().reset(seed)
+        self.road.adopt()  # the drivers are configured now: the arrays read them

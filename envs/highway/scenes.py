@@ -63,6 +63,7 @@ class JoinedLanesRoad(Road):
     """
 
     JOIN = 5.0  # [m]
+    network_class: type[RoadNetwork] = RouteNetwork  # what Scene builds the network as
 
     def _links(self, lane_index) -> list:
         cache = self.__dict__.setdefault("_lane_links", {})
@@ -98,6 +99,12 @@ class JoinedLanesRoad(Road):
             if d <= self.JOIN and self._nearest((_from, _to), prev_end, at_end=False)[0] == _id:
                 links.append((prev_lane, -prev_lane.length))
         return links
+
+    def simulate(self, frames: int, dt: float) -> None:
+        """``frames`` frames of ``act(); step(dt)``, as ``AbstractEnv._simulate`` runs them."""
+        for _ in range(frames):
+            self.act()
+            self.step(dt)
 
     def neighbour_vehicles(self, vehicle, lane_index=None):
         """As ``Road.neighbour_vehicles`` (front and rear on a lane), over the joined lanes."""
@@ -156,7 +163,7 @@ class Scene:
 
     def _wrap(self, made: Road, road_class: type[Road]) -> Road:
         # Positional: Road and RegulatedRoad name their third argument differently.
-        network = RouteNetwork()
+        network = road_class.network_class()
         network.graph = made.network.graph
         # Neighbours on the joined lane segments too: IDM sees leaders past a segment's end.
         road = road_class(network, None, made.objects, self.env.np_random, record_history=False,
@@ -177,14 +184,14 @@ class Scene:
         _from, _to, _ = vehicle.lane_index
         if self.env.road.network.graph.get(_to):
             return False
-        return vehicle.lane.local_coordinates(vehicle.position)[0] >= vehicle.lane.length
+        return vehicle.lane_coordinates(vehicle.lane)[0] >= vehicle.lane.length
 
     def leaving(self, vehicle: Vehicle) -> bool:
         """A background vehicle about to leave the map (removed, as IntersectionEnv does)."""
         _from, _to, _ = vehicle.lane_index
         if self.env.road.network.graph.get(_to):
             return False
-        s = vehicle.lane.local_coordinates(vehicle.position)[0]
+        s = vehicle.lane_coordinates(vehicle.lane)[0]
         return s >= vehicle.lane.length - 4 * vehicle.LENGTH
 
     @classmethod
@@ -212,8 +219,7 @@ class HighwayScene(Scene):
         density = float(self.cfg["traffic"]["density"])
         agents, background = [], []
         for others in near_split(n_background, num_bins=n_agents):
-            v = Vehicle.create_random(road, speed=25.0, spacing=self.EGO_SPACING)
-            agent = agent_cls(road, v.position, v.heading, v.speed)
+            agent = agent_cls.create_random(road, speed=25.0, spacing=self.EGO_SPACING)
             road.vehicles.append(agent)
             agents.append(agent)
             for _ in range(others):
@@ -335,7 +341,7 @@ class RoundaboutScene(Scene):
         _from, _to, _ = vehicle.lane_index
         if self.env.road.network.graph.get(_to):
             return False
-        return vehicle.lane.local_coordinates(vehicle.position)[0] >= self.EXIT_DISTANCE
+        return vehicle.lane_coordinates(vehicle.lane)[0] >= self.EXIT_DISTANCE
 
 
 class IntersectionScene(Scene):
@@ -368,9 +374,7 @@ class IntersectionScene(Scene):
                     road.vehicles.append(other)
                     background.append(other)
                     break
-        for _ in range(int(round(self.WARMUP / dt))):
-            road.act()
-            road.step(dt)
+        road.simulate(int(round(self.WARMUP / dt)), dt)
         agents = []
         for i in range(n_agents):
             corner = i % 4
@@ -394,7 +398,7 @@ class IntersectionScene(Scene):
     def leaving(self, vehicle):
         """IntersectionEnv._clear_vehicles: on an exit lane, within 4 lengths of its end."""
         _from, _to, _ = vehicle.lane_index
-        s = vehicle.lane.local_coordinates(vehicle.position)[0]
+        s = vehicle.lane_coordinates(vehicle.lane)[0]
         return ("il" in _from and "o" in _to
                 and s >= vehicle.lane.length - 4 * vehicle.LENGTH) or vehicle.route is None
 
