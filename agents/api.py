@@ -182,6 +182,11 @@ class CountedOracle:
         self.task.charge("expert_queries", len(agents))
         return self.oracle.label(agents)
 
+    @property
+    def last_commands(self) -> dict[str, Any] | None:
+        """The unquantised commands of the last labels, if the oracle keeps them."""
+        return getattr(self.oracle, "last_commands", None)
+
 
 class Agent(ABC):
     """One imitation method with one policy shared by all vehicles (see module docstring).

@@ -5,13 +5,21 @@ For each seeded episode the learner drives with the expert labelling every state
 the expert drives from the same initial state with the learner asked what it would do at each of
 its states. Vehicles are paired across the two rollouts by (episode, agent id), and trajectories
 are aligned by age (steps since the vehicle appeared), so a learner trajectory is compared with
-the expert's from the same start. Everything except the action agreement is computed from the
-uniform kinematic records, so the numbers mean the same on highway-env and SUMO.
+the expert's from the same start. Everything except the action errors is computed from the
+uniform kinematic records, so the numbers mean the same on highway-env and SUMO; the action errors
+are in physical units (``envs.actions`` decodes both sides' actions into m/s² and lane changes or
+radians), so they do too.
+
+Failure is absorbing throughout: a learner vehicle that collided or left the road counts a mistake
+at every later age (J(t)) and stands where it failed, at speed 0, for the rest of its paired
+expert trajectory (position and speed RMSE) — dropping it would leave only the survivors at long
+horizons and flatter growth for exactly the policies that compound worst.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import math
 import time
 from typing import Any
 
@@ -19,15 +27,16 @@ import numpy as np
 
 from roadmimic import envs
 from roadmimic.agents.api import Agent
-from roadmimic.agents.data.rollout import Rollouts, collect
+from roadmimic.agents.data.rollout import FAILURES, Rollouts, collect
 from roadmimic.agents.spaces import actions_agree
 from roadmimic.bench import metrics
+from roadmimic.envs.actions import ActionCodec, action_mistakes
 
 HARD_BRAKE = -3.0  # [m/s²] DESIGN.md's hard-brake threshold
 GAP_CAP = 150.0  # [m] "no leader" and far leaders look alike to the occupancy features
 HEADWAY_CAP = 10.0  # [s]
 CURVE_POINTS = 60  # J(t) is stored at most at this many ages, for the board's plots
-DEFAULT_HORIZONS = (1.0, 2.0, 4.0, 8.0)  # [s]
+DEFAULT_HORIZONS = (1.0, 2.0, 4.0, 8.0, 16.0)  # [s]; those a split does not reach are nan
 
 
 class EvaluationError(ValueError):
@@ -40,6 +49,7 @@ class PairedRollouts:
     expert: Rollouts  # expert drives from the same seeds
     predicted: np.ndarray  # the learner's action at each expert row
     policy_step: float  # [s] per env step
+    codec: ActionCodec  # the scenario's actions -> commands in physical units
 
 
 def paired_rollouts(env: envs.RoadmimicEnv, agent: Agent, *, episodes: int, seed: int
@@ -58,7 +68,7 @@ def paired_rollouts(env: envs.RoadmimicEnv, agent: Agent, *, episodes: int, seed
     expert = collect(env, expert_drives, episodes=episodes, seed=seed, oracle=oracle,
                      on_reset=agent.reset, keep_records=True)
     return PairedRollouts(learner, expert, np.asarray(predicted),
-                          float(env.cfg["timing"]["policy_step"]))
+                          float(env.cfg["timing"]["policy_step"]), env.codec)
 
 
 def _tracks(roll: Rollouts) -> dict[tuple[int, str], dict[str, np.ndarray]]:
@@ -73,21 +83,11 @@ def _tracks(roll: Rollouts) -> dict[tuple[int, str], dict[str, np.ndarray]]:
     return out
 
 
-FAILURES = ("collision", "off_road")
-
-
-def mistakes_by_trajectory(roll: Rollouts, space: Any) -> list[np.ndarray]:
-    """Per trajectory, expert disagreement by age. Failure is absorbing, as in Ross & Bagnell's
-    cost: a vehicle that crashed or left the road counts a mistake at every later age up to the
-    rollout's longest trajectory — removing it instead would leave only the survivors at late
-    ages and bend J(t) down for exactly the policies that compound worst."""
-    wrong = ~actions_agree(roll.transitions.actions, roll.labels, space)
-    by_traj: dict[int, list[bool]] = {}
-    for k, w in zip(roll.transitions.traj, wrong):
-        by_traj.setdefault(int(k), []).append(bool(w))
-    longest = max(len(v) for v in by_traj.values())
-    return [np.asarray(v + [True] * (longest - len(v)) if roll.ends[k] in FAILURES else v,
-                       dtype=float) for k, v in by_traj.items()]
+def mistakes_by_trajectory(roll: Rollouts, codec: ActionCodec) -> list[np.ndarray]:
+    """Per trajectory, the learner's mistakes by age: an action error past the tolerances of
+    ``envs.actions.action_mistakes`` (|Δa| > 0.75 m/s², a lane mismatch, |Δδ| > 0.05 rad)
+    against the expert's unquantised command, with failure absorbing (``Rollouts.absorbing``)."""
+    return roll.absorbing(codec.mistakes(roll.transitions.actions, roll.labels, roll.commands))
 
 
 def occupancy_features(tracks: dict[Any, dict[str, np.ndarray]]) -> np.ndarray:
@@ -116,33 +116,63 @@ def _event_rates(tracks: dict[Any, dict[str, np.ndarray]]) -> tuple[float, float
     return brakes / max(steps, 1), changes / max(steps, 1)
 
 
-def split_metrics(pair: PairedRollouts, space: Any, *,
-                  horizons: tuple[float, ...] = DEFAULT_HORIZONS, seed: int = 0
-                  ) -> tuple[dict[str, float], dict[str, Any]]:
+def _padded(learner: dict[str, np.ndarray], expert: dict[str, np.ndarray], failed: bool
+            ) -> tuple[np.ndarray, np.ndarray]:
+    """(positions (T, 2), speeds (T,)) of a learner track; a failed one stands where it failed, at
+    speed 0, for as long as its paired expert trajectory goes on (failure is absorbing)."""
+    xy = np.stack([learner["x"], learner["y"]], 1).astype(float)
+    speed = learner["speed"].astype(float)
+    extra = len(expert["x"]) - len(xy)
+    if failed and extra > 0:
+        xy = np.concatenate([xy, np.repeat(xy[-1:], extra, axis=0)])
+        speed = np.concatenate([speed, np.zeros(extra)])
+    return xy, speed
+
+
+def _shift_family(learner: Rollouts, expert: Rollouts, predicted: np.ndarray,
+                  codec: ActionCodec) -> dict[str, float]:
+    """Expert disagreement on the learner's own states vs on held-out expert states: the mistake
+    rate past tolerance (the loss), each action component's mean error in physical units (both
+    against the expert's unquantised commands), and exact agreement of the quantised actions."""
+    on = codec.errors(learner.transitions.actions, learner.labels, learner.commands)
+    off = codec.errors(predicted, expert.transitions.actions, expert.commands)
+    error_on = float(action_mistakes(on).mean())
+    error_off = float(action_mistakes(off).mean())
+    m = {"error_on_policy": error_on, "error_expert_states": error_off,
+         # add-0.01 smoothing keeps the ratio finite for a learner perfect on expert states
+         "shift_ratio": (error_on + 0.01) / (error_off + 0.01)}
+    for part in ("accel", "lane", "steer"):
+        m[f"{part}_error_on_policy"] = float(on[part].mean()) if part in on else math.nan
+        m[f"{part}_error_expert_states"] = float(off[part].mean()) if part in off else math.nan
+    space = codec.space
+    m["agreement_on_policy"] = float(actions_agree(learner.transitions.actions, learner.labels,
+                                                   space).mean())
+    m["agreement_expert_states"] = float(actions_agree(predicted, expert.transitions.actions,
+                                                       space).mean())
+    return m
+
+
+def split_metrics(pair: PairedRollouts, *, horizons: tuple[float, ...] = DEFAULT_HORIZONS,
+                  seed: int = 0) -> tuple[dict[str, float], dict[str, Any]]:
     """(flat metrics, curves for plots) of one split's paired rollouts."""
     learner, expert, dt = pair.learner, pair.expert, pair.policy_step
-    m: dict[str, float] = {}
-
-    # Covariate shift: expert disagreement on the learner's own states vs on the expert's.
-    on = 1.0 - float(actions_agree(learner.transitions.actions, learner.labels, space).mean())
-    off = 1.0 - float(actions_agree(pair.predicted, expert.transitions.actions, space).mean())
-    m.update(error_on_policy=on, error_expert_states=off,
-             agreement_on_policy=1.0 - on, agreement_expert_states=1.0 - off,
-             # add-0.01 smoothing keeps the ratio finite for a learner perfect on expert states
-             shift_ratio=(on + 0.01) / (off + 0.01))
+    m: dict[str, float] = _shift_family(learner, expert, pair.predicted, pair.codec)
 
     # Compounding error: paired trajectories from the same initial state, aligned by age.
     lt, et = _tracks(learner), _tracks(expert)
+    ends = dict(zip(learner.keys, learner.ends))
     keys = [k for k in lt if k in et]
+    padded = [_padded(lt[k], et[k], ends[k] in FAILURES) for k in keys]
     steps = [max(int(round(h / dt)) - 1, 0) for h in horizons]
-    pos = metrics.horizon_rmse([np.stack([lt[k]["x"], lt[k]["y"]], 1) for k in keys],
+    pos = metrics.horizon_rmse([p for p, _ in padded],
                                [np.stack([et[k]["x"], et[k]["y"]], 1) for k in keys], steps)
-    spd = metrics.horizon_rmse([lt[k]["speed"] for k in keys], [et[k]["speed"] for k in keys],
-                               steps)
+    spd = metrics.horizon_rmse([s for _, s in padded], [et[k]["speed"] for k in keys], steps)
     for h, p, s in zip(horizons, pos, spd):
         m[f"position_rmse_{h:g}s"] = float(p)
         m[f"speed_rmse_{h:g}s"] = float(s)
-    j = metrics.mistakes_so_far(mistakes_by_trajectory(learner, space))
+    beta, beta_r2 = metrics.fit_power_law(np.asarray(horizons, dtype=float), pos)
+    m.update(rmse_beta=float(beta), rmse_beta_r2=float(beta_r2))
+    j = metrics.mistakes_so_far(mistakes_by_trajectory(learner, pair.codec))
     ages = np.arange(1, len(j) + 1)
     alpha, r2 = metrics.fit_power_law(ages, j)
     m.update(mistakes_alpha=float(alpha), mistakes_alpha_r2=float(r2),
@@ -213,6 +243,6 @@ def evaluate_policy(agent: Agent, scenario: envs.Scenario, *, split: str, episod
         pair = paired_rollouts(env, agent, episodes=episodes, seed=seed)
     finally:
         env.close()
-    values, curves = split_metrics(pair, space, horizons=horizons, seed=seed)
+    values, curves = split_metrics(pair, horizons=horizons, seed=seed)
     return {"split": split, "seed": seed, "episodes": episodes, "metrics": values,
             "curves": curves, "wall_seconds": time.perf_counter() - start}

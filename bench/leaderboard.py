@@ -8,8 +8,11 @@ the references cannot separate, e.g. off-road when neither leaves the road, are 
 **headline** is the mean of the five
 family scores on the ``train`` split:
 
-- ``covariate_shift``: expert disagreement on the learner's own states (``error_on_policy``);
-- ``compounding``: position and speed RMSE against the paired expert at the longest horizon;
+- ``covariate_shift``: expert disagreement on the learner's own states (``error_on_policy``: the
+  share of steps whose action error is past the tolerances of ``metrics.action_mistakes``,
+  |Δa| > 0.75 m/s², a lane mismatch or |Δδ| > 0.05 rad);
+- ``compounding``: position and speed RMSE against the paired expert at the longest horizon the
+  split reaches (finite for the run and both references);
 - ``occupancy``: classifier two-sample AUC and MMD² of state features;
 - ``realism``: the WOSAC-style realism meta-metric;
 - ``safety``: collision, off-road and hard-brake rates, and progress relative to the expert.
@@ -17,6 +20,10 @@ family scores on the ``train`` split:
 ``shift`` is the headline on the scenario's shift splits (mean over them). Aggregation follows
 rliable: the interquartile mean over (scenario × seed) with stratified-bootstrap 95% CIs, and the
 pairwise probability of improvement; methods whose headline CIs overlap share a rank.
+
+Growth laws, raw (not normalised, they have no reference scale): per method and scenario the mean
+over seeds, with a bootstrap 95% CI over seeds, of α (J(t) ∝ t^α, mistakes so far) and β
+(RMSE(t) ∝ t^β, position error against the paired expert) on the ``train`` split.
 
 Output: ``README.md`` (ranked table), ``results.json`` (everything machine-readable), ``index.html``
 and ``plots/`` (compounding-error curves, mistakes-so-far, per-family CIs, realism histograms,
@@ -46,6 +53,11 @@ BOARD_SCHEMA = 1
 # the headline. -1 = "as far below random as random is below the expert".
 SCORE_FLOOR = -1.0
 FAMILIES = ("covariate_shift", "compounding", "occupancy", "realism", "safety")
+# the train-split metrics the per-scenario table shows (mean over seeds)
+PER_SCENARIO = ("error_on_policy", "error_expert_states", "shift_ratio", "accel_error_on_policy",
+                "lane_error_on_policy", "steer_error_on_policy", "agreement_on_policy",
+                "mistakes_alpha", "rmse_beta", "collision_rate", "progress", "c2st_auc",
+                "realism_meta")
 REQUIRED_KEYS = ("schema_version", "run_id", "suite", "scenario", "method", "seed", "splits",
                  "resources", "provenance")
 
@@ -54,10 +66,16 @@ class LeaderboardError(ValueError):
     """RunResults that cannot make a board; the message names the file."""
 
 
-def family_metrics(metrics: dict[str, float]) -> dict[str, list[str]]:
-    """Which metric keys make up each family (the compounding ones depend on the horizons)."""
+def family_metrics(metrics: dict[str, float], *references: dict[str, float]
+                   ) -> dict[str, list[str]]:
+    """Which metric keys make up each family. The compounding ones are at the longest horizon
+    whose position RMSE is finite in ``metrics`` and in every one of ``references`` (a horizon
+    longer than the split's episodes has no pairs)."""
+    def reached(key: str) -> bool:
+        return all(math.isfinite(m.get(key, math.nan)) for m in (metrics, *references))
+
     horizons = sorted(float(k.removeprefix("position_rmse_").removesuffix("s"))
-                      for k in metrics if k.startswith("position_rmse_"))
+                      for k in metrics if k.startswith("position_rmse_") and reached(k))
     longest = f"{horizons[-1]:g}s" if horizons else "none"
     return {
         "covariate_shift": ["error_on_policy"],
@@ -114,14 +132,15 @@ def _finite_mean(values: list[float]) -> float:
 
 def _family_scores(metrics: dict[str, float], ref: dict[str, dict]) -> dict[str, Any]:
     """Normalised (and floored) metrics, their family means and the headline."""
+    families = family_metrics(metrics, ref["expert"], ref["random"])
     per_metric = {}
-    for k in dict.fromkeys(k for keys in family_metrics(metrics).values() for k in keys):
+    for k in dict.fromkeys(k for keys in families.values() for k in keys):
         if k in metrics and k in ref["expert"] and k in ref["random"]:
             v = ranking.normalise(metrics[k], expert=ref["expert"][k], reference=ref["random"][k])
             per_metric[k] = max(v, SCORE_FLOOR) if math.isfinite(v) else math.nan
     out: dict[str, Any] = {
         family: _finite_mean([per_metric[k] for k in keys if k in per_metric])
-        for family, keys in family_metrics(metrics).items()}
+        for family, keys in families.items()}
     out["headline"] = _finite_mean(list(out.values()))
     out["metrics"] = per_metric
     return out
@@ -193,12 +212,11 @@ def aggregate(runs: list[dict[str, Any]], *, reps: int = 2000, seed: int = 0) ->
                               for k in ("demo_transitions", "env_steps", "expert_queries",
                                         "train_seconds", "eval_seconds")}
         entry["per_scenario"] = {
-            sc: {k: _finite_mean([r["splits"]["train"]["metrics"][k] for r in rs
+            sc: {k: _finite_mean([r["splits"]["train"]["metrics"].get(k, math.nan) for r in rs
                                   if r["scenario"]["name"] == sc])
-                 for k in ("error_on_policy", "error_expert_states", "shift_ratio",
-                           "mistakes_alpha", "collision_rate", "progress", "c2st_auc",
-                           "realism_meta")}
+                 for k in PER_SCENARIO}
             for sc in scenarios}
+        entry["growth"] = _growth(rs, scenarios, reps=reps, seed=seed)
         entry["per_split"] = {  # shift robustness: the headline on every split
             f"{sc}/{split}": _finite_mean([r["scores"][split]["headline"] for r in rs
                                            if r["scenario"]["name"] == sc
@@ -225,6 +243,26 @@ def aggregate(runs: list[dict[str, Any]], *, reps: int = 2000, seed: int = 0) ->
             "probability_of_improvement": poi, "validity": _validity(methods, ranks, scenarios)}
 
 
+def _growth(runs: list[dict[str, Any]], scenarios: list[str], *, reps: int, seed: int
+            ) -> dict[str, dict[str, tuple[float, float, float]]]:
+    """Per scenario, α of J(t) and β of RMSE(t) on the train split: the mean over seeds and its
+    bootstrap 95% CI over seeds (NaN where no seed has a fit, e.g. the expert's J(t) = 0)."""
+    def mean(tasks: list[np.ndarray]) -> float:
+        return float(np.mean(tasks[0]))
+
+    out = {}
+    for sc in scenarios:
+        out[sc] = {}
+        for name, key in (("alpha", "mistakes_alpha"), ("beta", "rmse_beta")):
+            values = np.asarray([r["splits"]["train"]["metrics"].get(key, math.nan)
+                                 for r in runs if r["scenario"]["name"] == sc], dtype=float)
+            values = values[np.isfinite(values)]
+            out[sc][name] = (ranking.stratified_bootstrap_ci([values], mean, reps=reps,
+                                                             seed=seed)
+                             if len(values) else (math.nan,) * 3)
+    return out
+
+
 def _validity(methods: dict[str, Any], ranks: dict[str, int], scenarios: list[str]
               ) -> dict[str, Any]:
     """What theory predicts the board should show, checked — reported, never tuned for."""
@@ -243,7 +281,9 @@ def _validity(methods: dict[str, Any], ranks: dict[str, int], scenarios: list[st
                         "dagger_error_below_bc": d["error_on_policy"] < b["error_on_policy"],
                         "mistakes_alpha": {"bc": b["mistakes_alpha"],
                                            "dagger": d["mistakes_alpha"]},
-                        "bc_alpha_above_dagger": b["mistakes_alpha"] > d["mistakes_alpha"]}
+                        "bc_alpha_above_dagger": b["mistakes_alpha"] > d["mistakes_alpha"],
+                        "rmse_beta": {"bc": b["rmse_beta"], "dagger": d["rmse_beta"]},
+                        "bc_beta_above_dagger": b["rmse_beta"] > d["rmse_beta"]}
         out["bc_vs_dagger"] = rows
     return out
 
@@ -284,14 +324,24 @@ def render_readme(suite: str, board: dict[str, Any], runs: list[dict[str, Any]])
     lines += ["", "**Separated by the CIs** (better > worse): "
               + (", ".join(f"{a} > {b}" for a, b in pairs) if pairs else "none"), ""]
     lines += ["## Per scenario (train split, mean over seeds)", "",
+              "Errors are mistake rates past tolerance (|Δa| > 0.75 m/s², a lane mismatch, "
+              "|Δδ| > 0.05 rad); |Δa| and |Δδ| are mean errors on the learner's own states, "
+              "exact = exact agreement of the quantised actions there. α: J(t) ∝ t^α; β: "
+              "position RMSE(t) ∝ t^β; both with a 95% bootstrap CI over seeds.", "",
               "| scenario | method | error on own states | error on expert states | shift ratio "
-              "| α of J(t) | collisions | progress | C2ST AUC | realism |", "|" + "---|" * 10]
+              "| \\|Δa\\| own [m/s²] | lane/\\|Δδ\\| own | exact own | α of J(t) | β of RMSE(t) "
+              "| collisions | progress | C2ST AUC | realism |", "|---" * 14 + "|"]
     for sc in board["scenarios"]:
         for m in board["order"]:
             p = board["methods"][m]["per_scenario"][sc]
+            g = board["methods"][m]["growth"][sc]
+            lateral = (p["lane_error_on_policy"] if math.isfinite(p["lane_error_on_policy"])
+                       else p["steer_error_on_policy"])
             lines.append(f"| {sc} | {m} | {p['error_on_policy']:.3f} | "
                          f"{p['error_expert_states']:.3f} | {p['shift_ratio']:.2f} | "
-                         f"{p['mistakes_alpha']:.2f} | {p['collision_rate']:.3f} | "
+                         f"{p['accel_error_on_policy']:.2f} | {lateral:.3f} | "
+                         f"{p['agreement_on_policy']:.3f} | {_fmt(g['alpha'])} | "
+                         f"{_fmt(g['beta'])} | {p['collision_rate']:.3f} | "
                          f"{p['progress']:.2f} | {p['c2st_auc']:.2f} | {p['realism_meta']:.3f} |")
     v = board["validity"]
     columns = list(next(iter(board["methods"].values()))["per_split"]) if board["methods"] else []
@@ -308,11 +358,13 @@ def render_readme(suite: str, board: dict[str, Any], runs: list[dict[str, Any]])
                      f"random ranks last: **{'yes' if v['random_bottom'] else 'no'}**"
                      + (f" (ranked below it: {', '.join(below)})" if below else ""))
     for sc, row in v.get("bc_vs_dagger", {}).items():
-        e, a = row["error_on_policy"], row["mistakes_alpha"]
+        e, a, b = row["error_on_policy"], row["mistakes_alpha"], row["rmse_beta"]
         lines.append(f"- {sc}: DAgger's on-policy error {e['dagger']:.3f} vs BC's {e['bc']:.3f} "
                      f"({'lower' if row['dagger_error_below_bc'] else 'NOT lower'}); BC's α "
                      f"{a['bc']:.2f} vs DAgger's {a['dagger']:.2f} "
-                     f"({'higher' if row['bc_alpha_above_dagger'] else 'NOT higher'})")
+                     f"({'higher' if row['bc_alpha_above_dagger'] else 'NOT higher'}); BC's β "
+                     f"{b['bc']:.2f} vs DAgger's {b['dagger']:.2f} "
+                     f"({'higher' if row['bc_beta_above_dagger'] else 'NOT higher'})")
     lines += ["", "![headline and families](plots/families.png)", ""]
     return "\n".join(lines) + "\n"
 

@@ -8,7 +8,11 @@ record (``envs.records``), so the numbers mean the same on highway-env and SUMO.
 - Realism: likelihood of expert feature values under smoothed histograms of the learner's
   (``realism``, ``realism_ceiling``; Montali et al. 2023), configured by ``bench/realism.yaml``.
 - Occupancy divergence between sample matrices: ``mmd2_rbf``, ``energy_distance``, ``c2st_auc``.
-- Compounding error: ``horizon_rmse`` (RWSE), ``mistakes_so_far`` (J(t)), ``fit_power_law`` (α).
+- Action error in physical units lives with the action codec that defines the units
+  (``envs.actions.command_errors`` and ``action_mistakes``, their tolerances documented there):
+  DAgger selects its rounds with it too, and the methods sit below this layer.
+- Compounding error: ``horizon_rmse`` (RWSE), ``mistakes_so_far`` (J(t)), ``fit_power_law`` (α of
+  J(t) ∝ t^α and β of RMSE(t) ∝ t^β).
 
 Every random choice (subsampling, the classifier's split and training) takes a ``seed``: the same
 seed gives the same numbers.
@@ -512,10 +516,13 @@ def fit_power_law(t: np.ndarray, j: np.ndarray) -> tuple[float, float]:
     A constant per-step mistake rate ε gives J = εt, α ≈ 1 (DAgger's O(εT)); a per-step rate that
     grows linearly with age, because each mistake leads to more, gives J ∝ t², α ≈ 2 (behavioural
     cloning's O(εT²), Ross & Bagnell 2010). The fit weighs every point equally in log space.
+    The same fit gives β of the position error's growth RMSE(t) ∝ t^β (``horizon_rmse`` at
+    log-spaced horizons): a constant velocity offset grows as t (β = 1), a constant acceleration
+    offset as t² (β = 2); drift that compounds bends it upwards, corrections downwards.
 
     Args:
         t: horizons (steps or seconds); only points with t > 0 and J > 0 (finite) are used.
-        j: J(t), e.g. from ``mistakes_so_far``.
+        j: J(t), e.g. from ``mistakes_so_far``, or RMSE(t).
 
     Returns:
         ``(alpha, r2)``: the slope and the coefficient of determination of the log-log fit;

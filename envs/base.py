@@ -196,10 +196,14 @@ class Expert:
     def __init__(self, env: RoadmimicEnv):
         self.env = env
         self.queries = 0
+        self.last_commands: dict[str, Command] = {}
 
     def label(self, agents: list[str] | None = None) -> dict[str, np.ndarray]:
+        """Actions for ``agents``; ``last_commands`` keeps the commands they encode, unquantised
+        (errors in physical units are measured against those, ``envs.actions``)."""
         agents = list(self.env.agents if agents is None else agents)
         sims = [self.env.sim_id(a) for a in agents]
         commands = self.env.backend.expert_commands(sims)
         self.queries += len(agents)
+        self.last_commands = {a: commands[s] for a, s in zip(agents, sims)}
         return {a: self.env.codec.encode(commands[s]) for a, s in zip(agents, sims)}

@@ -16,6 +16,11 @@ from roadmimic.agents.data.transitions import Transitions
 from roadmimic.envs import seeding
 
 ActFn = Callable[[dict[str, np.ndarray], dict[str, np.ndarray] | None], dict[str, Any]]
+FAILURES = ("collision", "off_road")  # the ends that are absorbing failures
+
+
+class NoStepsLeft(ValueError):
+    """``max_agent_steps`` ran out before the rollout's first step: nothing was collected."""
 
 
 @dataclasses.dataclass
@@ -28,10 +33,24 @@ class Rollouts:
     episodes: int
     keys: list[tuple[int, str]]  # per trajectory: (episode index, agent id), to pair rollouts
     records: list[dict[str, Any]] | None = None  # per row: the kinematic record after the step
+    complete: bool = True  # False when max_agent_steps cut the last episode short
+    commands: np.ndarray | None = None  # (N, 2) the expert's unquantised command per row, if kept
 
     @property
     def agent_steps(self) -> int:
         return len(self.transitions)
+
+    def absorbing(self, wrong: np.ndarray) -> list[np.ndarray]:
+        """Per trajectory, the per-row indicators ``wrong`` (e.g. expert disagreement) by age,
+        failure absorbing as in Ross & Bagnell's cost: a vehicle that crashed or left the road
+        counts 1 at every later age up to the rollout's longest trajectory. Dropping it instead
+        would leave only the survivors at late ages and flatter the policies that fail most."""
+        by_traj: dict[int, list[float]] = {}
+        for k, w in zip(self.transitions.traj, np.asarray(wrong, dtype=float)):
+            by_traj.setdefault(int(k), []).append(float(w))
+        longest = max((len(v) for v in by_traj.values()), default=0)
+        return [np.asarray(v + [1.0] * (longest - len(v)) if self.ends[k] in FAILURES else v)
+                for k, v in by_traj.items()]
 
 
 def collect(env: Any, act: ActFn, *, episodes: int, seed: int, oracle: Any = None,
@@ -39,7 +58,8 @@ def collect(env: Any, act: ActFn, *, episodes: int, seed: int, oracle: Any = Non
             keep_records: bool = False) -> Rollouts:
     """Run ``episodes`` episodes (seeds from ``seed``), acting with ``act(obs, labels)`` where
     ``labels`` are ``oracle.label(...)`` for the live agents (``None`` without an oracle).
-    Stops early before a step that would take more than ``max_agent_steps`` agent-steps in all.
+    Stops early before a step that would take more than ``max_agent_steps`` agent-steps in all
+    (then ``complete`` is False; ``NoStepsLeft`` if not even the first step fits).
     ``keep_records`` keeps each row's kinematic record (the state the action led to) for metrics."""
     rows: dict[str, list] = {k: [] for k in ("obs", "actions", "next_obs", "done", "traj", "step")}
     labels: list[Any] = []
@@ -48,6 +68,7 @@ def collect(env: Any, act: ActFn, *, episodes: int, seed: int, oracle: Any = Non
     distance: list[float] = []
     keys: list[tuple[int, str]] = []
     records: list[dict[str, Any]] = []
+    commands: list[Any] = []
     policy_step = float(getattr(env, "cfg", {}).get("timing", {}).get("policy_step", 0.0))
     taken = done_episodes = 0
     budget_left = True
@@ -73,6 +94,7 @@ def collect(env: Any, act: ActFn, *, episodes: int, seed: int, oracle: Any = Non
                     distance.append(0.0)
                     keys.append((episode, a))
             lab = oracle.label(list(live)) if oracle is not None else None
+            raw = getattr(oracle, "last_commands", None) if oracle is not None else None
             actions = act(live, lab)
             nxt, rew, term, trunc, info = env.step(actions)
             for a in live:
@@ -87,6 +109,8 @@ def collect(env: Any, act: ActFn, *, episodes: int, seed: int, oracle: Any = Non
                 age[a] = age.get(a, 0) + 1
                 if lab is not None:
                     labels.append(np.asarray(lab[a]))
+                    if raw is not None:
+                        commands.append(raw[a])
                 returns[k] += float(rew.get(a, 0.0))
                 record = info.get(a, {}).get("record")
                 if keep_records:
@@ -99,10 +123,16 @@ def collect(env: Any, act: ActFn, *, episodes: int, seed: int, oracle: Any = Non
             obs = nxt
     stacked = {k: np.asarray(v) for k, v in rows.items()}
     if not rows["obs"]:
+        if not budget_left:
+            raise NoStepsLeft(f"max_agent_steps={max_agent_steps} allows not even the first step "
+                              f"of {len(env.agents)} agents")
         raise ValueError("the rollout took no steps")
     transitions = Transitions(obs=stacked["obs"].astype(np.float32), actions=stacked["actions"],
                               next_obs=stacked["next_obs"].astype(np.float32),
                               done=stacked["done"].astype(bool), traj=stacked["traj"],
                               step=stacked["step"])
     return Rollouts(transitions, np.asarray(labels) if oracle is not None else None, returns,
-                    ends, distance, done_episodes, keys, records if keep_records else None)
+                    ends, distance, done_episodes, keys, records if keep_records else None,
+                    complete=budget_left,
+                    commands=np.asarray(commands, dtype=float).reshape(-1, 2)
+                    if commands and len(commands) == len(labels) else None)

@@ -12,7 +12,7 @@ scenarios:
 methods: [expert, random, constant_velocity, bc, dagger, apprenticeship, airl, gail, gaifo]
 seeds: 2
 demonstrations: {episodes: 10, seed: 0}
-evaluation: {episodes: 3, seed: 1000, horizons: [1, 2, 4, 8]}
+evaluation: {episodes: 3, seed: 1000, horizons: [1, 2, 4, 8, 16, 32]}
 budget: {env_steps: 4096, expert_queries: 4096}
 settings:
   bc: {epochs: 30}

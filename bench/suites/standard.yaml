@@ -14,5 +14,5 @@ scenarios:
 methods: [expert, random, constant_velocity, bc, dagger, apprenticeship, airl, gail, gaifo]
 seeds: 5
 demonstrations: {episodes: 50, seed: 0}
-evaluation: {episodes: 10, seed: 1000, horizons: [1, 2, 4, 8, 16]}
+evaluation: {episodes: 10, seed: 1000, horizons: [1, 2, 4, 8, 16, 32, 64]}
 budget: {env_steps: 200000, expert_queries: 50000}

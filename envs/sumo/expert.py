@@ -12,7 +12,10 @@ That speed, turned into an acceleration ``(v_next - v) / sim_step``, is quantise
 *here*: the nearest bin if holding it for the whole policy step stays safe, else the next lower safe
 bin. "Safe" is kinematic: with SUMO's ``setAcceleration`` ramp (speed never below 0), the gap to a
 leader braking at its ``decel`` stays non-negative at every SUMO step and the ego can still stop
-behind it (or before the stop line) with the strongest braking bin.
+behind it (or before the stop line) with the strongest braking bin. The command carries the
+unquantised acceleration (clipped to the action range) when its nearest bin is the safe one, so
+``ActionCodec.encode`` gives that bin and metrics measure errors against what the model wanted;
+otherwise the safe bin's value.
 
 Lane change (MOBIL, Kesting, Treiber & Helbing 2007). For each side lane: new leader and follower
 from ``vehicle.getNeighbors``; their accelerations before and after from ``getFollowSpeed`` of each
@@ -131,8 +134,9 @@ class SumoExpert:
         return stops
 
     def accel(self, vid: str, leaders: list[tuple[str, float]]) -> float:
-        """The quantised acceleration: safe behind every leader in ``leaders`` (gap net of minGap)
-        and before every stop point, when held for the whole policy step."""
+        """The acceleration whose bin is safe behind every leader in ``leaders`` (gap net of
+        minGap) and before every stop point, when held for the whole policy step: the desired
+        one if its nearest bin is safe, else the next lower safe bin's value."""
         v = self.speed(vid)
         desired = [self.follow_accel(vid, v, lid, gap) for lid, gap in leaders] or [
             self.follow_accel(vid, v, "", FREE_GAP)]
@@ -148,7 +152,9 @@ class SumoExpert:
         for dist in stops:
             ok &= self._safe_stop(v, self.bins, dist)
         nearest = int(np.argmin(np.abs(self.bins - a_des)))
-        for i in range(nearest, -1, -1):
+        if ok[nearest]:  # encode() picks the same nearest bin
+            return float(np.clip(a_des, self.bins[0], self.bins[-1]))
+        for i in range(nearest - 1, -1, -1):
             if ok[i]:
                 return float(self.bins[i])
         return float(self.bins[0])
