@@ -7,24 +7,51 @@ aggregated dataset and retrains pi_hat_{i+1} on all of it. Training on the state
 itself reaches bounds the cost by O(eps T) instead of BC's O(eps T^2). Round 1 uses beta_1 = 1
 (pure expert, i.e. the demonstrations themselves); the schedule is ``beta_i = beta ** (i - 1)``
 (``beta_schedule: exponential``), or ``1`` then ``0`` (``indicator``). Each labelled state is one
-expert query, counted against the budget. The policy returned is the round's pi_hat with the best
-expert agreement on held-out aggregated data (the paper's "best on validation").
+expert query, counted against the budget.
+
+Which pi_hat_i is returned (``select``):
+
+- ``on_policy`` (the default): the round whose policy disagrees least with the expert on its *own*
+  rollouts — the cost under its own state distribution, which the paper's guarantee is about
+  ("the best policy on the sequence of its own distributions"). A disagreement is an action error
+  past the tolerances of ``envs.actions.action_mistakes`` (|Δa| > 0.75 m/s², a lane mismatch, or
+  |Δδ| > 0.05 rad; exact agreement on tasks without physical units, e.g. Gymnasium envs), with
+  failure absorbing: a vehicle that crashed or left the road counts a mistake at every later age
+  of the rollout. The mixture rollouts cannot measure it while beta_i > 0 (half the actions of
+  round 2 are the expert's), so after training pi_hat_i the method rolls out pi_hat_i alone
+  (beta = 0) for ``selection_episodes`` episodes with the expert labelling every state. Those
+  rollouts cost env steps and expert queries like any other (counted against the same budgets),
+  and their labelled states are aggregated like the mixture's, so no label is wasted. When the
+  next round's mixture is pi_hat_i alone (beta_{i+1} = 0, e.g. the indicator schedule) its
+  rollouts score pi_hat_i and no extra rollout is made. Before each round's collection the
+  method keeps back the agent-steps the next selection rollouts will need (``_reserve``), so the
+  last round's policy gets scored too. A policy
+  whose selection rollouts the budget cut short is not scored (a shorter rollout sees fewer
+  compounding steps and would look better than it is); if none is scored, ``validation`` decides.
+- ``validation``: the round with the best expert agreement on held-out aggregated data (the
+  paper's "best on validation"). That data is mostly expert states, the quantity covariate shift
+  says is the wrong one to optimise; kept as a setting for comparison.
+
+A budget that runs out mid-round ends training: the rounds trained so far are the candidates.
 """
 
 from __future__ import annotations
 
 import copy
 import dataclasses
+from typing import Any
 
 import numpy as np
 import torch
 
 from roadmimic.agents.api import Task
 from roadmimic.agents.bc import BC, BCConfig
-from roadmimic.agents.data.rollout import collect
+from roadmimic.agents.data.rollout import NoStepsLeft, Rollouts, collect
 from roadmimic.agents.data.transitions import Transitions
 from roadmimic.agents.spaces import actions_agree
 from roadmimic.envs import seeding
+
+SELECTIONS = ("on_policy", "validation")
 
 
 @dataclasses.dataclass
@@ -34,6 +61,8 @@ class DAggerConfig(BCConfig):
     beta: float = 0.5  # exponential schedule base: beta_i = beta ** (i - 1)
     beta_schedule: str = "exponential"  # exponential | indicator
     epochs: int = 30  # per round (each round warm-starts from the previous weights)
+    select: str = "on_policy"  # on_policy | validation: which round's policy is returned
+    selection_episodes: int = 1  # on_policy: episodes of pi_hat_i alone that score it
 
     def __post_init__(self):
         super().__post_init__()
@@ -42,6 +71,12 @@ class DAggerConfig(BCConfig):
                              f"not {self.beta_schedule!r}")
         if not 0 <= self.beta <= 1:
             raise ValueError(f"beta must be in [0, 1], got {self.beta}")
+        if self.select not in SELECTIONS:
+            raise ValueError(f"select must be one of {', '.join(SELECTIONS)}, "
+                             f"not {self.select!r}")
+        for name in ("rounds", "selection_episodes"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
 
 
 class DAgger(BC):
@@ -62,58 +97,131 @@ class DAgger(BC):
         demos = task.demonstrations()
         self._build()
         train, held = demos.split_trajectories(cfg.validation, rng)
-        data = [(train, train.actions)]
-        val = [(held, held.actions)]
+        self._data = [(train, train.actions)]
+        self._val = [(held, held.actions)]
         self.fit_supervised(train, train.actions, held, held.actions, rng, round=1, beta=1.0)
         candidates = [copy.deepcopy(self.net.state_dict())]
+        on_policy: list[float | None] = [None]  # per candidate; None = not scored
+        self._episode_steps = 0  # the most agent-steps one episode has taken so far
+        on = cfg.select == "on_policy"
         env = task.make_env()
         oracle = task.expert(env)
+        codec = getattr(env, "codec", None)  # roadmimic envs: actions in physical units
         try:
-            for i in range(2, cfg.rounds + 1):
-                beta = self.beta(i)
-                left = task.budget.remaining(task.usage, "expert_queries")
-                left = min(left, task.budget.remaining(task.usage, "env_steps"))
-                if left <= 0:
-                    break
-                roll = collect(env, self._mixture(beta, rng), episodes=cfg.episodes_per_round,
-                               seed=seeding.draw(rng), oracle=oracle,
-                               on_reset=self.reset, max_agent_steps=int(min(left, 2**62)))
-                visited, labels = roll.transitions, roll.labels
-                new_train, new_held = visited.split_trajectories(cfg.validation, rng)
-                tr_idx = np.isin(visited.traj, np.unique(new_train.traj))
-                data.append((new_train, labels[tr_idx]))
-                val.append((new_held, labels[~tr_idx]))
-                x = Transitions.concatenate([d for d, _ in data])
-                y = np.concatenate([lab for _, lab in data])
-                xv = Transitions.concatenate([d for d, _ in val])
-                yv = np.concatenate([lab for _, lab in val])
-                self.fit_supervised(x, y, xv, yv, rng, round=i, beta=beta,
-                                    on_policy_agreement=float(
-                                        actions_agree(visited.actions, labels,
-                                                      self.action_space).mean()))
-                candidates.append(copy.deepcopy(self.net.state_dict()))
+            for i in range(1, cfg.rounds + 1):
+                if i > 1:
+                    beta = self.beta(i)
+                    reserve = self._reserve(env) if on else 0  # to score this round's policy
+                    roll = self._rollout(task, env, oracle, beta, cfg.episodes_per_round, rng,
+                                         reserve)
+                    if roll is None:
+                        break
+                    if on and beta == 0 and roll.complete and on_policy[-1] is None:
+                        on_policy[-1] = self._cost(roll, codec)  # pi_hat_{i-1} alone
+                    self._aggregate(roll, rng)
+                    x, y, xv, yv = self._aggregated()
+                    self.fit_supervised(x, y, xv, yv, rng, round=i, beta=beta,
+                                        rollout_error=self._cost(roll, codec))
+                    candidates.append(copy.deepcopy(self.net.state_dict()))
+                    on_policy.append(None)
+                if on and (i == cfg.rounds or self.beta(i + 1) > 0):
+                    roll = self._rollout(task, env, oracle, 0.0, cfg.selection_episodes, rng, 0)
+                    if roll is None:
+                        break
+                    if roll.complete:
+                        on_policy[-1] = self._cost(roll, codec)
+                    if i < cfg.rounds:
+                        self._aggregate(roll, rng)
+                    if not roll.complete:
+                        break
         finally:
             env.close()
-        self._keep_best(candidates, val)
+        self._keep_best(candidates, on_policy)
+
+    # --- rounds ---------------------------------------------------------------------------------
+
+    def _rollout(self, task: Task, env: Any, oracle: Any, beta: float, episodes: int,
+                 rng: np.random.Generator, reserve: int) -> Rollouts | None:
+        """``episodes`` episodes of the mixture with the expert labelling every state, within
+        the budget less ``reserve`` agent-steps; ``None`` when not one step fits."""
+        left = min(task.budget.remaining(task.usage, "expert_queries"),
+                   task.budget.remaining(task.usage, "env_steps")) - reserve
+        if left <= 0:
+            return None
+        try:
+            roll = collect(env, self._mixture(beta, rng), episodes=episodes,
+                           seed=seeding.draw(rng), oracle=oracle, on_reset=self.reset,
+                           max_agent_steps=int(min(left, 2**62)))
+        except NoStepsLeft:
+            return None
+        if roll.complete:
+            self._episode_steps = max(self._episode_steps,
+                                      int(np.ceil(roll.agent_steps / roll.episodes)))
+        return roll
+
+    def _reserve(self, env: Any) -> int:
+        """Agent-steps kept back for the selection rollouts of the policy a round trains: a full
+        episode of every possible agent (exact where a fixed number of vehicles is controlled;
+        loose on SUMO scenarios that control a fraction of departures), or, for envs without a
+        known horizon, the largest episode seen so far with half again to spare. What earlier
+        policies took is no guide: one that crashes early takes short episodes."""
+        bound = getattr(env, "max_steps", None)
+        if bound is not None:
+            need = bound * len(env.possible_agents)
+        else:
+            need = int(np.ceil(1.5 * self._episode_steps))
+        return self.config.selection_episodes * need
 
     def _mixture(self, beta: float, rng: np.random.Generator):
         """pi_i: per vehicle and step the expert's label with probability beta, else pi_hat's."""
+        if beta == 0:
+            return lambda obs, labels: self.act(obs)
+
         def act(obs, labels):
             mine = self.act(obs)
             return {a: labels[a] if rng.random() < beta else mine[a] for a in obs}
         return act
 
-    def _keep_best(self, candidates: list[dict], val: list[tuple[Transitions, np.ndarray]]
-                   ) -> None:
-        xv = Transitions.concatenate([d for d, _ in val])
-        yv = np.concatenate([lab for _, lab in val])
+    def _aggregate(self, roll: Rollouts, rng: np.random.Generator) -> None:
+        """Add the labelled states to the aggregate, whole trajectories held out for validation."""
+        visited, labels = roll.transitions, roll.labels
+        new_train, new_held = visited.split_trajectories(self.config.validation, rng)
+        tr_idx = np.isin(visited.traj, np.unique(new_train.traj))
+        self._data.append((new_train, labels[tr_idx]))
+        self._val.append((new_held, labels[~tr_idx]))
+
+    def _aggregated(self) -> tuple[Transitions, np.ndarray, Transitions, np.ndarray]:
+        return (Transitions.concatenate([d for d, _ in self._data]),
+                np.concatenate([lab for _, lab in self._data]),
+                Transitions.concatenate([d for d, _ in self._val]),
+                np.concatenate([lab for _, lab in self._val]))
+
+    def _cost(self, roll: Rollouts, codec: Any) -> float:
+        """Disagreement with the expert on a rollout, per agent-step, failure absorbing."""
+        actions, labels = roll.transitions.actions, roll.labels
+        wrong = (codec.mistakes(actions, labels, roll.commands) if codec is not None
+                 else ~actions_agree(actions, labels, self.action_space))
+        per = roll.absorbing(wrong)
+        return float(np.concatenate(per).mean())
+
+    # --- the returned policy --------------------------------------------------------------------
+
+    def _keep_best(self, candidates: list[dict], on_policy: list[float | None]) -> None:
+        _, _, xv, yv = self._aggregated()
         obs = torch.as_tensor(xv.history(self.config.history))
-        scores = []
+        agreement = []
         for state in candidates:
             self.net.load_state_dict(state)
-            scores.append(float(actions_agree(self.net.sample(obs, True), yv,
-                                              self.action_space).mean()))
-        best = int(np.argmax(scores))
+            agreement.append(float(actions_agree(self.net.sample(obs, True), yv,
+                                                 self.action_space).mean()) if len(yv) else 0.0)
+        scored = [i for i, c in enumerate(on_policy) if c is not None]
+        if self.config.select == "on_policy" and scored:
+            best = min(scored, key=lambda i: (on_policy[i], i))
+            rule = "on_policy"
+        else:
+            best = int(np.argmax(agreement))
+            rule = "validation"
         self.net.load_state_dict(candidates[best])
-        self.extra["round_agreement"] = scores
-        self.extra["best_round"] = best + 1
+        del self._data, self._val
+        self.extra.update(round_agreement=agreement, round_on_policy_error=on_policy,
+                          best_round=best + 1, selected_by=rule)

@@ -60,6 +60,30 @@ def test_train_then_evaluate_bc_on_the_ring(ring, tmp_path, capsys):
     assert metrics["collision_rate"] == 0.0 and metrics["progress"] > 0.8
 
 
+@pytest.mark.parametrize("select, budget", [("validation", 322), ("on_policy", 500)])
+def test_dagger_ends_cleanly_when_the_budget_runs_out_mid_round(ring, tmp_path, select, budget):
+    """Issue 15: a budget that ran out mid-round ended in "the rollout took no steps". An episode
+    of the 20 s ring is 160 agent-steps (4 vehicles x 40 steps). ``validation``: round 2 takes
+    320, leaving 2 — not one step of 4 vehicles. ``on_policy``: pi_hat_1's selection episode
+    takes up to 160, round 2 what is left but the 160 kept back to score pi_hat_2, whose
+    selection episode then ends the budget."""
+    path, demos = ring
+    out = tmp_path / "dagger"
+    assert main(["train", "dagger", str(path), "--demos", str(demos), "--out", str(out),
+                 "--seed", "0", "--set", "hidden=[32,32]", "--set", "epochs=3",
+                 "--set", "rounds=4", "--set", "episodes_per_round=2",
+                 "--set", f"select={select}", "--budget", f"env_steps={budget}",
+                 "--budget", f"expert_queries={budget}"]) == 0
+    saved = json.loads((out / "config.json").read_text())
+    usage, extra = saved["usage"], saved["extra"]
+    assert 0 < usage["env_steps"] == usage["expert_queries"] <= budget
+    assert extra["selected_by"] == select and len(extra["round_agreement"]) == 2
+    if select == "on_policy":
+        errors = extra["round_on_policy_error"]
+        assert all(e is not None for e in errors)  # both rounds scored on their own rollouts
+        assert extra["best_round"] == 1 + min(range(2), key=lambda i: (errors[i], i))
+
+
 @pytest.mark.parametrize("extra, message", [
     (["--set", "head=bogus"], "head must be one of"),
     (["--set", "epochs=many"], "--set epochs: expected int"),
