@@ -236,10 +236,15 @@ def evaluate_policy(agent: Agent, scenario: envs.Scenario, *, split: str, episod
     start = time.perf_counter()
     env = envs.make(scenario, split=split, seed=seed)
     space = env.action_space(env.possible_agents[0])
+    observed = env.observation_space(env.possible_agents[0])
     try:
         if space != agent.action_space and agent.modules():
             raise EvaluationError(f"policy acts in {agent.action_space}, scenario "
                                   f"{scenario.name} in {space}")
+        if (agent.modules() and agent.observation_space is not None
+                and observed.shape != agent.observation_space.shape):
+            raise EvaluationError(f"policy observes {agent.observation_space.shape[0]} values, "
+                                  f"scenario {scenario.name} gives {observed.shape[0]}")
         pair = paired_rollouts(env, agent, episodes=episodes, seed=seed)
     finally:
         env.close()

@@ -17,7 +17,9 @@ family scores on the ``train`` split:
 - ``realism``: the WOSAC-style realism meta-metric;
 - ``safety``: collision, off-road and hard-brake rates, and progress relative to the expert.
 
-``shift`` is the headline on the scenario's shift splits (mean over them). Aggregation follows
+``shift`` is the headline on the scenario's shift splits (mean over them); ``transfer`` the
+headline on the suite's cross-simulator transfer splits (``bench.suites``: trained on one
+scenario, driven on another with the same spaces), kept apart from ``shift``. Aggregation follows
 rliable: the interquartile mean over (scenario × seed) with stratified-bootstrap 95% CIs, and the
 pairwise probability of improvement; methods whose headline CIs overlap share a rank.
 
@@ -45,7 +47,7 @@ from typing import Any
 import numpy as np
 
 from roadmimic.bench import ranking
-from roadmimic.bench.suites import REFERENCE_METHODS
+from roadmimic.bench.suites import REFERENCE_METHODS, TRANSFER_PREFIX
 
 BOARD_SCHEMA = 1
 # A normalised metric is floored here: where the references nearly coincide (random on merge
@@ -158,8 +160,12 @@ def score_runs(runs: list[dict[str, Any]]) -> dict[str, Any]:
                 raise LeaderboardError(f"{r['_file']}: no expert and random runs for "
                                        f"{scenario}/{split} to normalise against")
             r["scores"][split] = _family_scores(s["metrics"], ref)
-        shift = [r["scores"][sp]["headline"] for sp in r["scores"] if sp != "train"]
-        r["scores"]["shift"] = {"headline": _finite_mean(shift)}
+        own = [sp for sp in r["splits"] if sp != "train" and not sp.startswith(TRANSFER_PREFIX)]
+        moved = [sp for sp in r["splits"] if sp.startswith(TRANSFER_PREFIX)]
+        r["scores"]["shift"] = {"headline": _finite_mean([r["scores"][sp]["headline"]
+                                                          for sp in own])}
+        r["scores"]["transfer"] = {"headline": _finite_mean([r["scores"][sp]["headline"]
+                                                             for sp in moved])}
     return {f"{k[0]}/{k[1]}": v for k, v in refs.items()}
 
 
@@ -203,10 +209,11 @@ def aggregate(runs: list[dict[str, Any]], *, reps: int = 2000, seed: int = 0) ->
             if tasks:
                 entry["metric_scores"][key] = ranking.stratified_bootstrap_ci(
                     tasks, reps=reps, seed=seed)
-        shift = [t[np.isfinite(t)] for t in _per_task(rs, scenarios, "shift", "headline")]
-        shift = [t for t in shift if len(t)]
-        entry["shift"] = (ranking.stratified_bootstrap_ci(shift, reps=reps, seed=seed)
-                          if shift else (math.nan,) * 3)
+        for key in ("shift", "transfer"):
+            tasks = [t[np.isfinite(t)] for t in _per_task(rs, scenarios, key, "headline")]
+            tasks = [t for t in tasks if len(t)]
+            entry[key] = (ranking.stratified_bootstrap_ci(tasks, reps=reps, seed=seed)
+                          if tasks else (math.nan,) * 3)
         res = [r["resources"] for r in rs]
         entry["resources"] = {k: float(np.mean([x.get(k, 0) or 0 for x in res]))
                               for k in ("demo_transitions", "env_steps", "expert_queries",
@@ -346,7 +353,13 @@ def render_readme(suite: str, board: dict[str, Any], runs: list[dict[str, Any]])
     v = board["validity"]
     columns = list(next(iter(board["methods"].values()))["per_split"]) if board["methods"] else []
     lines += ["", "## Shift robustness (headline per split, mean over seeds)", "",
-              "| method | " + " | ".join(columns) + " |", "|" + "---|" * (len(columns) + 1)]
+              "A shift split changes the scenario (denser traffic, other background drivers, a "
+              "longer horizon) and keeps the policy trained on `train`. A column `a → b` is a "
+              "transfer: the policy trained on scenario a driving scenario b on the other "
+              "simulator (same observation and action spaces), scored against b's expert and "
+              "random.", "",
+              "| method | " + " | ".join(_split_title(c) for c in columns) + " |",
+              "|" + "---|" * (len(columns) + 1)]
     for m in board["order"]:
         per = board["methods"][m]["per_split"]
         lines.append(f"| {m} | " + " | ".join(f"{per.get(c, math.nan):.2f}" for c in columns)
@@ -367,6 +380,14 @@ def render_readme(suite: str, board: dict[str, Any], runs: list[dict[str, Any]])
                      f"({'higher' if row['bc_beta_above_dagger'] else 'NOT higher'})")
     lines += ["", "![headline and families](plots/families.png)", ""]
     return "\n".join(lines) + "\n"
+
+
+def _split_title(column: str) -> str:
+    """``ring/transfer:highway`` -> ``ring → highway``; other columns as they are."""
+    scenario, _, split = column.partition("/")
+    if split.startswith(TRANSFER_PREFIX):
+        return f"{scenario} → {split.removeprefix(TRANSFER_PREFIX)}"
+    return column
 
 
 def render_plots(board: dict[str, Any], runs: list[dict[str, Any]], plots: Path) -> list[str]:

@@ -60,6 +60,8 @@ class RunSpec:
     demo_seed: int
     policy_dir: str
     submission: str | None = None
+    # transfer split key -> (target scenario, target split), see bench.suites
+    transfers: dict[str, tuple[str, str]] = dataclasses.field(default_factory=dict)
 
     @property
     def run_id(self) -> str:
@@ -71,6 +73,7 @@ class RunSpec:
         data = {k: v for k, v in data.items() if k in fields}
         data["splits"] = tuple(data["splits"])
         data["horizons"] = tuple(data["horizons"])
+        data["transfers"] = {k: tuple(v) for k, v in data.get("transfers", {}).items()}
         return cls(**data)
 
 
@@ -85,13 +88,17 @@ def plan(suite: Suite, out: Path, *, methods: Iterable[str] | None = None,
     settings_for = {**suite.settings, **(settings_for or {})}
     specs = []
     for sc in suite.scenarios:
+        transfers = sc.transfer_splits()
+        eval_seeds = {s: suite.eval_seed_for(sc.name, s) for s in sc.splits}
+        eval_seeds.update({key: suite.eval_seed_for(*target) for key, target in transfers.items()})
         for method in chosen:
             for seed in range(seeds if seeds is not None else suite.seeds):
                 spec = RunSpec(
                     suite=suite.name, scenario=sc.name, method=method,
                     agent=agent_for.get(method, method),
-                    settings=dict(settings_for.get(method, {})), seed=seed, splits=sc.splits,
-                    eval_seeds={s: suite.eval_seed_for(sc.name, s) for s in sc.splits},
+                    settings=dict(settings_for.get(method, {})), seed=seed,
+                    splits=sc.splits + tuple(transfers), eval_seeds=dict(eval_seeds),
+                    transfers=dict(transfers),
                     eval_episodes=suite.eval_episodes, horizons=suite.horizons,
                     budget=dataclasses.asdict(suite.budget),
                     demos=str(out / "demos" / sc.name), demo_episodes=suite.demo_episodes,
@@ -144,9 +151,13 @@ def run_one(spec_data: dict[str, Any]) -> dict[str, Any]:
                            budget=Budget(**spec.budget), force=True)
     splits = {}
     for split in spec.splits:
+        target, target_split = spec.transfers.get(split, (scenario.name, split))
         splits[split] = evaluation.evaluate_policy(
-            agent, scenario, split=split, episodes=spec.eval_episodes,
-            seed=spec.eval_seeds[split], horizons=spec.horizons)
+            agent, scenario if target == scenario.name else envs.load_scenario(target),
+            split=target_split, episodes=spec.eval_episodes, seed=spec.eval_seeds[split],
+            horizons=spec.horizons)
+        if split in spec.transfers:
+            splits[split]["scenario"] = target
     usage = dataclasses.asdict(agent.usage)
     return {
         "schema_version": RESULT_SCHEMA, "run_id": spec.run_id, "suite": spec.suite,

@@ -7,6 +7,16 @@ for tests, ``quick`` runs every method on a few scenarios within 15 minutes on 2
 Evaluation seeds are fixed per scenario and split (``evaluation.seed`` offset by a stable hash of
 ``scenario/split``) and are checked to be disjoint from the demonstration episodes' seeds, so the
 learner is always measured on initial states it was not trained on.
+
+Transfer (cross-simulator) shift: a scenario entry may name ``transfer`` targets, other scenarios
+(``name`` or ``name/split``, default split ``train``) with the same observation and action spaces
+(the resolved ``observation`` mapping and the action mode, bins or steering limit, and range all
+equal). Each run of the entry is then also evaluated on every target, from the target's own
+evaluation seeds, as an extra split ``transfer:<name>`` (``transfer:<name>/<split>``): a policy
+trained on the SUMO ring driving highway-env's highway, say. It measures how much of what a method
+learnt survives a change of simulator — car-following and lane-change dynamics, background drivers
+and road all change at once — normalised like the target's own splits, since the references are
+the expert and random driving the target.
 """
 
 from __future__ import annotations
@@ -29,10 +39,19 @@ class SuiteError(ValueError):
     """A suite file that cannot be used; the message names the file and the field."""
 
 
+TRANSFER_PREFIX = "transfer:"
+
+
 @dataclasses.dataclass(frozen=True)
 class SuiteScenario:
     name: str
     splits: tuple[str, ...]
+    transfers: tuple[tuple[str, str], ...] = ()  # (target scenario, target split)
+
+    def transfer_splits(self) -> dict[str, tuple[str, str]]:
+        """Split key of each transfer target -> (target scenario, target split)."""
+        return {TRANSFER_PREFIX + (name if split == "train" else f"{name}/{split}"): (name, split)
+                for name, split in self.transfers}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -123,7 +142,7 @@ def load_suite(name_or_path: str | Path) -> Suite:
                                  f"(has: {', '.join(scenario.splits)})")
         if "train" not in splits:
             raise SuiteError(f"{at}splits: must include train")
-        scenarios.append(SuiteScenario(scenario.name, splits))
+        scenarios.append(SuiteScenario(scenario.name, splits, _transfers(item, scenario, at)))
 
     methods = tuple(_field(data, "methods", list, where))
     for method in methods:
@@ -175,6 +194,44 @@ def load_suite(name_or_path: str | Path) -> Suite:
     return suite
 
 
+def _spaces(cfg: dict[str, Any]) -> dict[str, Any]:
+    """What fixes a split's observation and action spaces and their meaning."""
+    action = cfg["action"]
+    keys = ("mode", "accel_range") + (("accel_bins",) if action["mode"] == "accel_lane"
+                                      else ("steer_max",))
+    return {"observation": cfg["observation"], **{f"action.{k}": action[k] for k in keys}}
+
+
+def _transfers(item: dict, scenario: envs.Scenario, at: str) -> tuple[tuple[str, str], ...]:
+    """The entry's ``transfer`` targets, each checked to load and to share the spaces."""
+    out: list[tuple[str, str]] = []
+    for j, target in enumerate(_field(item, "transfer", list, at, default=[])):
+        where = f"{at}transfer[{j}]"
+        if not isinstance(target, str) or not target:
+            raise SuiteError(f"{where}: expected a scenario name or name/split, got {target!r}")
+        name, _, split = target.partition("/")
+        split = split or "train"
+        try:
+            other = envs.load_scenario(name)
+        except envs.ScenarioError as err:
+            raise SuiteError(f"{where}: {str(err).splitlines()[0]}") from None
+        if other.name == scenario.name:
+            raise SuiteError(f"{where}: {name} is this entry's own scenario; list it in splits")
+        if split not in other.splits:
+            raise SuiteError(f"{where}: {name} has no split {split!r} "
+                             f"(has: {', '.join(other.splits)})")
+        mine, theirs = _spaces(scenario.config("train")), _spaces(other.config(split))
+        differ = [k for k in mine if mine[k] != theirs.get(k)]
+        if differ:
+            raise SuiteError(f"{where}: {name}/{split} has another {differ[0]} than "
+                             f"{scenario.name} ({theirs.get(differ[0])!r}, not "
+                             f"{mine[differ[0]]!r}): a policy cannot move between them")
+        if (other.name, split) in out:
+            raise SuiteError(f"{where}: {target} is named twice")
+        out.append((other.name, split))
+    return tuple(out)
+
+
 def _default_budget() -> Budget:
     from roadmimic.bench.training import (
         DEFAULT_BUDGET,  # training imports the agents; keep this lazy
@@ -195,9 +252,9 @@ def _check_settings(method: str, values: dict[str, Any], where: str) -> None:
 def _check_seeds_disjoint(suite: Suite, where: str) -> None:
     demo = set(seeding.dataset_episode_seeds(suite.demo_seed, suite.demo_episodes))
     for sc in suite.scenarios:
-        for split in sc.splits:
-            clash = demo & set(seeding.rollout_episode_seeds(suite.eval_seed_for(sc.name, split),
+        for name, split in [(sc.name, split) for split in sc.splits] + list(sc.transfers):
+            clash = demo & set(seeding.rollout_episode_seeds(suite.eval_seed_for(name, split),
                                                              suite.eval_episodes))
             if clash:
-                raise SuiteError(f"{where}evaluation.seed: {sc.name}/{split} would evaluate on "
+                raise SuiteError(f"{where}evaluation.seed: {name}/{split} would evaluate on "
                                  f"demonstration episode seed {min(clash)}; pick another seed")

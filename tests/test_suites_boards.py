@@ -4,6 +4,7 @@ kill -9, the Ray executor, submissions, verify, and refusals of bad input (exit 
 from __future__ import annotations
 
 import json
+import math
 import os
 import shutil
 import signal
@@ -270,6 +271,14 @@ def test_bad_submissions_exit_2_naming_the_field(tmp_path, capsys, text, message
     (("seeds: 2", "seeds: 2\ncolour: blue"), "colour: unknown field"),
     (("bc: {epochs: 4", "bc: {epochs: 4, wings: 1"), "settings.bc: wings: bc has no setting"),
     (("episodes: 1, seed: 1000", "episodes: 1, seed: -1"), "evaluation.seed: expected at least"),
+    (("splits: [train, crowded]", "splits: [train, crowded], transfer: [merge]"),
+     "scenarios[0].transfer[0]: merge/train has another action.mode than ring"),
+    (("splits: [train, crowded]", "splits: [train, crowded], transfer: [highwya]"),
+     "scenarios[0].transfer[0]: highwya: unknown scenario; did you mean 'highway'?"),
+    (("splits: [train, crowded]", "splits: [train, crowded], transfer: [ring]"),
+     "transfer[0]: ring is this entry's own scenario"),
+    (("splits: [train, crowded]", "splits: [train, crowded], transfer: [highway/rainy]"),
+     "transfer[0]: highway has no split 'rainy'"),
 ])
 def test_bad_suites_are_refused_naming_the_field(tmp_path, capsys, change, message):
     text = (Path(__file__).parent.parent / "bench" / "suites" / "smoke.yaml").read_text()
@@ -288,6 +297,32 @@ def test_packaged_suites_load_with_disjoint_seeds(name):
     assert {"expert", "random"} <= set(suite.methods)
     seeds = {suite.eval_seed_for(sc.name, split) for sc in suite.scenarios for split in sc.splits}
     assert len(seeds) == sum(len(sc.splits) for sc in suite.scenarios)  # one per scenario/split
+
+
+def test_a_transfer_split_drives_the_other_simulator_and_shows_on_the_board(tmp_path):
+    """Trained on the SUMO ring, driven on highway-env's highway: the transfer split's metrics
+    are the highway's (the expert there is the highway expert, so it scores 1)."""
+    text = (Path(__file__).parent.parent / "bench" / "suites" / "smoke.yaml").read_text()
+    text = (text.replace("splits: [train, crowded]", "splits: [train], transfer: [highway]")
+            .replace("methods: [expert, random, constant_velocity, bc, dagger]",
+                     "methods: [expert, random, bc]").replace("seeds: 2", "seeds: 1")
+            .replace("episodes: 2, seed: 0", "episodes: 1, seed: 0"))
+    text = "\n".join(line for line in text.splitlines() if "dagger: {" not in line)
+    suite = _write(tmp_path / "transfer.yaml", text)
+    assert main(["run", "--suite", str(suite), "--out", str(tmp_path / "out"),
+                 "--board", str(tmp_path / "board")]) == 0
+    run = json.loads((tmp_path / "out" / "runs" / "ring__expert__s0.json").read_text())
+    assert set(run["splits"]) == {"train", "transfer:highway"}
+    moved = run["splits"]["transfer:highway"]
+    assert moved["scenario"] == "highway" and moved["split"] == "train"
+    assert moved["metrics"]["error_on_policy"] == 0 and moved["metrics"]["vehicles"] == 8
+    bc = json.loads((tmp_path / "out" / "runs" / "ring__bc__s0.json").read_text())
+    assert bc["splits"]["transfer:highway"]["metrics"]["vehicles"] == 8  # it drove highway-env
+    board = json.loads((tmp_path / "board" / "results.json").read_text())
+    assert board["methods"]["expert"]["transfer"][0] == pytest.approx(1.0)
+    assert "ring/transfer:highway" in board["methods"]["bc"]["per_split"]
+    assert math.isnan(board["methods"]["bc"]["shift"][0])  # transfer is not a shift split
+    assert "ring → highway" in (tmp_path / "board" / "README.md").read_text()
 
 
 def test_cli_refuses_bad_arguments(tmp_path, capsys):

@@ -6,8 +6,8 @@ name: quick
 version: 1
 description: Every method on ring, highway and merge, 2 seeds, small budgets (<= 15 min on 2 cores)
 scenarios:
-  - {name: ring, splits: [train, crowded]}
-  - {name: highway, splits: [train, dense]}
+  - {name: ring, splits: [train, crowded], transfer: [highway]}   # cross-simulator: SUMO -> highway-env
+  - {name: highway, splits: [train, dense], transfer: [ring]}     # and back
   - {name: merge, splits: [train]}
 methods: [expert, random, constant_velocity, bc, dagger, apprenticeship, airl, gail, gaifo]
 seeds: 2

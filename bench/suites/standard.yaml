@@ -4,12 +4,12 @@ name: standard
 version: 1
 description: Every scenario, split and method, 5 seeds, default budgets (workstation or cluster)
 scenarios:
-  - {name: highway, splits: [train, dense, aggressive, long]}
+  - {name: highway, splits: [train, dense, aggressive, long], transfer: [onramp]}  # highway-env -> SUMO
   - {name: merge, splits: [train, dense, polite]}
   - {name: roundabout, splits: [train, busy, long]}
   - {name: intersection, splits: [train, busy, bold]}
   - {name: ring, splits: [train, crowded, dawdlers]}
-  - {name: onramp, splits: [train, rush, trucks]}
+  - {name: onramp, splits: [train, rush, trucks], transfer: [highway]}  # and back
   - {name: grid, splits: [train, rush, short_cycle]}
 methods: [expert, random, constant_velocity, bc, dagger, apprenticeship, airl, gail, gaifo]
 seeds: 5
