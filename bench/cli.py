@@ -123,6 +123,33 @@ def cmd_scenarios_preview(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_scenarios_learnability(args: argparse.Namespace) -> int:
+    """Ceilings of BC and k-nearest neighbours on held-out expert states (bench/learnability)."""
+    from roadmimic.bench import learnability
+
+    scenario = envs.load_scenario(args.name)
+    split = _split(scenario, args.split)
+    try:
+        sizes = [int(n) for n in args.episodes.split(",")]
+    except ValueError:
+        raise UsageError(f"--episodes: expected whole numbers like 10,40,160, got "
+                         f"{args.episodes!r}") from None
+    if not sizes or min(sizes) < 1:
+        raise UsageError(f"--episodes: every size must be >= 1, got {args.episodes!r}")
+
+    def progress(message: str) -> None:
+        if not args.json:
+            print(message, file=sys.stderr)
+
+    report = learnability.learnability(args.name, episodes=sizes, held_out=args.held_out,
+                                       seed=args.seed, split=split, progress=progress)
+    if args.json:
+        _print_json(report)
+    else:
+        print(learnability.render(report), end="")
+    return 0
+
+
 # --- demonstrations ---------------------------------------------------------------------------
 
 
@@ -478,6 +505,18 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=_seed, default=0)
     p.set_defaults(func=cmd_scenarios_preview)
 
+    p = sc_sub.add_parser("learnability", help="how well BC and k-NN copy the expert from its "
+                                               "observation, as the data grows")
+    p.add_argument("name", metavar="NAME")
+    p.add_argument("--episodes", default="10,40,160", metavar="N,N,...",
+                   help="demonstration episodes per size (default 10,40,160)")
+    p.add_argument("--held-out", type=_positive("--held-out"), default=20, metavar="EPISODES",
+                   help="held-out expert episodes the learners are scored on (default 20)")
+    p.add_argument("--split", default="train")
+    p.add_argument("--seed", type=_seed, default=0)
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=cmd_scenarios_learnability)
+
     de = top.add_parser("demos", help="expert demonstration datasets")
     de_sub = de.add_subparsers(dest="action", required=True, parser_class=_Parser)
     p = de_sub.add_parser("generate", help="roll out the expert and write a dataset directory")
@@ -611,7 +650,8 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     try:
         args = build_parser().parse_args(argv)
-        if args.command in ("train", "evaluate", "run", "submit", "verify"):
+        if args.command in ("train", "evaluate", "run", "submit", "verify") or getattr(
+                args, "func", None) is cmd_scenarios_learnability:
             import torch
 
             # the networks are small: extra threads only add overhead, and on a shared

@@ -53,6 +53,11 @@ class Backend(ABC):
     def expert_commands(self, ids: list[str]) -> dict[str, Command]:
         """What the expert would do now for each of ``ids``; must not change the simulation."""
 
+    def expert_rules(self, ids: list[str]) -> dict[str, tuple[str, str]]:
+        """Which expert rules made those commands, (acceleration rule, lateral rule) per id, for
+        diagnostics (``roadmimic scenarios learnability``); empty when the expert cannot say."""
+        return {}
+
     def render(self) -> np.ndarray | None:
         return None
 
@@ -207,3 +212,9 @@ class Expert:
         self.queries += len(agents)
         self.last_commands = {a: commands[s] for a, s in zip(agents, sims)}
         return {a: self.env.codec.encode(commands[s]) for a, s in zip(agents, sims)}
+
+    def rules(self, agents: list[str]) -> dict[str, tuple[str, str]]:
+        """The expert rules behind the labels for ``agents`` now (``Backend.expert_rules``): not
+        a query of the oracle's budget, a diagnostic; empty when the backend cannot say."""
+        by_sim = self.env.backend.expert_rules([self.env.sim_id(a) for a in agents])
+        return {a: by_sim[self.env.sim_id(a)] for a in agents if self.env.sim_id(a) in by_sim}

@@ -22,7 +22,7 @@ from highway_env.vehicle.objects import Obstacle
 
 from roadmimic.envs.actions import Command
 from roadmimic.envs.base import Backend
-from roadmimic.envs.highway.expert import expert_command
+from roadmimic.envs.highway.expert import expert_command, expert_decision
 from roadmimic.envs.highway.scenes import SCENES, Scene
 from roadmimic.envs.highway.vehicles import BackgroundVehicle, CommandVehicle, apply_driver
 from roadmimic.envs.observation import Snapshot, wrap_angle
@@ -212,6 +212,10 @@ class HighwayBackend(Backend):
     def expert_commands(self, ids: list[str]) -> dict[str, Command]:
         """IDM + MOBIL on the current state, read-only (``envs.highway.expert``)."""
         return {sid: expert_command(self._by_id[sid], self.accel_range) for sid in ids}
+
+    def expert_rules(self, ids: list[str]) -> dict[str, tuple[str, str]]:
+        """The rules behind ``expert_commands`` (``envs.highway.expert.RULES``)."""
+        return {sid: expert_decision(self._by_id[sid], self.accel_range)[1] for sid in ids}
 
     # --- rendering ----------------------------------------------------------------------------
 

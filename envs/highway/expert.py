@@ -139,19 +139,28 @@ LANE_END_BRAKING = 0.8
 def idm_acceleration(vehicle: CommandVehicle, target: LaneIndex) -> float:
     """``IDMVehicle.acceleration`` behind the current lane's leader, and while changing lanes the
     minimum with the target lane's leader (as ``IDMVehicle.act``)."""
+    return _idm_acceleration(vehicle, target)[0]
+
+
+def _idm_acceleration(vehicle: CommandVehicle, target: LaneIndex) -> tuple[float, str]:
+    """``idm_acceleration`` and the rule that set it (see ``RULES``)."""
     road = vehicle.road
     front, rear = road.neighbour_vehicles(vehicle, vehicle.lane_index)
     accel = vehicle.acceleration(ego_vehicle=vehicle, front_vehicle=front, rear_vehicle=rear)
+    rule = "idm_free" if front is None else "idm_follow"
     if isinstance(front, Obstacle):
-        accel = _lane_end_acceleration(vehicle, front, accel)
+        accel, rule = _lane_end_acceleration(vehicle, front, accel), "lane_end"
     cutting_in = _cutting_in(vehicle)
     if cutting_in is not None:
-        accel = min(accel, vehicle.acceleration(ego_vehicle=vehicle, front_vehicle=cutting_in))
+        behind = vehicle.acceleration(ego_vehicle=vehicle, front_vehicle=cutting_in)
+        if behind < accel:
+            accel, rule = behind, "cutting_in"
     if target != vehicle.lane_index:
         front, rear = road.neighbour_vehicles(vehicle, target)
-        accel = min(accel, vehicle.acceleration(ego_vehicle=vehicle, front_vehicle=front,
-                                                rear_vehicle=rear))
-    return float(accel)
+        beside = vehicle.acceleration(ego_vehicle=vehicle, front_vehicle=front, rear_vehicle=rear)
+        if beside < accel:
+            accel, rule = beside, "target_lane_leader"
+    return float(accel), rule
 
 
 def _roads_into(graph: dict, node: str) -> list[tuple[str, str]]:
@@ -272,43 +281,68 @@ def in_crossing_acceleration(vehicle: CommandVehicle) -> float | None:
     return accel
 
 
-def _with_yield(vehicle: CommandVehicle, accel: float) -> float:
-    for stop in (yield_acceleration(vehicle), crossing_acceleration(vehicle),
-                 in_crossing_acceleration(vehicle)):
-        if stop is not None:
-            accel = min(accel, stop)
-    return accel
+def _with_yield(vehicle: CommandVehicle, accel: float, rule: str) -> tuple[float, str]:
+    for stop, name in ((yield_acceleration(vehicle), "yield"),
+                       (crossing_acceleration(vehicle), "crossing"),
+                       (in_crossing_acceleration(vehicle), "in_crossing")):
+        if stop is not None and stop < accel:
+            accel, rule = stop, name
+    return accel, rule
+
+
+RULES = {
+    "acceleration": ("idm_free", "idm_follow", "lane_end", "cutting_in", "target_lane_leader",
+                     "yield", "crossing", "in_crossing", "crashed"),
+    "lateral": ("keep", "mobil", "continue_change", "abort", "lane_keeping", "crashed"),
+}
+"""The rules ``expert_decision`` names: for the acceleration, the term that was the minimum
+(IDM on a free road or behind the leader, ``_lane_end_acceleration``, ``_cutting_in``, the target
+lane's leader during a change, ``yield_acceleration``, ``crossing_acceleration``,
+``in_crossing_acceleration``); for the lateral command, MOBIL starting a change, a change in
+progress kept or aborted (``should_abort``), or keeping the lane — ``lane_keeping`` is the
+``accel_steer`` controller steering to a lane centre that MOBIL did not change."""
 
 
 def expert_command(vehicle: CommandVehicle, accel_range: tuple[float, float]) -> Command:
     """The expert's command for ``vehicle`` now, in our frame (lateral +1 / steering > 0 = left)."""
+    return expert_decision(vehicle, accel_range)[0]
+
+
+def expert_decision(vehicle: CommandVehicle, accel_range: tuple[float, float]
+                    ) -> tuple[Command, tuple[str, str]]:
+    """``expert_command`` and the rules that made it, (acceleration rule, lateral rule) of
+    ``RULES``: which expert rule a learner's miss comes from."""
     if vehicle.crashed:
-        return 0.0, 0.0
+        return (0.0, 0.0), ("crashed", "crashed")
     lane_index, target = vehicle.lane_index, vehicle.target_lane_index
     if vehicle.mode == "accel_lane":
-        lateral = 0.0
+        lateral, lateral_rule = 0.0, "keep"
         if lane_index != target:  # a lane change is in progress: keep it, unless it must abort
+            lateral_rule = "continue_change"
             if should_abort(vehicle):
                 lateral = float(np.sign(target[2] - lane_index[2]))  # back toward our lane
-                target = lane_index
+                target, lateral_rule = lane_index, "abort"
         elif abs(vehicle.lane.local_coordinates(vehicle.position)[1]) <= LANE_CENTRED:
             # MOBIL only once centred: the stateless stand-in for change_lane_policy's timer,
             # which otherwise lets a vehicle turn back right after crossing the line
             chosen = mobil_lane(vehicle)
             if chosen is not None:
                 lateral = float(np.sign(lane_index[2] - chosen[2]))  # ids grow to the right
-                target = chosen
-        accel = _with_yield(vehicle, idm_acceleration(vehicle, target))
-        return float(np.clip(accel, *accel_range)), lateral
+                target, lateral_rule = chosen, "mobil"
+        accel, rule = _with_yield(vehicle, *_idm_acceleration(vehicle, target))
+        return (float(np.clip(accel, *accel_range)), lateral), (rule, lateral_rule)
     # accel_steer: steer toward the current lane or the one MOBIL picks (no memory, no timer);
     # a vehicle already moving off-centre toward a side lane is mid-change and keeps going.
     base = lane_index if lane_index[:2] == target[:2] else target
-    chosen = None
+    chosen, lateral_rule = None, "lane_keeping"
     if base == lane_index:
         chosen = changing_to(vehicle)
+        lateral_rule = "continue_change"
         if chosen is None:
-            chosen = mobil_lane(vehicle)
+            chosen, lateral_rule = mobil_lane(vehicle), "mobil"
+    if chosen is None:
+        lateral_rule = "lane_keeping"
     target = chosen if chosen is not None else base
-    accel = _with_yield(vehicle, idm_acceleration(vehicle, target))
+    accel, rule = _with_yield(vehicle, *_idm_acceleration(vehicle, target))
     steering = -vehicle.steering_control(target)
-    return float(np.clip(accel, *accel_range)), float(steering)
+    return (float(np.clip(accel, *accel_range)), float(steering)), (rule, lateral_rule)

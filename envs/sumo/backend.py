@@ -289,6 +289,12 @@ class SumoBackend(Backend):
 
         return expert_commands(self, ids)
 
+    def expert_rules(self, ids: list[str]) -> dict[str, tuple[str, str]]:
+        """The rules behind ``expert_commands`` (``envs.sumo.expert.RULES``)."""
+        from roadmimic.envs.sumo.expert import expert_decisions
+
+        return expert_decisions(self, ids)[1]
+
     def render(self) -> np.ndarray | None:
         if self.render_mode != "rgb_array":
             return None

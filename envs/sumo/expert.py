@@ -113,16 +113,16 @@ class SumoExpert:
         room = dist - x[:, -1] - vt[:, -1] ** 2 / (2 * self.b_max)
         return (x[:, -1] <= max(dist, 0.0) + 1e-6) & (room >= min(dist, 0.0) - 1e-6)
 
-    def _stops(self, vid: str, v: float) -> list[float]:
-        """Distances to points the vehicle must stop before: red (or stoppable yellow) lights and
-        the end of a lane that does not continue along the route."""
+    def _stops(self, vid: str, v: float) -> list[tuple[float, str]]:
+        """Distances to points the vehicle must stop before, with their rule: red (or stoppable
+        yellow) lights and the end of a lane that does not continue along the route."""
         stops = []
         tls = libsumo.vehicle.getNextTLS(vid)
         if tls:
             _, _, dist, state = tls[0]
             comfortable = v * v / (2 * float(self.params["decel_comfort"]))
             if state and (state in "rRu" or (state in "yY" and dist >= comfortable)):
-                stops.append(dist - STOP_MARGIN)
+                stops.append((dist - STOP_MARGIN, "traffic_light"))
         lane_id = self.b._lane_info[vid][0]
         if not lane_id.startswith(":"):
             best = libsumo.vehicle.getBestLanes(vid)
@@ -130,34 +130,39 @@ class SumoExpert:
             for lane, length, _, offset, *_ in best:
                 if lane == lane_id and offset != 0 and length < longest:
                     pos = libsumo.vehicle.getLanePosition(vid)
-                    stops.append(length - pos - STOP_MARGIN)
+                    stops.append((length - pos - STOP_MARGIN, "lane_end"))
         return stops
 
     def accel(self, vid: str, leaders: list[tuple[str, float]]) -> float:
         """The acceleration whose bin is safe behind every leader in ``leaders`` (gap net of
         minGap) and before every stop point, when held for the whole policy step: the desired
         one if its nearest bin is safe, else the next lower safe bin's value."""
+        return self._accel(vid, [(lid, gap, "") for lid, gap in leaders])[0]
+
+    def _accel(self, vid: str, leaders: list[tuple[str, float, str]]) -> tuple[float, str]:
+        """``accel`` with each leader's rule name; returns the rule that set it (``RULES``)."""
         v = self.speed(vid)
-        desired = [self.follow_accel(vid, v, lid, gap) for lid, gap in leaders] or [
-            self.follow_accel(vid, v, "", FREE_GAP)]
+        desired = [(self.follow_accel(vid, v, lid, gap), rule or "follow")
+                   for lid, gap, rule in leaders] or [
+            (self.follow_accel(vid, v, "", FREE_GAP), "free")]
         stops = self._stops(vid, v)
-        for dist in stops:
-            desired.append((max(libsumo.vehicle.getStopSpeed(vid, v, max(dist, 0.0)), 0.0) - v)
-                           / self.dt)
-        a_des = min(desired)
+        for dist, rule in stops:
+            desired.append(((max(libsumo.vehicle.getStopSpeed(vid, v, max(dist, 0.0)), 0.0) - v)
+                            / self.dt, rule))
+        a_des, rule = min(desired, key=lambda d: d[0])
         ok = np.ones(len(self.bins), dtype=bool)
-        for lid, gap in leaders:
+        for lid, gap, _ in leaders:
             if lid:
                 ok &= self._safe_leader(v, self.bins, gap, self.speed(lid), self.decel(lid))
-        for dist in stops:
+        for dist, _ in stops:
             ok &= self._safe_stop(v, self.bins, dist)
         nearest = int(np.argmin(np.abs(self.bins - a_des)))
         if ok[nearest]:  # encode() picks the same nearest bin
-            return float(np.clip(a_des, self.bins[0], self.bins[-1]))
+            return float(np.clip(a_des, self.bins[0], self.bins[-1])), rule
         for i in range(nearest - 1, -1, -1):
             if ok[i]:
-                return float(self.bins[i])
-        return float(self.bins[0])
+                return float(self.bins[i]), "safe_bin"
+        return float(self.bins[0]), "safe_bin"
 
     # --- lane change --------------------------------------------------------------------------
 
@@ -251,21 +256,55 @@ class SumoExpert:
         return choice, new_leader
 
     def command(self, vid: str) -> Command:
+        return self.decision(vid)[0]
+
+    def decision(self, vid: str) -> tuple[Command, tuple[str, str]]:
+        """The command and the rules that made it: (acceleration rule, lateral rule) of
+        ``RULES``."""
         rec = self.b._records[vid]
         lead = rec["leader_id"]
-        leaders = [(lead, rec["gap"] - float(self.params["min_gap"]))] if lead else []
+        leaders = [(lead, rec["gap"] - float(self.params["min_gap"]), "follow")] if lead else []
         side, new_leader = self.lane_change(vid)
         if new_leader is not None and new_leader[0]:
-            leaders.append(new_leader)  # safe in both lanes while the change happens
-        return self.accel(vid, leaders), float(side)
+            # safe in both lanes while the change happens
+            leaders.append((*new_leader, "target_lane_leader"))
+        accel, rule = self._accel(vid, leaders)
+        lateral = "keep" if side == 0 else ("strategic" if self._leaving(vid) else "mobil")
+        return (accel, float(side)), (rule, lateral)
+
+    def _leaving(self, vid: str) -> bool:
+        """Whether the vehicle's lane does not continue along its route (``getBestLanes``)."""
+        lane_id = self.b._lane_info[vid][0]
+        best = {b[0]: b for b in libsumo.vehicle.getBestLanes(vid)}
+        return lane_id in best and best[lane_id][3] != 0
+
+
+RULES = {
+    "acceleration": ("free", "follow", "target_lane_leader", "traffic_light", "lane_end",
+                     "safe_bin"),
+    "lateral": ("keep", "mobil", "strategic", "arbitrated"),
+}
+"""The rules ``SumoExpert.decision`` names: for the acceleration, the smallest desired term (the
+vType's model on a free road, behind the leader, behind the target lane's leader during a change,
+``getStopSpeed`` before a light or a lane end), or ``safe_bin`` when the nearest bin was unsafe
+and a lower one was taken; for the lane, a MOBIL change, a strategic change off a lane that ends,
+or a change withdrawn because another controlled vehicle claimed the lane (``arbitrated``)."""
 
 
 def expert_commands(backend: SumoBackend, ids: list[str]) -> dict[str, Command]:
     """``Backend.expert_commands`` for SUMO: queries only, the simulation is left unchanged."""
+    return expert_decisions(backend, ids)[0]
+
+
+def expert_decisions(backend: SumoBackend, ids: list[str]
+                     ) -> tuple[dict[str, Command], dict[str, tuple[str, str]]]:
+    """``expert_commands`` and the rules of each (``RULES``)."""
     expert = getattr(backend, "_expert", None)
     if expert is None or expert.b is not backend:
         expert = backend._expert = SumoExpert(backend)
-    commands = {vid: expert.command(vid) for vid in ids}
+    decided = {vid: expert.decision(vid) for vid in ids}
+    commands = {vid: d[0] for vid, d in decided.items()}
+    rules = {vid: d[1] for vid, d in decided.items()}
     # Arbitrate controlled vehicles that would enter one lane side by side in the same step:
     # the one further ahead goes, the other keeps its lane (its acceleration is already safe
     # for both lanes).
@@ -279,6 +318,7 @@ def expert_commands(backend: SumoBackend, ids: list[str]) -> dict[str, Command]:
         reach = expert.conflict_distance(vid)
         if any(abs(p - pos[vid]) < max(reach, r) for p, r in claims.get(target, [])):
             commands[vid] = (commands[vid][0], 0.0)
+            rules[vid] = (rules[vid][0], "arbitrated")
         else:
             claims.setdefault(target, []).append((pos[vid], reach))
-    return commands
+    return commands, rules
