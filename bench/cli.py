@@ -141,8 +141,12 @@ def cmd_scenarios_learnability(args: argparse.Namespace) -> int:
         if not args.json:
             print(message, file=sys.stderr)
 
+    options = [o.strip() for o in args.options.split(",") if o.strip()] if args.options else []
+    if options:  # a bad name is refused by the scenario schema, naming the field
+        scenario = envs.load_scenario(args.name, observation={o: True for o in options})
     report = learnability.learnability(args.name, episodes=sizes, held_out=args.held_out,
-                                       seed=args.seed, split=split, progress=progress)
+                                       seed=args.seed, split=split, options=options,
+                                       progress=progress)
     if args.json:
         _print_json(report)
     else:
@@ -512,6 +516,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="demonstration episodes per size (default 10,40,160)")
     p.add_argument("--held-out", type=_positive("--held-out"), default=20, metavar="EPISODES",
                    help="held-out expert episodes the learners are scored on (default 20)")
+    p.add_argument("--options", default=None, metavar="A,B",
+                   help="opt-in observation blocks to switch on: lane_neighbours, lane_end, "
+                        "route, signals (SUMO)")
     p.add_argument("--split", default="train")
     p.add_argument("--seed", type=_seed, default=0)
     p.add_argument("--json", action="store_true")

@@ -139,13 +139,16 @@ def attribute_misses(predicted: np.ndarray, labels: np.ndarray, commands: np.nda
 
 
 def learnability(name: str, *, episodes: Sequence[int] = DEFAULT_EPISODES, held_out: int = 20,
-                 seed: int = 0, split: str = "train",
+                 seed: int = 0, split: str = "train", options: Sequence[str] = (),
                  progress: Callable[[str], None] | None = None) -> dict[str, Any]:
     """Ceilings of ``name``'s split on held-out expert states as the demonstrations grow (see the
-    module docstring); a JSON-ready report."""
+    module docstring); a JSON-ready report. ``options`` switches opt-in observation blocks on
+    (``observation.<option>: true``, ``envs.observation.OPTION_LAYOUT``) to measure what they add
+    before writing them into the scenario."""
     say = progress or (lambda message: None)
     start = time.perf_counter()
-    scenario = envs.load_scenario(name)
+    scenario = envs.load_scenario(name, **({"observation": {o: True for o in options}}
+                                           if options else {}))
     sizes = sorted(set(int(n) for n in episodes))
     env = envs.make(scenario, split=split, seed=seed)
     try:
@@ -184,6 +187,7 @@ def learnability(name: str, *, episodes: Sequence[int] = DEFAULT_EPISODES, held_
                    else None)
     return {
         "scenario": scenario.name, "hash": scenario.hash, "split": split, "seed": seed,
+        "observation_options": sorted(options),
         "backend": scenario.backend, "action_mode": codec.mode,
         "observation_size": int(spaces[0].shape[0]),
         "held_out": {"episodes": held_out, "states": int(len(query))},
@@ -203,8 +207,10 @@ def render(report: dict[str, Any]) -> str:
     """The report as a short text table for a terminal."""
     discrete = report["action_mode"] == "accel_lane"
     lateral = ("lane exact", "lane_exact") if discrete else ("|Δδ| rad", "steer_error")
+    options = ", ".join(report["observation_options"]) or "no options"
     head = (f"{report['scenario']}/{report['split']} ({report['backend']}, "
-            f"{report['action_mode']}, observation {report['observation_size']} values): "
+            f"{report['action_mode']}, observation {report['observation_size']} values, "
+            f"{options}): "
             f"{report['held_out']['states']} held-out expert states from "
             f"{report['held_out']['episodes']} episodes; tolerance |Δa| <= "
             f"{report['tolerances']['accel_m_s2']:g} m/s²"

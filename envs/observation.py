@@ -5,6 +5,14 @@ within ``observation.radius`` (``observation.neighbour_features`` each), nearest
 frame (x forward, y left). Absent neighbour slots are zeros with ``present = 0``. Positions are
 divided by ``distance_scale``, speeds by ``speed_scale``, lane offset by the lane width, angles by
 pi; the result is clipped to the observation box.
+
+Opt-in blocks (``observation.<option>: true``; layouts in ``OPTION_LAYOUT``) follow, in that
+order, for what the experts act on and the nearest-neighbour block leaves implicit: the leader and
+follower in the own and each side lane with gaps along the lane (IDM's and MOBIL's inputs) and
+their lateral speed (a lane change in progress); whether the own lane ends, how far ahead and on
+which side to leave it; the route's next and final turn; the next traffic light (SUMO). Backends
+fill ``Snapshot.extras`` with raw values (metres, m/s, flags) only for options that are on, so
+with every option off the observation is exactly what it was before they existed.
 """
 
 from __future__ import annotations
@@ -19,9 +27,33 @@ import numpy as np
 from gymnasium import spaces
 
 from roadmimic.envs.records import LANE_WIDTH, KinematicRecord
-from roadmimic.envs.scenario import EGO_FEATURES, NEIGHBOUR_FEATURES
+from roadmimic.envs.scenario import EGO_FEATURES, NEIGHBOUR_FEATURES, OBSERVATION_OPTIONS
 
 OBS_BOUND = 10.0
+LANE_SLOTS = ("leader", "follower", "left_leader", "left_follower", "right_leader",
+              "right_follower")
+# Per option, its values in order with their unit: "m" is divided by distance_scale, "m/s" by
+# speed_scale, "1" (flags, signs, sines and cosines) kept as it is. Absent slots are all zeros.
+OPTION_LAYOUT: dict[str, tuple[tuple[str, str], ...]] = {
+    "lane_neighbours": tuple((f"{slot}_{name}", unit) for slot in LANE_SLOTS
+                             for name, unit in (("present", "1"), ("gap", "m"), ("dv", "m/s"),
+                                                ("lateral_speed", "m/s"))),
+    "lane_end": (("lane_ends", "1"), ("lane_end_distance", "m"), ("lane_end_side", "1")),
+    "route": (("next_turn_sin", "1"), ("next_turn_cos", "1"), ("final_turn_sin", "1"),
+              ("final_turn_cos", "1"), ("lane_remaining", "m")),
+    "signals": (("signal_red", "1"), ("signal_yellow", "1"), ("signal_distance", "m")),
+}
+"""Raw values per option, as the backends compute them (``Snapshot.extras``):
+
+- ``lane_neighbours``, per slot of ``LANE_SLOTS`` (left/right in the ego's frame): present, the
+  bumper-to-bumper gap along the lane [m] (as IDM measures it), the other's speed minus the
+  ego's [m/s], and the other's speed across its own lane [m/s, + left].
+- ``lane_end``: 1 if the own lane ends ahead (an obstacle closes it, or it leaves the route),
+  the distance to its end [m], the side to leave it by (+1 left, -1 right, 0 none).
+- ``route``: sine and cosine of the heading change from here to the start of the next road of
+  the route, and to its end; the distance left on the current lane [m].
+- ``signals``: 1 if the next traffic light ahead is red, 1 if yellow, its distance [m].
+"""
 
 
 @dataclass
@@ -40,6 +72,8 @@ class Snapshot:
     records: dict[str, KinematicRecord] = field(default_factory=dict)  # by simulator id
     lane_heading: dict[str, float] = field(default_factory=dict)
     side_lanes: dict[str, tuple[bool, bool]] = field(default_factory=dict)  # (left, right) exist
+    # by simulator id, the opt-in blocks' raw values (OPTION_LAYOUT); empty when none is on
+    extras: dict[str, dict[str, tuple[float, ...]]] = field(default_factory=dict)
 
 
 def wrap_angle(a: np.ndarray | float) -> np.ndarray | float:
@@ -57,12 +91,17 @@ class ObservationBuilder:
         self.ascale = float(max(abs(accel_range[0]), abs(accel_range[1])))
         self._pick_ego = _picker([EGO_FEATURES.index(f) for f in self.ego_features])
         self._pick = _picker([NEIGHBOUR_FEATURES.index(f) for f in self.neighbour_features])
-        self.size = len(self.ego_features) + self.k * len(self.neighbour_features)
+        self.options = [o for o in OBSERVATION_OPTIONS if obs_cfg.get(o)]
+        units = {"m": 1.0 / self.dscale, "m/s": 1.0 / self.vscale, "1": 1.0}
+        self._scales = {o: [units[u] for _, u in OPTION_LAYOUT[o]] for o in self.options}
+        self.size = (len(self.ego_features) + self.k * len(self.neighbour_features)
+                     + sum(len(OPTION_LAYOUT[o]) for o in self.options))
         self.space = spaces.Box(-OBS_BOUND, OBS_BOUND, shape=(self.size,), dtype=np.float32)
 
     def feature_names(self) -> list[str]:
-        return list(self.ego_features) + [f"n{i}_{f}" for i in range(self.k)
-                                           for f in self.neighbour_features]
+        return (list(self.ego_features)
+                + [f"n{i}_{f}" for i in range(self.k) for f in self.neighbour_features]
+                + [name for o in self.options for name, _ in OPTION_LAYOUT[o]])
 
     def build(self, snap: Snapshot, sim_ids: list[str]) -> np.ndarray:
         """Observations for ``sim_ids`` as an array (len(sim_ids), size)."""
@@ -81,6 +120,8 @@ class ObservationBuilder:
             row = self._ego(r, snap.lane_heading[sid], snap.side_lanes[sid])
             if self.k and xs:
                 row += self._neighbours(r, row_of.get(sid), hidden, xs, ys, headings, speeds)
+            if self.options:
+                row += self._options(snap.extras.get(sid, {}), len(row))
             rows.append(row)
         out = np.zeros((len(sim_ids), self.size), dtype=np.float32)
         out[:, :len(rows[0])] = rows
@@ -120,6 +161,18 @@ class ObservationBuilder:
                             (cos * rvx + sin * rvy) / vscale, (cos * rvy - sin * rvx) / vscale,
                             _wrap(h - eh) / math.pi))
         values += [0.0] * (len(self.neighbour_features) * (self.k - len(near)))  # absent slots
+        return values
+
+
+    def _options(self, extras: dict[str, tuple[float, ...]], start: int) -> list[float]:
+        """The opt-in blocks after ``start`` values (the neighbour block may have been skipped:
+        its slots are zeros), scaled; an option the backend gave nothing for is zeros."""
+        values = [0.0] * (self.size - sum(len(OPTION_LAYOUT[o]) for o in self.options) - start)
+        for option in self.options:
+            raw = extras.get(option)
+            scales = self._scales[option]
+            values += ([v * c for v, c in zip(raw, scales)] if raw is not None
+                       else [0.0] * len(scales))
         return values
 
 

@@ -88,6 +88,9 @@ DRIVER_TYPE = {
 
 EGO_FEATURES = ("speed", "accel", "heading", "lane_offset", "left_lane", "right_lane")
 NEIGHBOUR_FEATURES = ("present", "dx", "dy", "dvx", "dvy", "heading")
+# Opt-in observation blocks (envs.observation), appended after the neighbours when switched on;
+# off, the observation and the scenario hash are what they were without them.
+OBSERVATION_OPTIONS = ("lane_neighbours", "lane_end", "route", "signals")
 
 SCHEMA: dict[str, Field] = {
     "name": Field(str, "scenario id", required=True),
@@ -134,6 +137,15 @@ SCHEMA: dict[str, Field] = {
                                     items=Field(str, "feature", choices=NEIGHBOUR_FEATURES)),
         "distance_scale": _num("metres per unit in the observation", 50.0, 1, 500),
         "speed_scale": _num("m/s per unit in the observation", 30.0, 1, 100),
+        "lane_neighbours": Field(bool, "opt-in: leader and follower in the own lane and each side "
+                                       "lane: present, gap along the lane, speed difference, "
+                                       "lateral speed (a lane change in progress)", False),
+        "lane_end": Field(bool, "opt-in: whether the own lane ends ahead (on-ramp, lane drop), "
+                                "the distance to its end and the side to leave it by", False),
+        "route": Field(bool, "opt-in: the route's next and final turn (sine and cosine of the "
+                             "heading change) and the distance to the end of the lane", False),
+        "signals": Field(bool, "opt-in: the next traffic light, red or yellow, and its distance",
+                         False, backends=("sumo",)),
     }),
     "action": Field(dict, "action space", required=True, schema={
         "mode": Field(str, "accel_lane (both simulators) or accel_steer (highway only)",
@@ -548,12 +560,23 @@ def load_scenario(name_or_path: str | Path, **overrides: Any) -> Scenario:
     if overrides:
         data = _deep_merge(data, overrides)
     splits = _validate(data, file, lines)
-    # The engine changes speed, not results (envs.highway.fast), so it does not change the hash.
-    hashed = {name: {k: v for k, v in cfg.items() if k != "engine"} for name, cfg in splits.items()}
+    # The engine changes speed, not results (envs.highway.fast), so it does not change the hash;
+    # nor do observation options left off, so scenarios (and datasets) from before they existed
+    # keep their hashes.
+    hashed = {name: _hashed(cfg) for name, cfg in splits.items()}
     canonical = json.dumps(hashed, sort_keys=True, separators=(",", ":"))
     digest = hashlib.sha256(canonical.encode()).hexdigest()[:16]
     return Scenario(name=data["name"], file=file, backend=data["backend"], hash=digest,
                     splits=splits)
+
+
+def _hashed(cfg: dict[str, Any]) -> dict[str, Any]:
+    """What a split's content hash is taken over: no ``engine``, no observation option that is
+    off."""
+    out = {k: v for k, v in cfg.items() if k != "engine"}
+    out["observation"] = {k: v for k, v in cfg["observation"].items()
+                          if not (k in OBSERVATION_OPTIONS and not v)}
+    return out
 
 
 def iter_scenarios() -> Iterator[Scenario]:

@@ -22,12 +22,13 @@ from highway_env.vehicle.objects import Obstacle
 
 from roadmimic.envs.actions import Command
 from roadmimic.envs.base import Backend
+from roadmimic.envs.highway import features
 from roadmimic.envs.highway.expert import expert_command, expert_decision
 from roadmimic.envs.highway.scenes import SCENES, Scene
 from roadmimic.envs.highway.vehicles import BackgroundVehicle, CommandVehicle, apply_driver
 from roadmimic.envs.observation import Snapshot, wrap_angle
 from roadmimic.envs.records import KinematicRecord
-from roadmimic.envs.scenario import Scenario
+from roadmimic.envs.scenario import OBSERVATION_OPTIONS, Scenario
 
 _CONSTRUCTION = {  # the scene highway-env builds in its constructor: as small as it allows
     "other_vehicles_type": "roadmimic.envs.highway.vehicles.ConstructionVehicle",
@@ -74,6 +75,7 @@ class HighwayBackend(Backend):
         self._agents: list[CommandVehicle] = []  # controlled now, in creation order
         self._by_id: dict[str, Vehicle] = {}
         self._ended: dict[str, _State] = {}  # last-known state of agents that just ended
+        self.observation_options = [o for o in OBSERVATION_OPTIONS if cfg["observation"].get(o)]
 
     # --- episode ------------------------------------------------------------------------------
 
@@ -193,6 +195,8 @@ class HighwayBackend(Backend):
             snap.records[v.roadmimic_id] = record
             snap.lane_heading[v.roadmimic_id] = lane_heading
             snap.side_lanes[v.roadmimic_id] = side
+        if self.observation_options:  # opt-in blocks only when a scenario asks for them
+            snap.extras = features.extras(self._agents, self.observation_options)
         extra = []
         for sid in ended:
             record, pos, head, lane_heading, side = self._ended[sid]

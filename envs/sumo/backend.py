@@ -34,7 +34,7 @@ from roadmimic.envs.actions import Command
 from roadmimic.envs.base import Backend
 from roadmimic.envs.observation import Snapshot
 from roadmimic.envs.records import KinematicRecord
-from roadmimic.envs.scenario import Scenario
+from roadmimic.envs.scenario import OBSERVATION_OPTIONS, Scenario
 from roadmimic.envs.sumo.demand import VEHICLE_LENGTH, VEHICLE_WIDTH, Demand, generate
 from roadmimic.envs.sumo.network import Network, build_network
 
@@ -118,6 +118,7 @@ class SumoBackend(Backend):
         self._closed = False
         self._lane_cache: dict[str, tuple[list[float], list[float], int, int]] = {}
         self.min_gap = float(cfg["expert"]["min_gap"])  # controlled vehicles use the expert vType
+        self.observation_options = [o for o in OBSERVATION_OPTIONS if cfg["observation"].get(o)]
         self._renderer: Any = None
         self.demand: Demand | None = None
         self._reset_state()
@@ -278,9 +279,14 @@ class SumoBackend(Backend):
             idx = records[v]["lane_index"]
             inside = lane_id[0] != ":"
             side_lanes[v] = (inside and idx + 1 < n_lanes, inside and idx > 0)
-        return Snapshot(ids=ids + list(ended), xy=xy, heading=heading, speed=speed,
+        snap = Snapshot(ids=ids + list(ended), xy=xy, heading=heading, speed=speed,
                         visible=visible, records=records, lane_heading=lane_heading,
                         side_lanes=side_lanes)
+        if self.observation_options:  # opt-in blocks only when a scenario asks for them
+            from roadmimic.envs.sumo.features import extras
+
+            snap.extras = extras(self, self.observation_options)
+        return snap
 
     # --- expert, rendering, closing -----------------------------------------------------------
 

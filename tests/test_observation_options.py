@@ -1,0 +1,109 @@
+"""Opt-in observation blocks: off, nothing changes (observations, hashes); on, they are appended and
+say what the expert reads (the leader's gap is the record's gap, the route's turn is the route's)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from roadmimic import envs
+from roadmimic.envs.observation import OPTION_LAYOUT, ObservationBuilder, Snapshot
+from roadmimic.envs.scenario import OBSERVATION_OPTIONS
+
+CFG = {"neighbours": 1, "radius": 50.0, "ego_features": ["speed"], "neighbour_features":
+       ["present", "dx"], "distance_scale": 10.0, "speed_scale": 5.0}
+
+
+def _snapshot(extras: dict) -> Snapshot:
+    record = {"x": 0.0, "y": 0.0, "heading": 0.0, "speed": 10.0, "accel": 0.0, "lane_index": 0,
+              "lane_offset": 0.0, "length": 5.0, "width": 2.0, "leader_id": "", "gap": np.inf,
+              "collided": False, "off_road": False}
+    return Snapshot(ids=["ego"], xy=np.zeros((1, 2)), heading=np.zeros(1), speed=np.full(1, 10.0),
+                    visible=np.ones(1, bool), records={"ego": record},
+                    lane_heading={"ego": 0.0}, side_lanes={"ego": (False, False)}, extras=extras)
+
+
+def test_blocks_are_appended_scaled_in_a_fixed_order():
+    builder = ObservationBuilder({**CFG, "signals": True, "lane_end": True}, (-6.0, 3.0))
+    assert builder.size == 1 + 2 + 3 + 3
+    names = builder.feature_names()
+    assert names[3:] == [n for o in ("lane_end", "signals") for n, _ in OPTION_LAYOUT[o]]
+    obs = builder.build(_snapshot({"ego": {"lane_end": (1.0, 40.0, -1.0),
+                                           "signals": (1.0, 0.0, 25.0)}}), ["ego"])[0]
+    # speed 10 / 5; no neighbour (zeros); metres / 10; flags and sides as they are
+    np.testing.assert_allclose(obs, [2.0, 0, 0, 1.0, 4.0, -1.0, 1.0, 0.0, 2.5])
+    # an agent the backend gave nothing for (e.g. one that just ended) gets zeros
+    assert not builder.build(_snapshot({}), ["ego"])[0][3:].any()
+
+
+@pytest.mark.parametrize("name", ["highway", "ring"])
+def test_options_off_change_neither_the_hash_nor_the_observation(name):
+    off = envs.load_scenario(name, observation={o: False for o in OBSERVATION_OPTIONS
+                                                if name == "ring" or o != "signals"})
+    assert off.hash == envs.load_scenario(name).hash
+    env = envs.make(off, seed=0)
+    try:
+        assert env.observation_space("agent_0").shape == (42,)
+    finally:
+        env.close()
+
+
+@pytest.mark.parametrize("name, options", [
+    ("highway", ["lane_neighbours", "lane_end", "route"]),
+    ("onramp", ["lane_neighbours", "lane_end", "route", "signals"]),
+])
+def test_blocks_follow_the_default_observation_and_read_like_the_expert(name, options):
+    """The same seed and actions: the first 42 values are the default observation, unchanged
+    (the queries change nothing), and the own leader's gap is the kinematic record's."""
+    plain, rich = envs.make(name, seed=0), None
+    try:
+        obs, _ = plain.reset(seed=3)
+        expert = envs.expert_for(plain)
+        actions, seen = [], [obs]
+        for _ in range(12):
+            actions.append(expert.label())
+            obs, *_ = plain.step(actions[-1])
+            seen.append(obs)
+        plain.close()
+        rich = envs.make(envs.load_scenario(name, observation={o: True for o in options}),
+                         seed=0)
+        obs, infos = rich.reset(seed=3)
+        names = rich.observer.feature_names()
+        gap, scale = names.index("leader_gap"), rich.cfg["observation"]["distance_scale"]
+        checked = 0
+        for t in range(13):
+            for agent, o in obs.items():
+                np.testing.assert_array_equal(o[:42], seen[t][agent])
+                record = infos[agent]["record"]
+                if o[names.index("leader_present")] and 0 < record["gap"] < 9 * scale:
+                    assert o[gap] * scale == pytest.approx(record["gap"], abs=1e-3)
+                    checked += 1
+            if t < 12:
+                obs, _, _, _, infos = rich.step(actions[t])
+        assert checked > 0
+    finally:
+        rich is not None and rich.close()
+
+
+def test_route_block_tells_the_turn_each_intersection_agent_then_makes():
+    """The sign of the final turn at the start is the way the expert then turns (heading change
+    of the kinematic record, + left), for every agent that gets through the crossing."""
+    env = envs.make(envs.load_scenario("intersection", observation={"route": True}), seed=0)
+    try:
+        obs, infos = env.reset(seed=1)
+        sin = env.observer.feature_names().index("final_turn_sin")
+        announced = {a: float(o[sin]) for a, o in obs.items()}
+        first = {a: infos[a]["record"]["heading"] for a in obs}
+        last = dict(first)
+        expert = envs.expert_for(env)
+        while env.agents:
+            obs, _, _, _, infos = env.step(expert.label())
+            last.update({a: i["record"]["heading"] for a, i in infos.items()})
+        turned = {a: float(np.angle(np.exp(1j * (last[a] - first[a])))) for a in first}
+        made = [a for a in first if abs(turned[a]) > 1.0 or abs(announced[a]) < 0.1]
+        assert made, "no agent got through the crossing"
+        for a in made:
+            expected = 0.0 if abs(turned[a]) < 0.5 else float(np.sign(turned[a]))
+            assert announced[a] == pytest.approx(expected, abs=1e-3), (a, turned[a])
+    finally:
+        env.close()
