@@ -29,6 +29,7 @@ from roadmimic import agents, envs
 from roadmimic.agents.api import Budget
 from roadmimic.bench.yamlfile import read_mapping
 from roadmimic.envs import seeding
+from roadmimic.envs.scenario import OBSERVATION_OPTIONS
 
 SUITES_DIR = Path(__file__).with_name("suites")
 # The normalisation references every board needs (bench/leaderboard.py): expert = 1, random = 0.
@@ -195,11 +196,14 @@ def load_suite(name_or_path: str | Path) -> Suite:
 
 
 def _spaces(cfg: dict[str, Any]) -> dict[str, Any]:
-    """What fixes a split's observation and action spaces and their meaning."""
+    """What fixes a split's observation and action spaces and their meaning (observation
+    options that are off, or that a backend does not have, are no difference)."""
     action = cfg["action"]
     keys = ("mode", "accel_range") + (("accel_bins",) if action["mode"] == "accel_lane"
                                       else ("steer_max",))
-    return {"observation": cfg["observation"], **{f"action.{k}": action[k] for k in keys}}
+    observation = {f"observation.{k}": v for k, v in cfg["observation"].items()
+                   if not (k in OBSERVATION_OPTIONS and not v)}
+    return {**observation, **{f"action.{k}": action[k] for k in keys}}
 
 
 def _transfers(item: dict, scenario: envs.Scenario, at: str) -> tuple[tuple[str, str], ...]:
@@ -221,11 +225,11 @@ def _transfers(item: dict, scenario: envs.Scenario, at: str) -> tuple[tuple[str,
             raise SuiteError(f"{where}: {name} has no split {split!r} "
                              f"(has: {', '.join(other.splits)})")
         mine, theirs = _spaces(scenario.config("train")), _spaces(other.config(split))
-        differ = [k for k in mine if mine[k] != theirs.get(k)]
+        differ = [k for k in dict.fromkeys([*mine, *theirs]) if mine.get(k) != theirs.get(k)]
         if differ:
             raise SuiteError(f"{where}: {name}/{split} has another {differ[0]} than "
                              f"{scenario.name} ({theirs.get(differ[0])!r}, not "
-                             f"{mine[differ[0]]!r}): a policy cannot move between them")
+                             f"{mine.get(differ[0])!r}): a policy cannot move between them")
         if (other.name, split) in out:
             raise SuiteError(f"{where}: {target} is named twice")
         out.append((other.name, split))
