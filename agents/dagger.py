@@ -174,9 +174,6 @@ class DAgger(BC):
 
     def _mixture(self, beta: float, rng: np.random.Generator):
         """pi_i: per vehicle and step the expert's label with probability beta, else pi_hat's."""
-        if beta == 0:
-            return lambda obs, labels: self.act(obs)
-
         def act(obs, labels):
             mine = self.act(obs)
             return {a: labels[a] if rng.random() < beta else mine[a] for a in obs}
