@@ -36,6 +36,7 @@ HARD_BRAKE = -3.0  # [m/s²] DESIGN.md's hard-brake threshold
 GAP_CAP = 150.0  # [m] "no leader" and far leaders look alike to the occupancy features
 HEADWAY_CAP = 10.0  # [s]
 CURVE_POINTS = 60  # J(t) is stored at most at this many ages, for the board's plots
+ALPHA_MIN_SPAN = 10.0  # J(t) > 0 over at least a decade of ages for α to be fitted
 DEFAULT_HORIZONS = (1.0, 2.0, 4.0, 8.0, 16.0)  # [s]; those a split does not reach are nan
 
 
@@ -174,7 +175,8 @@ def split_metrics(pair: PairedRollouts, *, horizons: tuple[float, ...] = DEFAULT
     m.update(rmse_beta=float(beta), rmse_beta_r2=float(beta_r2))
     j = metrics.mistakes_so_far(mistakes_by_trajectory(learner, pair.codec))
     ages = np.arange(1, len(j) + 1)
-    alpha, r2 = metrics.fit_power_law(ages, j)
+    # α only where mistakes span a decade of ages: a handful of late ones tell no growth law
+    alpha, r2 = metrics.fit_power_law(ages, j, min_span=ALPHA_MIN_SPAN)
     m.update(mistakes_alpha=float(alpha), mistakes_alpha_r2=float(r2),
              mistakes_per_vehicle=float(j[-1]) if len(j) else float("nan"))
 

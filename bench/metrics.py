@@ -510,7 +510,7 @@ def mistakes_so_far(mistakes: Sequence[np.ndarray]) -> np.ndarray:
     return np.cumsum(total / np.maximum(alive, 1))
 
 
-def fit_power_law(t: np.ndarray, j: np.ndarray) -> tuple[float, float]:
+def fit_power_law(t: np.ndarray, j: np.ndarray, *, min_span: float = 1.0) -> tuple[float, float]:
     """Exponent α of J(t) ∝ t^α: least squares on ``log J = log c + α log t``.
 
     A constant per-step mistake rate ε gives J = εt, α ≈ 1 (DAgger's O(εT)); a per-step rate that
@@ -523,17 +523,21 @@ def fit_power_law(t: np.ndarray, j: np.ndarray) -> tuple[float, float]:
     Args:
         t: horizons (steps or seconds); only points with t > 0 and J > 0 (finite) are used.
         j: J(t), e.g. from ``mistakes_so_far``, or RMSE(t).
+        min_span: the usable t must cover at least this ratio (largest / smallest): a J(t) that
+            is 0 until late in the horizon (a policy with a handful of mistakes) leaves a short
+            stretch whose slope says nothing about growth; 10 asks for a decade.
 
     Returns:
         ``(alpha, r2)``: the slope and the coefficient of determination of the log-log fit;
-        ``(nan, nan)`` with fewer than 3 usable points or a single distinct t.
+        ``(nan, nan)`` with fewer than 3 usable points, a single distinct t, or usable t that
+        span less than ``min_span``.
     """
     t, j = np.asarray(t, dtype=float).ravel(), np.asarray(j, dtype=float).ravel()
     if t.shape != j.shape:
         raise ValueError(f"t and j have different lengths: {t.size} and {j.size}")
     usable = np.isfinite(t) & np.isfinite(j) & (t > 0) & (j > 0)
     log_t, log_j = np.log(t[usable]), np.log(j[usable])
-    if log_t.size < 3 or np.ptp(log_t) == 0:
+    if log_t.size < 3 or np.ptp(log_t) == 0 or np.ptp(log_t) < math.log(min_span):
         return math.nan, math.nan
     alpha, intercept = np.polyfit(log_t, log_j, 1)
     residual = float(np.sum((log_j - (alpha * log_t + intercept)) ** 2))

@@ -101,8 +101,18 @@ class ActionCodec:
         ``expert_commands`` (N, 2) where known (``envs.Expert.last_commands``), else its
         ``labels`` decoded. Against the unquantised command a learner in the bin next to the
         expert's is not wrong when the expert's acceleration lies near the edge between them."""
-        expert = self.commands(labels) if expert_commands is None else expert_commands
+        expert = self.commands(labels) if expert_commands is None else self.clip(expert_commands)
         return command_errors(self.commands(actions), expert, self.mode)
+
+    def clip(self, commands: np.ndarray) -> np.ndarray:
+        """Commands (N, 2) held to what an action can express: acceleration within
+        ``accel_range``, steering within ``steer_max`` (an expert may ask for more; its action,
+        as ``encode`` makes it, cannot)."""
+        out = np.array(commands, dtype=float).reshape(-1, 2)
+        out[:, 0] = np.clip(out[:, 0], *self.accel_range)
+        if self.mode == "accel_steer":
+            out[:, 1] = np.clip(out[:, 1], -self.steer_max, self.steer_max)
+        return out
 
     def mistakes(self, actions: np.ndarray, labels: np.ndarray,
                  expert_commands: np.ndarray | None = None) -> np.ndarray:

@@ -159,3 +159,21 @@ def test_shift_metrics_use_physical_errors_and_keep_exact_agreement():
     assert m["agreement_expert_states"] == pytest.approx(0.75)
     assert m["shift_ratio"] == pytest.approx((0.5 + 0.01) / (0.25 + 0.01))
     assert math.isnan(m["steer_error_on_policy"])
+
+
+@pytest.mark.parametrize("name, horizon", [("merge", 20), ("highway", 4), ("ring", 4)])
+def test_the_expert_makes_no_mistakes_against_its_own_commands(name, horizon, short_scenario):
+    """Its action is its command quantised (accel_lane) or held to the steering limit
+    (accel_steer: on the merge the expert asks for up to 1.05 rad, steer_max is 0.3), never a
+    mistake."""
+    from roadmimic import envs
+    from roadmimic.agents.data.rollout import collect
+
+    env = envs.make(short_scenario(name, horizon), seed=0)
+    try:
+        roll = collect(env, lambda obs, labels: labels, episodes=1, seed=1000,
+                       oracle=envs.expert_for(env))
+    finally:
+        env.close()
+    assert roll.commands is not None and len(roll.commands) == len(roll.labels) > 0
+    assert not env.codec.mistakes(roll.transitions.actions, roll.labels, roll.commands).any()

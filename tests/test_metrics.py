@@ -299,6 +299,15 @@ def test_fit_power_law_needs_three_usable_points():
     assert not math.isnan(fit_power_law(t, np.array([5.0, 1.0, 2.0, 3.0]))[0])
 
 
+def test_fit_power_law_can_ask_for_a_decade_of_usable_points():
+    j = np.zeros(200)
+    j[150:] = np.arange(1, 51)  # no mistake until age 150: 150..199 is not a decade
+    assert math.isnan(fit_power_law(T, j, min_span=10)[0])
+    assert not math.isnan(fit_power_law(T, j)[0])
+    j[15:] = np.arange(1, 186)
+    assert not math.isnan(fit_power_law(T, j, min_span=10)[0])
+
+
 def test_mistakes_so_far_averages_over_trajectories_alive():
     j = mistakes_so_far([np.array([1, 0, 1], dtype=bool), np.array([0, 0], dtype=bool)])
     np.testing.assert_allclose(j, [0.5, 0.5, 1.5])
