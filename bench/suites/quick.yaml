@@ -6,8 +6,10 @@ name: quick
 version: 1
 description: Every method on ring, highway and merge, 2 seeds, small budgets (<= 15 min on 2 cores)
 scenarios:
-  - {name: ring, splits: [train, crowded], transfer: [highway]}   # cross-simulator: SUMO -> highway-env
-  - {name: highway, splits: [train, dense], transfer: [ring]}     # and back
+  - {name: ring, splits: [train, crowded]}
+  # cross-simulator shift, highway-env -> SUMO (5 s a run; SUMO -> highway-env would add a
+  # highway evaluation, ~10 s, to every ring run: the standard suite has both directions)
+  - {name: highway, splits: [train, dense], transfer: [ring]}
   - {name: merge, splits: [train]}
 methods: [expert, random, constant_velocity, bc, dagger, apprenticeship, airl, gail, gaifo]
 seeds: 2
