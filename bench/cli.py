@@ -125,7 +125,11 @@ def cmd_scenarios_preview(args: argparse.Namespace) -> int:
 
 def cmd_scenarios_learnability(args: argparse.Namespace) -> int:
     """Ceilings of BC and k-nearest neighbours on held-out expert states (bench/learnability)."""
+    import torch
+
     from roadmimic.bench import learnability
+
+    torch.set_num_threads(1)  # small networks: more threads only oversubscribe the cores
 
     scenario = envs.load_scenario(args.name)
     split = _split(scenario, args.split)
@@ -657,8 +661,7 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     try:
         args = build_parser().parse_args(argv)
-        if args.command in ("train", "evaluate", "run", "submit", "verify") or getattr(
-                args, "func", None) is cmd_scenarios_learnability:
+        if args.command in ("train", "evaluate", "run", "submit", "verify"):
             import torch
 
             # the networks are small: extra threads only add overhead, and on a shared
