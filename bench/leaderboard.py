@@ -285,14 +285,23 @@ def _validity(methods: dict[str, Any], ranks: dict[str, int], scenarios: list[st
             b, d = methods["bc"]["per_scenario"][sc], methods["dagger"]["per_scenario"][sc]
             rows[sc] = {"error_on_policy": {"bc": b["error_on_policy"],
                                             "dagger": d["error_on_policy"]},
-                        "dagger_error_below_bc": d["error_on_policy"] < b["error_on_policy"],
+                        "dagger_error_below_bc": _less(d["error_on_policy"], b["error_on_policy"]),
                         "mistakes_alpha": {"bc": b["mistakes_alpha"],
                                            "dagger": d["mistakes_alpha"]},
-                        "bc_alpha_above_dagger": b["mistakes_alpha"] > d["mistakes_alpha"],
+                        "bc_alpha_above_dagger": _less(d["mistakes_alpha"], b["mistakes_alpha"]),
                         "rmse_beta": {"bc": b["rmse_beta"], "dagger": d["rmse_beta"]},
-                        "bc_beta_above_dagger": b["rmse_beta"] > d["rmse_beta"]}
+                        "bc_beta_above_dagger": _less(d["rmse_beta"], b["rmse_beta"])}
         out["bc_vs_dagger"] = rows
     return out
+
+
+def _less(a: float, b: float) -> bool | None:
+    """``a < b``, or None when either is not a number (e.g. no α: no mistakes to grow)."""
+    return a < b if math.isfinite(a) and math.isfinite(b) else None
+
+
+def _holds(value: bool | None, word: str) -> str:
+    return "n/a" if value is None else (word if value else f"NOT {word}")
 
 
 def _fmt(ci: tuple[float, float, float] | list[float]) -> str:
@@ -373,11 +382,11 @@ def render_readme(suite: str, board: dict[str, Any], runs: list[dict[str, Any]])
     for sc, row in v.get("bc_vs_dagger", {}).items():
         e, a, b = row["error_on_policy"], row["mistakes_alpha"], row["rmse_beta"]
         lines.append(f"- {sc}: DAgger's on-policy error {e['dagger']:.3f} vs BC's {e['bc']:.3f} "
-                     f"({'lower' if row['dagger_error_below_bc'] else 'NOT lower'}); BC's α "
+                     f"({_holds(row['dagger_error_below_bc'], 'lower')}); BC's α "
                      f"{a['bc']:.2f} vs DAgger's {a['dagger']:.2f} "
-                     f"({'higher' if row['bc_alpha_above_dagger'] else 'NOT higher'}); BC's β "
+                     f"({_holds(row['bc_alpha_above_dagger'], 'higher')}); BC's β "
                      f"{b['bc']:.2f} vs DAgger's {b['dagger']:.2f} "
-                     f"({'higher' if row['bc_beta_above_dagger'] else 'NOT higher'})")
+                     f"({_holds(row['bc_beta_above_dagger'], 'higher')})")
     lines += ["", "![headline and families](plots/families.png)", ""]
     return "\n".join(lines) + "\n"
 
