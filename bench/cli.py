@@ -131,15 +131,18 @@ def _number(name: str, lo: float, hi: float) -> Callable[[str], float]:
     return parse
 
 
-def _workers_list(text: str) -> list[int]:
-    parse = _whole("--workers", 1, MAX_WORKERS)
-    try:
-        counts = [parse(part) for part in text.split(",")]
-    except argparse.ArgumentTypeError:
-        raise argparse.ArgumentTypeError(f"--workers must be whole numbers in [1, "
-                                         f"{MAX_WORKERS}] separated by commas, got {text!r}"
-                                         ) from None
-    return counts
+def _whole_list(name: str, lo: int, hi: int) -> Callable[[str], list[int]]:
+    def parse(text: str) -> list[int]:
+        one = _whole(name, lo, hi)
+        try:
+            return [one(part) for part in text.split(",")]
+        except argparse.ArgumentTypeError:
+            raise argparse.ArgumentTypeError(f"{name} must be whole numbers in [{lo}, {hi}] "
+                                             f"separated by commas, got {text!r}") from None
+    return parse
+
+
+_workers_list = _whole_list("--workers", 1, MAX_WORKERS)
 
 
 # --- options shared by several commands ---------------------------------------------------------
@@ -283,6 +286,25 @@ def cmd_scenarios_preview(args: argparse.Namespace) -> Output:
     frames = preview(args.name, Path(args.out), split=_split(scenario, args.split),
                      steps=args.steps, seed=args.seed)
     return Output({"out": args.out, "frames": frames}, [f"wrote {args.out} ({frames} frames)"])
+
+
+def cmd_scenarios_learnability(args: argparse.Namespace) -> Output:
+    """Ceilings of BC and k-nearest neighbours on held-out expert states (bench/learnability)."""
+    import torch
+
+    from roadmimic.bench import learnability
+
+    torch.set_num_threads(1)  # small networks: more threads only oversubscribe the cores
+    scenario = envs.load_scenario(args.name)
+    split = _split(scenario, args.split)
+    options = [o.strip() for o in args.options.split(",") if o.strip()] if args.options else []
+    if options:  # a bad name is refused by the scenario schema, naming the field
+        with _given_as("--options"):
+            envs.load_scenario(args.name, observation={o: True for o in options})
+    report = learnability.learnability(args.name, episodes=args.episodes,
+                                       held_out=args.held_out, seed=args.seed, split=split,
+                                       options=options, progress=_progress(args))
+    return Output(report, learnability.render(report).rstrip("\n").split("\n"))
 
 
 # --- demonstrations ----------------------------------------------------------------------------
@@ -667,6 +689,20 @@ def _add_scenarios(top: Any) -> None:
     _seed_option(p)
     _json_option(p)
     p.set_defaults(func=cmd_scenarios_preview)
+
+    p = sub.add_parser("learnability", help="how well BC and k-NN copy the expert from its "
+                                            "observation, as the data grows")
+    _scenario_option(p)
+    p.add_argument("--episodes", type=_whole_list("--episodes", 1, MAX_EPISODES),
+                   default=[10, 40, 160], metavar="N,N,...",
+                   help="demonstration episodes per size (default 10,40,160)")
+    _episodes_option(p, name="--held-out", default=20)
+    p.add_argument("--options", default=None, metavar="A,B",
+                   help="opt-in observation blocks to switch on: lane_neighbours, lane_end, "
+                        "route, signals (SUMO)")
+    _seed_option(p)
+    _json_option(p)
+    p.set_defaults(func=cmd_scenarios_learnability)
 
 
 def _add_demos(top: Any) -> None:

@@ -8,15 +8,24 @@ the references cannot separate, e.g. off-road when neither leaves the road, are 
 **headline** is the mean of the five
 family scores on the ``train`` split:
 
-- ``covariate_shift``: expert disagreement on the learner's own states (``error_on_policy``);
-- ``compounding``: position and speed RMSE against the paired expert at the longest horizon;
+- ``covariate_shift``: expert disagreement on the learner's own states (``error_on_policy``: the
+  share of steps whose action error is past the tolerances of ``metrics.action_mistakes``,
+  |Δa| > 0.75 m/s², a lane mismatch or |Δδ| > 0.05 rad);
+- ``compounding``: position and speed RMSE against the paired expert at the longest horizon the
+  split reaches (finite for the run and both references);
 - ``occupancy``: classifier two-sample AUC and MMD² of state features;
 - ``realism``: the WOSAC-style realism meta-metric;
 - ``safety``: collision, off-road and hard-brake rates, and progress relative to the expert.
 
-``shift`` is the headline on the scenario's shift splits (mean over them). Aggregation follows
+``shift`` is the headline on the scenario's shift splits (mean over them); ``transfer`` the
+headline on the suite's cross-simulator transfer splits (``bench.suites``: trained on one
+scenario, driven on another with the same spaces), kept apart from ``shift``. Aggregation follows
 rliable: the interquartile mean over (scenario × seed) with stratified-bootstrap 95% CIs, and the
 pairwise probability of improvement; methods whose headline CIs overlap share a rank.
+
+Growth laws, raw (not normalised, they have no reference scale): per method and scenario the mean
+over seeds, with a bootstrap 95% CI over seeds, of α (J(t) ∝ t^α, mistakes so far) and β
+(RMSE(t) ∝ t^β, position error against the paired expert) on the ``train`` split.
 
 Output: ``README.md`` (ranked table), ``results.json`` (everything machine-readable), ``index.html``
 and ``plots/`` (compounding-error curves, mistakes-so-far, per-family CIs, realism histograms,
@@ -39,7 +48,7 @@ from typing import Any
 import numpy as np
 
 from roadmimic.bench import ranking, results
-from roadmimic.bench.suites import REFERENCE_METHODS
+from roadmimic.bench.suites import REFERENCE_METHODS, TRANSFER_PREFIX
 from roadmimic.envs import outputs
 from roadmimic.envs.userinput import InputError, Problem, to_json
 
@@ -49,16 +58,27 @@ BOARD_SCHEMA = 1
 # the headline. -1 = "as far below random as random is below the expert".
 SCORE_FLOOR = -1.0
 FAMILIES = ("covariate_shift", "compounding", "occupancy", "realism", "safety")
+# the train-split metrics the per-scenario table shows (mean over seeds)
+PER_SCENARIO = ("error_on_policy", "error_expert_states", "shift_ratio", "accel_error_on_policy",
+                "lane_error_on_policy", "steer_error_on_policy", "agreement_on_policy",
+                "mistakes_alpha", "rmse_beta", "collision_rate", "progress", "c2st_auc",
+                "realism_meta")
 
 
 class LeaderboardError(InputError):
     """RunResults that cannot make a board; the message names the file."""
 
 
-def family_metrics(metrics: dict[str, float]) -> dict[str, list[str]]:
-    """Which metric keys make up each family (the compounding ones depend on the horizons)."""
+def family_metrics(metrics: dict[str, float], *references: dict[str, float]
+                   ) -> dict[str, list[str]]:
+    """Which metric keys make up each family. The compounding ones are at the longest horizon
+    whose position RMSE is finite in ``metrics`` and in every one of ``references`` (a horizon
+    longer than the split's episodes has no pairs)."""
+    def reached(key: str) -> bool:
+        return all(math.isfinite(m.get(key, math.nan)) for m in (metrics, *references))
+
     horizons = sorted(float(k.removeprefix("position_rmse_").removesuffix("s"))
-                      for k in metrics if k.startswith("position_rmse_"))
+                      for k in metrics if k.startswith("position_rmse_") and reached(k))
     longest = f"{horizons[-1]:g}s" if horizons else "none"
     return {
         "covariate_shift": ["error_on_policy"],
@@ -108,14 +128,15 @@ def _finite_mean(values: list[float]) -> float:
 
 def _family_scores(metrics: dict[str, float], ref: dict[str, dict]) -> dict[str, Any]:
     """Normalised (and floored) metrics, their family means and the headline."""
+    families = family_metrics(metrics, ref["expert"], ref["random"])
     per_metric = {}
-    for k in dict.fromkeys(k for keys in family_metrics(metrics).values() for k in keys):
+    for k in dict.fromkeys(k for keys in families.values() for k in keys):
         if k in metrics and k in ref["expert"] and k in ref["random"]:
             v = ranking.normalise(metrics[k], expert=ref["expert"][k], reference=ref["random"][k])
             per_metric[k] = max(v, SCORE_FLOOR) if math.isfinite(v) else math.nan
     out: dict[str, Any] = {
         family: _finite_mean([per_metric[k] for k in keys if k in per_metric])
-        for family, keys in family_metrics(metrics).items()}
+        for family, keys in families.items()}
     out["headline"] = _finite_mean(list(out.values()))
     out["metrics"] = per_metric
     return out
@@ -133,8 +154,12 @@ def score_runs(runs: list[dict[str, Any]]) -> dict[str, Any]:
                 raise LeaderboardError(Problem(f"no expert and random runs for {scenario}/{split}"
                                                " to normalise against", where=r["_file"]))
             r["scores"][split] = _family_scores(s["metrics"], ref)
-        shift = [r["scores"][sp]["headline"] for sp in r["scores"] if sp != "train"]
-        r["scores"]["shift"] = {"headline": _finite_mean(shift)}
+        own = [sp for sp in r["splits"] if sp != "train" and not sp.startswith(TRANSFER_PREFIX)]
+        moved = [sp for sp in r["splits"] if sp.startswith(TRANSFER_PREFIX)]
+        r["scores"]["shift"] = {"headline": _finite_mean([r["scores"][sp]["headline"]
+                                                          for sp in own])}
+        r["scores"]["transfer"] = {"headline": _finite_mean([r["scores"][sp]["headline"]
+                                                             for sp in moved])}
     return {f"{k[0]}/{k[1]}": v for k, v in refs.items()}
 
 
@@ -178,21 +203,21 @@ def aggregate(runs: list[dict[str, Any]], *, reps: int = 2000, seed: int = 0) ->
             if tasks:
                 entry["metric_scores"][key] = ranking.stratified_bootstrap_ci(
                     tasks, reps=reps, seed=seed)
-        shift = [t[np.isfinite(t)] for t in _per_task(rs, scenarios, "shift", "headline")]
-        shift = [t for t in shift if len(t)]
-        entry["shift"] = (ranking.stratified_bootstrap_ci(shift, reps=reps, seed=seed)
-                          if shift else (math.nan,) * 3)
+        for key in ("shift", "transfer"):
+            tasks = [t[np.isfinite(t)] for t in _per_task(rs, scenarios, key, "headline")]
+            tasks = [t for t in tasks if len(t)]
+            entry[key] = (ranking.stratified_bootstrap_ci(tasks, reps=reps, seed=seed)
+                          if tasks else (math.nan,) * 3)
         res = [r["resources"] for r in rs]
         entry["resources"] = {k: float(np.mean([x.get(k, 0) or 0 for x in res]))
                               for k in ("demo_transitions", "env_steps", "expert_queries",
                                         "train_seconds", "eval_seconds")}
         entry["per_scenario"] = {
-            sc: {k: _finite_mean([r["splits"]["train"]["metrics"][k] for r in rs
+            sc: {k: _finite_mean([r["splits"]["train"]["metrics"].get(k, math.nan) for r in rs
                                   if r["scenario"]["name"] == sc])
-                 for k in ("error_on_policy", "error_expert_states", "shift_ratio",
-                           "mistakes_alpha", "collision_rate", "progress", "c2st_auc",
-                           "realism_meta")}
+                 for k in PER_SCENARIO}
             for sc in scenarios}
+        entry["growth"] = _growth(rs, scenarios, reps=reps, seed=seed)
         entry["per_split"] = {  # shift robustness: the headline on every split
             f"{sc}/{split}": _finite_mean([r["scores"][split]["headline"] for r in rs
                                            if r["scenario"]["name"] == sc
@@ -219,6 +244,26 @@ def aggregate(runs: list[dict[str, Any]], *, reps: int = 2000, seed: int = 0) ->
             "probability_of_improvement": poi, "validity": _validity(methods, ranks, scenarios)}
 
 
+def _growth(runs: list[dict[str, Any]], scenarios: list[str], *, reps: int, seed: int
+            ) -> dict[str, dict[str, tuple[float, float, float]]]:
+    """Per scenario, α of J(t) and β of RMSE(t) on the train split: the mean over seeds and its
+    bootstrap 95% CI over seeds (NaN where no seed has a fit, e.g. the expert's J(t) = 0)."""
+    def mean(tasks: list[np.ndarray]) -> float:
+        return float(np.mean(tasks[0]))
+
+    out = {}
+    for sc in scenarios:
+        out[sc] = {}
+        for name, key in (("alpha", "mistakes_alpha"), ("beta", "rmse_beta")):
+            values = np.asarray([r["splits"]["train"]["metrics"].get(key, math.nan)
+                                 for r in runs if r["scenario"]["name"] == sc], dtype=float)
+            values = values[np.isfinite(values)]
+            out[sc][name] = (ranking.stratified_bootstrap_ci([values], mean, reps=reps,
+                                                             seed=seed)
+                             if len(values) else (math.nan,) * 3)
+    return out
+
+
 def _validity(methods: dict[str, Any], ranks: dict[str, int], scenarios: list[str]
               ) -> dict[str, Any]:
     """What theory predicts the board should show, checked — reported, never tuned for."""
@@ -234,12 +279,23 @@ def _validity(methods: dict[str, Any], ranks: dict[str, int], scenarios: list[st
             b, d = methods["bc"]["per_scenario"][sc], methods["dagger"]["per_scenario"][sc]
             rows[sc] = {"error_on_policy": {"bc": b["error_on_policy"],
                                             "dagger": d["error_on_policy"]},
-                        "dagger_error_below_bc": d["error_on_policy"] < b["error_on_policy"],
+                        "dagger_error_below_bc": _less(d["error_on_policy"], b["error_on_policy"]),
                         "mistakes_alpha": {"bc": b["mistakes_alpha"],
                                            "dagger": d["mistakes_alpha"]},
-                        "bc_alpha_above_dagger": b["mistakes_alpha"] > d["mistakes_alpha"]}
+                        "bc_alpha_above_dagger": _less(d["mistakes_alpha"], b["mistakes_alpha"]),
+                        "rmse_beta": {"bc": b["rmse_beta"], "dagger": d["rmse_beta"]},
+                        "bc_beta_above_dagger": _less(d["rmse_beta"], b["rmse_beta"])}
         out["bc_vs_dagger"] = rows
     return out
+
+
+def _less(a: float, b: float) -> bool | None:
+    """``a < b``, or None when either is not a number (e.g. no α: no mistakes to grow)."""
+    return a < b if math.isfinite(a) and math.isfinite(b) else None
+
+
+def _holds(value: bool | None, word: str) -> str:
+    return "n/a" if value is None else (word if value else f"NOT {word}")
 
 
 def _fmt(ci: tuple[float, float, float] | list[float]) -> str:
@@ -278,19 +334,35 @@ def render_readme(suite: str, board: dict[str, Any], runs: list[dict[str, Any]])
     lines += ["", "**Separated by the CIs** (better > worse): "
               + (", ".join(f"{a} > {b}" for a, b in pairs) if pairs else "none"), ""]
     lines += ["## Per scenario (train split, mean over seeds)", "",
+              "Errors are mistake rates past tolerance (|Δa| > 0.75 m/s², a lane mismatch, "
+              "|Δδ| > 0.05 rad); |Δa| and |Δδ| are mean errors on the learner's own states, "
+              "exact = exact agreement of the quantised actions there. α: J(t) ∝ t^α; β: "
+              "position RMSE(t) ∝ t^β; both with a 95% bootstrap CI over seeds.", "",
               "| scenario | method | error on own states | error on expert states | shift ratio "
-              "| α of J(t) | collisions | progress | C2ST AUC | realism |", "|" + "---|" * 10]
+              "| \\|Δa\\| own [m/s²] | lane/\\|Δδ\\| own | exact own | α of J(t) | β of RMSE(t) "
+              "| collisions | progress | C2ST AUC | realism |", "|---" * 14 + "|"]
     for sc in board["scenarios"]:
         for m in board["order"]:
             p = board["methods"][m]["per_scenario"][sc]
+            g = board["methods"][m]["growth"][sc]
+            lateral = (p["lane_error_on_policy"] if math.isfinite(p["lane_error_on_policy"])
+                       else p["steer_error_on_policy"])
             lines.append(f"| {sc} | {m} | {p['error_on_policy']:.3f} | "
                          f"{p['error_expert_states']:.3f} | {p['shift_ratio']:.2f} | "
-                         f"{p['mistakes_alpha']:.2f} | {p['collision_rate']:.3f} | "
+                         f"{p['accel_error_on_policy']:.2f} | {lateral:.3f} | "
+                         f"{p['agreement_on_policy']:.3f} | {_fmt(g['alpha'])} | "
+                         f"{_fmt(g['beta'])} | {p['collision_rate']:.3f} | "
                          f"{p['progress']:.2f} | {p['c2st_auc']:.2f} | {p['realism_meta']:.3f} |")
     v = board["validity"]
     columns = list(next(iter(board["methods"].values()))["per_split"]) if board["methods"] else []
     lines += ["", "## Shift robustness (headline per split, mean over seeds)", "",
-              "| method | " + " | ".join(columns) + " |", "|" + "---|" * (len(columns) + 1)]
+              "A shift split changes the scenario (denser traffic, other background drivers, a "
+              "longer horizon) and keeps the policy trained on `train`. A column `a → b` is a "
+              "transfer: the policy trained on scenario a driving scenario b on the other "
+              "simulator (same observation and action spaces), scored against b's expert and "
+              "random.", "",
+              "| method | " + " | ".join(_split_title(c) for c in columns) + " |",
+              "|" + "---|" * (len(columns) + 1)]
     for m in board["order"]:
         per = board["methods"][m]["per_split"]
         lines.append(f"| {m} | " + " | ".join(f"{per.get(c, math.nan):.2f}" for c in columns)
@@ -302,13 +374,23 @@ def render_readme(suite: str, board: dict[str, Any], runs: list[dict[str, Any]])
                      f"random ranks last: **{'yes' if v['random_bottom'] else 'no'}**"
                      + (f" (ranked below it: {', '.join(below)})" if below else ""))
     for sc, row in v.get("bc_vs_dagger", {}).items():
-        e, a = row["error_on_policy"], row["mistakes_alpha"]
+        e, a, b = row["error_on_policy"], row["mistakes_alpha"], row["rmse_beta"]
         lines.append(f"- {sc}: DAgger's on-policy error {e['dagger']:.3f} vs BC's {e['bc']:.3f} "
-                     f"({'lower' if row['dagger_error_below_bc'] else 'NOT lower'}); BC's α "
+                     f"({_holds(row['dagger_error_below_bc'], 'lower')}); BC's α "
                      f"{a['bc']:.2f} vs DAgger's {a['dagger']:.2f} "
-                     f"({'higher' if row['bc_alpha_above_dagger'] else 'NOT higher'})")
+                     f"({_holds(row['bc_alpha_above_dagger'], 'higher')}); BC's β "
+                     f"{b['bc']:.2f} vs DAgger's {b['dagger']:.2f} "
+                     f"({_holds(row['bc_beta_above_dagger'], 'higher')})")
     lines += ["", "![headline and families](plots/families.png)", ""]
     return "\n".join(lines) + "\n"
+
+
+def _split_title(column: str) -> str:
+    """``ring/transfer:highway`` -> ``ring → highway``; other columns as they are."""
+    scenario, _, split = column.partition("/")
+    if split.startswith(TRANSFER_PREFIX):
+        return f"{scenario} → {split.removeprefix(TRANSFER_PREFIX)}"
+    return column
 
 
 def render_plots(board: dict[str, Any], runs: list[dict[str, Any]], plots: Path) -> list[str]:

@@ -17,10 +17,12 @@ from pathlib import Path
 from typing import Any
 
 from roadmimic import agents
+from roadmimic.bench.suites import TRANSFER_PREFIX
 from roadmimic.bench.training import BUDGET
 from roadmimic.envs import outputs, seeding
 from roadmimic.envs.userinput import (
     ANY,
+    NAME,
     Field,
     InputError,
     Validator,
@@ -38,6 +40,10 @@ _COUNT = Field(int, min=0, max=2**62)
 _SEED = Field(int, "a seed", min=0, max=seeding.SEED_LIMIT)
 _HORIZONS = Field(list, "horizons [s]", min_items=1, max_items=32,
                   items=Field((int, float), required=True, above=0, max=3600))
+# a split of the run's scenario, or another scenario's split a policy is moved to (bench.suites)
+_SPLIT_KEY = Field(str, "split", required=True, pattern=re.compile(
+    rf"({re.escape(TRANSFER_PREFIX)})?{NAME.pattern}(/{NAME.pattern})?"),
+    rule="a split name, or transfer:scenario[/split]")
 _HEX16 = Field(str, pattern=re.compile(r"[0-9a-f]{16}"), rule="16 hexadecimal digits")
 _HEX64 = Field(str, pattern=re.compile(r"[0-9a-f]{64}"), rule="64 hexadecimal digits")
 
@@ -51,9 +57,12 @@ RUN_SPEC: dict[str, Field] = {
     "settings": Field(dict, "method settings", required=True),
     "seed": Field(int, "run seed", required=True, min=0, max=10**6),
     "splits": Field(list, "splits", required=True, min_items=1, max_items=32, unique=True,
-                    items=name_field("split", required=True)),
-    "eval_seeds": Field(dict, "evaluation seed per split", required=True, keys=name_field("split"),
+                    items=_SPLIT_KEY),
+    "eval_seeds": Field(dict, "evaluation seed per split", required=True, keys=_SPLIT_KEY,
                         values=_SEED),
+    "transfers": Field(dict, "transfer split -> [target scenario, target split]",
+                       keys=_SPLIT_KEY, values=Field(list, length=2, items=name_field(
+                           "scenario or split", required=True))),
     "eval_episodes": Field(int, "evaluation episodes", required=True, min=1, max=10_000),
     "horizons": Field(list, "horizons [s]", required=True, min_items=1, max_items=32,
                       items=Field((int, float), required=True, above=0, max=3600)),
@@ -67,6 +76,7 @@ RUN_SPEC: dict[str, Field] = {
 
 _SPLIT_RESULT: dict[str, Field] = {
     "split": name_field("split", required=True),
+    "scenario": name_field("the scenario evaluated on, when another (a transfer split)"),
     "seed": _SEED,
     "episodes": Field(int, "episodes", required=True, min=1, max=10_000),
     "metrics": Field(dict, "metrics", required=True, keys=Field(str, max_length=100),
@@ -103,7 +113,7 @@ RUN_RESULT: dict[str, Field] = {
     "submission": name_field("submission name"),
     "resources": Field(dict, "resources used", required=True, keys=Field(str, max_length=100),
                        values=Field((int, float), min=0)),
-    "splits": Field(dict, "results per split", required=True, keys=name_field("split"),
+    "splits": Field(dict, "results per split", required=True, keys=_SPLIT_KEY,
                     values=Field(dict, required=True, schema=_SPLIT_RESULT, others=Field(ANY))),
     "spec": Field(dict, "the run's spec", required=True, schema=RUN_SPEC),
     "provenance": Field(dict, "provenance", required=True, others=Field(ANY), schema={

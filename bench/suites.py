@@ -7,11 +7,22 @@ for tests, ``quick`` runs every method on a few scenarios within 15 minutes on 2
 Evaluation seeds are fixed per scenario and split (``evaluation.seed`` offset by a stable hash of
 ``scenario/split``) and are checked to be disjoint from the demonstration episodes' seeds, so the
 learner is always measured on initial states it was not trained on.
+
+Transfer (cross-simulator) shift: a scenario entry may name ``transfer`` targets, other scenarios
+(``name`` or ``name/split``, default split ``train``) with the same observation and action spaces
+(the resolved ``observation`` mapping and the action mode, bins or steering limit, and range all
+equal). Each run of the entry is then also evaluated on every target, from the target's own
+evaluation seeds, as an extra split ``transfer:<name>`` (``transfer:<name>/<split>``): a policy
+trained on the SUMO ring driving highway-env's highway, say. It measures how much of what a method
+learnt survives a change of simulator — car-following and lane-change dynamics, background drivers
+and road all change at once — normalised like the target's own splits, since the references are
+the expert and random driving the target.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import re
 from pathlib import Path
 from typing import Any
 
@@ -20,6 +31,7 @@ from roadmimic.agents import settings as method_settings
 from roadmimic.agents.api import Budget
 from roadmimic.bench.training import BUDGET, DEFAULT_BUDGET
 from roadmimic.envs import seeding
+from roadmimic.envs.scenario import OBSERVATION_OPTIONS
 from roadmimic.envs.userinput import (
     NAME,
     NAME_RULE,
@@ -39,6 +51,9 @@ MAX_EPISODES = 10_000
 # evaluation seeds are offset per scenario split by up to this (envs.seeding.evaluation_seed)
 EVAL_SEED_SPREAD = 100_000
 
+# a transfer target: a scenario name, optionally /split
+TRANSFER_TARGET = re.compile(rf"{NAME.pattern}(/{NAME.pattern})?")
+
 # A suite file (docs/architecture.md#suites); settings are checked against each method's own
 SUITE: dict[str, Field] = {
     "name": name_field("suite name", required=True),
@@ -51,7 +66,12 @@ SUITE: dict[str, Field] = {
                                "name": name_field("scenario name", required=True),
                                "splits": Field(list, "splits to evaluate on", min_items=1,
                                                max_items=32, unique=True,
-                                               items=name_field("split", required=True))})),
+                                               items=name_field("split", required=True)),
+                               "transfer": Field(list, "other scenarios to evaluate on",
+                                                 max_items=16, items=Field(
+                                                     str, "a scenario name or name/split",
+                                                     required=True, pattern=TRANSFER_TARGET,
+                                                     rule="name or name/split"))})),
     "methods": Field(list, "methods", required=True, min_items=1, unique=True,
                      items=Field(str, "a method", required=True, choices=tuple(agents.METHODS))),
     "seeds": Field(int, "seeds per (scenario, method)", required=True, min=1, max=MAX_SEEDS),
@@ -74,10 +94,19 @@ class SuiteError(InputError):
     """A suite file that cannot be used; the message names the file and the field."""
 
 
+TRANSFER_PREFIX = "transfer:"
+
+
 @dataclasses.dataclass(frozen=True)
 class SuiteScenario:
     name: str
     splits: tuple[str, ...]
+    transfers: tuple[tuple[str, str], ...] = ()  # (target scenario, target split)
+
+    def transfer_splits(self) -> dict[str, tuple[str, str]]:
+        """Split key of each transfer target -> (target scenario, target split)."""
+        return {TRANSFER_PREFIX + (name if split == "train" else f"{name}/{split}"): (name, split)
+                for name, split in self.transfers}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -137,7 +166,8 @@ def load_suite(name_or_path: str | Path) -> Suite:
             v.problem(f"{at}.splits", "must include train")
         if any(sc.name == scenario.name for sc in scenarios):
             v.problem(f"{at}.name", f"{scenario.name!r} appears twice")
-        scenarios.append(SuiteScenario(scenario.name, splits))
+        scenarios.append(SuiteScenario(scenario.name, splits,
+                                       _transfers(item, scenario, f"{at}.transfer", v)))
     methods = tuple(data["methods"])
     for ref in REFERENCE_METHODS:
         if ref not in methods:
@@ -164,14 +194,56 @@ def load_suite(name_or_path: str | Path) -> Suite:
     return suite
 
 
+def _spaces(cfg: dict[str, Any]) -> dict[str, Any]:
+    """What fixes a split's observation and action spaces and their meaning (observation
+    options that are off, or that a backend does not have, are no difference)."""
+    action = cfg["action"]
+    keys = ("mode", "accel_range") + (("accel_bins",) if action["mode"] == "accel_lane"
+                                      else ("steer_max",))
+    observation = {f"observation.{k}": v for k, v in cfg["observation"].items()
+                   if not (k in OBSERVATION_OPTIONS and not v)}
+    return {**observation, **{f"action.{k}": action[k] for k in keys}}
+
+
+def _transfers(item: dict, scenario: envs.Scenario, at: str, v: Validator
+               ) -> tuple[tuple[str, str], ...]:
+    """The entry's ``transfer`` targets, each checked to load and to share the spaces."""
+    out: list[tuple[str, str]] = []
+    for j, target in enumerate(item.get("transfer") or []):
+        where = f"{at}[{j}]"
+        name, _, split = target.partition("/")
+        split = split or "train"
+        try:
+            other = envs.load_scenario(name)
+        except envs.ScenarioError as err:
+            v.problem(where, err.entries[0].what)
+            continue
+        if other.name == scenario.name:
+            v.problem(where, f"{name} is this entry's own scenario; list it in splits")
+        elif split not in other.splits:
+            v.problem(where, f"{name} has no split {split!r} (has: {', '.join(other.splits)})")
+        elif (other.name, split) in out:
+            v.problem(where, f"{target} is named twice")
+        else:
+            mine, theirs = _spaces(scenario.config("train")), _spaces(other.config(split))
+            differ = [k for k in dict.fromkeys([*mine, *theirs]) if mine.get(k) != theirs.get(k)]
+            if differ:
+                v.problem(where, f"{name}/{split} has another {differ[0]} than {scenario.name} "
+                                 f"({theirs.get(differ[0])!r}, not {mine.get(differ[0])!r}): "
+                                 "a policy cannot move between them")
+            else:
+                out.append((other.name, split))
+    return tuple(out)
+
+
 def _check_seeds_disjoint(suite: Suite, v: Validator) -> None:
     demo = set(seeding.dataset_episode_seeds(suite.demo_seed, suite.demo_episodes))
     for sc in suite.scenarios:
-        for split in sc.splits:
-            clash = demo & set(seeding.rollout_episode_seeds(suite.eval_seed_for(sc.name, split),
+        for name, split in [(sc.name, split) for split in sc.splits] + list(sc.transfers):
+            clash = demo & set(seeding.rollout_episode_seeds(suite.eval_seed_for(name, split),
                                                              suite.eval_episodes))
             if clash:
-                v.problem("evaluation.seed", f"{sc.name}/{split} would evaluate on "
+                v.problem("evaluation.seed", f"{name}/{split} would evaluate on "
                                              f"demonstration episode seed {min(clash)}; pick "
                                              "another seed")
     v.raise_problems(SuiteError)

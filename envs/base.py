@@ -53,6 +53,11 @@ class Backend(ABC):
     def expert_commands(self, ids: list[str]) -> dict[str, Command]:
         """What the expert would do now for each of ``ids``; must not change the simulation."""
 
+    def expert_rules(self, ids: list[str]) -> dict[str, tuple[str, str]]:
+        """Which expert rules made those commands, (acceleration rule, lateral rule) per id, for
+        diagnostics (``roadmimic scenarios learnability``); empty when the expert cannot say."""
+        return {}
+
     def render(self) -> np.ndarray | None:
         return None
 
@@ -196,10 +201,20 @@ class Expert:
     def __init__(self, env: RoadmimicEnv):
         self.env = env
         self.queries = 0
+        self.last_commands: dict[str, Command] = {}
 
     def label(self, agents: list[str] | None = None) -> dict[str, np.ndarray]:
+        """Actions for ``agents``; ``last_commands`` keeps the commands they encode, unquantised
+        (errors in physical units are measured against those, ``envs.actions``)."""
         agents = list(self.env.agents if agents is None else agents)
         sims = [self.env.sim_id(a) for a in agents]
         commands = self.env.backend.expert_commands(sims)
         self.queries += len(agents)
+        self.last_commands = {a: commands[s] for a, s in zip(agents, sims)}
         return {a: self.env.codec.encode(commands[s]) for a, s in zip(agents, sims)}
+
+    def rules(self, agents: list[str]) -> dict[str, tuple[str, str]]:
+        """The expert rules behind the labels for ``agents`` now (``Backend.expert_rules``): not
+        a query of the oracle's budget, a diagnostic; empty when the backend cannot say."""
+        by_sim = self.env.backend.expert_rules([self.env.sim_id(a) for a in agents])
+        return {a: by_sim[self.env.sim_id(a)] for a in agents if self.env.sim_id(a) in by_sim}
