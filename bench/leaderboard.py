@@ -244,6 +244,37 @@ def aggregate(runs: list[dict[str, Any]], *, reps: int = 2000, seed: int = 0) ->
             "probability_of_improvement": poi, "validity": _validity(methods, ranks, scenarios)}
 
 
+def tier_of(run: dict[str, Any]) -> str | None:
+    return run["spec"].get("tier")
+
+
+def _by_tier(runs: list[dict[str, Any]], reps: int
+             ) -> tuple[dict[str, Any], list[dict[str, Any]]]:
+    """The board and the runs it shows. Without tiers, ``aggregate`` of every run. With tiers
+    (``bench.suites.Tier``), one ranking per tier — its runs and the untiered ones, which count
+    in every tier — under ``tiers``; the largest tier's is the board's own, and
+    ``sample_efficiency`` has each tiered method's headline per tier."""
+    budgets: dict[str, dict[str, int]] = {}
+    for r in runs:
+        if tier_of(r) is not None:
+            budgets.setdefault(tier_of(r), {k: r["spec"]["budget"][k] or 0
+                                            for k in ("env_steps", "expert_queries")})
+    if not budgets:
+        return aggregate(runs, reps=reps), runs
+    names = sorted(budgets, key=lambda t: (budgets[t]["env_steps"], t))
+    boards = {t: aggregate([r for r in runs if tier_of(r) in (None, t)], reps=reps)
+              for t in names}
+    tiered = sorted({r["method"] for r in runs if tier_of(r) is not None})
+    efficiency = {m: [{"tier": t, "env_steps": budgets[t]["env_steps"],
+                       "env_steps_used": boards[t]["methods"][m]["resources"]["env_steps"],
+                       "headline": boards[t]["methods"][m]["headline"]}
+                      for t in names if m in boards[t]["methods"]] for m in tiered}
+    top = names[-1]
+    board = {**boards[top], "tier": top, "sample_efficiency": efficiency,
+             "tiers": {t: {**budgets[t], "board": boards[t]} for t in names}}
+    return board, [r for r in runs if tier_of(r) in (None, top)]
+
+
 def _growth(runs: list[dict[str, Any]], scenarios: list[str], *, reps: int, seed: int
             ) -> dict[str, dict[str, tuple[float, float, float]]]:
     """Per scenario, α of J(t) and β of RMSE(t) on the train split: the mean over seeds and its
@@ -316,17 +347,10 @@ def render_readme(suite: str, board: dict[str, Any], runs: list[dict[str, Any]])
              "and split (expert = 1, random = 0); each cell is the interquartile mean over "
              "scenario × seed with a stratified-bootstrap 95% CI. Methods whose headline CIs "
              "overlap share a rank. Definitions: `bench/leaderboard.py`; the page with plots: "
-             "[index.html](index.html).", "",
-             "| rank | method | headline | shift | " + " | ".join(FAMILIES)
-             + " | env steps | expert queries | demo transitions | train s |",
-             "|" + "---|" * (9 + len(FAMILIES))]
-    for m in board["order"]:
-        e = board["methods"][m]
-        r = e["resources"]
-        lines.append(f"| {board['ranks'][m]} | {m} | {_fmt(e['headline'])} | {_fmt(e['shift'])} | "
-                     + " | ".join(_fmt(e[f]) for f in FAMILIES)
-                     + f" | {r['env_steps']:,.0f} | {r['expert_queries']:,.0f} | "
-                     f"{r['demo_transitions']:,.0f} | {r['train_seconds']:.0f} |")
+             "[index.html](index.html).", ""]
+    if board.get("tiers"):
+        lines += [_tier_sentence(board), ""]
+    lines += _ranked_table(board)
     if board["incomplete"]:
         lines += ["", "Not ranked (runs missing on some scenarios): " + ", ".join(
             f"{m} ({', '.join(s)})" for m, s in board["incomplete"].items())]
@@ -382,7 +406,52 @@ def render_readme(suite: str, board: dict[str, Any], runs: list[dict[str, Any]])
                      f"{b['bc']:.2f} vs DAgger's {b['dagger']:.2f} "
                      f"({_holds(row['bc_beta_above_dagger'], 'higher')})")
     lines += ["", "![headline and families](plots/families.png)", ""]
+    lines += _tier_sections(board)
     return "\n".join(lines) + "\n"
+
+
+def _ranked_table(board: dict[str, Any]) -> list[str]:
+    head = ["rank", "method", "headline", "shift", *FAMILIES, "env steps", "expert queries",
+            "demo transitions", "train s"]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for m in board["order"]:
+        e = board["methods"][m]
+        r = e["resources"]
+        lines.append(f"| {board['ranks'][m]} | {m} | {_fmt(e['headline'])} | {_fmt(e['shift'])} | "
+                     + " | ".join(_fmt(e[f]) for f in FAMILIES)
+                     + f" | {r['env_steps']:,.0f} | {r['expert_queries']:,.0f} | "
+                     f"{r['demo_transitions']:,.0f} | {r['train_seconds']:.0f} |")
+    return lines
+
+
+def _tier_sentence(board: dict[str, Any]) -> str:
+    t = board["tiers"][board["tier"]]
+    return (f"Ranked at budget tier **{board['tier']}**: methods that use the env (DAgger, the "
+            f"RL-based methods) trained with at most {t['env_steps']:,} env agent-steps and "
+            f"{t['expert_queries']:,} expert queries; the others do not depend on the tier and "
+            "are the same runs in every tier. Methods are ranked within a tier, never across; "
+            "the other tiers and the sample-efficiency curves follow the validity checks.")
+
+
+def _tier_sections(board: dict[str, Any]) -> list[str]:
+    """Every other tier's ranked table and the sample-efficiency figure."""
+    lines: list[str] = []
+    for name, t in board.get("tiers", {}).items():
+        if name == board["tier"]:
+            continue
+        lines += [f"## Tier {name} ({t['env_steps']:,} env agent-steps, {t['expert_queries']:,} "
+                  "expert queries)", "", *_ranked_table(t["board"]), ""]
+    if board.get("sample_efficiency"):
+        lines += ["## Sample efficiency", "", "Headline (IQM, 95% CI) of each method that uses "
+                  "the env, at each tier's budget:", "",
+                  "| method | " + " | ".join(board["tiers"]) + " |",
+                  "|" + "---|" * (len(board["tiers"]) + 1)]
+        for m, points in board["sample_efficiency"].items():
+            at = {p["tier"]: _fmt(p["headline"]) for p in points}
+            lines.append(f"| {m} | " + " | ".join(at.get(t, "—") for t in board["tiers"])
+                         + " |")
+        lines += ["", "![sample efficiency](plots/sample_efficiency.png)", ""]
+    return lines
 
 
 def _split_title(column: str) -> str:
@@ -502,6 +571,30 @@ def render_plots(board: dict[str, Any], runs: list[dict[str, Any]], plots: Path)
         fig.savefig(plots / "probability_of_improvement.png", dpi=90)
         plt.close(fig)
         names.append("probability_of_improvement.png")
+
+    if board.get("sample_efficiency"):
+        fig, ax = plt.subplots(figsize=(6.4, 4.2))
+        for i, (m, points) in enumerate(board["sample_efficiency"].items()):
+            x = [p["env_steps"] for p in points]
+            y, lo, hi = (np.asarray([p["headline"][k] for p in points]) for k in range(3))
+            ax.errorbar(x, y, yerr=[y - lo, hi - y], marker="o", capsize=3, label=m,
+                        color=plt.cm.tab10(i % 10))
+        for m in ("constant_velocity", "bc"):  # untiered references, the same in every tier
+            if m in board["methods"]:
+                ax.axhline(board["methods"][m]["headline"][0], ls=":", color="grey", lw=1)
+                ax.annotate(m, (ax.get_xlim()[0], board["methods"][m]["headline"][0]),
+                            fontsize=7, color="grey", va="bottom")
+        ax.set_xscale("log")
+        ax.set_xlabel("budget: env agent-steps (tier)")
+        ax.set_ylabel("headline (IQM, 95% CI)")
+        ax.axhline(0, color="grey", lw=0.5)
+        ax.axhline(1, color="grey", lw=0.5, ls="--")
+        ax.legend(fontsize=7)
+        ax.set_title("Sample efficiency: headline against the tier's env budget", fontsize=9)
+        fig.tight_layout()
+        fig.savefig(plots / "sample_efficiency.png", dpi=90)
+        plt.close(fig)
+        names.append("sample_efficiency.png")
     return names
 
 
@@ -535,6 +628,7 @@ th {{ background: #f3f3f3; }} img {{ max-width: 100%; }} figure {{ margin: 1.5em
 <p>{len(runs)} runs on {esc(", ".join(board["scenarios"]))}; commit(s) {commits}.
 Normalised scores (expert = 1, random = 0), interquartile mean over scenario × seed with
 stratified-bootstrap 95% CIs; overlapping CIs share a rank.</p>
+{"<p>" + esc(_tier_sentence(board)).replace("**", "") + "</p>" if board.get("tiers") else ""}
 <table id="board"><thead><tr>{head}</tr></thead><tbody>
 {"".join(rows)}
 </tbody></table>
@@ -562,7 +656,7 @@ def build(suite: str, run_dirs: list[Path], out: Path, *, reps: int = 2000,
         raise LeaderboardError(Problem(f"results from another suite ({', '.join(other)}); "
                                        f"this board is {suite}", "runs"))
     references = score_runs(runs)
-    board = aggregate(runs, reps=reps)
+    board, shown = _by_tier(runs, reps)
     out = Path(out)
     with outputs.replacing(out, directory=True) as tmp:
         (tmp / "runs").mkdir()
@@ -574,13 +668,13 @@ def build(suite: str, run_dirs: list[Path], out: Path, *, reps: int = 2000,
             name, file = submission
             (tmp / "submissions").mkdir(exist_ok=True)
             shutil.copyfile(file, outputs.inside(tmp, "submissions", f"{name}.yaml"))
-        plots = render_plots(board, runs, tmp / "plots")
+        plots = render_plots(board, shown, tmp / "plots")
         board_json = {"schema_version": BOARD_SCHEMA, "suite": suite, "commits": _commits(runs),
                    "references": references, "families": FAMILIES, **board,
                    "runs": [{"run_id": r["run_id"], "scenario": r["scenario"],
                              "method": r["method"], "seed": r["seed"], "scores": r["scores"],
                              "file": f"runs/{Path(r['_file']).name}"} for r in runs]}
         (tmp / "results.json").write_text(to_json(board_json))
-        (tmp / "README.md").write_text(render_readme(suite, board, runs))
-        (tmp / "index.html").write_text(render_html(suite, board, runs, plots))
+        (tmp / "README.md").write_text(render_readme(suite, board, shown))
+        (tmp / "index.html").write_text(render_html(suite, board, shown, plots))
     return board_json

@@ -32,7 +32,7 @@ from roadmimic.envs.userinput import (
 )
 
 RESULT_SCHEMA = 1
-RUN_ID = re.compile(r"[a-z0-9][a-z0-9_-]{0,63}__[a-z0-9][a-z0-9_-]{0,63}__s\d{1,6}")
+RUN_ID = re.compile(rf"{NAME.pattern}__{NAME.pattern}(__{NAME.pattern})?__s\d{{1,6}}")
 MAX_RESULT_BYTES = 20_000_000
 
 _NUMBER = Field((int, float), "a finite number, or null when undefined")
@@ -72,6 +72,7 @@ RUN_SPEC: dict[str, Field] = {
     "demo_seed": Field(int, "dataset seed", required=True, min=0, max=seeding.SEED_LIMIT),
     "policy_dir": Field(str, "policy directory", required=True, max_length=4096),
     "submission": name_field("submission name"),
+    "tier": name_field("budget tier"),
 }
 
 _SPLIT_RESULT: dict[str, Field] = {
@@ -100,8 +101,8 @@ _SPLIT_RESULT: dict[str, Field] = {
 
 RUN_RESULT: dict[str, Field] = {
     "schema_version": Field(int, "format version", required=True, choices=(RESULT_SCHEMA,)),
-    "run_id": Field(str, "scenario__method__sSEED", required=True, pattern=RUN_ID,
-                    rule="scenario__method__sSEED"),
+    "run_id": Field(str, "scenario__method[__tier]__sSEED", required=True, pattern=RUN_ID,
+                    rule="scenario__method[__tier]__sSEED"),
     "suite": name_field("suite", required=True),
     "scenario": Field(dict, "scenario", required=True, schema={
         "name": name_field("scenario", required=True), "hash": _HEX16}),
@@ -126,6 +127,11 @@ RUN_RESULT: dict[str, Field] = {
 }
 
 
+def run_id(scenario: str, method: str, seed: int, tier: str | None = None) -> str:
+    """A run's id, its RunResult's file name: ``scenario__method[__tier]__sSEED``."""
+    return f"{scenario}__{method}__{tier + '__' if tier else ''}s{seed}"
+
+
 class ResultError(InputError):
     """A RunResult that cannot be used; names the file and the field."""
 
@@ -142,7 +148,7 @@ def check_run(data: Any, where: str) -> dict[str, Any]:
         v.problem("spec.agent", f"{agent!r} is neither a method nor an entry point module:Class")
     if "train" not in data["splits"]:
         v.problem("splits.train", "missing")
-    expected = f"{data['scenario']['name']}__{data['method']}__s{data['seed']}"
+    expected = run_id(data["scenario"]["name"], data["method"], data["seed"], spec.get("tier"))
     if data["run_id"] != expected:
         v.problem("run_id", f"{data['run_id']!r} does not match its scenario, method and seed "
                             f"({expected!r})")

@@ -22,6 +22,7 @@ from __future__ import annotations
 import concurrent.futures
 import dataclasses
 import importlib.metadata as importlib_metadata
+import itertools
 import json
 import multiprocessing
 import os
@@ -35,7 +36,7 @@ from typing import Any
 
 from roadmimic import agents, envs
 from roadmimic.agents.data import datasets
-from roadmimic.bench import evaluation, results, sandbox
+from roadmimic.bench import evaluation, results, sandbox, suites
 from roadmimic.bench.results import RESULT_SCHEMA
 from roadmimic.bench.suites import Suite
 from roadmimic.envs import outputs
@@ -68,10 +69,11 @@ class RunSpec:
     submission: str | None = None
     # transfer split key -> (target scenario, target split), see bench.suites
     transfers: dict[str, tuple[str, str]] = dataclasses.field(default_factory=dict)
+    tier: str | None = None  # the budget tier (bench.suites.Tier) a tiered method runs at
 
     @property
     def run_id(self) -> str:
-        return f"{self.scenario}__{self.method}__s{self.seed}"
+        return results.run_id(self.scenario, self.method, self.seed, self.tier)
 
     @classmethod
     def from_dict(cls, data: Any, where: str = "spec") -> RunSpec:
@@ -91,7 +93,10 @@ def plan(suite: Suite, out: Path, *, methods: Iterable[str] | None = None,
          settings_for: dict[str, dict[str, Any]] | None = None,
          submission: str | None = None) -> list[RunSpec]:
     """The suite's runs, scenario-major. ``agent_for`` maps extra board names to entry points
-    (submissions); ``settings_for`` overrides the suite's per-method settings."""
+    (submissions); ``settings_for`` overrides the suite's per-method settings. With tiers, a
+    method that uses the env runs once per tier, any other once (``suites.uses_tiers``); a
+    submitted agent, whose needs are not read here (its code runs only in the sandbox), runs at
+    every tier."""
     agent_for = dict(agent_for or {})
     chosen = list(methods) if methods is not None else list(suite.methods)
     settings_for = {**suite.settings, **(settings_for or {})}
@@ -101,7 +106,12 @@ def plan(suite: Suite, out: Path, *, methods: Iterable[str] | None = None,
         eval_seeds = {s: suite.eval_seed_for(sc.name, s) for s in sc.splits}
         eval_seeds.update({key: suite.eval_seed_for(*target) for key, target in transfers.items()})
         for method in chosen:
-            for seed in range(seeds if seeds is not None else suite.seeds):
+            tiered = suite.tiers and (method in agent_for
+                                      or suites.uses_tiers(agents.METHODS[method].needs))
+            for tier, seed in itertools.product(suite.tiers if tiered else (None,),
+                                                range(seeds if seeds is not None
+                                                      else suite.seeds)):
+                run = results.run_id(sc.name, method, seed, tier and tier.name)
                 spec = RunSpec(
                     suite=suite.name, scenario=sc.name, method=method,
                     agent=agent_for.get(method, method),
@@ -109,11 +119,10 @@ def plan(suite: Suite, out: Path, *, methods: Iterable[str] | None = None,
                     splits=sc.splits + tuple(transfers), eval_seeds=dict(eval_seeds),
                     transfers=dict(transfers),
                     eval_episodes=suite.eval_episodes, horizons=suite.horizons,
-                    budget=dataclasses.asdict(suite.budget),
+                    budget=dataclasses.asdict(suite.budget_at(tier)), tier=tier and tier.name,
                     demos=str(outputs.inside(out, "demos", sc.name)),
                     demo_episodes=suite.demo_episodes, demo_seed=suite.demo_seed,
-                    policy_dir=str(outputs.inside(out, "policies",
-                                                  f"{sc.name}__{method}__s{seed}")),
+                    policy_dir=str(outputs.inside(out, "policies", run)),
                     submission=submission)
                 specs.append(spec)
     return specs

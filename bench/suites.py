@@ -86,6 +86,13 @@ SUITE: dict[str, Field] = {
                           unique=True, items=Field((int, float), "a horizon [s]", required=True,
                                                    above=0, max=3600))}),
     "budget": Field(dict, "resources per run (null: no limit)", schema=BUDGET),
+    "tiers": Field(list, "budget tiers the env-using methods are run and ranked at", min_items=1,
+                   max_items=8, items=Field(dict, "a tier", required=True, schema={
+                       "name": name_field("tier name", required=True),
+                       "env_steps": Field(int, "env agent-steps", required=True, min=1,
+                                          max=10**12),
+                       "expert_queries": Field(int, "expert queries", required=True, min=0,
+                                               max=10**12)})),
     "settings": Field(dict, "per-method settings", values=Field(dict, "settings")),
 }
 
@@ -110,6 +117,18 @@ class SuiteScenario:
 
 
 @dataclasses.dataclass(frozen=True)
+class Tier:
+    """A budget tier: the env agent-steps and expert queries a method that uses the env (RL
+    methods, DAgger) trains with. A score means something only at a stated budget, so the board
+    ranks within a tier; methods that never touch the env (baselines, BC) are run once and
+    counted in every tier."""
+
+    name: str
+    env_steps: int
+    expert_queries: int
+
+
+@dataclasses.dataclass(frozen=True)
 class Suite:
     name: str
     version: int
@@ -125,9 +144,23 @@ class Suite:
     budget: Budget
     settings: dict[str, dict[str, Any]]  # per-method overrides of the method's defaults
     file: str
+    tiers: tuple[Tier, ...] = ()  # none: one budget for every method
+
+    def budget_at(self, tier: Tier | None) -> Budget:
+        """The suite's budget, with ``tier``'s env steps and expert queries."""
+        if tier is None:
+            return self.budget
+        return dataclasses.replace(self.budget, env_steps=tier.env_steps,
+                                   expert_queries=tier.expert_queries)
 
     def eval_seed_for(self, scenario: str, split: str) -> int:
         return seeding.evaluation_seed(self.eval_seed, scenario, split)
+
+
+def uses_tiers(needs: frozenset[str]) -> bool:
+    """Is a method with these ``needs`` trained once per tier? Only the env-using ones spend a
+    tier's budget (the expert baseline's ``expert_queries`` are acting, not training)."""
+    return "env_access" in needs
 
 
 def available() -> list[str]:
@@ -178,6 +211,12 @@ def load_suite(name_or_path: str | Path) -> Suite:
             v.problem(f"settings.{method}", "not one of this suite's methods")
         else:
             method_settings.check(agents.METHODS[method].Config, values, v, f"settings.{method}")
+    tiers = tuple(Tier(**t) for t in data.get("tiers") or [])
+    for i, tier in enumerate(tiers):
+        if tier.name in [t.name for t in tiers[:i]]:
+            v.problem(f"tiers[{i}].name", f"{tier.name!r} appears twice")
+        elif i and tier.env_steps <= tiers[i - 1].env_steps:
+            v.problem(f"tiers[{i}].env_steps", "tiers are listed from the smallest budget up")
     v.raise_problems(SuiteError)
 
     ev = data["evaluation"]
@@ -189,7 +228,8 @@ def load_suite(name_or_path: str | Path) -> Suite:
                   eval_seed=ev["seed"],
                   horizons=tuple(float(h) for h in ev.get("horizons") or [1, 2, 4, 8]),
                   budget=dataclasses.replace(DEFAULT_BUDGET, **(data.get("budget") or {})),
-                  settings={k: dict(v) for k, v in settings.items()}, file=str(path))
+                  settings={k: dict(v) for k, v in settings.items()}, file=str(path),
+                  tiers=tiers)
     _check_seeds_disjoint(suite, v)
     return suite
 

@@ -4,7 +4,6 @@ kill -9, the Ray executor, submissions, verify, and refusals of bad input (exit 
 from __future__ import annotations
 
 import json
-import math
 import os
 import re
 import shutil
@@ -309,6 +308,14 @@ def test_bad_submissions_exit_2_naming_the_field(tmp_path, capsys, text, message
     (("seeds: 2", "seeds: 2\ncolour: blue"), "colour: unknown field"),
     (("bc: {epochs: 4", "bc: {epochs: 4, wings: 1"), "settings.bc.wings: unknown field"),
     (("episodes: 1, seed: 1000", "episodes: 1, seed: -1"), "evaluation.seed: must be >= 0"),
+    (("budget: {", "tiers: [{name: a, env_steps: 10, expert_queries: 1}, {name: a, env_steps: 20, "
+      "expert_queries: 1}]\nbudget: {"), "tiers[1].name: 'a' appears twice"),
+    (("budget: {", "tiers: [{name: a, env_steps: 20, expert_queries: 1}, {name: b, env_steps: 10, "
+      "expert_queries: 1}]\nbudget: {"), "tiers[1].env_steps: tiers are listed from the smallest"),
+    (("budget: {", "tiers: [{name: A/b, env_steps: 20, expert_queries: 1}]\nbudget: {"),
+     "tiers[0].name"),
+    (("budget: {", "tiers: [{name: a, env_steps: 0, expert_queries: 1}]\nbudget: {"),
+     "tiers[0].env_steps"),
     (("splits: [train, crowded]", "splits: [train, crowded], transfer: [merge]"),
      "scenarios[0].transfer[0]: merge/train has another action.mode than ring"),
     (("splits: [train, crowded]", "splits: [train, crowded], transfer: [highwya]"),
@@ -364,6 +371,45 @@ def test_a_transfer_split_drives_the_other_simulator_and_shows_on_the_board(tmp_
     assert "ring/transfer:highway" in board["methods"]["bc"]["per_split"]
     assert board["methods"]["bc"]["shift"][0] is None  # transfer is not a shift split
     assert "ring → highway" in (tmp_path / "board" / "README.md").read_text()
+
+
+def test_tiers_run_env_methods_per_tier_and_rank_within_each(tmp_path):
+    """DAgger (it uses the env) runs at each tier, BC and the baselines once; the board ranks
+    each tier with the untiered runs counted in it, and shows DAgger's sample efficiency."""
+    text = (Path(__file__).parent.parent / "bench" / "suites" / "smoke.yaml").read_text()
+    text = (text.replace("splits: [train, crowded]", "splits: [train]")
+            .replace("seeds: 2", "seeds: 1")
+            + "tiers:\n  - {name: t300, env_steps: 300, expert_queries: 300}\n"
+              "  - {name: t1k, env_steps: 1000, expert_queries: 1000}\n")
+    suite = _write(tmp_path / "tiers.yaml", text)
+    assert main(["run", "--suite", str(suite), "--out", str(tmp_path / "out"),
+                 "--board", str(tmp_path / "board")]) == 0
+    files = sorted(p.name for p in (tmp_path / "out" / "runs").glob("*.json"))
+    assert files == sorted(["ring__expert__s0.json", "ring__random__s0.json",
+                            "ring__constant_velocity__s0.json", "ring__bc__s0.json",
+                            "ring__dagger__t300__s0.json", "ring__dagger__t1k__s0.json"])
+    for tier, limit in (("t300", 300), ("t1k", 1000)):
+        run = json.loads((tmp_path / "out" / "runs" / f"ring__dagger__{tier}__s0.json")
+                         .read_text())
+        assert run["spec"]["tier"] == tier and run["budget"]["env_steps"] == limit
+        assert 0 < run["resources"]["env_steps"] <= limit
+    board = json.loads((tmp_path / "board" / "results.json").read_text())
+    assert board["tier"] == "t1k" and list(board["tiers"]) == ["t300", "t1k"]
+    for tier in ("t300", "t1k"):
+        ranked = board["tiers"][tier]["board"]["methods"]
+        assert set(ranked) == {"expert", "random", "constant_velocity", "bc", "dagger"}
+        assert ranked["bc"]["headline"] == board["methods"]["bc"]["headline"]  # the same runs
+    assert [p["tier"] for p in board["sample_efficiency"]["dagger"]] == ["t300", "t1k"]
+    assert "bc" not in board["sample_efficiency"]
+    readme = (tmp_path / "board" / "README.md").read_text()
+    assert "budget tier **t1k**" in readme and "## Tier t300" in readme
+    assert (tmp_path / "board" / "plots" / "sample_efficiency.png").is_file()
+    tables = [line for line in readme.splitlines() if line.startswith("|")]
+    for head, rule in zip(tables, tables[1:]):  # every table renders: as many cells as rules
+        if set(rule) <= set("|-"):
+            assert len(re.findall(r"(?<!\\)\|", head)) == rule.count("|"), head
+    # resuming a tiered grid reruns nothing
+    assert main(["run", "--suite", str(suite), "--out", str(tmp_path / "out")]) == 0
 
 
 def test_cli_refuses_bad_arguments(tmp_path, capsys):

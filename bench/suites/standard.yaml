@@ -11,8 +11,10 @@ scenarios:
   - {name: ring, splits: [train, crowded, dawdlers]}
   - {name: onramp, splits: [train, rush, trucks], transfer: [highway]}  # and back
   - {name: grid, splits: [train, rush, short_cycle]}
-methods: [expert, random, constant_velocity, bc, dagger, apprenticeship, airl, gail, gaifo]
+methods: [expert, random, constant_velocity, bc, dagger, apprenticeship, maxent, airl, gail, gaifo]
 seeds: 5
 demonstrations: {episodes: 50, seed: 0}
 evaluation: {episodes: 10, seed: 1000, horizons: [1, 2, 4, 8, 16, 32, 64]}
-budget: {env_steps: 200000, expert_queries: 50000}
+tiers:
+  - {name: 1e5, env_steps: 100000, expert_queries: 100000}
+  - {name: 1e6, env_steps: 1000000, expert_queries: 1000000}
