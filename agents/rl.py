@@ -163,7 +163,9 @@ class PPOImitation(Agent):
             collector = ppo.RolloutCollector(sampler, self.action_space,
                                              np.random.default_rng(self.seed))
             start = time.perf_counter()
-            rollout = collector.collect(self.policy, agent_steps)
+            # collect() finishes its last env step: keep that step inside the task's budget
+            rollout = collector.collect(self.policy, max(
+                agent_steps - sampler.num_envs * sampler.max_agents, 1))
             return len(rollout), time.perf_counter() - start
         finally:
             sampler.close()

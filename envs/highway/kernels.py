@@ -553,6 +553,116 @@ def collision_candidates(cars, n, dt, out):
     return count
 
 
+@njit(cache=True)
+def _polygon(car, out):
+    """``RoadObject.polygon``: the rectangle's corners rotated (``rotation @ points``, numpy's
+    GEMM: one fused multiply-add per element, as ``dot2``) and shifted, the first repeated."""
+    c, s = math.cos(car.heading), math.sin(car.heading)
+    hl, hw = car.length / 2, car.width / 2
+    corners = ((-hl, -hw), (-hl, hw), (hl, hw), (hl, -hw))
+    for k in range(4):
+        px, py = corners[k]
+        out[k, 0] = dot2(c, -s, px, py) + car.x
+        out[k, 1] = dot2(s, c, px, py) + car.y
+    out[4, 0], out[4, 1] = out[0, 0], out[0, 1]
+
+
+@njit(cache=True)
+def _project(polygon, nx, ny):
+    """``utils.project_polygon``: min and max of the points' projections on the axis."""
+    lo = hi = dot2(polygon[0, 0], polygon[0, 1], nx, ny)
+    for k in range(1, 5):
+        p = dot2(polygon[k, 0], polygon[k, 1], nx, ny)
+        if p < lo:
+            lo = p
+        if p > hi:
+            hi = p
+    return lo, hi
+
+
+@njit(cache=True)
+def _interval_distance(min_a, max_a, min_b, max_b):
+    return min_b - max_a if min_a < min_b else min_a - max_b
+
+
+@njit(cache=True)
+def _intersecting(a, b, dax, day, dbx, dby):
+    """``utils.are_polygons_intersecting`` (the separating-axis test): intersecting, will
+    intersect, translation (valid when it will)."""
+    intersecting = will_intersect = True
+    min_distance = np.inf
+    ax = ay = 0.0
+    for polygon in (a, b):
+        for k in range(4):
+            nx = -polygon[k + 1, 1] + polygon[k, 1]
+            ny = polygon[k + 1, 0] - polygon[k, 0]
+            norm = math.sqrt(dot2(nx, ny, nx, ny))
+            nx, ny = nx / norm, ny / norm
+            min_a, max_a = _project(a, nx, ny)
+            min_b, max_b = _project(b, nx, ny)
+            if _interval_distance(min_a, max_a, min_b, max_b) > 0:
+                intersecting = False
+            projection = dot2(nx, ny, dax - dbx, day - dby)
+            if projection < 0:
+                min_a += projection
+            else:
+                max_a += projection
+            distance = _interval_distance(min_a, max_a, min_b, max_b)
+            if distance > 0:
+                will_intersect = False
+            if not intersecting and not will_intersect:
+                break  # the edges of this polygon; the other's are still tested
+            if abs(distance) < min_distance:
+                min_distance = abs(distance)
+                cx = (((a[0, 0] + a[1, 0]) + a[2, 0]) + a[3, 0]) / 4 \
+                    - (((b[0, 0] + b[1, 0]) + b[2, 0]) + b[3, 0]) / 4
+                cy = (((a[0, 1] + a[1, 1]) + a[2, 1]) + a[3, 1]) / 4 \
+                    - (((b[0, 1] + b[1, 1]) + b[2, 1]) + b[3, 1]) / 4
+                if dot2(cx, cy, nx, ny) > 0:
+                    ax, ay = nx, ny
+                else:
+                    ax, ay = -nx, -ny
+    return intersecting, will_intersect, min_distance * ax, min_distance * ay
+
+
+@njit(cache=True)
+def collide(cars, pairs, count, dt, flags, hit):
+    """``handle_collisions(other, dt)`` for each candidate pair ``(i, j)`` in order: crashes and
+    impacts into ``cars``, ``hit`` for objects that are not solid. ``flags[k]``: the object's
+    ``check_collisions``, ``collidable``, ``solid``; ``cars.kind == OBSTACLE`` is ``Obstacle``."""
+    a, b = np.empty((5, 2)), np.empty((5, 2))
+    for q in range(count):
+        i, j = pairs[q, 0], pairs[q, 1]
+        me, other = cars[i], cars[j]
+        if not (flags[i, 0] or flags[j, 0]) or not (flags[i, 1] and flags[j, 1]):
+            continue
+        dx, dy = other.x - me.x, other.y - me.y
+        if math.sqrt(dot2(dx, dy, dx, dy)) > (me.diagonal + other.diagonal) / 2 + me.speed * dt:
+            continue  # _is_colliding's spherical pre-check
+        _polygon(me, a)
+        _polygon(other, b)
+        dax, day = me.speed * math.cos(me.heading) * dt, me.speed * math.sin(me.heading) * dt
+        dbx = other.speed * math.cos(other.heading) * dt
+        dby = other.speed * math.sin(other.heading) * dt
+        intersecting, will, tx, ty = _intersecting(a, b, dax, day, dbx, dby)
+        solid = flags[i, 2] and flags[j, 2]
+        if will and solid:
+            if other.kind == OBSTACLE:
+                me.has_impact, me.impact_x, me.impact_y = True, tx, ty
+            elif me.kind == OBSTACLE:
+                other.has_impact, other.impact_x, other.impact_y = True, tx, ty
+            else:
+                me.has_impact, me.impact_x, me.impact_y = True, tx / 2, ty / 2
+                other.has_impact, other.impact_x, other.impact_y = True, -tx / 2, -ty / 2
+        if intersecting:
+            if solid:
+                me.crashed = other.crashed = True
+            if not flags[i, 2]:
+                hit[i] = True
+            if not flags[j, 2]:
+                hit[j] = True
+
+
 # --- priority rules (RegulatedRoad.enforce_road_rules) ------------------------------------------
 
 

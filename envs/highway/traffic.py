@@ -103,7 +103,34 @@ def calibrated() -> bool:
                    for i in range(len(batch))]
         if np.asarray(scalars).tobytes() != batch.tobytes():
             return False
-    return bool(np.array_equal(np.power(u, 2), u * u))
+    return bool(np.array_equal(np.power(u, 2), u * u)) and _collisions_agree(rng)
+
+
+def _collisions_agree(rng: np.random.Generator) -> bool:
+    """``kernels.collide`` against ``RoadObject.handle_collisions`` on pairs of rectangles close
+    enough to touch (numpy's GEMM in ``polygon`` may round differently from ``dot2``)."""
+    from highway_env.road.road import Road, RoadNetwork
+    from highway_env.vehicle.kinematics import Vehicle
+
+    road = Road(RoadNetwork.straight_road_network(1))
+    cars, pairs = np.zeros(2, dtype=K.CAR), np.array([[0, 1]])
+    flags = np.ones((2, 3), dtype=np.bool_)
+    for _ in range(300):
+        a, b = (Vehicle(road, rng.uniform(-4, 4, 2), rng.uniform(-4, 4), rng.uniform(0, 30))
+                for _ in range(2))
+        for v, car in zip((a, b), cars):
+            car["x"], car["y"], car["heading"], car["speed"] = *v.position, v.heading, v.speed
+            car["length"], car["width"], car["diagonal"] = v.LENGTH, v.WIDTH, v.diagonal
+            car["crashed"] = car["has_impact"] = False
+        a.handle_collisions(b, 0.1)
+        K.collide(cars, pairs, 1, 0.1, flags, np.zeros(2, dtype=np.bool_))
+        for v, car in zip((a, b), cars):
+            impact = (car["impact_x"], car["impact_y"]) if car["has_impact"] else None
+            if bool(car["crashed"]) != v.crashed or (impact is None) != (v.impact is None) \
+                    or (impact is not None and np.asarray(impact).tobytes()
+                        != np.asarray(v.impact, dtype=float).tobytes()):
+                return False
+    return True
 
 
 class Lanes:
@@ -521,20 +548,21 @@ class Traffic:
             car["route_lane"], car["has_route"] = _route_lane(v.route), bool(v.route)
 
     def _collide(self, count: int, dt: float) -> None:
-        """``handle_collisions`` on the objects, for the candidate pairs in ``Road.step``'s
-        order; crashes and impacts read back."""
-        self.scatter()
-        vehicles, everything = self.vehicles, self.vehicles + self.objects
-        for i, j in self.pairs[:count].tolist():
-            vehicles[i].handle_collisions(everything[j], dt)
-        cars = self.cars
-        for i, v in enumerate(vehicles):
-            car = cars[i]
-            car["crashed"] = bool(v.crashed)
-            impact = v.impact
-            car["has_impact"] = impact is not None
-            if impact is not None:
-                car["impact_x"], car["impact_y"] = impact[0], impact[1]
+        """``handle_collisions`` for the candidate pairs in ``Road.step``'s order, on the rows
+        (``kernels.collide``); the objects' crashes and hits written back to them (vehicles get
+        theirs with the rest of their row, ``scatter``)."""
+        everything, n = self.everything, self.n
+        flags = np.array([(o.check_collisions, o.collidable, o.solid) for o in everything],
+                         dtype=np.bool_)
+        hit = np.zeros(len(everything), dtype=np.bool_)
+        K.collide(self.cars, self.pairs, count, dt, flags, hit)
+        for k in np.flatnonzero(hit).tolist():
+            everything[k].hit = True
+        for k, o in enumerate(everything[n:], start=n):
+            if self.cars[k]["crashed"]:
+                o.crashed = True
+            if self.cars[k]["has_impact"]:
+                o.impact = np.array([self.cars[k]["impact_x"], self.cars[k]["impact_y"]])
 
 
 class Conflicts:
