@@ -605,6 +605,15 @@ def cmd_run(args: argparse.Namespace) -> Output:
     out = Path(args.out or Path("out") / "suites" / suite.name)
     specs = runner.plan(suite, out, methods=_suite_methods(args.methods, suite),
                         seeds=args.seeds)
+    if args.tiers is not None:
+        names = [t.name for t in suite.tiers]
+        chosen = [t.strip() for t in args.tiers.split(",") if t.strip()]
+        unknown = [t for t in chosen if t not in names]
+        if not chosen or unknown:
+            raise UsageError(Problem(f"{unknown[0] if unknown else args.tiers!r} is not a tier "
+                                     f"of suite {suite.name} (has: {', '.join(names) or 'none'})",
+                                     where="--tiers"))
+        specs = [s for s in specs if s.tier is None or s.tier in chosen]
     summary = runner.run_grid(suite, specs, out, executor=args.executor, workers=args.workers,
                               address=args.address, log=_progress(args))
     text = _grid_text(summary)
@@ -764,6 +773,8 @@ def _add_benchmark(top: Any) -> None:
     p = top.add_parser("run", help="the main job: a suite's grid of runs, then its board")
     _suite_option(p)
     _methods_option(p)
+    p.add_argument("--tiers", default=None, metavar="A,B",
+                   help="a subset of the suite's budget tiers (the untiered methods always run)")
     _executor_options(p)
     _out_option(p, metavar="DIR", required=False, help="default out/suites/<suite>")
     p.add_argument("--board", default=None, metavar="DIR", help="default leaderboards/<suite>")

@@ -408,8 +408,12 @@ def test_tiers_run_env_methods_per_tier_and_rank_within_each(tmp_path):
     for head, rule in zip(tables, tables[1:]):  # every table renders: as many cells as rules
         if set(rule) <= set("|-"):
             assert len(re.findall(r"(?<!\\)\|", head)) == rule.count("|"), head
-    # resuming a tiered grid reruns nothing
+    # resuming a tiered grid reruns nothing; --tiers picks tiers (the untiered always run)
     assert main(["run", "--suite", str(suite), "--out", str(tmp_path / "out")]) == 0
+    assert main(["run", "--suite", str(suite), "--tiers", "t300", "--out", str(tmp_path / "o2"),
+                 "--no-board"]) == 0
+    assert not list((tmp_path / "o2" / "runs").glob("*__t1k__*"))
+    assert len(list((tmp_path / "o2" / "runs").glob("*.json"))) == 5
 
 
 def test_cli_refuses_bad_arguments(tmp_path, capsys):
@@ -417,6 +421,9 @@ def test_cli_refuses_bad_arguments(tmp_path, capsys):
                  str(tmp_path / "o")]) == 2
     assert "--methods: 'wizard' is not a method of suite smoke" in capsys.readouterr().err
     assert main(["run", "--suite", "smoke", "--executor", "slurm"]) == 2
+    assert main(["run", "--suite", "quick", "--tiers", "1e9", "--out", str(tmp_path / "o")]) == 2
+    assert "--tiers: '1e9' is not a tier of suite quick (has: 1e5)" in capsys.readouterr().err
+    assert not (tmp_path / "o").exists()
     assert main(["leaderboard", "build", "--suite", "smoke", "--runs",
                  str(tmp_path / "none")]) == 2
     assert "no such directory" in capsys.readouterr().err
