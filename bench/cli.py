@@ -224,16 +224,20 @@ def _split(scenario: envs.Scenario, split: str) -> str:
     return split
 
 
-def _suite_methods(text: str | None, suite: Any) -> list[str] | None:
-    if text is None:
-        return None
+def _subset(text: str, names: list[str], what: str, suite: Any, option: str) -> list[str]:
+    """``text`` (``A,B``) as names of the suite's ``what``s, or a usage error naming one."""
     chosen = [m.strip() for m in text.split(",") if m.strip()]
-    unknown = [m for m in chosen if m not in suite.methods]
+    unknown = [m for m in chosen if m not in names]
     if not chosen or unknown:
-        raise UsageError(Problem(f"{unknown[0] if unknown else text!r} is not a method of "
-                                 f"suite {suite.name} (has: {', '.join(suite.methods)})",
-                                 where="--methods"))
+        raise UsageError(Problem(f"{unknown[0] if unknown else text!r} is not a {what} of "
+                                 f"suite {suite.name} (has: {', '.join(names) or 'none'})",
+                                 where=option))
     return chosen
+
+
+def _suite_methods(text: str | None, suite: Any) -> list[str] | None:
+    return None if text is None else _subset(text, list(suite.methods), "method", suite,
+                                             "--methods")
 
 
 # --- scenarios ---------------------------------------------------------------------------------
@@ -606,14 +610,12 @@ def cmd_run(args: argparse.Namespace) -> Output:
     specs = runner.plan(suite, out, methods=_suite_methods(args.methods, suite),
                         seeds=args.seeds)
     if args.tiers is not None:
-        names = [t.name for t in suite.tiers]
-        chosen = [t.strip() for t in args.tiers.split(",") if t.strip()]
-        unknown = [t for t in chosen if t not in names]
-        if not chosen or unknown:
-            raise UsageError(Problem(f"{unknown[0] if unknown else args.tiers!r} is not a tier "
-                                     f"of suite {suite.name} (has: {', '.join(names) or 'none'})",
-                                     where="--tiers"))
+        chosen = _subset(args.tiers, [t.name for t in suite.tiers], "tier", suite, "--tiers")
         specs = [s for s in specs if s.tier is None or s.tier in chosen]
+    if args.scenarios is not None:
+        chosen = _subset(args.scenarios, [sc.name for sc in suite.scenarios], "scenario", suite,
+                         "--scenarios")
+        specs = [s for s in specs if s.scenario in chosen]
     summary = runner.run_grid(suite, specs, out, executor=args.executor, workers=args.workers,
                               address=args.address, log=_progress(args))
     text = _grid_text(summary)
@@ -775,6 +777,8 @@ def _add_benchmark(top: Any) -> None:
     _methods_option(p)
     p.add_argument("--tiers", default=None, metavar="A,B",
                    help="a subset of the suite's budget tiers (the untiered methods always run)")
+    p.add_argument("--scenarios", default=None, metavar="A,B",
+                   help="a subset of the suite's scenarios")
     _executor_options(p)
     _out_option(p, metavar="DIR", required=False, help="default out/suites/<suite>")
     p.add_argument("--board", default=None, metavar="DIR", help="default leaderboards/<suite>")

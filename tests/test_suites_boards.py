@@ -423,6 +423,9 @@ def test_cli_refuses_bad_arguments(tmp_path, capsys):
     assert main(["run", "--suite", "smoke", "--executor", "slurm"]) == 2
     assert main(["run", "--suite", "quick", "--tiers", "1e9", "--out", str(tmp_path / "o")]) == 2
     assert "--tiers: '1e9' is not a tier of suite quick (has: 1e5)" in capsys.readouterr().err
+    assert main(["run", "--suite", "quick", "--scenarios", "ring,moon", "--out",
+                 str(tmp_path / "o")]) == 2
+    assert "--scenarios: 'moon' is not a scenario of suite quick" in capsys.readouterr().err
     assert not (tmp_path / "o").exists()
     assert main(["leaderboard", "build", "--suite", "smoke", "--runs",
                  str(tmp_path / "none")]) == 2
