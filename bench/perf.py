@@ -342,6 +342,13 @@ def measure_train(method: str, name: str, *, workers: list[int] = (1,), envs_per
 # --- against a peer library -------------------------------------------------------------------
 
 PEER_SCRIPT = "peer_imitation.py"  # beside this file; run by the peer environment's Python
+# Ours as the peer runs its own: DAgger with imitation's BC defaults (FeedForward32Policy's two
+# hidden layers of 32, batch_size 32, DAggerTrainer.DEFAULT_N_EPOCHS = 4 per round; our defaults
+# are a 256x256 net and 30 epochs a round, sized for traffic); GAIL sampling 8 CartPoles a worker.
+PEER_SETTINGS: dict[str, dict[str, Any]] = {
+    "dagger": {"hidden": (32, 32), "batch_size": 32, "epochs": 4},
+    "gail": {"envs_per_worker": 8},
+}
 
 
 class _Reached(Exception):
@@ -381,7 +388,7 @@ def measure_peer(python: str, *, seed: int = 0, demo_episodes: int = 10,
         steps = {"dagger": dagger_steps, "gail": gail_max_steps}.get(method, 0)
         task = gym_task("CartPole-v1", cartpole_expert, demo_episodes=demo_episodes, seed=seed,
                         budget=Budget(env_steps=steps, expert_queries=steps))
-        settings = {"envs_per_worker": 8} if method == "gail" else {}
+        settings = PEER_SETTINGS.get(method, {})
         agent = agents.make_agent(method, seed=seed, **settings)
         if method != "gail":
             agent.train(task)
@@ -418,6 +425,7 @@ def measure_peer(python: str, *, seed: int = 0, demo_episodes: int = 10,
     results: dict[str, Any] = {"seed": seed, "python": sys.executable, "peer_python": python}
     for method in methods:
         mine, peer = ours(method), theirs(method)
+        mine["settings"] = dict(PEER_SETTINGS.get(method, {}))
         key = "seconds_to_500" if method == "gail" else "seconds"
         ratio = (mine[key] / peer[key] if mine[key] is not None and peer[key] else None)
         results[method] = {"roadmimic": mine, "imitation": peer, "time_ratio": ratio}

@@ -8,6 +8,12 @@ Evaluation seeds are fixed per scenario and split (``evaluation.seed`` offset by
 ``scenario/split``) and are checked to be disjoint from the demonstration episodes' seeds, so the
 learner is always measured on initial states it was not trained on.
 
+Budget tiers: a score means something only at a stated budget, so a suite may list ``tiers``
+(``Tier``: a name, env agent-steps and expert queries, smallest first). A method that uses the env
+(``uses_tiers``: DAgger and the RL-based methods) is run once per tier with that tier's env steps
+and expert queries (``Suite.budget_at``); a method that does not (the baselines, BC) is run once
+and counted in every tier. The board ranks within a tier, never across (``bench.leaderboard``).
+
 Transfer (cross-simulator) shift: a scenario entry may name ``transfer`` targets, other scenarios
 (``name`` or ``name/split``, default split ``train``) with the same observation and action spaces
 (the resolved ``observation`` mapping and the action mode, bins or steering limit, and range all
