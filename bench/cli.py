@@ -323,6 +323,7 @@ def cmd_demos_generate(args: argparse.Namespace) -> Output:
     result = datasets.generate(args.name, split=split, episodes=args.episodes, seed=args.seed,
                                out=Path(args.out), policy=args.policy, force=args.force,
                                progress=progress, workers=args.workers,
+                               max_failure=datasets.EXPERT_FAILURE_LIMIT,
                                **_engine(scenario, args.engine))
     return Output({"path": str(result.path), **result.metadata},
                   [_summary_line(result.path, result.metadata)])
@@ -333,6 +334,7 @@ def _summary_line(path: Path, meta: dict[str, Any]) -> str:
     return (f"{path}: {meta['scenario']['name']}/{meta['split']} {meta['policy']}: "
             f"{c['episodes']} episodes, {c['transitions']} transitions, {c['agents']} agents, "
             f"collision rate {s.get('collision_rate', float('nan')):.3f}, "
+            f"off-road rate {s.get('off_road_rate', float('nan')):.3f}, "
             f"mean speed {s.get('mean_speed', float('nan')):.2f} m/s")
 
 

@@ -32,6 +32,7 @@ from roadmimic.envs.userinput import (
 SCENARIO_DIR = Path(__file__).parent / "scenarios"
 BACKENDS = ("highway", "sumo")
 ACTION_MODES = ("accel_lane", "accel_steer")
+MAX_STEER_HOLD = 0.5  # [s] longest accel_steer policy step: envs.highway.expert.held_steering
 ENGINES = ("fast", "stock")  # highway-env engines (envs.highway.fast), identical results
 
 
@@ -150,7 +151,8 @@ SCHEMA: dict[str, Field] = {
     }),
     "timing": Field(dict, "clocks", required=True, schema={
         "sim_step": _num("simulation step [s]", 0.1, 0.01, 1),
-        "policy_step": _num("policy step [s]; a multiple of sim_step", 0.5, 0.01, 5),
+        "policy_step": _num("policy step [s]; a multiple of sim_step (accel_steer: at most 0.5)",
+                            0.5, 0.01, 5),
         "horizon": _num("episode length [s]; a multiple of policy_step", 40.0, 1, 3600),
     }),
     "reward": Field(dict, "per-agent task reward", default={}, schema={
@@ -250,6 +252,11 @@ def _check_resolved(cfg: dict[str, Any], v: Validator, prefix: str) -> None:
                                    f"{', '.join(ROAD_TYPES[backend])}")
     if backend == "sumo" and cfg["action"]["mode"] == "accel_steer":
         v.problem(at("action.mode"), "accel_steer needs highway-env; SUMO scenarios use accel_lane")
+    if cfg["action"]["mode"] == "accel_steer" and cfg["timing"]["policy_step"] > MAX_STEER_HOLD:
+        v.problem(at("timing.policy_step"), f"accel_steer holds each steering angle for a policy "
+                                            f"step: at most {MAX_STEER_HOLD:g} s, got "
+                                            f"{cfg['timing']['policy_step']:g} (the expert's "
+                                            "steering is not stable for longer holds)")
     lo, hi = cfg["action"]["accel_range"]
     if not lo < 0 < hi:
         v.problem(at("action.accel_range"), f"needs min < 0 < max, got [{lo}, {hi}]")

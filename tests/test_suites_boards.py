@@ -4,7 +4,6 @@ kill -9, the Ray executor, submissions, verify, and refusals of bad input (exit 
 from __future__ import annotations
 
 import json
-import math
 import os
 import re
 import shutil

@@ -244,13 +244,15 @@ def _start_method(scenario: envs.Scenario) -> str:
 def generate(scenario_name: str | Path, *, split: str, episodes: int, seed: int, out: Path,
              policy: str = "expert", force: bool = False, workers: int = 1,
              progress: Callable[[Iterable], Iterable] | None = None,
-             **overrides: Any) -> GenerateResult:
+             max_failure: float | None = None, **overrides: Any) -> GenerateResult:
     """Roll out ``policy`` (default: the expert) for ``episodes`` episodes and write a dataset.
 
     ``workers > 1`` samples episodes in that many processes (``multiprocessing``, each its own
     simulator; ``_start_method``); episodes are independent and written in order, so the
     dataset is byte-identical to one process's. ``overrides`` go to ``envs.load_scenario`` (e.g.
-    ``engine="stock"``).
+    ``engine="stock"``). With ``max_failure`` (``EXPERT_FAILURE_LIMIT`` on the command line) an
+    expert whose agents crash or leave the road more often than that share is refused, naming the
+    scenario field to change, and nothing is written.
     """
     out = Path(out)
     outputs.check_output(out, kind="dataset", force=force,
@@ -319,11 +321,14 @@ def generate(scenario_name: str | Path, *, split: str, episodes: int, seed: int,
                 "summary": {
                     "ends": dict(sorted(ends.items())),
                     "collision_rate": ends.get("collision", 0) / max(counts["agents"], 1),
+                    "off_road_rate": ends.get("off_road", 0) / max(counts["agents"], 1),
                     "mean_speed": speed_sum / max(counts["transitions"], 1),
                 },
                 "packages": package_versions(),
                 "files": files,
             }
+            if max_failure is not None and policy == "expert":
+                _refuse_failing_expert(scenario, split, meta["summary"], counts, max_failure)
             (tmp / META_FILE).write_text(json.dumps(meta, indent=2, sort_keys=True,
                                                     allow_nan=False) + "\n")
     except BaseException:
@@ -335,6 +340,48 @@ def generate(scenario_name: str | Path, *, split: str, episodes: int, seed: int,
     finally:
         sampler.close()
     return GenerateResult(out, meta)
+
+
+EXPERT_FAILURE_LIMIT = 0.05
+"""The largest share of the expert's agents that may crash or leave the road in demonstrations
+that ``roadmimic demos generate`` writes: an expert that fails more teaches failing. The suite's
+experts are at 0 (leaderboards/quick/runs/*__expert__*)."""
+
+
+def _refuse_failing_expert(scenario: envs.Scenario, split: str, summary: dict[str, Any],
+                           counts: dict[str, int], limit: float) -> None:
+    """``DatasetError`` naming the scenario field to change when the expert failed more than
+    ``limit`` (``generate``'s ``max_failure``): the policy step or the action mode when it left the
+    road, its time gap when it crashed."""
+    crashes = summary["ends"].get("collision", 0)
+    off_road = summary["ends"].get("off_road", 0)
+    agents = max(counts["agents"], 1)
+    if (crashes + off_road) / agents <= limit:
+        return
+    cfg = scenario.config(split)
+    what = (f"the expert crashed with {crashes} and left the road with {off_road} of "
+            f"{counts['agents']} agents ({(crashes + off_road) / agents:.0%}, more than the "
+            f"{limit:.0%} allowed): ")
+    steer = cfg["action"]["mode"] == "accel_steer"
+    if off_road >= crashes and steer and cfg["timing"]["policy_step"] > cfg["timing"]["sim_step"]:
+        field = "timing.policy_step"
+        what += (f"steering held for {cfg['timing']['policy_step']:g} s does not keep it on this "
+                 f"road; try a shorter policy step (down to timing.sim_step, "
+                 f"{cfg['timing']['sim_step']:g} s) or a larger action.steer_max (now "
+                 f"{cfg['action']['steer_max']:g} rad) for tighter curves")
+    elif off_road >= crashes and steer:
+        field = "action.steer_max"
+        what += (f"steering of at most {cfg['action']['steer_max']:g} rad does not take this "
+                 "road's curves; allow more, or use action.mode accel_lane")
+    elif off_road >= crashes:
+        field = "road"
+        what += "its lane keeping does not hold on this road"
+    else:
+        field = "expert.time_gap"
+        what += (f"give it a longer time gap (now {cfg['expert']['time_gap']:g} s) or lighter "
+                 "traffic (traffic.vehicles)")
+    prefix = "" if split == "train" else f"splits.{split}."
+    raise DatasetError(Problem(what, prefix + field, str(scenario.file)))
 
 
 # --- checking and loading ---------------------------------------------------------------------

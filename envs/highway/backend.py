@@ -108,7 +108,8 @@ class HighwayBackend(Backend):
         for i, obj in enumerate(road.objects):
             self._name(obj, f"obstacle{i}")
         for i, agent in enumerate(agents):
-            agent.configure(self.cfg["expert"], self.mode, self.dt)
+            agent.configure(self.cfg["expert"], self.mode, self.dt,
+                            float(self.cfg["timing"]["policy_step"]))
             self._name(agent, f"ego{i}")
         self._agents = list(agents)
         self._ended = {}

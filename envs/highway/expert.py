@@ -20,6 +20,7 @@ from __future__ import annotations
 import copy
 
 import numpy as np
+from highway_env import utils
 from highway_env.road.regulation import RegulatedRoad
 from highway_env.road.road import LaneIndex
 from highway_env.vehicle.controller import ControlledVehicle
@@ -292,6 +293,38 @@ def _with_yield(vehicle: CommandVehicle, accel: float, rule: str) -> tuple[float
     return accel, rule
 
 
+def held_steering(vehicle: CommandVehicle, target: LaneIndex) -> float:
+    """The steering angle (highway-env's sign) to hold for one policy step toward ``target``'s
+    centre: ``ControlledVehicle.steering_control`` with its gains no faster than the hold.
+
+    ``steering_control`` is a per-frame controller: its heading loop (gain ``KP_HEADING`` = 5/s)
+    multiplies the heading error by ``1 - KP_HEADING * hold`` per held command, which oscillates
+    past a hold of 0.2 s and diverges past 0.4 s (the car weaves off the road). Here the heading
+    gain is at most ``1 / hold`` (the heading error closes within one hold, no overshoot), the
+    lateral gain at most ``1 / (LATERAL_HOLDS * hold)`` (the lane offset then shrinks by a real
+    factor of 1/2 or less per hold, with the heading lagging one hold behind), and the lane
+    heading aimed for is the one a hold ahead, so a constant-curvature arc follows a curved lane.
+    For holds up to the stock time constants (0.1 s: ``TAU_PURSUIT``) it is ``steering_control``
+    exactly.
+    """
+    hold = vehicle.hold
+    lane = vehicle.road.network.get_lane(target)
+    s, lateral = vehicle.lane_coordinates(lane)
+    speed = utils.not_zero(vehicle.speed)
+    kp_lateral = min(vehicle.KP_LATERAL, 1.0 / (LATERAL_HOLDS * hold))
+    kp_heading = min(vehicle.KP_HEADING, 1.0 / hold)
+    future_heading = lane.heading_at(s + vehicle.speed * max(vehicle.TAU_PURSUIT, hold))
+    heading_command = np.arcsin(np.clip(-kp_lateral * lateral / speed, -1, 1))
+    heading_ref = future_heading + np.clip(heading_command, -np.pi / 4, np.pi / 4)
+    heading_rate = kp_heading * utils.wrap_to_pi(heading_ref - vehicle.heading)
+    slip = np.arcsin(np.clip(vehicle.LENGTH / 2 / speed * heading_rate, -1, 1))
+    steering = np.arctan(2 * np.tan(slip))
+    return float(np.clip(steering, -vehicle.MAX_STEERING_ANGLE, vehicle.MAX_STEERING_ANGLE))
+
+
+LATERAL_HOLDS = 3.0
+
+
 RULES = {
     "acceleration": ("idm_free", "idm_follow", "lane_end", "cutting_in", "target_lane_leader",
                      "yield", "crossing", "in_crossing", "crashed"),
@@ -346,5 +379,5 @@ def expert_decision(vehicle: CommandVehicle, accel_range: tuple[float, float]
         lateral_rule = "lane_keeping"
     target = chosen if chosen is not None else base
     accel, rule = _with_yield(vehicle, *_idm_acceleration(vehicle, target))
-    steering = -vehicle.steering_control(target)
+    steering = -held_steering(vehicle, target)
     return (float(np.clip(accel, *accel_range)), float(steering)), (rule, lateral_rule)

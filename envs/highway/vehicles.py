@@ -109,6 +109,7 @@ class CommandVehicle(RoadUser, IDMVehicle):
         self.enable_lane_change = False
         self.mode = "accel_lane"
         self.sim_step = 0.1
+        self.hold = 0.1  # [s] the policy step: how long a command is held
         self.command: Command = (0.0, 0.0)
         self.roadmimic_id = ""
 
@@ -136,11 +137,13 @@ class CommandVehicle(RoadUser, IDMVehicle):
     def color(self) -> None:
         pass
 
-    def configure(self, params: dict[str, Any], mode: str, sim_step: float) -> None:
+    def configure(self, params: dict[str, Any], mode: str, sim_step: float,
+                  policy_step: float) -> None:
         apply_driver(self, params)
         self.desired_speed = float(params["target_speed"])
         self.mode = mode
         self.sim_step = sim_step
+        self.hold = policy_step
 
     def set_command(self, command: Command) -> None:
         """The command for the coming policy step; a lane change takes effect now."""

@@ -24,7 +24,7 @@ action:
   steer_max: 0.3
 timing:
   sim_step: 0.1
-  policy_step: 0.1       # steering is a per-frame controller: slower holds make it oscillate
+  policy_step: 0.1       # accel_steer allows holds up to 0.5 s (envs/scenarios/README.md)
   horizon: 20
 splits:
   train: {}

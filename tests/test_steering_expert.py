@@ -1,0 +1,99 @@
+"""The ``accel_steer`` expert keeps its lane at every policy step the schema allows, and
+``roadmimic demos generate`` refuses an expert that crashes or leaves the road (issue 15, bug 1)."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from roadmimic import envs
+from roadmimic.bench.cli import main
+from roadmimic.envs.scenario import MAX_STEER_HOLD, ScenarioError
+
+THREE_LANES = """\
+name: {name}
+backend: highway
+road: {{type: highway, lanes: 3, speed_limit: 30}}
+traffic:
+  vehicles: 20
+  drivers:
+    - {{name: normal, share: 1.0, params: {{target_speed: 25}}}}
+controlled: {{count: 6}}
+action: {{mode: accel_steer, accel_range: [-6, 3], steer_max: 0.3}}
+timing: {{sim_step: 0.1, policy_step: {policy_step}, horizon: {horizon}}}
+splits:
+  train: {{}}
+  dense: {{traffic: {{vehicles: 30}}}}
+"""
+
+
+def _ends(scenario, episodes: int) -> tuple[int, dict[str, int]]:
+    env = envs.make(scenario)
+    expert = envs.expert_for(env)
+    agents, ends = 0, {}
+    for seed in range(episodes):
+        env.reset(seed=seed)
+        seen = set(env.agents)
+        while env.agents:
+            _, _, terms, _, infos = env.step(expert.label())
+            for a, done in terms.items():
+                if done:
+                    ends[infos[a]["end"]] = ends.get(infos[a]["end"], 0) + 1
+            seen |= set(env.agents)
+        agents += len(seen)
+    env.close()
+    return agents, ends
+
+
+@pytest.mark.parametrize("policy_step", [0.2, 0.3, MAX_STEER_HOLD])
+def test_steering_expert_stays_on_a_three_lane_road_at_every_allowed_step(tmp_path,
+                                                                          policy_step):
+    # the issue's road: with highway-env's per-frame steering controller held for 0.5 s, 13 of
+    # 24 agents weaved off the road (heading oscillating by +-0.5 rad)
+    file = tmp_path / "three.yaml"
+    file.write_text(THREE_LANES.format(name="three", policy_step=policy_step, horizon=30))
+    agents, ends = _ends(file, episodes=2)
+    assert ends.get("off_road", 0) == 0 and ends.get("collision", 0) == 0, (agents, ends)
+
+
+def test_steering_expert_merges_at_the_longest_allowed_step():
+    agents, ends = _ends(envs.load_scenario("merge", timing={"policy_step": MAX_STEER_HOLD}),
+                         episodes=3)
+    assert ends.get("off_road", 0) == 0 and ends.get("collision", 0) == 0, (agents, ends)
+
+
+def test_schema_refuses_a_steering_hold_longer_than_the_expert_keeps_lanes_with(tmp_path):
+    file = tmp_path / "three.yaml"
+    file.write_text(THREE_LANES.format(name="three", policy_step=1.0, horizon=30))
+    with pytest.raises(ScenarioError) as err:
+        envs.load_scenario(file)
+    assert "timing.policy_step" in str(err.value) and "at most 0.5 s" in str(err.value)
+
+
+def test_generate_reports_collision_and_off_road_rates(tmp_path, capsys):
+    file = tmp_path / "three.yaml"
+    file.write_text(THREE_LANES.format(name="three", policy_step=0.5, horizon=10))
+    out = tmp_path / "d"
+    assert main(["demos", "generate", str(file), "--episodes", "1", "--seed", "0",
+                 "--out", str(out)]) == 0
+    line = capsys.readouterr().out
+    assert "collision rate 0.000" in line and "off-road rate 0.000" in line
+    summary = json.loads((out / "metadata.json").read_text())["summary"]
+    assert summary["off_road_rate"] == 0.0 and summary["collision_rate"] == 0.0
+
+
+def test_generate_refuses_an_expert_that_leaves_the_road(tmp_path, capsys):
+    # the roundabout's curves need more steering than 0.3 rad: the expert runs wide
+    text = (envs.scenario.SCENARIO_DIR / "roundabout.yaml").read_text()
+    file = tmp_path / "roundabout.yaml"
+    file.write_text(text.replace("mode: accel_lane", "mode: accel_steer\n  steer_max: 0.3")
+                    .replace("policy_step: 0.5", "policy_step: 0.1"))
+    out = tmp_path / "d"
+    assert main(["demos", "generate", str(file), "--episodes", "2", "--seed", "0",
+                 "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "Traceback" not in err[0], err
+    assert f"{file}: action.steer_max: the expert crashed with" in err[0]
+    assert "more than the 5% allowed" in err[0]
+    assert not out.exists()
