@@ -13,11 +13,12 @@ from roadmimic.envs.scenario import (
     iter_scenarios,
     load_scenario,
     scenario_files,
+    scenario_from_text,
 )
 
 __all__ = ["KINEMATIC_FIELDS", "Expert", "KinematicRecord", "RoadmimicEnv", "Scenario",
            "ScenarioError", "expert_for", "iter_scenarios", "load_scenario", "make",
-           "scenario_files"]
+           "scenario_files", "scenario_from_text"]
 
 
 def make(name_or_path: str | Path | Scenario, split: str = "train", seed: int | None = None,
@@ -28,11 +29,11 @@ def make(name_or_path: str | Path | Scenario, split: str = "train", seed: int | 
     ``make("highway", timing={"horizon": 10})``; ``make("highway", engine="stock")`` runs
     highway-env's plain code paths instead of the (identical, faster) default engine.
     """
-    if isinstance(name_or_path, Scenario) and not overrides:
-        scenario = name_or_path
+    if isinstance(name_or_path, Scenario):
+        scenario = name_or_path if not overrides else scenario_from_text(
+            name_or_path.text, name_or_path.file, **overrides)
     else:
-        source = name_or_path.file if isinstance(name_or_path, Scenario) else name_or_path
-        scenario = load_scenario(source, **overrides)
+        scenario = load_scenario(name_or_path, **overrides)
     cfg = scenario.config(split)
     if cfg["backend"] == "highway":
         from roadmimic.envs.highway import backend_class

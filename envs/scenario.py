@@ -19,13 +19,16 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import yaml
+
 from roadmimic.envs.userinput import (
     Field,
     InputError,
     Problem,
     Validator,
     name_field,
-    read_yaml,
+    parse_yaml,
+    read_text,
     type_name,
 )
 
@@ -177,6 +180,7 @@ class Scenario:
     backend: str
     hash: str
     splits: dict[str, dict[str, Any]] = field(repr=False)
+    text: str = field(default="", repr=False, compare=False)  # the YAML it was read from
 
     def config(self, split: str = "train") -> dict[str, Any]:
         """The resolved configuration of ``split`` (a fresh deep copy)."""
@@ -347,8 +351,12 @@ def resolve_path(name_or_path: str | Path) -> Path:
     known = [p.stem for p in scenario_files()]
     close = difflib.get_close_matches(text, known, n=1)
     hint = f"; did you mean {close[0]!r}?" if close else ""
-    raise ScenarioError(Problem(f"unknown scenario{hint} (known: {', '.join(known)})",
-                                where=text))
+    own = next((f for f in (Path(f"{text}.yaml"), Path(f"{text}.yml")) if f.is_file()), None)
+    if own is not None:
+        hint = f"; did you mean your file {own}?"
+    raise ScenarioError(Problem(f"unknown scenario{hint} (the suite's: {', '.join(known)}; "
+                                "a scenario file of your own works by its path, e.g. "
+                                f"{own or 'my_scenario.yaml'})", where=text))
 
 
 def load_scenario(name_or_path: str | Path, **overrides: Any) -> Scenario:
@@ -358,18 +366,40 @@ def load_scenario(name_or_path: str | Path, **overrides: Any) -> Scenario:
     and validated like the file itself.
     """
     file = resolve_path(name_or_path)
-    data, lines = read_yaml(file, error=ScenarioError)
+    try:
+        text = read_text(file)
+    except InputError as err:
+        raise ScenarioError.of(err) from None
+    return scenario_from_text(text, file, **overrides)
+
+
+class _PlainDumper(yaml.SafeDumper):
+    """Plain YAML: no anchors or aliases, which the strict reader caps."""
+
+    def ignore_aliases(self, data: Any) -> bool:
+        return True
+
+
+def scenario_from_text(text: str, file: str | Path, **overrides: Any) -> Scenario:
+    """``load_scenario`` of a scenario file's ``text`` (a dataset keeps its scenario so:
+    ``agents.data.datasets``); ``file`` is where problems are reported. ``Scenario.text`` is the
+    text, or with ``overrides`` the merged document, so that it loads to the same hash."""
+    try:
+        data, lines = parse_yaml(text, str(file))
+    except InputError as err:
+        raise ScenarioError.of(err) from None
     if overrides:
         data = _deep_merge(data, overrides)
-    splits = _validate(data, file, lines)
+        text = yaml.dump(data, Dumper=_PlainDumper, sort_keys=False)
+    splits = _validate(data, Path(file), lines)
     # The engine changes speed, not results (envs.highway.fast), so it does not change the hash;
     # nor do observation options left off, so scenarios (and datasets) from before they existed
     # keep their hashes.
     hashed = {name: _hashed(cfg) for name, cfg in splits.items()}
     canonical = json.dumps(hashed, sort_keys=True, separators=(",", ":"))
     digest = hashlib.sha256(canonical.encode()).hexdigest()[:16]
-    return Scenario(name=data["name"], file=file, backend=data["backend"], hash=digest,
-                    splits=splits)
+    return Scenario(name=data["name"], file=Path(file), backend=data["backend"], hash=digest,
+                    splits=splits, text=text)
 
 
 def _hashed(cfg: dict[str, Any]) -> dict[str, Any]:

@@ -8,6 +8,7 @@ import shutil
 import numpy as np
 import pytest
 
+from roadmimic import envs
 from roadmimic.agents.data import datasets
 from roadmimic.bench.cli import main
 
@@ -109,17 +110,51 @@ def test_bad_metadata_is_refused(ring_demos, tmp_path):
         datasets.check(target)
 
 
-def test_changed_scenario_makes_the_dataset_stale(ring_demos, tmp_path):
+def test_a_dataset_carries_its_scenario_to_any_directory(tmp_path, monkeypatch, capsys):
+    # a user's own scenario, generated from its directory by a relative path
+    made = tmp_path / "project"
+    made.mkdir()
+    text = (envs.scenario.SCENARIO_DIR / "ring.yaml").read_text()
+    (made / "my_ring.yaml").write_text(text.replace("name: ring", "name: my_ring")
+                                       .replace("horizon: 60", "horizon: 10"))
+    monkeypatch.chdir(made)
+    assert main(["demos", "generate", "my_ring.yaml", "--episodes", "1", "--seed", "0",
+                 "--out", "demos"]) == 0
+    meta = json.loads((made / "demos" / datasets.META_FILE).read_text())
+    assert meta["scenario"]["yaml"] == (made / "my_ring.yaml").read_text()
+    # checked and trained on from elsewhere, the scenario file gone: the dataset's own copy
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    shutil.move(made / "my_ring.yaml", elsewhere / "my_ring.yaml")
+    monkeypatch.chdir(elsewhere)
+    assert main(["demos", "check", str(made / "demos"), "--relabel", "1"]) == 0
+    assert main(["train", "bc", "my_ring.yaml", "--demos", str(made / "demos"), "--out", "bc",
+                 "--seed", "0", "--set", "epochs=1"]) == 0
+    capsys.readouterr()
+
+
+def test_a_changed_scenario_is_refused_for_training_and_a_forged_copy_on_check(
+        ring_demos, tmp_path, capsys):
     scenario, out = ring_demos
-    target = _copy(out, tmp_path)
     changed = tmp_path / "ring.yaml"
     changed.write_text(scenario.read_text().replace("vehicles: 18", "vehicles: 17"))
+    assert main(["train", "bc", str(changed), "--demos", str(out), "--out",
+                 str(tmp_path / "bc"), "--seed", "0"]) == 2
+    assert "made from scenario ring" in capsys.readouterr().err
+    target = _copy(out, tmp_path)
     meta_file = target / datasets.META_FILE
     meta = json.loads(meta_file.read_text())
-    meta["scenario"]["file"] = str(changed)
+    meta["scenario"]["yaml"] = changed.read_text()  # the copy no longer hashes as recorded
     meta_file.write_text(json.dumps(meta))
     with pytest.raises(datasets.DatasetError, match="now hashes to"):
         datasets.check(target)
+    for hostile in ("name: [unclosed", "!!python/object/apply:os.system ['touch pwned']",
+                    "a: &x [1]\nb: [*x, *x]\n" * 2):
+        meta["scenario"]["yaml"] = hostile  # read by the strict reader, never as code
+        meta_file.write_text(json.dumps(meta))
+        with pytest.raises(datasets.DatasetError, match="its scenario no longer loads"):
+            datasets.check(target)
+    assert not (tmp_path / "pwned").exists()
 
 
 def test_interrupted_generation_leaves_nothing_and_keeps_old_data(ring_demos, tmp_path):

@@ -173,6 +173,18 @@ def test_cli_bad_arguments_exit_2_without_traceback(argv, needle, capsys):
     assert needle in err and "Traceback" not in err and len(err.strip().splitlines()) == 1
 
 
+def test_unknown_scenario_says_a_file_of_ones_own_works_by_path(tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)
+    assert main(["scenarios", "show", "my_ring"]) == 2
+    assert "a scenario file of your own works by its path" in capsys.readouterr().err
+    (tmp_path / "my_ring.yaml").write_text((SCENARIO_DIR / "ring.yaml").read_text()
+                                           .replace("name: ring", "name: my_ring"))
+    assert main(["scenarios", "show", "my_ring"]) == 2
+    assert "did you mean your file my_ring.yaml?" in capsys.readouterr().err
+    assert main(["scenarios", "show", "my_ring.yaml"]) == 0
+    assert "name: my_ring" in capsys.readouterr().out
+
+
 def test_scenario_readme_field_reference_is_current():
     from roadmimic.envs.scenario import schema_markdown
 

@@ -47,6 +47,7 @@ from roadmimic.envs.actions import ActionCodec
 from roadmimic.envs.observation import ObservationBuilder
 from roadmimic.envs.records import KINEMATIC_FIELDS
 from roadmimic.envs.userinput import (
+    MAX_FILE_BYTES,
     Field,
     InputError,
     Problem,
@@ -79,6 +80,8 @@ METADATA: dict[str, Field] = {
         "hash": Field(str, "content hash", required=True, pattern=re.compile(r"[0-9a-f]{16}"),
                       rule="16 hexadecimal digits"),
         "file": Field(str, "scenario file when generated"),
+        "yaml": Field(str, "the scenario itself: the file's text (overrides merged)",
+                      max_length=MAX_FILE_BYTES),
         "version": Field(int, "scenario version", min=1),
         "backend": Field(str, "simulator", choices=envs.scenario.BACKENDS),
         "action_mode": Field(str, "action mode", required=True,
@@ -305,7 +308,7 @@ def generate(scenario_name: str | Path, *, split: str, episodes: int, seed: int,
                 "schema_version": SCHEMA_VERSION,
                 "kind": "roadmimic.demonstrations",
                 "scenario": {"name": scenario.name, "hash": scenario.hash,
-                             "file": str(scenario.file),
+                             "file": str(scenario.file), "yaml": scenario.text,
                              "version": scenario.splits[split]["version"],
                              "backend": scenario.backend, "action_mode": scenario.action_mode},
                 "split": split,
@@ -473,14 +476,19 @@ def _check_values(parquet: pq.ParquetFile, meta: dict[str, Any], file: Path) -> 
 
 
 def scenario_of(meta: dict[str, Any], path: Path) -> envs.Scenario:
-    """The scenario a dataset was made from (its file if still there, else the suite's by name),
-    refused when its name, content hash or spaces do not match the dataset's."""
+    """The scenario a dataset was made from — the copy it carries (``scenario.yaml``), so that a
+    dataset works from any directory and after its file moved or changed; for a dataset made
+    before it carried one, its file if still there, else the suite's by name — refused when its
+    name, content hash or spaces do not match the dataset's."""
     info = meta["scenario"]
     meta_file = str(Path(path) / META_FILE)
-    source = info.get("file") if info.get("file") and Path(info["file"]).is_file() \
-        else info["name"]
     try:
-        scenario = envs.load_scenario(source)
+        if info.get("yaml"):
+            scenario = envs.scenario_from_text(info["yaml"], f"{meta_file}: scenario.yaml")
+        else:
+            source = info.get("file") if info.get("file") and Path(info["file"]).is_file() \
+                else info["name"]
+            scenario = envs.load_scenario(source)
     except envs.ScenarioError as exc:
         raise DatasetError(Problem(f"its scenario no longer loads: {exc.problems[0]}",
                                    "scenario", meta_file)) from None
