@@ -539,23 +539,34 @@ def cmd_methods_list(args: argparse.Namespace) -> Output:
                          f"{r['summary']}" for r in rows])
 
 
+def _method(spec: str) -> Any:
+    """The ``Agent`` class of METHOD: a built-in method, or the user's own named on this command
+    line as an entry point ``module:Class`` (imported from the working directory; its code runs
+    here, as the user asked)."""
+    from roadmimic import agents
+
+    if spec not in agents.METHODS and not agents.is_entry_point(spec):
+        raise UsageError(Problem(f"unknown method {spec!r} (known: {', '.join(agents.METHODS)}; "
+                                 "or your own agent as module:Class, see docs/writing-an-agent.md)",
+                                 where="METHOD"))
+    with _given_as("method"):
+        return agents.resolve_method(spec)
+
+
 def cmd_train(args: argparse.Namespace) -> Output:
     from tqdm import tqdm
 
-    from roadmimic import agents
     from roadmimic.bench import training
 
-    if args.method not in agents.METHODS:
-        raise UsageError(Problem(f"unknown method {args.method!r} "
-                                 f"(known: {', '.join(agents.METHODS)})", where="METHOD"))
+    method = _method(args.method)
     scenario = envs.load_scenario(args.name)
     split = _split(scenario, args.split)
     with _given_as("settings"):
         settings = training.parse_assignments(args.set)
-        training.method_settings(args.method, dict(settings))
+        training.method_settings(method, dict(settings))
     with _given_as("budget"):
         budget = training.make_budget(training.parse_assignments(args.budget))
-    bar = tqdm(desc=f"{args.method} on {scenario.name}", unit="epoch", file=sys.stderr,
+    bar = tqdm(desc=f"{method.name} on {scenario.name}", unit="epoch", file=sys.stderr,
                disable=None)
 
     def progress(row: dict[str, float]) -> None:
@@ -563,7 +574,7 @@ def cmd_train(args: argparse.Namespace) -> Output:
         bar.set_postfix({k: f"{v:.3g}" for k, v in row.items() if k not in ("epoch", "round")})
 
     try:
-        agent = training.train(args.method, args.name, demos=Path(args.demos), out=Path(args.out),
+        agent = training.train(method, args.name, demos=Path(args.demos), out=Path(args.out),
                                seed=args.seed, split=split, settings=settings, budget=budget,
                                force=args.force, progress=progress)
     finally:
@@ -571,17 +582,37 @@ def cmd_train(args: argparse.Namespace) -> Output:
     u = agent.usage
     return Output({"out": args.out, "method": agent.name, "usage": dataclasses.asdict(u),
                    "curve": agent.curve},
-                  [f"{args.out}: {agent.name} on {scenario.name}/{split}: {len(agent.curve)} "
-                   f"epochs/rounds, {u.demo_transitions} demo transitions, {u.env_steps} env "
+                  [f"{args.out}: {agent.name} on {scenario.name}/{split}: "
+                   f"{_curve_length(agent.curve)}, {u.demo_transitions} demo transitions, "
+                   f"{u.env_steps} env "
                    f"agent-steps, {u.expert_queries} expert queries, {u.wall_seconds:.1f} s"])
 
 
+def _curve_length(curve: list[dict[str, float]]) -> str:
+    """How long training was, in what its curve counts: BC logs epochs, the RL methods rounds,
+    DAgger the epochs of each round."""
+    rounds = len({row["round"] for row in curve if "round" in row})
+    epochs = sum("epoch" in row for row in curve)
+    if not rounds:
+        return f"{epochs} epochs"
+    return f"{rounds} rounds ({epochs} epochs)" if epochs else f"{rounds} rounds"
+
+
 def cmd_evaluate(args: argparse.Namespace) -> Output:
+    from roadmimic import agents
     from roadmimic.bench import training
 
     scenario = envs.load_scenario(args.name)
+    agent_cls = None
+    if args.agent is not None:
+        if not agents.is_entry_point(args.agent):
+            raise UsageError(Problem(f"expected your agent as module:Class, got {args.agent!r}",
+                                     where="--agent"))
+        with _given_as("agent"):
+            agent_cls = agents.resolve_method(args.agent)
     result = training.evaluate(Path(args.policy_dir), args.name, split=_split(scenario, args.split),
-                               episodes=args.episodes, seed=args.seed, out=Path(args.out))
+                               episodes=args.episodes, seed=args.seed, out=Path(args.out),
+                               agent_cls=agent_cls)
     m = result["metrics"]
     return Output(result, [f"{args.out}: {result['method']} on {scenario.name}/{args.split}: "
                            f"collision rate {m['collision_rate']:.3f}, off-road "
@@ -739,7 +770,8 @@ def _add_methods(top: Any) -> None:
     p.set_defaults(func=cmd_methods_list)
 
     p = top.add_parser("train", help="fit a method on demonstrations; write a policy directory")
-    p.add_argument("method", metavar="METHOD")
+    p.add_argument("method", metavar="METHOD",
+                   help="a built-in method (roadmimic methods list) or your agent, module:Class")
     _scenario_option(p)
     p.add_argument("--demos", required=True, metavar="DIR")
     _out_option(p, metavar="DIR")
@@ -758,6 +790,8 @@ def _add_methods(top: Any) -> None:
     _episodes_option(p, required=True)
     _seed_option(p, required=True)
     _out_option(p, metavar="FILE.json", help="replaces only an earlier evaluation result")
+    p.add_argument("--agent", default=None, metavar="MODULE:CLASS",
+                   help="the code of a policy of your own agent (never taken from the files)")
     _json_option(p)
     p.set_defaults(func=cmd_evaluate)
 

@@ -100,13 +100,23 @@ def train(method: str | type[Agent], scenario_name: str, *, demos: Path, out: Pa
 
 
 def evaluate(policy_dir: Path, scenario_name: str, *, split: str, episodes: int, seed: int,
-             out: Path | None = None) -> dict[str, Any]:
+             out: Path | None = None, agent_cls: type[Agent] | None = None) -> dict[str, Any]:
     """``roadmimic evaluate``: every metric of one split (bench/evaluation.py), written to
-    ``out`` when given (which may replace only an earlier evaluation result)."""
+    ``out`` when given (which may replace only an earlier evaluation result). A policy of an
+    agent that is not built in is rebuilt with ``agent_cls``, the caller's (``--agent``): the code
+    to run is never looked up from what the policy directory says."""
     if out is not None:
         outputs.check_output(Path(out), replace_file=_is_evaluation(Path(out)),
                              inputs=[Path(policy_dir)])
-    agent = agents.load_agent(Path(policy_dir))
+    saved = _saved_method(Path(policy_dir))
+    if saved is not None and saved not in agents.METHODS and (
+            agent_cls is None or agent_cls.name != saved):
+        given = "" if agent_cls is None else f", not {agent_cls.name!r} ({agent_cls.__name__})"
+        raise TrainingError(Problem(f"unknown method {saved!r}{given}: for a policy of your own "
+                                    "agent, name the code that runs it, {} module:Class",
+                                    "method", str(Path(policy_dir) / agents.CONFIG_FILE),
+                                    ("agent",)))
+    agent = agents.load_agent(Path(policy_dir), agent_cls)
     scenario = envs.load_scenario(scenario_name)
     try:
         result = evaluation.evaluate_policy(agent, scenario, split=split, episodes=episodes,
@@ -122,6 +132,17 @@ def evaluate(policy_dir: Path, scenario_name: str, *, split: str, episodes: int,
     if out is not None:
         write_json(Path(out), report)
     return report
+
+
+def _saved_method(policy_dir: Path) -> str | None:
+    """The method a policy directory's ``config.json`` names, if it reads (``load_agent`` checks
+    the rest)."""
+    try:
+        saved = read_json(policy_dir / agents.CONFIG_FILE)
+    except InputError:
+        return None
+    method = saved.get("method") if isinstance(saved, dict) else None
+    return method if isinstance(method, str) else None
 
 
 def _is_evaluation(path: Path) -> bool:

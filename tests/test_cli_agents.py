@@ -59,7 +59,8 @@ def test_train_then_evaluate_bc_on_the_ring(ring, tmp_path, capsys):
 
 
 @pytest.mark.parametrize("select, budget", [("validation", 322), ("on_policy", 500)])
-def test_dagger_ends_cleanly_when_the_budget_runs_out_mid_round(ring, tmp_path, select, budget):
+def test_dagger_ends_cleanly_when_the_budget_runs_out_mid_round(ring, tmp_path, select, budget,
+                                                                capsys):
     """Issue 15: a budget that ran out mid-round ended in "the rollout took no steps". An episode
     of the 20 s ring is 160 agent-steps (4 vehicles x 40 steps). ``validation``: round 2 takes
     320, leaving 2 — not one step of 4 vehicles. ``on_policy``: pi_hat_1's selection episode
@@ -72,6 +73,7 @@ def test_dagger_ends_cleanly_when_the_budget_runs_out_mid_round(ring, tmp_path, 
                  "--set", "rounds=4", "--set", "episodes_per_round=2",
                  "--set", f"select={select}", "--budget", f"env_steps={budget}",
                  "--budget", f"expert_queries={budget}"]) == 0
+    assert "dagger on ring/train: 2 rounds (6 epochs)," in capsys.readouterr().out
     saved = json.loads((out / "config.json").read_text())
     usage, extra = saved["usage"], saved["extra"]
     assert 0 < usage["env_steps"] == usage["expert_queries"] <= budget

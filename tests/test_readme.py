@@ -30,6 +30,7 @@ READMES = sorted(p for p in ROOT.glob("**/README.md")
                  and "leaderboards/quick" not in p.as_posix()) + sorted(ROOT.glob("docs/*.md"))
 DECOY = 'raise ImportError("the user\'s own {name} package was imported instead of roadmimic\'s")\n'
 BIN = Path(sys.executable).parent
+OWN_TESTS = {ROOT / "docs" / "writing-an-agent.md"}  # run whole by tests/test_agent_guide.py
 LONG = {  # README commands that are minutes of work: checked by the parser, run by their tests
     "scripts/bench", "scripts/test", "roadmimic scenarios learnability", "scripts/agents-figures",
     "roadmimic run", "roadmimic perf grid", "roadmimic perf train", "roadmimic submit",
@@ -132,7 +133,8 @@ def _env() -> dict[str, str]:
 
 @pytest.mark.slow
 def test_readme_python_runs_verbatim_beside_user_packages(user_dir):
-    found = [(readme, code) for readme in READMES for code in python_blocks(readme)]
+    found = [(readme, code) for readme in READMES if readme not in OWN_TESTS
+             for code in python_blocks(readme)]
     assert found, "no python block in the READMEs"
     for i, (readme, code) in enumerate(found):
         script = user_dir / f"readme_block_{i}.py"  # run as a file: its folder is sys.path[0]
