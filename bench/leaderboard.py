@@ -38,9 +38,12 @@ RunResult is checked first (bench/results.py).
 
 from __future__ import annotations
 
+import dataclasses
 import html
 import math
+import re
 import shutil
+import textwrap
 from collections import defaultdict
 from pathlib import Path
 from typing import Any
@@ -50,7 +53,7 @@ import numpy as np
 from roadmimic.bench import ranking, results
 from roadmimic.bench.suites import REFERENCE_METHODS, TRANSFER_PREFIX
 from roadmimic.envs import outputs
-from roadmimic.envs.userinput import InputError, Problem, to_json
+from roadmimic.envs.userinput import InputError, Problem, read_yaml, to_json
 
 BOARD_SCHEMA = 1
 # A normalised metric is floored here: where the references nearly coincide (random on merge
@@ -58,6 +61,7 @@ BOARD_SCHEMA = 1
 # the headline. -1 = "as far below random as random is below the expert".
 SCORE_FLOOR = -1.0
 FAMILIES = ("covariate_shift", "compounding", "occupancy", "realism", "safety")
+PANELS_PER_ROW = 6  # interval plots: panels per row, so that each stays readable
 # the train-split metrics the per-scenario table shows (mean over seeds)
 PER_SCENARIO = ("error_on_policy", "error_expert_states", "shift_ratio", "accel_error_on_policy",
                 "lane_error_on_policy", "steer_error_on_policy", "agreement_on_policy",
@@ -309,78 +313,142 @@ def _commits(runs: list[dict[str, Any]], short: bool = False) -> list[str]:
                    + ("+changes" if r["provenance"].get("git_dirty") else "") for r in runs})
 
 
-def render_readme(suite: str, board: dict[str, Any], runs: list[dict[str, Any]]) -> str:
-    lines = [f"# Leaderboard: `{suite}` suite", "",
-             f"Built from {len(runs)} runs on {', '.join(board['scenarios'])} by commit(s) "
-             f"{', '.join(_commits(runs, short=True))}. Scores are normalised per scenario "
-             "and split (expert = 1, random = 0); each cell is the interquartile mean over "
-             "scenario × seed with a stratified-bootstrap 95% CI. Methods whose headline CIs "
-             "overlap share a rank. Definitions: `bench/leaderboard.py`; the page with plots: "
-             "[index.html](index.html).", "",
-             "| rank | method | headline | shift | " + " | ".join(FAMILIES)
-             + " | env steps | expert queries | demo transitions | train s |",
-             "|" + "---|" * (9 + len(FAMILIES))]
+@dataclasses.dataclass
+class _Table:
+    """One table of the board, rendered the same into README.md and index.html."""
+
+    title: str  # its section heading ("" for the ranked table, under the page title)
+    intro: str  # the paragraph above it (plain text with `code`)
+    header: list[str]
+    rows: list[list[str]]
+
+
+SHIFT_DEFINITION = (
+    "**shift** is the headline on the scenario's shift splits: the policy trained on `train` "
+    "driven, unchanged, in denser traffic, among other background drivers or for a longer "
+    "horizon (the splits of each scenario file), scored against the expert and random on that "
+    "split. A method that copies the expert only where it was shown scores lower on shift than "
+    "on the headline.")
+DEFINITIONS = (
+    "Scores are normalised per scenario and split (expert = 1, random = 0; higher is better). "
+    "**headline** is the mean of the five family scores on the `train` split: "
+    "`covariate_shift` (expert disagreement on the learner's own states), `compounding` "
+    "(position and speed error against the expert rolled out from the same state), "
+    "`occupancy` (how distinguishable the learner's states are from the expert's), `realism` "
+    "(likelihood of the expert's feature histograms under the learner's) and `safety` "
+    "(collisions, off-road, hard braking, progress). " + SHIFT_DEFINITION + " Each cell is the "
+    "interquartile mean over scenario × seed with a stratified-bootstrap 95% CI in brackets; "
+    "methods whose headline CIs overlap share a rank. Resources are means per run.")
+
+
+def _tables(board: dict[str, Any], submissions: dict[str, dict[str, Any]]) -> list[_Table]:
+    """The board's tables: ranked, per scenario, shift robustness, submissions."""
+    ranked = _Table("", DEFINITIONS,
+                    ["rank", "method", "headline", "shift", *FAMILIES, "env steps",
+                     "expert queries", "demo transitions", "train s"], [])
     for m in board["order"]:
-        e = board["methods"][m]
-        r = e["resources"]
-        lines.append(f"| {board['ranks'][m]} | {m} | {_fmt(e['headline'])} | {_fmt(e['shift'])} | "
-                     + " | ".join(_fmt(e[f]) for f in FAMILIES)
-                     + f" | {r['env_steps']:,.0f} | {r['expert_queries']:,.0f} | "
-                     f"{r['demo_transitions']:,.0f} | {r['train_seconds']:.0f} |")
-    if board["incomplete"]:
-        lines += ["", "Not ranked (runs missing on some scenarios): " + ", ".join(
-            f"{m} ({', '.join(s)})" for m, s in board["incomplete"].items())]
-    pairs = board["separated_pairs"]
-    lines += ["", "**Separated by the CIs** (better > worse): "
-              + (", ".join(f"{a} > {b}" for a, b in pairs) if pairs else "none"), ""]
-    lines += ["## Per scenario (train split, mean over seeds)", "",
-              "Errors are mistake rates past tolerance (|Δa| > 0.75 m/s², a lane mismatch, "
-              "|Δδ| > 0.05 rad); |Δa| and |Δδ| are mean errors on the learner's own states, "
-              "exact = exact agreement of the quantised actions there. α: J(t) ∝ t^α; β: "
-              "position RMSE(t) ∝ t^β; both with a 95% bootstrap CI over seeds.", "",
-              "| scenario | method | error on own states | error on expert states | shift ratio "
-              "| \\|Δa\\| own [m/s²] | lane/\\|Δδ\\| own | exact own | α of J(t) | β of RMSE(t) "
-              "| collisions | progress | C2ST AUC | realism |", "|---" * 14 + "|"]
+        e, r = board["methods"][m], board["methods"][m]["resources"]
+        ranked.rows.append([str(board["ranks"][m]), m, _fmt(e["headline"]), _fmt(e["shift"]),
+                            *(_fmt(e[f]) for f in FAMILIES), f"{r['env_steps']:,.0f}",
+                            f"{r['expert_queries']:,.0f}", f"{r['demo_transitions']:,.0f}",
+                            f"{r['train_seconds']:.0f}"])
+    per = _Table(
+        "Per scenario (train split, mean over seeds)",
+        "Raw figures, not normalised. Errors are mistake rates past tolerance (|Δa| > 0.75 "
+        "m/s², a lane mismatch, |Δδ| > 0.05 rad; lower is better); |Δa| and |Δδ| are mean "
+        "errors on the learner's own states, exact = exact agreement of the quantised actions "
+        "there. shift ratio = error on own states ÷ error on expert states (1 = no covariate "
+        "shift). α: J(t) ∝ t^α, β: position RMSE(t) ∝ t^β (1 = errors add up linearly, more = "
+        "they compound), both with a 95% bootstrap CI over seeds. C2ST AUC: 0.5 = the learner's "
+        "states cannot be told from the expert's; realism: 1 = the expert's own.",
+        ["scenario", "method", "error on own states", "error on expert states", "shift ratio",
+         "|Δa| own [m/s²]", "lane/|Δδ| own", "exact own", "α of J(t)", "β of RMSE(t)",
+         "collisions", "progress", "C2ST AUC", "realism"], [])
     for sc in board["scenarios"]:
         for m in board["order"]:
             p = board["methods"][m]["per_scenario"][sc]
             g = board["methods"][m]["growth"][sc]
             lateral = (p["lane_error_on_policy"] if math.isfinite(p["lane_error_on_policy"])
                        else p["steer_error_on_policy"])
-            lines.append(f"| {sc} | {m} | {p['error_on_policy']:.3f} | "
-                         f"{p['error_expert_states']:.3f} | {p['shift_ratio']:.2f} | "
-                         f"{p['accel_error_on_policy']:.2f} | {lateral:.3f} | "
-                         f"{p['agreement_on_policy']:.3f} | {_fmt(g['alpha'])} | "
-                         f"{_fmt(g['beta'])} | {p['collision_rate']:.3f} | "
-                         f"{p['progress']:.2f} | {p['c2st_auc']:.2f} | {p['realism_meta']:.3f} |")
-    v = board["validity"]
+            per.rows.append([sc, m, f"{p['error_on_policy']:.3f}",
+                             f"{p['error_expert_states']:.3f}", f"{p['shift_ratio']:.2f}",
+                             f"{p['accel_error_on_policy']:.2f}", f"{lateral:.3f}",
+                             f"{p['agreement_on_policy']:.3f}", _fmt(g["alpha"]),
+                             _fmt(g["beta"]), f"{p['collision_rate']:.3f}",
+                             f"{p['progress']:.2f}", f"{p['c2st_auc']:.2f}",
+                             f"{p['realism_meta']:.3f}"])
     columns = list(next(iter(board["methods"].values()))["per_split"]) if board["methods"] else []
-    lines += ["", "## Shift robustness (headline per split, mean over seeds)", "",
-              "A shift split changes the scenario (denser traffic, other background drivers, a "
-              "longer horizon) and keeps the policy trained on `train`. A column `a → b` is a "
-              "transfer: the policy trained on scenario a driving scenario b on the other "
-              "simulator (same observation and action spaces), scored against b's expert and "
-              "random.", "",
-              "| method | " + " | ".join(_split_title(c) for c in columns) + " |",
-              "|" + "---|" * (len(columns) + 1)]
-    for m in board["order"]:
-        per = board["methods"][m]["per_split"]
-        lines.append(f"| {m} | " + " | ".join(f"{per.get(c, math.nan):.2f}" for c in columns)
-                     + " |")
-    lines += ["", "## Validity checks (reported as measured)", ""]
+    shift = _Table(
+        "Shift robustness (headline per split, mean over seeds)",
+        SHIFT_DEFINITION + " Each column is one split, `scenario/split`; a column `a → b` is a "
+        "transfer: the policy trained on scenario a driving scenario b on the other simulator "
+        "(same observation and action spaces), scored against b's expert and random.",
+        ["method", *(_split_title(c) for c in columns)],
+        [[m, *(f"{board['methods'][m]['per_split'].get(c, math.nan):.2f}" for c in columns)]
+         for m in board["order"]])
+    tables = [ranked, per, shift]
+    if submissions:
+        tables.append(_Table(
+            "Submissions", "Methods submitted with `roadmimic submit` (their files are in "
+            "`submissions/`).", ["method", "authors", "agent", "rank"],
+            [[name, ", ".join(info["authors"]), info["agent"],
+              str(board["ranks"].get(name, "not ranked"))]
+             for name, info in sorted(submissions.items())]))
+    return tables
+
+
+def _validity_lines(board: dict[str, Any]) -> list[str]:
+    """The validity checks, one sentence each (markdown: **bold** marks the verdicts)."""
+    v, lines = board["validity"], []
     if "expert_top" in v:
         below = v["ranked_below_random"]
-        lines.append(f"- expert ranks first, alone: **{'yes' if v['expert_top'] else 'no'}**; "
+        lines.append(f"expert ranks first, alone: **{'yes' if v['expert_top'] else 'no'}**; "
                      f"random ranks last: **{'yes' if v['random_bottom'] else 'no'}**"
                      + (f" (ranked below it: {', '.join(below)})" if below else ""))
     for sc, row in v.get("bc_vs_dagger", {}).items():
         e, a, b = row["error_on_policy"], row["mistakes_alpha"], row["rmse_beta"]
-        lines.append(f"- {sc}: DAgger's on-policy error {e['dagger']:.3f} vs BC's {e['bc']:.3f} "
+        lines.append(f"{sc}: DAgger's on-policy error {e['dagger']:.3f} vs BC's {e['bc']:.3f} "
                      f"({_holds(row['dagger_error_below_bc'], 'lower')}); BC's α "
                      f"{a['bc']:.2f} vs DAgger's {a['dagger']:.2f} "
                      f"({_holds(row['bc_alpha_above_dagger'], 'higher')}); BC's β "
                      f"{b['bc']:.2f} vs DAgger's {b['dagger']:.2f} "
                      f"({_holds(row['bc_beta_above_dagger'], 'higher')})")
+    return lines
+
+
+VALIDITY_INTRO = ("What theory predicts the board should show, checked and reported as measured "
+                  "(never tuned for): the references at the ends, and DAgger against BC on "
+                  "on-policy error and on the growth of its mistakes (Ross et al. 2011).")
+
+
+def _md_table(table: _Table) -> list[str]:
+    """A GitHub-flavoured Markdown table: as many separator cells as header cells, a pipe
+    inside a cell escaped."""
+    def row(cells: list[str]) -> str:
+        assert len(cells) == len(table.header), (table.title, cells)
+        return "| " + " | ".join(c.replace("|", "\\|") for c in cells) + " |"
+
+    return [row(table.header), "|" + "---|" * len(table.header), *map(row, table.rows)]
+
+
+def render_readme(suite: str, board: dict[str, Any], runs: list[dict[str, Any]],
+                  submissions: dict[str, dict[str, Any]] | None = None) -> str:
+    tables = _tables(board, submissions or {})
+    lines = [f"# Leaderboard: `{suite}` suite", "",
+             f"Built from {len(runs)} runs on {', '.join(board['scenarios'])} by commit(s) "
+             f"{', '.join(_commits(runs, short=True))}. The page with plots: "
+             "[index.html](index.html); definitions: `bench/leaderboard.py`.", "",
+             tables[0].intro, "", *_md_table(tables[0])]
+    if board["incomplete"]:
+        lines += ["", "Not ranked (runs missing on some scenarios): " + ", ".join(
+            f"{m} ({', '.join(s)})" for m, s in board["incomplete"].items())]
+    pairs = board["separated_pairs"]
+    lines += ["", "**Separated by the CIs** (better > worse): "
+              + (", ".join(f"{a} > {b}" for a, b in pairs) if pairs else "none"), ""]
+    for table in tables[1:]:
+        lines += [f"## {table.title}", "", table.intro, "", *_md_table(table), ""]
+    lines += ["## Validity checks (reported as measured)", "", VALIDITY_INTRO, "",
+              *(f"- {line}" for line in _validity_lines(board))]
     lines += ["", "![headline and families](plots/families.png)", ""]
     return "\n".join(lines) + "\n"
 
@@ -406,10 +474,16 @@ def render_plots(board: dict[str, Any], runs: list[dict[str, Any]], plots: Path)
 
     def interval_panels(intervals: dict[str, dict[str, Any]], keys: list[str], title: str,
                         name: str) -> None:
-        """One panel per key: each method's point and CI, with the references at 0 and 1."""
-        fig, axes = plt.subplots(1, len(keys), figsize=(2.8 * len(keys), 0.45 * len(order) + 1.6),
+        """One panel per key, at most ``PANELS_PER_ROW`` to a row: each method's point and CI,
+        with the references at 0 and 1."""
+        cols = min(len(keys), PANELS_PER_ROW)
+        rows = -(-len(keys) // cols)
+        fig, axes = plt.subplots(rows, cols, figsize=(2.6 * cols + 1.2,
+                                                      (0.32 * len(order) + 1.1) * rows + 0.6),
                                  sharey=True, squeeze=False)
-        for ax, key in zip(axes[0], keys):
+        for ax in axes.flat[len(keys):]:
+            ax.set_visible(False)
+        for ax, key in zip(axes.flat, keys):
             for i, m in enumerate(order):
                 p, lo, hi = intervals[m].get(key, (math.nan,) * 3)
                 if math.isfinite(p):
@@ -417,10 +491,11 @@ def render_plots(board: dict[str, Any], runs: list[dict[str, Any]], plots: Path)
                                 capsize=3)
             ax.axvline(0, color="grey", lw=0.5)
             ax.axvline(1, color="grey", lw=0.5, ls="--")
-            ax.set_title(key, fontsize=8)
+            ax.set_title(textwrap.fill(key.replace("_", " "), 22), fontsize=11)
+            ax.tick_params(labelsize=9)
         axes[0][0].set_yticks(range(len(order)), order)
         axes[0][0].invert_yaxis()
-        fig.suptitle(title)
+        fig.suptitle(title, fontsize=12)
         fig.tight_layout()
         fig.savefig(plots / name, dpi=85)
         plt.close(fig)
@@ -472,16 +547,23 @@ def render_plots(board: dict[str, Any], runs: list[dict[str, Any]], plots: Path)
         features = list(first[0]["splits"]["train"]["curves"]["realism_histograms"])
         fig, axes = plt.subplots(2, (len(features) + 1) // 2, figsize=(14, 5.5))
         for ax, f in zip(axes.flat, features):
+            shares = {}
             for m in order:
-                if not rs[m]:
-                    continue
-                hists = [r["splits"]["train"]["curves"]["realism_histograms"][f] for r in rs[m]]
-                counts = np.sum([h["counts"] for h in hists], axis=0).astype(float)
-                lo, hi = hists[0]["range"]
-                edges = np.linspace(lo, hi, len(counts) + 1)
-                ax.stairs(counts / max(counts.sum(), 1), edges, label=m, color=colours[m],
+                if rs[m]:
+                    hists = [r["splits"]["train"]["curves"]["realism_histograms"][f]
+                             for r in rs[m]]
+                    counts = np.sum([h["counts"] for h in hists], axis=0).astype(float)
+                    shares[m] = counts / max(counts.sum(), 1)
+            lo, hi = first[0]["splits"]["train"]["curves"]["realism_histograms"][f]["range"]
+            edges = np.linspace(lo, hi, len(next(iter(shares.values()))) + 1)
+            # the axis spans the bins any method reached (bench/realism.yaml's ranges are wide
+            # enough for every scenario, e.g. 0-40 m/s for speeds of 0-8 on the ring)
+            used = np.flatnonzero(np.any([v > 0 for v in shares.values()], axis=0))
+            a, b = (used[0], used[-1] + 1) if len(used) else (0, len(edges) - 1)
+            for m, share in shares.items():
+                ax.stairs(share[a:b], edges[a:b + 1], label=m, color=colours[m],
                           lw=2.2 if m == "expert" else 1.0)
-            ax.set_title(f, fontsize=9)
+            ax.set_title(f.replace("_", " "), fontsize=10)
         axes.flat[0].legend(fontsize=6)
         fig.suptitle(f"{sc}: feature histograms (train split), the realism likelihood's input")
         fig.tight_layout()
@@ -505,42 +587,108 @@ def render_plots(board: dict[str, Any], runs: list[dict[str, Any]], plots: Path)
     return names
 
 
-def render_html(suite: str, board: dict[str, Any], runs: list[dict[str, Any]],
-                plots: list[str]) -> str:
+CAPTIONS = {
+    "families.png": "The headline, shift and each metric family per method: interquartile mean "
+                    "of the normalised score (expert = 1, dashed line; random = 0, solid line) "
+                    "with its stratified-bootstrap 95% CI. Higher is better.",
+    "metrics.png": "Every metric's own normalised score per method (IQM with 95% CI, floored "
+                   "at -1): which metrics make up each family's score. Higher is better.",
+    "position_rmse.png": "Compounding error: position RMSE [m] against the expert rolled out "
+                         "from the same initial state, by horizon (train split, mean over "
+                         "seeds). Lower is better; a curve bending upward compounds.",
+    "mistakes_so_far.png": "Mistakes so far J(t): steps whose action is past the tolerances, "
+                           "counted from the start of the episode (train split, mean over "
+                           "seeds). Lower is better; α of the per-scenario table is its growth.",
+    "probability_of_improvement.png": "Probability of improvement P(row > column) of the "
+                                      "headline over scenario × seed (rliable): 0.5 is no "
+                                      "difference, blue favours the row.",
+}
+
+
+def _caption(plot: str) -> str:
+    if plot.startswith("realism_"):
+        sc = plot.removeprefix("realism_").removesuffix(".png")
+        return (f"{sc}: histograms of the features the realism likelihood scores (train split, "
+                "all seeds; the expert's in bold). Closer to the expert is better; each axis "
+                "spans the bins any method reached.")
+    return CAPTIONS.get(plot, plot)
+
+
+def _html_cell(text: str, tag: str = "td") -> str:
+    """A cell; a value with its CI on two lines, so that the table fits the page."""
     esc = html.escape
-    rows = []
-    for m in board["order"]:
-        e = board["methods"][m]
-        cells = [str(board["ranks"][m]), esc(m), _fmt(e["headline"]), _fmt(e["shift"]),
-                 *(_fmt(e[f]) for f in FAMILIES),
-                 f"{e['resources']['env_steps']:,.0f}", f"{e['resources']['expert_queries']:,.0f}"]
-        rows.append("<tr>" + "".join(f"<td>{c}</td>" for c in cells) + "</tr>")
-    head = "".join(f"<th>{esc(h)}</th>" for h in
-                   ("rank", "method", "headline", "shift", *FAMILIES, "env steps",
-                    "expert queries"))
-    figures = "\n".join(f'<figure><img src="plots/{esc(p)}" alt="{esc(p)}">'
-                        f"<figcaption>{esc(p.removesuffix('.png').replace('_', ' '))}"
-                        "</figcaption></figure>" for p in plots)
+    value, sep, ci = text.partition(" [")
+    if sep and ci.endswith("]"):
+        return f"<{tag}>{esc(value)}<br><small>[{esc(ci)}</small></{tag}>"
+    return f"<{tag}>{esc(text)}</{tag}>"
+
+
+def _html_table(table: _Table, ident: str) -> str:
+    head = "".join(f"<th>{html.escape(h.replace('_', ' '))}</th>" for h in table.header)
+    rows = "\n".join("<tr>" + "".join(map(_html_cell, row)) + "</tr>" for row in table.rows)
+    return (f'<table id="{ident}"><thead><tr>{head}</tr></thead><tbody>\n{rows}\n'
+            "</tbody></table>")
+
+
+def _html_text(text: str) -> str:
+    """Escaped text with `code` and **bold** of the README's sentences."""
+    out = html.escape(text)
+    out = re.sub(r"`([^`]+)`", r"<code>\1</code>", out)
+    return re.sub(r"\*\*([^*]+)\*\*", r"<strong>\1</strong>", out)
+
+
+def render_html(suite: str, board: dict[str, Any], runs: list[dict[str, Any]],
+                plots: list[str], submissions: dict[str, dict[str, Any]] | None = None) -> str:
+    esc = html.escape
+    tables = _tables(board, submissions or {})
+    ids = ["board", "per-scenario", "shift", "submissions"]
+    sections = [f"<p>{_html_text(tables[0].intro)}</p>", _html_table(tables[0], ids[0])]
+    for ident, table in zip(ids[1:], tables[1:]):
+        sections += [f'<h2 id="h-{ident}">{esc(table.title)}</h2>',
+                     f"<p>{_html_text(table.intro)}</p>", _html_table(table, ident)]
+    sections += ['<h2 id="h-validity">Validity checks (reported as measured)</h2>',
+                 f"<p>{_html_text(VALIDITY_INTRO)}</p>",
+                 "<ul>" + "".join(f"<li>{_html_text(line)}</li>"
+                                  for line in _validity_lines(board)) + "</ul>",
+                 '<h2 id="h-figures">Figures</h2>']
+    sections += [f'<figure><img src="plots/{esc(p)}" alt="{esc(_caption(p))}">'
+                 f"<figcaption>{esc(_caption(p))}</figcaption></figure>" for p in plots]
     commits = ", ".join(esc(c) for c in _commits(runs, short=True))
+    body = "\n".join(sections)
     return f"""<!doctype html>
 <html lang="en"><head><meta charset="utf-8">
 <title>roadmimic leaderboard: {esc(suite)}</title>
 <style>
-body {{ font-family: system-ui, sans-serif; margin: 2em auto; max-width: 1400px; }}
-table {{ border-collapse: collapse; }}
-td, th {{ border: 1px solid #ccc; padding: 4px 8px; white-space: nowrap; }}
-th {{ background: #f3f3f3; }} img {{ max-width: 100%; }} figure {{ margin: 1.5em 0; }}
+body {{ font-family: system-ui, sans-serif; margin: 1.5em auto; max-width: 1360px;
+        padding: 0 1em; line-height: 1.4; }}
+table {{ border-collapse: collapse; font-size: 13px; margin: 0.5em 0 1.5em; }}
+td, th {{ border: 1px solid #ccc; padding: 3px 6px; white-space: nowrap; text-align: right; }}
+th {{ background: #f3f3f3; white-space: normal; text-align: center; max-width: 9em; }}
+td:nth-child(-n+2) {{ text-align: left; }} small {{ color: #555; }}
+img {{ max-width: 100%; }} figure {{ margin: 1.5em 0; }}
+figcaption {{ max-width: 70em; color: #333; }}
 </style></head><body>
 <h1>roadmimic leaderboard: <code>{esc(suite)}</code></h1>
-<p>{len(runs)} runs on {esc(", ".join(board["scenarios"]))}; commit(s) {commits}.
-Normalised scores (expert = 1, random = 0), interquartile mean over scenario × seed with
-stratified-bootstrap 95% CIs; overlapping CIs share a rank.</p>
-<table id="board"><thead><tr>{head}</tr></thead><tbody>
-{"".join(rows)}
-</tbody></table>
-{figures}
+<p>{len(runs)} runs on {esc(", ".join(board["scenarios"]))}; commit(s) {commits}.</p>
+{body}
 </body></html>
 """
+
+
+def _submission_authors(directory: Path) -> dict[str, dict[str, Any]]:
+    """Name -> {authors, agent} of the submission files on a board (read as data, by the strict
+    reader; a file that does not read is left out: it was checked when it was submitted)."""
+    out = {}
+    for file in sorted(Path(directory).glob("*.yaml")):
+        try:
+            data, _ = read_yaml(file)
+        except InputError:
+            continue
+        authors, agent = data.get("authors"), data.get("agent")
+        if isinstance(authors, list) and isinstance(agent, dict):
+            out[file.stem] = {"authors": [str(a) for a in authors][:20],
+                              "agent": str(agent.get("method") or agent.get("entry_point"))}
+    return out
 
 
 def update(suite: str, board: Path, runs: Path, *,
@@ -575,12 +723,13 @@ def build(suite: str, run_dirs: list[Path], out: Path, *, reps: int = 2000,
             (tmp / "submissions").mkdir(exist_ok=True)
             shutil.copyfile(file, outputs.inside(tmp, "submissions", f"{name}.yaml"))
         plots = render_plots(board, runs, tmp / "plots")
+        submitted = _submission_authors(tmp / "submissions")
         board_json = {"schema_version": BOARD_SCHEMA, "suite": suite, "commits": _commits(runs),
                    "references": references, "families": FAMILIES, **board,
                    "runs": [{"run_id": r["run_id"], "scenario": r["scenario"],
                              "method": r["method"], "seed": r["seed"], "scores": r["scores"],
                              "file": f"runs/{Path(r['_file']).name}"} for r in runs]}
         (tmp / "results.json").write_text(to_json(board_json))
-        (tmp / "README.md").write_text(render_readme(suite, board, runs))
-        (tmp / "index.html").write_text(render_html(suite, board, runs, plots))
+        (tmp / "README.md").write_text(render_readme(suite, board, runs, submitted))
+        (tmp / "index.html").write_text(render_html(suite, board, runs, plots, submitted))
     return board_json

@@ -3,6 +3,7 @@ kill -9, the Ray executor, submissions, verify, and refusals of bad input (exit 
 
 from __future__ import annotations
 
+import itertools
 import json
 import os
 import re
@@ -168,6 +169,28 @@ def test_board_ranks_the_references_and_is_complete(smoke):
         assert (board / "plots" / plot).stat().st_size > 5000
 
 
+def _gfm_cells(line: str) -> list[str]:
+    """The cells of a GitHub-flavoured Markdown table row (``\\|`` is a pipe inside a cell)."""
+    return re.split(r"(?<!\\)\|", line.strip().removeprefix("|").removesuffix("|"))
+
+
+def test_board_readme_tables_are_valid_gfm(smoke):
+    """Issue 15: the ranked table had 13 header and 14 separator cells; GitHub rendered none."""
+    lines = (smoke / "board" / "README.md").read_text().splitlines()
+    tables = 0
+    for i, line in enumerate(lines):
+        if line.startswith("|") and (i == 0 or not lines[i - 1].startswith("|")):
+            header, separator = _gfm_cells(line), _gfm_cells(lines[i + 1])
+            assert all(re.fullmatch(r"-{3,}", c) for c in separator), lines[i + 1]
+            assert len(separator) == len(header), (line, lines[i + 1])
+            for row in itertools.takewhile(lambda r: r.startswith("|"), lines[i + 2:]):
+                assert len(_gfm_cells(row)) == len(header), (line, row)
+            tables += 1
+    assert tables == 3  # ranked, per scenario, shift robustness
+    text = "\n".join(lines)
+    assert "**shift** is the headline on the scenario's shift splits" in text
+
+
 def test_board_page_renders_in_headless_chromium(smoke, tmp_path):
     if not Path(CHROMIUM).exists():
         pytest.fail(f"{CHROMIUM} missing: scripts/test installs Debian's chromium package")
@@ -186,11 +209,25 @@ def test_board_page_renders_in_headless_chromium(smoke, tmp_path):
         rows = page.locator("#board tbody tr").count()
         loaded = page.evaluate("[...document.images].every(i => i.complete && i.naturalWidth > 0)")
         images = page.evaluate("document.images.length")
+        # every column of every table on the page, within the 1400 px window
+        tables = page.evaluate("""[...document.querySelectorAll('table')].map(t => ({
+            id: t.id, right: Math.max(...[...t.querySelectorAll('th')].map(
+                c => c.getBoundingClientRect().right)), columns: t.rows[0].cells.length}))""")
+        overflow = page.evaluate("document.documentElement.scrollWidth")
+        headings = page.locator("h2").all_inner_texts()
+        captions = page.locator("figcaption").all_inner_texts()
         shot = tmp_path / "board.png"
         page.screenshot(path=str(shot), full_page=True)
         browser.close()
     assert errors == []
     assert rows == 5 and loaded and images == 6  # 5 methods; 6 plots for one scenario
+    assert [t["id"] for t in tables] == ["board", "per-scenario", "shift"]
+    assert all(t["right"] <= 1400 for t in tables) and overflow <= 1400, tables
+    assert tables[0]["columns"] == 13
+    assert headings == ["Per scenario (train split, mean over seeds)",
+                        "Shift robustness (headline per split, mean over seeds)",
+                        "Validity checks (reported as measured)", "Figures"]
+    assert len(captions) == 6 and all(len(c) > 80 for c in captions), captions
     assert shot.stat().st_size > 20_000
 
 
@@ -248,6 +285,9 @@ def test_submission_runs_and_joins_the_board(smoke, tmp_path, monkeypatch, capsy
     assert results["methods"]["bc-small"]["submission"] == "bc-small"
     assert (board_root / "smoke" / "submissions" / "bc-small.yaml").read_text() == SUBMISSION
     assert (board_root / "smoke" / "runs" / "ring__bc-small__s0.json").is_file()
+    readme = (board_root / "smoke" / "README.md").read_text()
+    assert "| bc-small | Test Author | bc |" in readme  # the submission's authors are shown
+    assert "<td>Test Author</td>" in (board_root / "smoke" / "index.html").read_text()
 
 
 AGENT_MODULE = '''
