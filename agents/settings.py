@@ -12,10 +12,13 @@ checks what needs more than one field.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
+import inspect
+import re
 from typing import Any
 
-from roadmimic.envs.userinput import Field, InputError, Problem, Validator
+from roadmimic.envs.userinput import Field, InputError, Problem, Validator, type_name
 
 _LAYERS = Field((list, tuple), "hidden layer widths", items=Field(int, min=1, max=4096),
                 min_items=1, max_items=8)
@@ -36,26 +39,53 @@ def _rate(doc: str = "") -> Field:
 
 SETTINGS: dict[str, Field] = {
     # supervised (agents/bc.py, agents/dagger.py)
-    "hidden": _LAYERS, "history": _count(1, 64), "bins": _count(1, 1001),
-    "components": _count(1, 64), "epochs": _count(1, 100_000),
-    "batch_size": _count(1, 65_536), "learning_rate": _rate(),
-    "weight_decay": Field((int, float), min=0, max=10), "validation": _fraction(),
-    "patience": _count(0, 100_000), "rounds": _count(1, 10_000),
-    "episodes_per_round": _count(1, 10_000), "beta": _fraction(),
+    "hidden": dataclasses.replace(_LAYERS, doc="hidden layer widths of the policy network"),
+    "history": _count(1, 64, "observations stacked per vehicle (1 = Markov policy)"),
+    "bins": _count(1, 1001, "categorical head on a Box space: bins per action dimension"),
+    "components": _count(1, 64, "mixture head: Gaussian components"),
+    "epochs": _count(1, 100_000, "passes over the training data"),
+    "batch_size": _count(1, 65_536, "rows per gradient step"),
+    "learning_rate": _rate("Adam step size"),
+    "weight_decay": Field((int, float), "Adam weight decay (L2)", min=0, max=10),
+    "validation": _fraction("fraction of demonstration trajectories held out for early stopping"),
+    "patience": _count(0, 100_000, "epochs without a better validation loss before stopping"),
+    "rounds": _count(1, 10_000, "DAgger rounds: roll out, label, aggregate, retrain"),
+    "episodes_per_round": _count(1, 10_000, "episodes rolled out per round"),
+    "beta": _fraction("exponential schedule base: beta_i = beta ** (i - 1)"),
     # PPO and the learned rewards (agents/rl.py, agents/ppo.py, agents/adversarial.py,
     # agents/feature_matching.py and the methods on them)
-    "rollout_steps": _count(1, 10**7), "workers": _count(1, 256),
-    "envs_per_worker": _count(1, 64), "n_epochs": _count(1, 10_000), "gamma": _fraction(),
-    "gae_lambda": _fraction(), "clip_range": Field((int, float), above=0, max=10),
-    "ent_coef": Field((int, float), min=0, max=10), "vf_coef": Field((int, float), min=0, max=100),
-    "max_grad_norm": Field((int, float), above=0, max=1e6), "net_arch": _LAYERS,
-    "bc_epochs": _count(0, 100_000), "value_warmup_rounds": _count(0, 100_000),
-    "disc_hidden": _LAYERS, "disc_learning_rate": _rate(), "disc_epochs": _count(1, 10_000),
-    "disc_batch_size": _count(1, 65_536), "disc_grad_penalty": Field((int, float), min=0, max=1e6),
-    "disc_label_smoothing": Field((int, float), min=0, max=0.5),
-    "disc_replay": _count(0, 1000), "epsilon": Field((int, float), min=0, max=1e6),
-    "rounds_per_iteration": _count(1, 10_000), "reward_learning_rate": _rate(),
-    "reward_l2": Field((int, float), min=0, max=1e6),
+    "rollout_steps": _count(1, 10**7, "agent-steps per PPO rollout, over every env and vehicle"),
+    "workers": _count(1, 256, "processes stepping envs (this one included)"),
+    "envs_per_worker": _count(1, 64, "envs per process (SUMO: 1, libsumo runs one per process)"),
+    "n_epochs": _count(1, 10_000, "PPO passes over each rollout"),
+    "gamma": _fraction("discount factor"),
+    "gae_lambda": _fraction("GAE lambda (Schulman et al. 2016)"),
+    "clip_range": Field((int, float), "PPO ratio clip epsilon", above=0, max=10),
+    "ent_coef": Field((int, float), "entropy bonus weight", min=0, max=10),
+    "vf_coef": Field((int, float), "value loss weight", min=0, max=100),
+    "max_grad_norm": Field((int, float), "gradient norm clip", above=0, max=1e6),
+    "net_arch": dataclasses.replace(_LAYERS, doc="hidden layer widths of actor and critic"),
+    "bc_epochs": _count(0, 100_000, "behavioural-cloning warm start of the actor (0 = none)"),
+    "value_warmup_rounds": _count(0, 100_000, "rounds that fit only the critic (after a warm "
+                                              "start)"),
+    "disc_hidden": dataclasses.replace(_LAYERS, doc="hidden layer widths of the discriminator"),
+    "disc_learning_rate": _rate("discriminator Adam step size"),
+    "disc_epochs": _count(1, 10_000, "discriminator passes over each round's generated data"),
+    "disc_batch_size": _count(1, 65_536, "discriminator rows per gradient step"),
+    "disc_grad_penalty": Field((int, float), "gradient penalty weight on the discriminator",
+                               min=0, max=1e6),
+    "disc_label_smoothing": Field((int, float), "discriminator label smoothing", min=0, max=0.5),
+    "disc_replay": _count(0, 1000, "earlier rounds of generated rows the discriminator keeps "
+                                   "training on"),
+    "epsilon": Field((int, float), "stop when the margin ||mu_E - mu|| is this small", min=0,
+                     max=1e6),
+    "rounds_per_iteration": _count(1, 10_000, "PPO rollouts with one reward before the next "
+                                              "reward update"),
+    "reward_learning_rate": _rate("ascent step on the reward weights, per unit of ||mu_E||"),
+    "reward_l2": Field((int, float), "L2 pull on the reward weights", min=0, max=1e6),
+    "normalize_advantage": Field(bool, "standardise the advantages of each PPO minibatch"),
+    "reward_scale": Field(bool, "divide the learned reward by a running estimate of its "
+                                "standard deviation"),
 }
 
 GENERIC: dict[type, Field] = {
@@ -122,3 +152,26 @@ def make_config(config_cls: type, values: dict[str, Any], *, where: str = "") ->
         return config_cls(**converted)
     except (TypeError, ValueError) as err:
         raise SettingsError(Problem(str(err), where=where)) from None
+
+
+def describe(config_cls: type) -> list[dict[str, Any]]:
+    """Every setting of ``config_cls``: name, type, default and one line of meaning — the
+    comment on the field in the dataclass (the class's own or a base class's), else the shared
+    vocabulary's doc (``SETTINGS``), else nothing (``roadmimic methods show``)."""
+    comments: dict[str, str] = {}
+    for cls in reversed(config_cls.__mro__):  # a subclass's comment wins
+        with contextlib.suppress(OSError, TypeError):
+            for name, comment in _FIELD_COMMENT.findall(inspect.getsource(cls)):
+                comments[name] = comment.strip()
+    out = []
+    for f in dataclasses.fields(config_cls):
+        default = _default(f)
+        meaning = comments.get(f.name) or _field_for(f).doc
+        out.append({"name": f.name, "type": type_name(default).split()[-1],
+                    "default": list(default) if isinstance(default, tuple) else default,
+                    "meaning": meaning})
+    return out
+
+
+# ``    name: type = default  # meaning`` in a dataclass body
+_FIELD_COMMENT = re.compile(r"(?m)^    (\w+): [^=\n]+=[^#\n]*#\s*(.+)$")

@@ -1,4 +1,4 @@
-"""The ``roadmimic`` command line.
+"""The roadmimic command line.
 
 Exit codes: 0 success; 2 bad input (a file, a directory, an argument, an output that must not be
 replaced), one line per problem on stderr naming the option, or the file and field, and no
@@ -535,8 +535,27 @@ def cmd_methods_list(args: argparse.Namespace) -> Output:
 
     rows = [{"name": name, "needs": sorted(cls.needs), "action_modes": list(cls.action_modes),
              "summary": cls.summary} for name, cls in agents.METHODS.items()]
-    return Output(rows, [f"{r['name']:18} needs {', '.join(r['needs']) or 'nothing':45} "
-                         f"{r['summary']}" for r in rows])
+    text = [f"{'method':18} {'needs':45} {'action modes':24} summary"]
+    text += [f"{r['name']:18} {', '.join(r['needs']) or 'nothing':45} "
+             f"{', '.join(r['action_modes']):24} {r['summary']}" for r in rows]
+    return Output(rows, text)
+
+
+def cmd_methods_show(args: argparse.Namespace) -> Output:
+    """Every ``--set`` key of a method (a built-in one, or yours as module:Class)."""
+    from roadmimic.agents.settings import describe
+
+    cls = _method(args.method)
+    settings = describe(cls.Config)
+    data = {"name": cls.name, "needs": sorted(cls.needs), "action_modes": list(cls.action_modes),
+            "summary": cls.summary, "settings": settings}
+    text = [f"{cls.name}: {cls.summary}",
+            f"needs {', '.join(data['needs']) or 'nothing'}; action modes "
+            f"{', '.join(data['action_modes'])}", "",
+            f"{'--set KEY':22} {'type':8} {'default':14} meaning"]
+    text += [f"{s['name']:22} {s['type']:8} {json.dumps(s['default']):14} {s['meaning']}"
+             for s in settings]
+    return Output(data, text)
 
 
 def _method(spec: str) -> Any:
@@ -768,6 +787,11 @@ def _add_methods(top: Any) -> None:
     p = sub.add_parser("list", help="name, needs, action modes and a one-line summary")
     _json_option(p)
     p.set_defaults(func=cmd_methods_list)
+    p = sub.add_parser("show", help="a method's settings (--set keys): type, default, meaning")
+    p.add_argument("method", metavar="METHOD", help="a built-in method or your agent, "
+                                                    "module:Class")
+    _json_option(p)
+    p.set_defaults(func=cmd_methods_show)
 
     p = top.add_parser("train", help="fit a method on demonstrations; write a policy directory")
     p.add_argument("method", metavar="METHOD",

@@ -49,6 +49,13 @@ def test_the_guide_runs_as_written(user_dir):
 
 
 @pytest.mark.slow
+def test_methods_show_reads_the_settings_of_ones_own_agent(user_dir):
+    done = _run([str(BIN / "roadmimic"), "methods", "show", "my_agent:KNN"], user_dir)
+    assert done.returncode == 0, done.stderr
+    assert "k                      integer  5              neighbours that vote" in done.stdout
+
+
+@pytest.mark.slow
 @pytest.mark.parametrize("argv, needle", [
     (["evaluate", "policies/ring-knn", "ring", "--episodes", "1", "--seed", "5", "--out",
       "x.json"], "policies/ring-knn/config.json: method: unknown method 'knn': for a policy of "

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import pickle
 
@@ -29,6 +30,30 @@ def test_methods_list_json(capsys):
     assert rows["bc"]["needs"] == ["demonstrations"]
     assert rows["dagger"]["needs"] == ["demonstrations", "env_access", "expert_queries"]
     assert all(r["summary"] and r["action_modes"] for r in rows.values())
+    assert main(["methods", "list"]) == 0
+    text = capsys.readouterr().out
+    assert "action modes" in text.splitlines()[0] and "accel_lane, accel_steer" in text
+
+
+@pytest.mark.parametrize("method", ["bc", "dagger", "apprenticeship", "maxent", "airl", "gail",
+                                    "gaifo"])
+def test_methods_show_lists_every_setting_with_type_default_and_meaning(method, capsys):
+    from roadmimic import agents
+
+    assert main(["methods", "show", method, "--json"]) == 0
+    shown = json.loads(capsys.readouterr().out)["settings"]
+    fields = dataclasses.fields(agents.METHODS[method].Config)
+    assert [s["name"] for s in shown] == [f.name for f in fields]
+    for s in shown:
+        assert s["type"] in ("integer", "number", "string", "boolean", "list"), s
+        assert s["meaning"], f"{method}: --set {s['name']} has no meaning to show"
+    assert main(["methods", "show", method]) == 0
+    assert f"{method}: " in capsys.readouterr().out
+
+
+def test_methods_show_refuses_an_unknown_method(capsys):
+    assert main(["methods", "show", "nope"]) == 2
+    assert "METHOD: unknown method 'nope'" in capsys.readouterr().err
 
 
 def test_train_then_evaluate_bc_on_the_ring(ring, tmp_path, capsys):
