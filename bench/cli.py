@@ -260,9 +260,14 @@ def cmd_scenarios_validate(args: argparse.Namespace) -> Output:
         else:
             rows.append({"file": file, "name": scenario.name, "backend": scenario.backend,
                          "splits": list(scenario.splits), "hash": scenario.hash})
+            if scenario.name != Path(file).stem:
+                rows[-1]["note"] = (f"its name is {scenario.name!r}, not the file's "
+                                    f"{Path(file).stem!r}: datasets, runs and boards call it "
+                                    f"{scenario.name!r}")
             if not args.json:
+                note = f"; note: {rows[-1]['note']}" if "note" in rows[-1] else ""
                 _write(f"{file}: ok ({scenario.name}, {scenario.backend}, splits "
-                       f"{', '.join(scenario.splits)}, hash {scenario.hash})", sys.stdout)
+                       f"{', '.join(scenario.splits)}, hash {scenario.hash}){note}", sys.stdout)
     if problems:
         raise ScenarioError(problems)
     return Output(rows, [])

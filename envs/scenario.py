@@ -299,9 +299,10 @@ def _validate(data: dict[str, Any], file: Path, lines: Mapping[str, int]) -> dic
     base = {k: val for k, val in data.items() if k != "splits"}
     v.mapping(data, SCHEMA, "", partial=False)
     splits = data.get("splits")
-    v.raise_problems(ScenarioError)
+    base_ok = not v.problems  # else the splits are still checked, but not resolved on it
     if not isinstance(splits, dict) or "train" not in splits:
-        v.problem("splits", "needs a 'train' split (and at least one shift split)")
+        if isinstance(splits, dict):  # else the schema has named it already
+            v.problem("splits", "needs a 'train' split (and at least one shift split)")
         v.raise_problems(ScenarioError)
     if len(splits) < 2:
         v.problem("splits", "needs at least one shift split besides 'train'")
@@ -320,7 +321,7 @@ def _validate(data: dict[str, Any], file: Path, lines: Mapping[str, int]) -> dic
         before = len(v.problems)
         v.mapping({k: o for k, o in override.items() if k not in SPLIT_FIXED}, split_schema,
                   path, partial=True)
-        if len(v.problems) > before:
+        if len(v.problems) > before or not base_ok:
             continue
         cfg = _defaults(SCHEMA, _deep_merge(base, override), data["backend"])
         cfg["splits"] = None

@@ -185,6 +185,27 @@ def test_unknown_scenario_says_a_file_of_ones_own_works_by_path(tmp_path, monkey
     assert "name: my_ring" in capsys.readouterr().out
 
 
+def test_validate_reports_base_and_split_problems_in_one_pass(tmp_path, capsys):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("name: bad\nbackend: highway\nroad: {type: highway, lanes: 9}\n"
+                   "traffic: {vehicles: -1, drivers: [{name: a, share: 1.0}]}\n"
+                   "controlled: {count: 2}\naction: {mode: accel_lane}\ntiming: {}\n"
+                   "splits:\n  train: {}\n  dense: {traffic: {vehicles: many}}\n"
+                   "  fast: {colour: red}\n")
+    assert main(["scenarios", "validate", str(bad)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert [line.split(": ")[3] for line in err] == [
+        "road.lanes", "traffic.vehicles", "splits.dense.traffic.vehicles", "splits.fast.colour"]
+
+
+def test_validate_explains_a_name_that_is_not_the_file_name(tmp_path, capsys):
+    file = tmp_path / "my_ring.yaml"
+    file.write_text((SCENARIO_DIR / "ring.yaml").read_text())
+    assert main(["scenarios", "validate", str(file)]) == 0
+    assert ("note: its name is 'ring', not the file's 'my_ring': datasets, runs and boards call "
+            "it 'ring'") in capsys.readouterr().out
+
+
 def test_scenario_readme_field_reference_is_current():
     from roadmimic.envs.scenario import schema_markdown
 
