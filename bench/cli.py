@@ -283,14 +283,27 @@ def cmd_scenarios_show(args: argparse.Namespace) -> Output:
 
 
 def cmd_scenarios_preview(args: argparse.Namespace) -> Output:
-    from roadmimic.bench.preview import preview
+    from roadmimic.bench import training
+    from roadmimic.bench.preview import PreviewError, preview
 
     scenario = envs.load_scenario(args.name)
     if Path(args.out).suffix.lower() != ".gif":
         raise UsageError(Problem(f"expected a .gif file name, got {args.out}", where="--out"))
-    frames = preview(args.name, Path(args.out), split=_split(scenario, args.split),
-                     steps=args.steps, seed=args.seed)
-    return Output({"out": args.out, "frames": frames}, [f"wrote {args.out} ({frames} frames)"])
+    split = _split(scenario, args.split)
+    policy = None
+    if args.policy is not None:
+        policy = training.load_policy(Path(args.policy), _agent_option(args.agent))
+    elif args.agent is not None:
+        raise UsageError(Problem("is the code of a --policy; give the policy too",
+                                 where="--agent"))
+    try:
+        frames = preview(args.name, Path(args.out), split=split, steps=args.steps,
+                         seed=args.seed, policy=policy)
+    except PreviewError as err:
+        raise UsageError(Problem(str(err), where=f"--policy {args.policy}")) from None
+    who = "the expert" if policy is None else f"{policy.name} from {args.policy}"
+    return Output({"out": args.out, "frames": frames, "driver": who},
+                  [f"wrote {args.out} ({frames} frames, {who} driving)"])
 
 
 def cmd_scenarios_learnability(args: argparse.Namespace) -> Output:
@@ -622,21 +635,26 @@ def _curve_length(curve: list[dict[str, float]]) -> str:
     return f"{rounds} rounds ({epochs} epochs)" if epochs else f"{rounds} rounds"
 
 
-def cmd_evaluate(args: argparse.Namespace) -> Output:
+def _agent_option(spec: str | None) -> Any:
+    """``--agent module:Class``: the class of a policy of the user's own agent, or None."""
     from roadmimic import agents
+
+    if spec is None:
+        return None
+    if not agents.is_entry_point(spec):
+        raise UsageError(Problem(f"expected your agent as module:Class, got {spec!r}",
+                                 where="--agent"))
+    with _given_as("agent"):
+        return agents.resolve_method(spec)
+
+
+def cmd_evaluate(args: argparse.Namespace) -> Output:
     from roadmimic.bench import training
 
     scenario = envs.load_scenario(args.name)
-    agent_cls = None
-    if args.agent is not None:
-        if not agents.is_entry_point(args.agent):
-            raise UsageError(Problem(f"expected your agent as module:Class, got {args.agent!r}",
-                                     where="--agent"))
-        with _given_as("agent"):
-            agent_cls = agents.resolve_method(args.agent)
     result = training.evaluate(Path(args.policy_dir), args.name, split=_split(scenario, args.split),
                                episodes=args.episodes, seed=args.seed, out=Path(args.out),
-                               agent_cls=agent_cls)
+                               agent_cls=_agent_option(args.agent))
     m = result["metrics"]
     return Output(result, [f"{args.out}: {result['method']} on {scenario.name}/{args.split}: "
                            f"collision rate {m['collision_rate']:.3f}, off-road "
@@ -739,9 +757,13 @@ def _add_scenarios(top: Any) -> None:
     _scenario_option(p)
     _json_option(p)
     p.set_defaults(func=cmd_scenarios_show)
-    p = sub.add_parser("preview", help="render a short expert rollout to a GIF")
+    p = sub.add_parser("preview", help="render a short rollout (the expert, or --policy) to a GIF")
     _scenario_option(p)
     _out_option(p, metavar="FILE.gif")
+    p.add_argument("--policy", default=None, metavar="POLICY_DIR",
+                   help="a trained policy drives the agents instead of the expert")
+    p.add_argument("--agent", default=None, metavar="MODULE:CLASS",
+                   help="the code of a --policy of your own agent (never taken from the files)")
     p.add_argument("--steps", type=_whole("--steps", 1, 10_000), default=40, help="policy steps")
     _seed_option(p)
     _json_option(p)

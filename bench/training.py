@@ -108,15 +108,7 @@ def evaluate(policy_dir: Path, scenario_name: str, *, split: str, episodes: int,
     if out is not None:
         outputs.check_output(Path(out), replace_file=_is_evaluation(Path(out)),
                              inputs=[Path(policy_dir)])
-    saved = _saved_method(Path(policy_dir))
-    if saved is not None and saved not in agents.METHODS and (
-            agent_cls is None or agent_cls.name != saved):
-        given = "" if agent_cls is None else f", not {agent_cls.name!r} ({agent_cls.__name__})"
-        raise TrainingError(Problem(f"unknown method {saved!r}{given}: for a policy of your own "
-                                    "agent, name the code that runs it, {} module:Class",
-                                    "method", str(Path(policy_dir) / agents.CONFIG_FILE),
-                                    ("agent",)))
-    agent = agents.load_agent(Path(policy_dir), agent_cls)
+    agent = load_policy(Path(policy_dir), agent_cls)
     scenario = envs.load_scenario(scenario_name)
     try:
         result = evaluation.evaluate_policy(agent, scenario, split=split, episodes=episodes,
@@ -132,6 +124,21 @@ def evaluate(policy_dir: Path, scenario_name: str, *, split: str, episodes: int,
     if out is not None:
         write_json(Path(out), report)
     return report
+
+
+def load_policy(policy_dir: Path, agent_cls: type[Agent] | None = None) -> Agent:
+    """``agents.load_agent``; a policy of an agent that is not built in only with ``agent_cls``
+    of that name, the caller's (``--agent``): the code to run is never looked up from what the
+    policy directory says."""
+    saved = _saved_method(Path(policy_dir))
+    if saved is not None and saved not in agents.METHODS and (
+            agent_cls is None or agent_cls.name != saved):
+        given = "" if agent_cls is None else f", not {agent_cls.name!r} ({agent_cls.__name__})"
+        raise TrainingError(Problem(f"unknown method {saved!r}{given}: for a policy of your own "
+                                    "agent, name the code that runs it, {} module:Class",
+                                    "method", str(Path(policy_dir) / agents.CONFIG_FILE),
+                                    ("agent",)))
+    return agents.load_agent(Path(policy_dir), agent_cls)
 
 
 def _saved_method(policy_dir: Path) -> str | None:

@@ -49,6 +49,16 @@ def test_the_guide_runs_as_written(user_dir):
 
 
 @pytest.mark.slow
+def test_preview_of_a_trained_policy_of_ones_own_agent(user_dir):
+    done = _run([str(BIN / "roadmimic"), "scenarios", "preview", "ring", "--policy",
+                 "policies/ring-knn", "--agent", "my_agent:KNN", "--out", "knn.gif",
+                 "--steps", "3"], user_dir)
+    assert done.returncode == 0, done.stderr
+    assert "(4 frames, knn from policies/ring-knn driving)" in done.stdout
+    assert (user_dir / "knn.gif").read_bytes()[:6] == b"GIF89a"
+
+
+@pytest.mark.slow
 def test_methods_show_reads_the_settings_of_ones_own_agent(user_dir):
     done = _run([str(BIN / "roadmimic"), "methods", "show", "my_agent:KNN"], user_dir)
     assert done.returncode == 0, done.stderr
@@ -64,6 +74,13 @@ def test_methods_show_reads_the_settings_of_ones_own_agent(user_dir):
       "--seed", "5", "--out", "x.json"], "not 'sb3_clone' (SB3Clone)"),
     (["evaluate", "policies/ring-knn", "ring", "--agent", "knn", "--episodes", "1", "--seed",
       "5", "--out", "x.json"], "--agent: expected your agent as module:Class"),
+    (["scenarios", "preview", "ring", "--policy", "policies/ring-knn", "--out", "x.gif"],
+     "unknown method 'knn': for a policy of your own agent, name the code that runs it, "
+     "--agent module:Class"),
+    (["scenarios", "preview", "ring", "--agent", "my_agent:KNN", "--out", "x.gif"],
+     "--agent: is the code of a --policy; give the policy too"),
+    (["scenarios", "preview", "merge", "--policy", "policies/ring-knn", "--agent",
+      "my_agent:KNN", "--out", "x.gif"], "--policy policies/ring-knn: policy acts in"),
     (["train", "os:path", "ring", "--demos", "data/ring", "--out", "p", "--seed", "0"],
      "path is not an agents.Agent subclass"),
     (["train", "no_such_module:X", "ring", "--demos", "data/ring", "--out", "p", "--seed", "0"],
@@ -77,4 +94,4 @@ def test_entry_point_mistakes_exit_2_with_one_line(user_dir, argv, needle):
     done = _run([str(BIN / "roadmimic"), *argv], user_dir)
     lines = done.stderr.strip().splitlines()
     assert done.returncode == 2 and len(lines) == 1 and needle in lines[0], done.stderr
-    assert not (user_dir / "x.json").exists() and not (user_dir / "p").exists()
+    assert not any((user_dir / name).exists() for name in ("x.json", "x.gif", "p"))

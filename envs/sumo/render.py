@@ -13,6 +13,7 @@ import libsumo  # noqa: E402
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from matplotlib.collections import LineCollection, PolyCollection  # noqa: E402
+from matplotlib.patches import Patch  # noqa: E402
 
 from roadmimic.envs.records import LANE_WIDTH  # noqa: E402
 from roadmimic.envs.sumo.demand import VEHICLE_LENGTH, VEHICLE_WIDTH  # noqa: E402
@@ -49,6 +50,9 @@ class Renderer:
         self.ax.add_collection(LineCollection(lanes, colors="#888888", linewidths=0.3))
         self.cars = PolyCollection([], zorder=3, linewidths=1.5)
         self.ax.add_collection(self.cars)
+        self.ax.legend(handles=[Patch(color=AGENT_COLOUR, label="agent (controlled)"),
+                                Patch(color=BACKGROUND_COLOUR, label="background (SUMO)")],
+                       loc="upper right", fontsize=8, framealpha=0.85)
 
     def draw(self, results: dict[str, dict[int, Any]], agents: set[str]) -> np.ndarray:
         polys, colours = [], []
