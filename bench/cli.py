@@ -381,6 +381,16 @@ def cmd_demos_check(args: argparse.Namespace) -> Output:
     return Output(results, text)
 
 
+def cmd_demos_export(args: argparse.Namespace) -> Output:
+    from roadmimic.agents.data import export
+
+    done = export.export(Path(args.dir), Path(args.out), format=args.format, force=args.force)
+    return Output({"out": args.out, **done},
+                  [f"{args.out}: {done['dataset_id']}, {done['episodes']} episodes (one per agent "
+                   f"trajectory), {done['steps']} steps; read it with MINARI_DATASETS_PATH="
+                   f"{args.out} and minari.load_dataset({done['dataset_id']!r})"])
+
+
 # --- performance -------------------------------------------------------------------------------
 
 
@@ -801,6 +811,13 @@ def _add_demos(top: Any) -> None:
                    help="highway-env engine (default: the scenario's, fast)")
     _json_option(p)
     p.set_defaults(func=cmd_demos_generate)
+    p = sub.add_parser("export", help="write a dataset in another library's format (Minari)")
+    p.add_argument("dir", metavar="DIR")
+    p.add_argument("--format", choices=("minari",), default="minari")
+    _out_option(p, metavar="OUT_DIR")
+    _force_option(p, "export")
+    _json_option(p)
+    p.set_defaults(func=cmd_demos_export)
     p = sub.add_parser("check", help="verify datasets (checksums, schema, counts, values)")
     p.add_argument("dirs", nargs="+", metavar="DIR")
     _episodes_option(p, name="--relabel")
