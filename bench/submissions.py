@@ -139,6 +139,9 @@ def conformance(sub: Submission, *, limits: sandbox.Limits = sandbox.DEFAULT_LIM
         outputs.remove(scratch)
 
 
+COMPARE_WITH = ("bc",)  # the built-in learners a first submission to a board runs beside it
+
+
 def submit(path: Path, *, out: Path | None = None, boards: Path = Path("leaderboards"),
            executor: str = "local", workers: int = 1, address: str | None = None,
            limits: sandbox.Limits = sandbox.DEFAULT_LIMITS, log=print) -> dict[str, Any]:
@@ -154,8 +157,10 @@ def submit(path: Path, *, out: Path | None = None, boards: Path = Path("leaderbo
                         agent_for={sub.name: sub.agent}, settings_for={sub.name: sub.settings},
                         submission=sub.name)
     if not ((board / "runs").is_dir() and any((board / "runs").glob("*__expert__*.json"))):
-        # no board yet: the normalisation references run with the submission
-        specs += runner.plan(sub.suite, out, methods=list(REFERENCE_METHODS))
+        # no board yet: the normalisation references run with the submission, and a learner
+        # of the suite's (COMPARE_WITH) so that the submitter sees one to compare against
+        specs += runner.plan(sub.suite, out, methods=[*REFERENCE_METHODS, *(
+            m for m in COMPARE_WITH if m in sub.suite.methods and m != sub.name)])
     summary = runner.run_grid(sub.suite, specs, out, executor=executor, workers=workers,
                               address=address, limits=limits, log=log)
     if summary["failed"]:

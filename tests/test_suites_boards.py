@@ -290,6 +290,17 @@ def test_submission_runs_and_joins_the_board(smoke, tmp_path, monkeypatch, capsy
     assert "<td>Test Author</td>" in (board_root / "smoke" / "index.html").read_text()
 
 
+def test_a_first_submission_gets_a_learner_to_compare_against(tmp_path, monkeypatch, capsys):
+    """Issue 15: on a board that did not exist, a submission was ranked against the expert and
+    random alone."""
+    monkeypatch.chdir(tmp_path)
+    sub = _write(tmp_path / "bc-small.yaml", SUBMISSION)
+    assert main(["submit", str(sub), "--out", str(tmp_path / "out")]) == 0
+    capsys.readouterr()
+    results = json.loads((tmp_path / "leaderboards" / "smoke" / "results.json").read_text())
+    assert {"expert", "random", "bc", "bc-small"} <= set(results["methods"])
+
+
 AGENT_MODULE = '''
 from roadmimic.agents.bc import BC
 
