@@ -248,6 +248,37 @@ def aggregate(runs: list[dict[str, Any]], *, reps: int = 2000, seed: int = 0) ->
             "probability_of_improvement": poi, "validity": _validity(methods, ranks, scenarios)}
 
 
+def tier_of(run: dict[str, Any]) -> str | None:
+    return run["spec"].get("tier")
+
+
+def _by_tier(runs: list[dict[str, Any]], reps: int
+             ) -> tuple[dict[str, Any], list[dict[str, Any]]]:
+    """The board and the runs it shows. Without tiers, ``aggregate`` of every run. With tiers
+    (``bench.suites.Tier``), one ranking per tier — its runs and the untiered ones, which count
+    in every tier — under ``tiers``; the largest tier's is the board's own, and
+    ``sample_efficiency`` has each tiered method's headline per tier."""
+    budgets: dict[str, dict[str, int]] = {}
+    for r in runs:
+        if tier_of(r) is not None:
+            budgets.setdefault(tier_of(r), {k: r["spec"]["budget"][k] or 0
+                                            for k in ("env_steps", "expert_queries")})
+    if not budgets:
+        return aggregate(runs, reps=reps), runs
+    names = sorted(budgets, key=lambda t: (budgets[t]["env_steps"], t))
+    boards = {t: aggregate([r for r in runs if tier_of(r) in (None, t)], reps=reps)
+              for t in names}
+    tiered = sorted({r["method"] for r in runs if tier_of(r) is not None})
+    efficiency = {m: [{"tier": t, "env_steps": budgets[t]["env_steps"],
+                       "env_steps_used": boards[t]["methods"][m]["resources"]["env_steps"],
+                       "headline": boards[t]["methods"][m]["headline"]}
+                      for t in names if m in boards[t]["methods"]] for m in tiered}
+    top = names[-1]
+    board = {**boards[top], "tier": top, "sample_efficiency": efficiency,
+             "tiers": {t: {**budgets[t], "board": boards[t]} for t in names}}
+    return board, [r for r in runs if tier_of(r) in (None, top)]
+
+
 def _growth(runs: list[dict[str, Any]], scenarios: list[str], *, reps: int, seed: int
             ) -> dict[str, dict[str, tuple[float, float, float]]]:
     """Per scenario, α of J(t) and β of RMSE(t) on the train split: the mean over seeds and its
@@ -341,17 +372,23 @@ DEFINITIONS = (
     "methods whose headline CIs overlap share a rank. Resources are means per run.")
 
 
-def _tables(board: dict[str, Any], submissions: dict[str, dict[str, Any]]) -> list[_Table]:
-    """The board's tables: ranked, per scenario, shift robustness, submissions."""
-    ranked = _Table("", DEFINITIONS,
-                    ["rank", "method", "headline", "shift", *FAMILIES, "env steps",
-                     "expert queries", "demo transitions", "train s"], [])
+def _ranked(board: dict[str, Any], title: str, intro: str) -> _Table:
+    """The ranked table of a board (or of one of its budget tiers)."""
+    table = _Table(title, intro, ["rank", "method", "headline", "shift", *FAMILIES, "env steps",
+                                  "expert queries", "demo transitions", "train s"], [])
     for m in board["order"]:
         e, r = board["methods"][m], board["methods"][m]["resources"]
-        ranked.rows.append([str(board["ranks"][m]), m, _fmt(e["headline"]), _fmt(e["shift"]),
-                            *(_fmt(e[f]) for f in FAMILIES), f"{r['env_steps']:,.0f}",
-                            f"{r['expert_queries']:,.0f}", f"{r['demo_transitions']:,.0f}",
-                            f"{r['train_seconds']:.0f}"])
+        table.rows.append([str(board["ranks"][m]), m, _fmt(e["headline"]), _fmt(e["shift"]),
+                           *(_fmt(e[f]) for f in FAMILIES), f"{r['env_steps']:,.0f}",
+                           f"{r['expert_queries']:,.0f}", f"{r['demo_transitions']:,.0f}",
+                           f"{r['train_seconds']:.0f}"])
+    return table
+
+
+def _tables(board: dict[str, Any], submissions: dict[str, dict[str, Any]]) -> list[_Table]:
+    """The board's tables: ranked, per scenario, shift robustness, submissions."""
+    intro = DEFINITIONS + (" " + _tier_sentence(board) if board.get("tiers") else "")
+    ranked = _ranked(board, "", intro)
     per = _Table(
         "Per scenario (train split, mean over seeds)",
         "Raw figures, not normalised. Errors are mistake rates past tolerance (|Δa| > 0.75 "
@@ -450,7 +487,38 @@ def render_readme(suite: str, board: dict[str, Any], runs: list[dict[str, Any]],
     lines += ["## Validity checks (reported as measured)", "", VALIDITY_INTRO, "",
               *(f"- {line}" for line in _validity_lines(board))]
     lines += ["", "![headline and families](plots/families.png)", ""]
+    for table in _tier_tables(board):
+        lines += [f"## {table.title}", "", table.intro, "", *_md_table(table), ""]
+    if board.get("sample_efficiency"):
+        lines += ["![sample efficiency](plots/sample_efficiency.png)", ""]
     return "\n".join(lines) + "\n"
+
+
+def _tier_sentence(board: dict[str, Any]) -> str:
+    t = board["tiers"][board["tier"]]
+    return (f"Ranked at budget tier **{board['tier']}**: methods that use the env (DAgger, the "
+            f"RL-based methods) trained with at most {t['env_steps']:,} env agent-steps and "
+            f"{t['expert_queries']:,} expert queries; the others do not depend on the tier and "
+            "are the same runs in every tier. Methods are ranked within a tier, never across; "
+            "the other tiers and the sample-efficiency curves follow the validity checks.")
+
+
+def _tier_tables(board: dict[str, Any]) -> list[_Table]:
+    """Every other tier's ranked table and the sample-efficiency table."""
+    tables = [_ranked(t["board"], f"Tier {name} ({t['env_steps']:,} env agent-steps, "
+                                  f"{t['expert_queries']:,} expert queries)",
+                      "The ranking when the methods that use the env had this tier's budget.")
+              for name, t in board.get("tiers", {}).items() if name != board["tier"]]
+    if board.get("sample_efficiency"):
+        tiers = list(board["tiers"])
+        rows = []
+        for m, points in board["sample_efficiency"].items():
+            at = {p["tier"]: _fmt(p["headline"]) for p in points}
+            rows.append([m, *(at.get(t, "—") for t in tiers)])
+        tables.append(_Table("Sample efficiency", "Headline (IQM, 95% CI) of each method that "
+                             "uses the env, at each tier's budget (higher is better):",
+                             ["method", *tiers], rows))
+    return tables
 
 
 def _split_title(column: str) -> str:
@@ -584,6 +652,30 @@ def render_plots(board: dict[str, Any], runs: list[dict[str, Any]], plots: Path)
         fig.savefig(plots / "probability_of_improvement.png", dpi=90)
         plt.close(fig)
         names.append("probability_of_improvement.png")
+
+    if board.get("sample_efficiency"):
+        fig, ax = plt.subplots(figsize=(6.4, 4.2))
+        for i, (m, points) in enumerate(board["sample_efficiency"].items()):
+            x = [p["env_steps"] for p in points]
+            y, lo, hi = (np.asarray([p["headline"][k] for p in points]) for k in range(3))
+            ax.errorbar(x, y, yerr=[y - lo, hi - y], marker="o", capsize=3, label=m,
+                        color=plt.cm.tab10(i % 10))
+        for m in ("constant_velocity", "bc"):  # untiered references, the same in every tier
+            if m in board["methods"]:
+                ax.axhline(board["methods"][m]["headline"][0], ls=":", color="grey", lw=1)
+                ax.annotate(m, (ax.get_xlim()[0], board["methods"][m]["headline"][0]),
+                            fontsize=7, color="grey", va="bottom")
+        ax.set_xscale("log")
+        ax.set_xlabel("budget: env agent-steps (tier)")
+        ax.set_ylabel("headline (IQM, 95% CI)")
+        ax.axhline(0, color="grey", lw=0.5)
+        ax.axhline(1, color="grey", lw=0.5, ls="--")
+        ax.legend(fontsize=7)
+        ax.set_title("Sample efficiency: headline against the tier's env budget", fontsize=9)
+        fig.tight_layout()
+        fig.savefig(plots / "sample_efficiency.png", dpi=90)
+        plt.close(fig)
+        names.append("sample_efficiency.png")
     return names
 
 
@@ -599,6 +691,9 @@ CAPTIONS = {
     "mistakes_so_far.png": "Mistakes so far J(t): steps whose action is past the tolerances, "
                            "counted from the start of the episode (train split, mean over "
                            "seeds). Lower is better; α of the per-scenario table is its growth.",
+    "sample_efficiency.png": "Sample efficiency: each env-using method's headline (IQM, 95% "
+                             "CI) against its tier's env budget, the untiered learners dotted. "
+                             "Higher and further left is better.",
     "probability_of_improvement.png": "Probability of improvement P(row > column) of the "
                                       "headline over scenario × seed (rliable): 0.5 is no "
                                       "difference, blue favours the row.",
@@ -649,8 +744,11 @@ def render_html(suite: str, board: dict[str, Any], runs: list[dict[str, Any]],
     sections += ['<h2 id="h-validity">Validity checks (reported as measured)</h2>',
                  f"<p>{_html_text(VALIDITY_INTRO)}</p>",
                  "<ul>" + "".join(f"<li>{_html_text(line)}</li>"
-                                  for line in _validity_lines(board)) + "</ul>",
-                 '<h2 id="h-figures">Figures</h2>']
+                                  for line in _validity_lines(board)) + "</ul>"]
+    for i, table in enumerate(_tier_tables(board)):
+        sections += [f'<h2 id="h-tier-{i}">{esc(table.title)}</h2>',
+                     f"<p>{_html_text(table.intro)}</p>", _html_table(table, f"tier-{i}")]
+    sections += ['<h2 id="h-figures">Figures</h2>']
     sections += [f'<figure><img src="plots/{esc(p)}" alt="{esc(_caption(p))}">'
                  f"<figcaption>{esc(_caption(p))}</figcaption></figure>" for p in plots]
     commits = ", ".join(esc(c) for c in _commits(runs, short=True))
@@ -710,7 +808,7 @@ def build(suite: str, run_dirs: list[Path], out: Path, *, reps: int = 2000,
         raise LeaderboardError(Problem(f"results from another suite ({', '.join(other)}); "
                                        f"this board is {suite}", "runs"))
     references = score_runs(runs)
-    board = aggregate(runs, reps=reps)
+    board, shown = _by_tier(runs, reps)
     out = Path(out)
     with outputs.replacing(out, directory=True) as tmp:
         (tmp / "runs").mkdir()
@@ -722,7 +820,7 @@ def build(suite: str, run_dirs: list[Path], out: Path, *, reps: int = 2000,
             name, file = submission
             (tmp / "submissions").mkdir(exist_ok=True)
             shutil.copyfile(file, outputs.inside(tmp, "submissions", f"{name}.yaml"))
-        plots = render_plots(board, runs, tmp / "plots")
+        plots = render_plots(board, shown, tmp / "plots")
         submitted = _submission_authors(tmp / "submissions")
         board_json = {"schema_version": BOARD_SCHEMA, "suite": suite, "commits": _commits(runs),
                    "references": references, "families": FAMILIES, **board,
@@ -730,6 +828,6 @@ def build(suite: str, run_dirs: list[Path], out: Path, *, reps: int = 2000,
                              "method": r["method"], "seed": r["seed"], "scores": r["scores"],
                              "file": f"runs/{Path(r['_file']).name}"} for r in runs]}
         (tmp / "results.json").write_text(to_json(board_json))
-        (tmp / "README.md").write_text(render_readme(suite, board, runs, submitted))
-        (tmp / "index.html").write_text(render_html(suite, board, runs, plots, submitted))
+        (tmp / "README.md").write_text(render_readme(suite, board, shown, submitted))
+        (tmp / "index.html").write_text(render_html(suite, board, shown, plots, submitted))
     return board_json
