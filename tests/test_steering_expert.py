@@ -95,5 +95,5 @@ def test_generate_refuses_an_expert_that_leaves_the_road(tmp_path, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "Traceback" not in err[0], err
     assert f"{file}: action.steer_max: the expert crashed with" in err[0]
-    assert "more than the 5% allowed" in err[0]
+    assert "more than the 10% allowed" in err[0]
     assert not out.exists()

@@ -345,10 +345,11 @@ def generate(scenario_name: str | Path, *, split: str, episodes: int, seed: int,
     return GenerateResult(out, meta)
 
 
-EXPERT_FAILURE_LIMIT = 0.05
+EXPERT_FAILURE_LIMIT = 0.10
 """The largest share of the expert's agents that may crash or leave the road in demonstrations
-that ``roadmimic demos generate`` writes: an expert that fails more teaches failing. The suite's
-experts are at 0 (leaderboards/quick/runs/*__expert__*)."""
+that ``roadmimic demos generate`` writes: an expert that fails more teaches failing. Measured on
+the suite (seed 0): 0 on every split but highway/dense, where 6 of 160 agents crash (3.75%, 20
+episodes; 2 of 40 in 5); the issue-15 expert that weaved off a three-lane road failed 54%."""
 
 
 def _refuse_failing_expert(scenario: envs.Scenario, split: str, summary: dict[str, Any],
