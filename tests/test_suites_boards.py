@@ -460,7 +460,9 @@ def test_tiers_run_env_methods_per_tier_and_rank_within_each(tmp_path):
         if set(rule) <= set("|-"):
             assert len(re.findall(r"(?<!\\)\|", head)) == rule.count("|"), head
     # resuming a tiered grid reruns nothing; --tiers picks tiers (the untiered always run)
-    assert main(["run", "--suite", str(suite), "--out", str(tmp_path / "out")]) == 0
+    # (--no-board: without it the board of suite "smoke" would go to ./leaderboards/smoke)
+    assert main(["run", "--suite", str(suite), "--out", str(tmp_path / "out"),
+                 "--no-board"]) == 0
     assert main(["run", "--suite", str(suite), "--tiers", "t300", "--out", str(tmp_path / "o2"),
                  "--no-board"]) == 0
     assert not list((tmp_path / "o2" / "runs").glob("*__t1k__*"))
