@@ -1,4 +1,4 @@
-"""The ``roadmimic`` command line.
+"""The roadmimic command line.
 
 Exit codes: 0 success; 2 bad input (a file, a directory, an argument, an output that must not be
 replaced), one line per problem on stderr naming the option, or the file and field, and no
@@ -264,9 +264,14 @@ def cmd_scenarios_validate(args: argparse.Namespace) -> Output:
         else:
             rows.append({"file": file, "name": scenario.name, "backend": scenario.backend,
                          "splits": list(scenario.splits), "hash": scenario.hash})
+            if scenario.name != Path(file).stem:
+                rows[-1]["note"] = (f"its name is {scenario.name!r}, not the file's "
+                                    f"{Path(file).stem!r}: datasets, runs and boards call it "
+                                    f"{scenario.name!r}")
             if not args.json:
+                note = f"; note: {rows[-1]['note']}" if "note" in rows[-1] else ""
                 _write(f"{file}: ok ({scenario.name}, {scenario.backend}, splits "
-                       f"{', '.join(scenario.splits)}, hash {scenario.hash})", sys.stdout)
+                       f"{', '.join(scenario.splits)}, hash {scenario.hash}){note}", sys.stdout)
     if problems:
         raise ScenarioError(problems)
     return Output(rows, [])
@@ -282,14 +287,27 @@ def cmd_scenarios_show(args: argparse.Namespace) -> Output:
 
 
 def cmd_scenarios_preview(args: argparse.Namespace) -> Output:
-    from roadmimic.bench.preview import preview
+    from roadmimic.bench import training
+    from roadmimic.bench.preview import PreviewError, preview
 
     scenario = envs.load_scenario(args.name)
     if Path(args.out).suffix.lower() != ".gif":
         raise UsageError(Problem(f"expected a .gif file name, got {args.out}", where="--out"))
-    frames = preview(args.name, Path(args.out), split=_split(scenario, args.split),
-                     steps=args.steps, seed=args.seed)
-    return Output({"out": args.out, "frames": frames}, [f"wrote {args.out} ({frames} frames)"])
+    split = _split(scenario, args.split)
+    policy = None
+    if args.policy is not None:
+        policy = training.load_policy(Path(args.policy), _agent_option(args.agent))
+    elif args.agent is not None:
+        raise UsageError(Problem("is the code of a --policy; give the policy too",
+                                 where="--agent"))
+    try:
+        frames = preview(args.name, Path(args.out), split=split, steps=args.steps,
+                         seed=args.seed, policy=policy)
+    except PreviewError as err:
+        raise UsageError(Problem(str(err), where=f"--policy {args.policy}")) from None
+    who = "the expert" if policy is None else f"{policy.name} from {args.policy}"
+    return Output({"out": args.out, "frames": frames, "driver": who},
+                  [f"wrote {args.out} ({frames} frames, {who} driving)"])
 
 
 def cmd_scenarios_learnability(args: argparse.Namespace) -> Output:
@@ -327,6 +345,7 @@ def cmd_demos_generate(args: argparse.Namespace) -> Output:
     result = datasets.generate(args.name, split=split, episodes=args.episodes, seed=args.seed,
                                out=Path(args.out), policy=args.policy, force=args.force,
                                progress=progress, workers=args.workers,
+                               max_failure=datasets.EXPERT_FAILURE_LIMIT,
                                **_engine(scenario, args.engine))
     return Output({"path": str(result.path), **result.metadata},
                   [_summary_line(result.path, result.metadata)])
@@ -337,6 +356,7 @@ def _summary_line(path: Path, meta: dict[str, Any]) -> str:
     return (f"{path}: {meta['scenario']['name']}/{meta['split']} {meta['policy']}: "
             f"{c['episodes']} episodes, {c['transitions']} transitions, {c['agents']} agents, "
             f"collision rate {s.get('collision_rate', float('nan')):.3f}, "
+            f"off-road rate {s.get('off_road_rate', float('nan')):.3f}, "
             f"mean speed {s.get('mean_speed', float('nan')):.2f} m/s")
 
 
@@ -363,6 +383,16 @@ def cmd_demos_check(args: argparse.Namespace) -> Output:
         emit(Output(results, text), args.json)  # the good ones, then one line per problem
         raise datasets.DatasetError(problems)
     return Output(results, text)
+
+
+def cmd_demos_export(args: argparse.Namespace) -> Output:
+    from roadmimic.agents.data import export
+
+    done = export.export(Path(args.dir), Path(args.out), format=args.format, force=args.force)
+    return Output({"out": args.out, **done},
+                  [f"{args.out}: {done['dataset_id']}, {done['episodes']} episodes (one per agent "
+                   f"trajectory), {done['steps']} steps; read it with MINARI_DATASETS_PATH="
+                   f"{args.out} and minari.load_dataset({done['dataset_id']!r})"])
 
 
 # --- performance -------------------------------------------------------------------------------
@@ -537,27 +567,57 @@ def cmd_methods_list(args: argparse.Namespace) -> Output:
 
     rows = [{"name": name, "needs": sorted(cls.needs), "action_modes": list(cls.action_modes),
              "summary": cls.summary} for name, cls in agents.METHODS.items()]
-    return Output(rows, [f"{r['name']:18} needs {', '.join(r['needs']) or 'nothing':45} "
-                         f"{r['summary']}" for r in rows])
+    text = [f"{'method':18} {'needs':45} {'action modes':24} summary"]
+    text += [f"{r['name']:18} {', '.join(r['needs']) or 'nothing':45} "
+             f"{', '.join(r['action_modes']):24} {r['summary']}" for r in rows]
+    return Output(rows, text)
+
+
+def cmd_methods_show(args: argparse.Namespace) -> Output:
+    """Every ``--set`` key of a method (a built-in one, or yours as module:Class)."""
+    from roadmimic.agents.settings import describe
+
+    cls = _method(args.method)
+    settings = describe(cls.Config)
+    data = {"name": cls.name, "needs": sorted(cls.needs), "action_modes": list(cls.action_modes),
+            "summary": cls.summary, "settings": settings}
+    text = [f"{cls.name}: {cls.summary}",
+            f"needs {', '.join(data['needs']) or 'nothing'}; action modes "
+            f"{', '.join(data['action_modes'])}", "",
+            f"{'--set KEY':22} {'type':8} {'default':14} meaning"]
+    text += [f"{s['name']:22} {s['type']:8} {json.dumps(s['default']):14} {s['meaning']}"
+             for s in settings]
+    return Output(data, text)
+
+
+def _method(spec: str) -> Any:
+    """The ``Agent`` class of METHOD: a built-in method, or the user's own named on this command
+    line as an entry point ``module:Class`` (imported from the working directory; its code runs
+    here, as the user asked)."""
+    from roadmimic import agents
+
+    if spec not in agents.METHODS and not agents.is_entry_point(spec):
+        raise UsageError(Problem(f"unknown method {spec!r} (known: {', '.join(agents.METHODS)}; "
+                                 "or your own agent as module:Class, see docs/writing-an-agent.md)",
+                                 where="METHOD"))
+    with _given_as("method"):
+        return agents.resolve_method(spec)
 
 
 def cmd_train(args: argparse.Namespace) -> Output:
     from tqdm import tqdm
 
-    from roadmimic import agents
     from roadmimic.bench import training
 
-    if args.method not in agents.METHODS:
-        raise UsageError(Problem(f"unknown method {args.method!r} "
-                                 f"(known: {', '.join(agents.METHODS)})", where="METHOD"))
+    method = _method(args.method)
     scenario = envs.load_scenario(args.name)
     split = _split(scenario, args.split)
     with _given_as("settings"):
         settings = training.parse_assignments(args.set)
-        training.method_settings(args.method, dict(settings))
+        training.method_settings(method, dict(settings))
     with _given_as("budget"):
         budget = training.make_budget(training.parse_assignments(args.budget))
-    bar = tqdm(desc=f"{args.method} on {scenario.name}", unit="epoch", file=sys.stderr,
+    bar = tqdm(desc=f"{method.name} on {scenario.name}", unit="epoch", file=sys.stderr,
                disable=None)
 
     def progress(row: dict[str, float]) -> None:
@@ -565,7 +625,7 @@ def cmd_train(args: argparse.Namespace) -> Output:
         bar.set_postfix({k: f"{v:.3g}" for k, v in row.items() if k not in ("epoch", "round")})
 
     try:
-        agent = training.train(args.method, args.name, demos=Path(args.demos), out=Path(args.out),
+        agent = training.train(method, args.name, demos=Path(args.demos), out=Path(args.out),
                                seed=args.seed, split=split, settings=settings, budget=budget,
                                force=args.force, progress=progress)
     finally:
@@ -573,9 +633,33 @@ def cmd_train(args: argparse.Namespace) -> Output:
     u = agent.usage
     return Output({"out": args.out, "method": agent.name, "usage": dataclasses.asdict(u),
                    "curve": agent.curve},
-                  [f"{args.out}: {agent.name} on {scenario.name}/{split}: {len(agent.curve)} "
-                   f"epochs/rounds, {u.demo_transitions} demo transitions, {u.env_steps} env "
+                  [f"{args.out}: {agent.name} on {scenario.name}/{split}: "
+                   f"{_curve_length(agent.curve)}, {u.demo_transitions} demo transitions, "
+                   f"{u.env_steps} env "
                    f"agent-steps, {u.expert_queries} expert queries, {u.wall_seconds:.1f} s"])
+
+
+def _curve_length(curve: list[dict[str, float]]) -> str:
+    """How long training was, in what its curve counts: BC logs epochs, the RL methods rounds,
+    DAgger the epochs of each round."""
+    rounds = len({row["round"] for row in curve if "round" in row})
+    epochs = sum("epoch" in row for row in curve)
+    if not rounds:
+        return f"{epochs} epochs"
+    return f"{rounds} rounds ({epochs} epochs)" if epochs else f"{rounds} rounds"
+
+
+def _agent_option(spec: str | None) -> Any:
+    """``--agent module:Class``: the class of a policy of the user's own agent, or None."""
+    from roadmimic import agents
+
+    if spec is None:
+        return None
+    if not agents.is_entry_point(spec):
+        raise UsageError(Problem(f"expected your agent as module:Class, got {spec!r}",
+                                 where="--agent"))
+    with _given_as("agent"):
+        return agents.resolve_method(spec)
 
 
 def cmd_evaluate(args: argparse.Namespace) -> Output:
@@ -583,7 +667,8 @@ def cmd_evaluate(args: argparse.Namespace) -> Output:
 
     scenario = envs.load_scenario(args.name)
     result = training.evaluate(Path(args.policy_dir), args.name, split=_split(scenario, args.split),
-                               episodes=args.episodes, seed=args.seed, out=Path(args.out))
+                               episodes=args.episodes, seed=args.seed, out=Path(args.out),
+                               agent_cls=_agent_option(args.agent))
     m = result["metrics"]
     return Output(result, [f"{args.out}: {result['method']} on {scenario.name}/{args.split}: "
                            f"collision rate {m['collision_rate']:.3f}, off-road "
@@ -693,9 +778,13 @@ def _add_scenarios(top: Any) -> None:
     _scenario_option(p)
     _json_option(p)
     p.set_defaults(func=cmd_scenarios_show)
-    p = sub.add_parser("preview", help="render a short expert rollout to a GIF")
+    p = sub.add_parser("preview", help="render a short rollout (the expert, or --policy) to a GIF")
     _scenario_option(p)
     _out_option(p, metavar="FILE.gif")
+    p.add_argument("--policy", default=None, metavar="POLICY_DIR",
+                   help="a trained policy drives the agents instead of the expert")
+    p.add_argument("--agent", default=None, metavar="MODULE:CLASS",
+                   help="the code of a --policy of your own agent (never taken from the files)")
     p.add_argument("--steps", type=_whole("--steps", 1, 10_000), default=40, help="policy steps")
     _seed_option(p)
     _json_option(p)
@@ -733,6 +822,13 @@ def _add_demos(top: Any) -> None:
                    help="highway-env engine (default: the scenario's, fast)")
     _json_option(p)
     p.set_defaults(func=cmd_demos_generate)
+    p = sub.add_parser("export", help="write a dataset in another library's format (Minari)")
+    p.add_argument("dir", metavar="DIR")
+    p.add_argument("--format", choices=("minari",), default="minari")
+    _out_option(p, metavar="OUT_DIR")
+    _force_option(p, "export")
+    _json_option(p)
+    p.set_defaults(func=cmd_demos_export)
     p = sub.add_parser("check", help="verify datasets (checksums, schema, counts, values)")
     p.add_argument("dirs", nargs="+", metavar="DIR")
     _episodes_option(p, name="--relabel")
@@ -746,9 +842,15 @@ def _add_methods(top: Any) -> None:
     p = sub.add_parser("list", help="name, needs, action modes and a one-line summary")
     _json_option(p)
     p.set_defaults(func=cmd_methods_list)
+    p = sub.add_parser("show", help="a method's settings (--set keys): type, default, meaning")
+    p.add_argument("method", metavar="METHOD", help="a built-in method or your agent, "
+                                                    "module:Class")
+    _json_option(p)
+    p.set_defaults(func=cmd_methods_show)
 
     p = top.add_parser("train", help="fit a method on demonstrations; write a policy directory")
-    p.add_argument("method", metavar="METHOD")
+    p.add_argument("method", metavar="METHOD",
+                   help="a built-in method (roadmimic methods list) or your agent, module:Class")
     _scenario_option(p)
     p.add_argument("--demos", required=True, metavar="DIR")
     _out_option(p, metavar="DIR")
@@ -767,6 +869,8 @@ def _add_methods(top: Any) -> None:
     _episodes_option(p, required=True)
     _seed_option(p, required=True)
     _out_option(p, metavar="FILE.json", help="replaces only an earlier evaluation result")
+    p.add_argument("--agent", default=None, metavar="MODULE:CLASS",
+                   help="the code of a policy of your own agent (never taken from the files)")
     _json_option(p)
     p.set_defaults(func=cmd_evaluate)
 

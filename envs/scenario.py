@@ -19,19 +19,23 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import yaml
+
 from roadmimic.envs.userinput import (
     Field,
     InputError,
     Problem,
     Validator,
     name_field,
-    read_yaml,
+    parse_yaml,
+    read_text,
     type_name,
 )
 
 SCENARIO_DIR = Path(__file__).parent / "scenarios"
 BACKENDS = ("highway", "sumo")
 ACTION_MODES = ("accel_lane", "accel_steer")
+MAX_STEER_HOLD = 0.5  # [s] longest accel_steer policy step: envs.highway.expert.held_steering
 ENGINES = ("fast", "stock")  # highway-env engines (envs.highway.fast), identical results
 
 
@@ -150,7 +154,8 @@ SCHEMA: dict[str, Field] = {
     }),
     "timing": Field(dict, "clocks", required=True, schema={
         "sim_step": _num("simulation step [s]", 0.1, 0.01, 1),
-        "policy_step": _num("policy step [s]; a multiple of sim_step", 0.5, 0.01, 5),
+        "policy_step": _num("policy step [s]; a multiple of sim_step (accel_steer: at most 0.5)",
+                            0.5, 0.01, 5),
         "horizon": _num("episode length [s]; a multiple of policy_step", 40.0, 1, 3600),
     }),
     "reward": Field(dict, "per-agent task reward", default={}, schema={
@@ -175,6 +180,7 @@ class Scenario:
     backend: str
     hash: str
     splits: dict[str, dict[str, Any]] = field(repr=False)
+    text: str = field(default="", repr=False, compare=False)  # the YAML it was read from
 
     def config(self, split: str = "train") -> dict[str, Any]:
         """The resolved configuration of ``split`` (a fresh deep copy)."""
@@ -250,6 +256,11 @@ def _check_resolved(cfg: dict[str, Any], v: Validator, prefix: str) -> None:
                                    f"{', '.join(ROAD_TYPES[backend])}")
     if backend == "sumo" and cfg["action"]["mode"] == "accel_steer":
         v.problem(at("action.mode"), "accel_steer needs highway-env; SUMO scenarios use accel_lane")
+    if cfg["action"]["mode"] == "accel_steer" and cfg["timing"]["policy_step"] > MAX_STEER_HOLD:
+        v.problem(at("timing.policy_step"), f"accel_steer holds each steering angle for a policy "
+                                            f"step: at most {MAX_STEER_HOLD:g} s, got "
+                                            f"{cfg['timing']['policy_step']:g} (the expert's "
+                                            "steering is not stable for longer holds)")
     lo, hi = cfg["action"]["accel_range"]
     if not lo < 0 < hi:
         v.problem(at("action.accel_range"), f"needs min < 0 < max, got [{lo}, {hi}]")
@@ -288,9 +299,10 @@ def _validate(data: dict[str, Any], file: Path, lines: Mapping[str, int]) -> dic
     base = {k: val for k, val in data.items() if k != "splits"}
     v.mapping(data, SCHEMA, "", partial=False)
     splits = data.get("splits")
-    v.raise_problems(ScenarioError)
+    base_ok = not v.problems  # else the splits are still checked, but not resolved on it
     if not isinstance(splits, dict) or "train" not in splits:
-        v.problem("splits", "needs a 'train' split (and at least one shift split)")
+        if isinstance(splits, dict):  # else the schema has named it already
+            v.problem("splits", "needs a 'train' split (and at least one shift split)")
         v.raise_problems(ScenarioError)
     if len(splits) < 2:
         v.problem("splits", "needs at least one shift split besides 'train'")
@@ -309,7 +321,7 @@ def _validate(data: dict[str, Any], file: Path, lines: Mapping[str, int]) -> dic
         before = len(v.problems)
         v.mapping({k: o for k, o in override.items() if k not in SPLIT_FIXED}, split_schema,
                   path, partial=True)
-        if len(v.problems) > before:
+        if len(v.problems) > before or not base_ok:
             continue
         cfg = _defaults(SCHEMA, _deep_merge(base, override), data["backend"])
         cfg["splits"] = None
@@ -340,8 +352,12 @@ def resolve_path(name_or_path: str | Path) -> Path:
     known = [p.stem for p in scenario_files()]
     close = difflib.get_close_matches(text, known, n=1)
     hint = f"; did you mean {close[0]!r}?" if close else ""
-    raise ScenarioError(Problem(f"unknown scenario{hint} (known: {', '.join(known)})",
-                                where=text))
+    own = next((f for f in (Path(f"{text}.yaml"), Path(f"{text}.yml")) if f.is_file()), None)
+    if own is not None:
+        hint = f"; did you mean your file {own}?"
+    raise ScenarioError(Problem(f"unknown scenario{hint} (the suite's: {', '.join(known)}; "
+                                "a scenario file of your own works by its path, e.g. "
+                                f"{own or 'my_scenario.yaml'})", where=text))
 
 
 def load_scenario(name_or_path: str | Path, **overrides: Any) -> Scenario:
@@ -351,18 +367,40 @@ def load_scenario(name_or_path: str | Path, **overrides: Any) -> Scenario:
     and validated like the file itself.
     """
     file = resolve_path(name_or_path)
-    data, lines = read_yaml(file, error=ScenarioError)
+    try:
+        text = read_text(file)
+    except InputError as err:
+        raise ScenarioError.of(err) from None
+    return scenario_from_text(text, file, **overrides)
+
+
+class _PlainDumper(yaml.SafeDumper):
+    """Plain YAML: no anchors or aliases, which the strict reader caps."""
+
+    def ignore_aliases(self, data: Any) -> bool:
+        return True
+
+
+def scenario_from_text(text: str, file: str | Path, **overrides: Any) -> Scenario:
+    """``load_scenario`` of a scenario file's ``text`` (a dataset keeps its scenario so:
+    ``agents.data.datasets``); ``file`` is where problems are reported. ``Scenario.text`` is the
+    text, or with ``overrides`` the merged document, so that it loads to the same hash."""
+    try:
+        data, lines = parse_yaml(text, str(file))
+    except InputError as err:
+        raise ScenarioError.of(err) from None
     if overrides:
         data = _deep_merge(data, overrides)
-    splits = _validate(data, file, lines)
+        text = yaml.dump(data, Dumper=_PlainDumper, sort_keys=False)
+    splits = _validate(data, Path(file), lines)
     # The engine changes speed, not results (envs.highway.fast), so it does not change the hash;
     # nor do observation options left off, so scenarios (and datasets) from before they existed
     # keep their hashes.
     hashed = {name: _hashed(cfg) for name, cfg in splits.items()}
     canonical = json.dumps(hashed, sort_keys=True, separators=(",", ":"))
     digest = hashlib.sha256(canonical.encode()).hexdigest()[:16]
-    return Scenario(name=data["name"], file=file, backend=data["backend"], hash=digest,
-                    splits=splits)
+    return Scenario(name=data["name"], file=Path(file), backend=data["backend"], hash=digest,
+                    splits=splits, text=text)
 
 
 def _hashed(cfg: dict[str, Any]) -> dict[str, Any]:

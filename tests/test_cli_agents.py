@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import pickle
 
@@ -29,6 +30,30 @@ def test_methods_list_json(capsys):
     assert rows["bc"]["needs"] == ["demonstrations"]
     assert rows["dagger"]["needs"] == ["demonstrations", "env_access", "expert_queries"]
     assert all(r["summary"] and r["action_modes"] for r in rows.values())
+    assert main(["methods", "list"]) == 0
+    text = capsys.readouterr().out
+    assert "action modes" in text.splitlines()[0] and "accel_lane, accel_steer" in text
+
+
+@pytest.mark.parametrize("method", ["bc", "dagger", "apprenticeship", "maxent", "airl", "gail",
+                                    "gaifo"])
+def test_methods_show_lists_every_setting_with_type_default_and_meaning(method, capsys):
+    from roadmimic import agents
+
+    assert main(["methods", "show", method, "--json"]) == 0
+    shown = json.loads(capsys.readouterr().out)["settings"]
+    fields = dataclasses.fields(agents.METHODS[method].Config)
+    assert [s["name"] for s in shown] == [f.name for f in fields]
+    for s in shown:
+        assert s["type"] in ("integer", "number", "string", "boolean", "list"), s
+        assert s["meaning"], f"{method}: --set {s['name']} has no meaning to show"
+    assert main(["methods", "show", method]) == 0
+    assert f"{method}: " in capsys.readouterr().out
+
+
+def test_methods_show_refuses_an_unknown_method(capsys):
+    assert main(["methods", "show", "nope"]) == 2
+    assert "METHOD: unknown method 'nope'" in capsys.readouterr().err
 
 
 def test_train_then_evaluate_bc_on_the_ring(ring, tmp_path, capsys):
@@ -59,7 +84,8 @@ def test_train_then_evaluate_bc_on_the_ring(ring, tmp_path, capsys):
 
 
 @pytest.mark.parametrize("select, budget", [("validation", 322), ("on_policy", 500)])
-def test_dagger_ends_cleanly_when_the_budget_runs_out_mid_round(ring, tmp_path, select, budget):
+def test_dagger_ends_cleanly_when_the_budget_runs_out_mid_round(ring, tmp_path, select, budget,
+                                                                capsys):
     """Issue 15: a budget that ran out mid-round ended in "the rollout took no steps". An episode
     of the 20 s ring is 160 agent-steps (4 vehicles x 40 steps). ``validation``: round 2 takes
     320, leaving 2 — not one step of 4 vehicles. ``on_policy``: pi_hat_1's selection episode
@@ -72,6 +98,7 @@ def test_dagger_ends_cleanly_when_the_budget_runs_out_mid_round(ring, tmp_path, 
                  "--set", "rounds=4", "--set", "episodes_per_round=2",
                  "--set", f"select={select}", "--budget", f"env_steps={budget}",
                  "--budget", f"expert_queries={budget}"]) == 0
+    assert "dagger on ring/train: 2 rounds (6 epochs)," in capsys.readouterr().out
     saved = json.loads((out / "config.json").read_text())
     usage, extra = saved["usage"], saved["extra"]
     assert 0 < usage["env_steps"] == usage["expert_queries"] <= budget

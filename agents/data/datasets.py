@@ -47,6 +47,7 @@ from roadmimic.envs.actions import ActionCodec
 from roadmimic.envs.observation import ObservationBuilder
 from roadmimic.envs.records import KINEMATIC_FIELDS
 from roadmimic.envs.userinput import (
+    MAX_FILE_BYTES,
     Field,
     InputError,
     Problem,
@@ -79,6 +80,8 @@ METADATA: dict[str, Field] = {
         "hash": Field(str, "content hash", required=True, pattern=re.compile(r"[0-9a-f]{16}"),
                       rule="16 hexadecimal digits"),
         "file": Field(str, "scenario file when generated"),
+        "yaml": Field(str, "the scenario itself: the file's text (overrides merged)",
+                      max_length=MAX_FILE_BYTES),
         "version": Field(int, "scenario version", min=1),
         "backend": Field(str, "simulator", choices=envs.scenario.BACKENDS),
         "action_mode": Field(str, "action mode", required=True,
@@ -244,13 +247,15 @@ def _start_method(scenario: envs.Scenario) -> str:
 def generate(scenario_name: str | Path, *, split: str, episodes: int, seed: int, out: Path,
              policy: str = "expert", force: bool = False, workers: int = 1,
              progress: Callable[[Iterable], Iterable] | None = None,
-             **overrides: Any) -> GenerateResult:
+             max_failure: float | None = None, **overrides: Any) -> GenerateResult:
     """Roll out ``policy`` (default: the expert) for ``episodes`` episodes and write a dataset.
 
     ``workers > 1`` samples episodes in that many processes (``multiprocessing``, each its own
     simulator; ``_start_method``); episodes are independent and written in order, so the
     dataset is byte-identical to one process's. ``overrides`` go to ``envs.load_scenario`` (e.g.
-    ``engine="stock"``).
+    ``engine="stock"``). With ``max_failure`` (``EXPERT_FAILURE_LIMIT`` on the command line) an
+    expert whose agents crash or leave the road more often than that share is refused, naming the
+    scenario field to change, and nothing is written.
     """
     out = Path(out)
     outputs.check_output(out, kind="dataset", force=force,
@@ -303,7 +308,7 @@ def generate(scenario_name: str | Path, *, split: str, episodes: int, seed: int,
                 "schema_version": SCHEMA_VERSION,
                 "kind": "roadmimic.demonstrations",
                 "scenario": {"name": scenario.name, "hash": scenario.hash,
-                             "file": str(scenario.file),
+                             "file": str(scenario.file), "yaml": scenario.text,
                              "version": scenario.splits[split]["version"],
                              "backend": scenario.backend, "action_mode": scenario.action_mode},
                 "split": split,
@@ -319,11 +324,14 @@ def generate(scenario_name: str | Path, *, split: str, episodes: int, seed: int,
                 "summary": {
                     "ends": dict(sorted(ends.items())),
                     "collision_rate": ends.get("collision", 0) / max(counts["agents"], 1),
+                    "off_road_rate": ends.get("off_road", 0) / max(counts["agents"], 1),
                     "mean_speed": speed_sum / max(counts["transitions"], 1),
                 },
                 "packages": package_versions(),
                 "files": files,
             }
+            if max_failure is not None and policy == "expert":
+                _refuse_failing_expert(scenario, split, meta["summary"], counts, max_failure)
             (tmp / META_FILE).write_text(json.dumps(meta, indent=2, sort_keys=True,
                                                     allow_nan=False) + "\n")
     except BaseException:
@@ -335,6 +343,49 @@ def generate(scenario_name: str | Path, *, split: str, episodes: int, seed: int,
     finally:
         sampler.close()
     return GenerateResult(out, meta)
+
+
+EXPERT_FAILURE_LIMIT = 0.10
+"""The largest share of the expert's agents that may crash or leave the road in demonstrations
+that ``roadmimic demos generate`` writes: an expert that fails more teaches failing. Measured on
+the suite (seed 0): 0 on every split but highway/dense, where 6 of 160 agents crash (3.75%, 20
+episodes; 2 of 40 in 5); the issue-15 expert that weaved off a three-lane road failed 54%."""
+
+
+def _refuse_failing_expert(scenario: envs.Scenario, split: str, summary: dict[str, Any],
+                           counts: dict[str, int], limit: float) -> None:
+    """``DatasetError`` naming the scenario field to change when the expert failed more than
+    ``limit`` (``generate``'s ``max_failure``): the policy step or the action mode when it left the
+    road, its time gap when it crashed."""
+    crashes = summary["ends"].get("collision", 0)
+    off_road = summary["ends"].get("off_road", 0)
+    agents = max(counts["agents"], 1)
+    if (crashes + off_road) / agents <= limit:
+        return
+    cfg = scenario.config(split)
+    what = (f"the expert crashed with {crashes} and left the road with {off_road} of "
+            f"{counts['agents']} agents ({(crashes + off_road) / agents:.0%}, more than the "
+            f"{limit:.0%} allowed): ")
+    steer = cfg["action"]["mode"] == "accel_steer"
+    if off_road >= crashes and steer and cfg["timing"]["policy_step"] > cfg["timing"]["sim_step"]:
+        field = "timing.policy_step"
+        what += (f"steering held for {cfg['timing']['policy_step']:g} s does not keep it on this "
+                 f"road; try a shorter policy step (down to timing.sim_step, "
+                 f"{cfg['timing']['sim_step']:g} s) or a larger action.steer_max (now "
+                 f"{cfg['action']['steer_max']:g} rad) for tighter curves")
+    elif off_road >= crashes and steer:
+        field = "action.steer_max"
+        what += (f"steering of at most {cfg['action']['steer_max']:g} rad does not take this "
+                 "road's curves; allow more, or use action.mode accel_lane")
+    elif off_road >= crashes:
+        field = "road"
+        what += "its lane keeping does not hold on this road"
+    else:
+        field = "expert.time_gap"
+        what += (f"give it a longer time gap (now {cfg['expert']['time_gap']:g} s) or lighter "
+                 "traffic (traffic.vehicles)")
+    prefix = "" if split == "train" else f"splits.{split}."
+    raise DatasetError(Problem(what, prefix + field, str(scenario.file)))
 
 
 # --- checking and loading ---------------------------------------------------------------------
@@ -426,14 +477,19 @@ def _check_values(parquet: pq.ParquetFile, meta: dict[str, Any], file: Path) -> 
 
 
 def scenario_of(meta: dict[str, Any], path: Path) -> envs.Scenario:
-    """The scenario a dataset was made from (its file if still there, else the suite's by name),
-    refused when its name, content hash or spaces do not match the dataset's."""
+    """The scenario a dataset was made from — the copy it carries (``scenario.yaml``), so that a
+    dataset works from any directory and after its file moved or changed; for a dataset made
+    before it carried one, its file if still there, else the suite's by name — refused when its
+    name, content hash or spaces do not match the dataset's."""
     info = meta["scenario"]
     meta_file = str(Path(path) / META_FILE)
-    source = info.get("file") if info.get("file") and Path(info["file"]).is_file() \
-        else info["name"]
     try:
-        scenario = envs.load_scenario(source)
+        if info.get("yaml"):
+            scenario = envs.scenario_from_text(info["yaml"], f"{meta_file}: scenario.yaml")
+        else:
+            source = info.get("file") if info.get("file") and Path(info["file"]).is_file() \
+                else info["name"]
+            scenario = envs.load_scenario(source)
     except envs.ScenarioError as exc:
         raise DatasetError(Problem(f"its scenario no longer loads: {exc.problems[0]}",
                                    "scenario", meta_file)) from None
