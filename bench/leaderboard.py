@@ -321,6 +321,14 @@ def _validity(methods: dict[str, Any], ranks: dict[str, int], scenarios: list[st
                         "rmse_beta": {"bc": b["rmse_beta"], "dagger": d["rmse_beta"]},
                         "bc_beta_above_dagger": _less(d["rmse_beta"], b["rmse_beta"])}
         out["bc_vs_dagger"] = rows
+    if "bc" in methods and "gail" in methods:  # PS-GAIL (Bhattacharyya et al. 2018) on highways
+        out["gail_vs_bc"] = {
+            sc: {"collision_rate": {m: methods[m]["per_scenario"][sc]["collision_rate"]
+                                    for m in ("gail", "bc")},
+                 "gail_collisions_below_bc": _less(
+                     methods["gail"]["per_scenario"][sc]["collision_rate"],
+                     methods["bc"]["per_scenario"][sc]["collision_rate"])}
+            for sc in scenarios}
     return out
 
 
@@ -450,12 +458,18 @@ def _validity_lines(board: dict[str, Any]) -> list[str]:
                      f"({_holds(row['bc_alpha_above_dagger'], 'higher')}); BC's β "
                      f"{b['bc']:.2f} vs DAgger's {b['dagger']:.2f} "
                      f"({_holds(row['bc_beta_above_dagger'], 'higher')})")
+    for sc, row in v.get("gail_vs_bc", {}).items():
+        c = row["collision_rate"]
+        lines.append(f"{sc}: GAIL's collision rate {c['gail']:.3f} vs BC's {c['bc']:.3f} "
+                     f"({_holds(row['gail_collisions_below_bc'], 'lower')})")
     return lines
 
 
 VALIDITY_INTRO = ("What theory predicts the board should show, checked and reported as measured "
-                  "(never tuned for): the references at the ends, and DAgger against BC on "
-                  "on-policy error and on the growth of its mistakes (Ross et al. 2011).")
+                  "(never tuned for): the references at the ends, DAgger against BC on "
+                  "on-policy error and on the growth of its mistakes (Ross et al. 2011), and "
+                  "GAIL's collisions against BC's (PS-GAIL, Bhattacharyya et al. 2018, found "
+                  "GAIL safer than BC on real highway traffic).")
 
 
 def _md_table(table: _Table) -> list[str]:
