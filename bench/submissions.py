@@ -174,7 +174,9 @@ def submit(path: Path, *, out: Path | None = None, boards: Path = Path("leaderbo
 
 
 def _close(a: Any, b: Any, path: str = "") -> str | None:
-    """The first path where two metric trees differ (floats to 1e-9 relative), else None."""
+    """The first path where two metric trees differ (floats to 1e-9 relative), else None. An
+    undefined figure is ``null`` in a file and ``NaN`` in memory: the same."""
+    a, b = (math.nan if x is None else x for x in (a, b))
     if isinstance(a, dict) and isinstance(b, dict):
         for k in sorted(set(a) | set(b)):
             if k in UNTIMED:

@@ -246,6 +246,8 @@ def test_bad_run_file_is_refused_and_the_board_is_kept(smoke, tmp_path, capsys):
 
 
 def test_verify_reproduces_and_catches_a_tampered_result(smoke, tmp_path, capsys):
+    run = json.loads((smoke / "out" / "runs" / "ring__bc__s0.json").read_text())
+    assert run["splits"]["train"]["curves"]["position_rmse"][-1] is None  # past the horizon
     assert main(["verify", str(smoke / "board"), "--sample", "2", "--seed", "3"]) == 0
     assert "2 of 2 runs reproduced" in capsys.readouterr().out
     runs = tmp_path / "runs"

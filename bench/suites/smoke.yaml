@@ -7,7 +7,8 @@ scenarios:
 methods: [expert, random, constant_velocity, bc, dagger]
 seeds: 2
 demonstrations: {episodes: 2, seed: 0}
-evaluation: {episodes: 1, seed: 1000, horizons: [1, 2, 4]}
+# 900 s is past the ring's horizon: an undefined (null) figure the board and verify must take
+evaluation: {episodes: 1, seed: 1000, horizons: [1, 2, 4, 900]}
 budget: {env_steps: 2000, expert_queries: 2000}
 settings:
   bc: {epochs: 4, hidden: [32, 32]}
