@@ -56,7 +56,7 @@ def _sub(old: str, new: str, count: int = 1):
 
 SUITE_CASES = [
     ("duplicate key", lambda t: t + "seeds: 3\n", "seeds: duplicate key"),
-    ("unknown key, evaluation", _sub("horizons: [1, 2, 4]}", "horizons: [1, 2, 4], colour: red}"),
+    ("unknown key, evaluation", _sub("horizons: [1, 2, 4, 900]}", "horizons: [1, 2, 4, 900], colour: red}"),
      "evaluation.colour: unknown field"),
     ("unknown key, scenario item", _sub("splits: [train, crowded]}", "splits: [train, crowded], weather: rain}"),
      "scenarios[0].weather: unknown field"),
@@ -107,9 +107,9 @@ SUITE_CASES = [
     ("seeds 10^12", _sub("seeds: 2", "seeds: 1000000000000"), "seeds: must be <= 100"),
     ("evaluation episodes 10^9", _sub("{episodes: 1, seed: 1000", "{episodes: 1000000000, seed: 1000"),
      "evaluation.episodes: must be <= 10000"),
-    ("horizons: [.inf]", _sub("horizons: [1, 2, 4]", "horizons: [.inf]"),
+    ("horizons: [.inf]", _sub("horizons: [1, 2, 4, 900]", "horizons: [.inf]"),
      "evaluation.horizons[0]: must be a finite number"),
-    ("horizons: [0]", _sub("horizons: [1, 2, 4]", "horizons: [0]"), "evaluation.horizons[0]: must be > 0"),
+    ("horizons: [0]", _sub("horizons: [1, 2, 4, 900]", "horizons: [0]"), "evaluation.horizons[0]: must be > 0"),
     ("evaluation.seed 1e20", _sub("seed: 1000", "seed: 100000000000000000000"), "evaluation.seed: must be <="),
     ("budget negative", _sub("env_steps: 2000", "env_steps: -5"), "budget.env_steps: must be >= 0"),
     ("version 0", _sub("version: 1", "version: 0"), "version: must be >= 1"),
