@@ -516,6 +516,14 @@ def _apart(cars, dt, a, b):
     dx, dy = cars[a].x - cars[b].x, cars[a].y - cars[b].y
     vx = cars[a].speed * ca * dt - cars[b].speed * cb * dt
     vy = cars[a].speed * sa * dt - cars[b].speed * sb * dt
+    return _gap_on_an_axis(dx, dy, vx, vy, ca, sa, la, wa, cb, sb, lb, wb)
+
+
+@njit(cache=True)
+def _gap_on_an_axis(dx, dy, vx, vy, ca, sa, la, wa, cb, sb, lb, wb):
+    """Two rectangles (centre offset ``dx, dy``; half-lengths, half-widths, heading cosines and
+    sines) apart by more than ``MARGIN`` on one of their four edge normals, after the relative
+    displacement ``vx, vy`` is taken off the gap (zero: the rectangles as they stand)."""
     for axis in range(4):
         if axis == 0:
             nx, ny = ca, sa
@@ -721,21 +729,8 @@ def _separated(xa, ya, ha, la, wa, xb, yb, hb, lb, wb):
     """Rectangles (centre, length, width, heading) apart by more than ``MARGIN`` on one of their
     edge normals: no point of one is in the other."""
     ca, sa, cb, sb = math.cos(ha), math.sin(ha), math.cos(hb), math.sin(hb)
-    dx, dy = xa - xb, ya - yb
-    for axis in range(4):
-        if axis == 0:
-            nx, ny = ca, sa
-        elif axis == 1:
-            nx, ny = -sa, ca
-        elif axis == 2:
-            nx, ny = cb, sb
-        else:
-            nx, ny = -sb, cb
-        reach_a = la / 2 * abs(ca * nx + sa * ny) + wa / 2 * abs(ca * ny - sa * nx)
-        reach_b = lb / 2 * abs(cb * nx + sb * ny) + wb / 2 * abs(cb * ny - sb * nx)
-        if abs(dx * nx + dy * ny) - reach_a - reach_b > MARGIN:
-            return True
-    return False
+    return _gap_on_an_axis(xa - xb, ya - yb, 0.0, 0.0, ca, sa, la / 2, wa / 2, cb, sb, lb / 2,
+                           wb / 2)
 
 
 @njit(cache=True)
