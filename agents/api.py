@@ -27,7 +27,7 @@ import torch
 from gymnasium import spaces
 from safetensors.torch import load_file, save_file
 
-from roadmimic.agents.data.sampler import Live, Outcome, Sampler
+from roadmimic.agents.data.sampler import Live, Outcome, Rows, Sampler
 from roadmimic.agents.data.spaces import SPACE, space_from_json, space_to_json
 from roadmimic.agents.data.transitions import Transitions
 from roadmimic.agents.settings import make_config
@@ -250,6 +250,19 @@ class CountedSampler:
         self.task.charge("env_steps", self._live)
         outcome, live = self.sampler.step(actions)
         return outcome, self._charged(live)
+
+    def collect(self, actor: Any, rows: int, seed: int) -> Rows:
+        """``Sampler.collect``, charged: it may overshoot ``rows`` by one env step per env, so
+        that much must be left in the budget before it starts."""
+        if self.labels:
+            raise ValueError("collect gives no expert labels: use step")
+        overshoot = self.num_envs * self.max_agents
+        if rows + overshoot > self.task.budget.remaining(self.task.usage, "env_steps"):
+            self.task.charge("env_steps", rows + overshoot)  # refuses, naming the budget
+        got = self.sampler.collect(actor, rows, seed)
+        self.task.charge("env_steps", len(got.arrays["obs"]))
+        self._live = self.sampler.live_count
+        return got
 
     def close(self) -> None:
         self.sampler.close()

@@ -37,10 +37,8 @@ from stable_baselines3.common.policies import ActorCriticPolicy
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 from torch.nn import functional as F
 
-from roadmimic.agents.data.sampler import ENDS, Sampler
+from roadmimic.agents.data.sampler import Sampler
 from roadmimic.agents.data.transitions import Transitions
-
-FAILURES = (ENDS.index("collision"), ENDS.index("off_road"))
 
 
 class StandardisedFeatures(BaseFeaturesExtractor):
@@ -90,7 +88,7 @@ def sample_actions(policy: ActorCriticPolicy, obs: np.ndarray, deterministic: bo
         if not deterministic:  # Gumbel-max: argmax of logits + Gumbel noise is a softmax draw
             u = torch.rand(out.shape, generator=generator).clamp_(1e-12, 1.0)
             out = out - torch.log(-torch.log(u))
-        return _picks(out.numpy(), dims, policy)
+        return _picks(out.numpy(), dims, isinstance(policy.action_dist, CategoricalDistribution))
 
 
 def _categories(policy: ActorCriticPolicy) -> list[int] | None:
@@ -105,12 +103,12 @@ def _categories(policy: ActorCriticPolicy) -> list[int] | None:
     raise ValueError(f"unsupported action distribution {type(dist).__name__}")
 
 
-def _picks(scores: np.ndarray, dims: list[int], policy: ActorCriticPolicy) -> np.ndarray:
-    """The best category of each component; a Discrete space's actions are scalars."""
+def _picks(scores: np.ndarray, dims: list[int], scalar: bool) -> np.ndarray:
+    """The best category of each component; a Discrete space's actions are ``scalar``."""
     bounds = np.cumsum([0, *dims])
     picks = np.stack([scores[:, lo:hi].argmax(-1) for lo, hi in zip(bounds[:-1], bounds[1:])],
                      -1).astype(np.int64)
-    return picks[:, 0] if isinstance(policy.action_dist, CategoricalDistribution) else picks
+    return picks[:, 0] if scalar else picks
 
 
 class Actor:
@@ -118,11 +116,13 @@ class Actor:
 
     With a few vehicles per step, torch's per-call overhead costs more than the arithmetic of a
     small MLP; the rollout's policy does not change, so its weights are copied once and the
-    forward pass (standardise, tanh layers, action head) runs in numpy. Noise comes from a numpy
-    generator. The distribution is the policy's: ``evaluate_actions`` scores the draws.
+    forward pass (standardise, tanh layers, action head) runs in numpy, with the caller's numpy
+    generator for the noise. It holds arrays only, so it pickles to the sampler's workers
+    (``Sampler.collect``). The distribution is the policy's: ``evaluate_actions`` scores the
+    draws.
     """
 
-    def __init__(self, policy: ActorCriticPolicy, rng: np.random.Generator):
+    def __init__(self, policy: ActorCriticPolicy, action_space: spaces.Space):
         def weights(module):
             return (module.weight.detach().numpy().T.copy(), module.bias.detach().numpy().copy())
 
@@ -135,20 +135,26 @@ class Actor:
         self.hidden = [weights(m) for m in layers if isinstance(m, torch.nn.Linear)]
         self.head = weights(policy.action_net)
         self.dims = _categories(policy)
-        self.policy = policy
+        self.scalar = isinstance(policy.action_dist, CategoricalDistribution)
         self.log_std = None if self.dims else policy.log_std.detach().numpy().copy()
-        self.rng = rng
+        self.action_space = action_space
 
-    def __call__(self, obs: np.ndarray) -> np.ndarray:
+    def sample(self, obs: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        """A draw per row (Box: unclipped, as its log-probability is of the raw draw)."""
         h = (np.asarray(obs, np.float32).reshape(len(obs), -1) - self.mean) / self.std
         for w, b in self.hidden:
             h = np.tanh(h @ w + b)
         out = h @ self.head[0] + self.head[1]
         if self.dims is None:
-            return (out + self.rng.standard_normal(out.shape, np.float32)
+            return (out + rng.standard_normal(out.shape, np.float32)
                     * np.exp(self.log_std)).astype(np.float32)
-        u = np.clip(self.rng.random(out.shape, np.float32), 1e-12, 1.0)
-        return _picks(out - np.log(-np.log(u)), self.dims, self.policy)
+        u = np.clip(rng.random(out.shape, np.float32), 1e-12, 1.0)
+        return _picks(out - np.log(-np.log(u)), self.dims, self.scalar)
+
+    def __call__(self, obs: np.ndarray, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+        """(sampled, executed): the draws and the actions the env takes (clipped to the space)."""
+        sampled = self.sample(obs, rng)
+        return sampled, clip_to_space(sampled, self.action_space)
 
 
 def clip_to_space(actions: np.ndarray, space: spaces.Space) -> np.ndarray:
@@ -184,70 +190,21 @@ class Rollout:
 
 
 class RolloutCollector:
-    """Drives a ``Sampler`` with a policy; each vehicle's trajectory continues across rollouts."""
+    """Drives a ``Sampler`` with a policy; each vehicle's trajectory continues across rollouts.
+    The action noise is one stream per sampler process, started from ``seed``."""
 
-    def __init__(self, sampler: Sampler, action_space: spaces.Space, rng: np.random.Generator):
+    def __init__(self, sampler: Sampler, action_space: spaces.Space, seed: int):
         self.sampler = sampler
         self.action_space = action_space
-        self.rng = rng
-        self.live = sampler.reset()
-        self._traj: dict[int, int] = {}  # slot -> trajectory id of its current vehicle
-        self._age: dict[int, int] = {}
-        self._next_traj = 0
+        self.seed = int(seed)
+        sampler.reset()
         self.finished_returns: list[float] = []  # env return of each vehicle that ended
-        self._return: dict[int, float] = {}
 
     def collect(self, policy: ActorCriticPolicy, agent_steps: int) -> Rollout:
-        """Step until at least ``agent_steps`` rows are collected (whole env steps)."""
-        parts: dict[str, list[np.ndarray]] = {k: [] for k in (
-            "obs", "actions", "executed", "next_obs", "env_reward", "terminated", "truncated",
-            "failed", "traj", "step")}
-        rows = 0
-        actor = Actor(policy, self.rng)
-        row_of_slot: dict[int, int] = {}  # the last row of each live slot, to link successors
-        successor: list[int] = []
-        while rows < agent_steps:
-            live = self.live
-            n = len(live.slot)
-            if n == 0:
-                raise RuntimeError("no vehicle is live in any env")
-            slots = live.slot.tolist()
-            for k, (slot, first) in enumerate(zip(slots, live.first.tolist())):
-                if first or slot not in self._traj:
-                    self._traj[slot] = self._next_traj
-                    self._next_traj += 1
-                    self._age[slot] = 0
-                    self._return[slot] = 0.0
-                elif slot in row_of_slot:
-                    successor[row_of_slot[slot]] = rows + k
-            actions = actor(live.obs)
-            executed = clip_to_space(actions, self.action_space)
-            outcome, self.live = self.sampler.step(executed)
-            ended = outcome.terminated | outcome.truncated
-            parts["obs"].append(live.obs)
-            parts["actions"].append(actions)
-            parts["executed"].append(executed)
-            parts["next_obs"].append(outcome.next_obs)
-            parts["env_reward"].append(outcome.reward)
-            arrived = outcome.end == ENDS.index("arrived")
-            parts["terminated"].append(outcome.terminated & ~arrived)
-            parts["truncated"].append(outcome.truncated | arrived)
-            parts["failed"].append((outcome.end == FAILURES[0]) | (outcome.end == FAILURES[1]))
-            parts["traj"].append(np.array([self._traj[s] for s in slots], np.int64))
-            parts["step"].append(np.array([self._age[s] for s in slots], np.int64))
-            successor += [-1] * n
-            for k, slot in enumerate(slots):
-                self._age[slot] += 1
-                self._return[slot] += float(outcome.reward[k])
-                if ended[k]:
-                    self.finished_returns.append(self._return.pop(slot))
-                    del self._traj[slot]
-                    row_of_slot.pop(slot, None)
-                else:
-                    row_of_slot[slot] = rows + k
-            rows += n
-        data = {k: np.concatenate(v) for k, v in parts.items()}
-        return Rollout(successor=np.asarray(successor, np.int64), **data)
+        """Step until at least ``agent_steps`` rows are collected (whole env steps per worker)."""
+        rows = self.sampler.collect(Actor(policy, self.action_space), agent_steps, self.seed)
+        self.finished_returns += rows.finished_returns
+        return Rollout(**rows.arrays)
 
 
 def advantages(rollout: Rollout, rewards: np.ndarray, values: np.ndarray,

@@ -10,8 +10,8 @@ a rollout is never cut off by ``BudgetExceeded``.
 Optionally the actor starts from behavioural cloning (``bc_epochs`` > 0, with the critic fitted
 to the first rollouts before the actor moves, ``value_warmup_rounds``): a declared setting, saved
 with the policy and shown on the board, since it uses the expert's actions. ``timing`` splits the
-training time into sampling, reward scoring, policy update and reward update (``roadmimic perf
-train``). The policy is SB3's ``ActorCriticPolicy``; its weights are saved as safetensors and it
+training time into starting the sampler's workers and envs, sampling, reward scoring, policy
+update and reward update (``roadmimic perf train``). The policy is SB3's ``ActorCriticPolicy``; its weights are saved as safetensors and it
 is rebuilt from the config on load (SB3's zip format is never used).
 """
 
@@ -28,6 +28,9 @@ from roadmimic.agents import ppo
 from roadmimic.agents.api import Agent, Task
 from roadmimic.agents.ppo import Rollout
 from roadmimic.envs import seeding
+
+# where training time goes (``timing``; ``roadmimic perf train`` prints the shares)
+TIMING_KEYS = ("startup", "sampling", "reward", "policy_update", "reward_update", "warm_start")
 
 
 @dataclasses.dataclass
@@ -96,8 +99,7 @@ class PPOImitation(Agent):
         self.policy.features_extractor.fit(demos.obs)
         self.start(task)
         generator = torch.Generator().manual_seed(seeding.child_seed(self.seed, 0))
-        self.timing = dict.fromkeys(("sampling", "reward", "policy_update", "reward_update",
-                                     "warm_start"), 0.0)
+        self.timing = dict.fromkeys(TIMING_KEYS, 0.0)
         if cfg.bc_epochs:
             t0 = time.perf_counter()
             nll = ppo.bc_warm_start(self.policy, self.warm_start_data(task),
@@ -107,7 +109,9 @@ class PPOImitation(Agent):
             self.log(round=0, env_steps=0, bc_nll=nll)
         optimizer = torch.optim.Adam(self.policy.parameters(), lr=cfg.learning_rate, eps=1e-5)
         settings = ppo.settings_of(cfg)
+        t0 = time.perf_counter()
         sampler = task.make_sampler(workers=cfg.workers, envs_per_worker=cfg.envs_per_worker)
+        self.timing["startup"] = time.perf_counter() - t0
         limit = task.budget.remaining(task.usage, "env_steps")
         if limit == float("inf"):
             raise ValueError(f"{self.name} trains until its env_steps budget is spent: the task "
@@ -118,8 +122,8 @@ class PPOImitation(Agent):
         round_ = 0
         self.converged = False  # after_rollout may set it to end training early
         try:
-            rng = np.random.default_rng(seeding.child_seed(self.seed, 1))
-            collector = ppo.RolloutCollector(sampler, self.action_space, rng)
+            collector = ppo.RolloutCollector(sampler, self.action_space,
+                                             seeding.child_seed(self.seed, 1))
             while (not self.converged and task.usage.env_steps - start_usage
                    + cfg.rollout_steps + margin <= limit):
                 round_ += 1
@@ -160,8 +164,7 @@ class PPOImitation(Agent):
         self.policy.features_extractor.fit(task.demonstrations().obs)
         sampler = task.make_sampler(workers=cfg.workers, envs_per_worker=cfg.envs_per_worker)
         try:
-            collector = ppo.RolloutCollector(sampler, self.action_space,
-                                             np.random.default_rng(self.seed))
+            collector = ppo.RolloutCollector(sampler, self.action_space, self.seed)
             start = time.perf_counter()
             # collect() finishes its last env step: keep that step inside the task's budget
             rollout = collector.collect(self.policy, max(

@@ -285,8 +285,6 @@ def measure_grid(suite_name: str, *, executor: str = "local", workers: list[int]
 
 # --- training against sampling ----------------------------------------------------------------
 
-TIMING_KEYS = ("sampling", "reward", "policy_update", "reward_update", "warm_start")
-
 
 def measure_train(method: str, name: str, *, workers: list[int] = (1,), envs_per_worker: int = 1,
                   steps: int = 20_000, seed: int = 0, demo_episodes: int = 10,

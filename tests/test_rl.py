@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import signal
 import subprocess
@@ -106,19 +107,31 @@ def _alive(pid: int) -> bool:
         return False
 
 
-def test_rollouts_follow_each_vehicle(short_scenario):
+def _two_rollouts(make, seeds: list[int], workers: int, policy, act_space):
+    with Sampler(make, seeds, workers=workers) as sampler:
+        collector = ppo.RolloutCollector(sampler, act_space, 0)
+        return collector.collect(policy, 600), collector.collect(policy, 600)
+
+
+@pytest.mark.parametrize("workers", [1, 2])
+def test_rollouts_follow_each_vehicle(short_scenario, workers):
     """On the on-ramp vehicles arrive and leave: every row is a live vehicle's, a row's
-    successor is the same vehicle's next step, and trajectories never cross an end."""
+    successor is the same vehicle's next step, and trajectories never cross an end — also when
+    each worker collects its share and the learner joins them."""
     path = short_scenario("onramp", horizon=20)
     make = ScenarioEnvs(load_scenario(path), "train")
     env = make(0)
     obs_space, act_space = env.observation_space("agent_0"), env.action_space("agent_0")
     env.close()
     policy = ppo.make_policy(obs_space, act_space, (16,))
-    with Sampler(make, [5], workers=1) as sampler:
-        collector = ppo.RolloutCollector(sampler, act_space, np.random.default_rng(0))
-        first = collector.collect(policy, 600)
-        second = collector.collect(policy, 600)
+    seeds = [5, 6][:workers]
+    first, second = _two_rollouts(make, seeds, workers, policy, act_space)
+    if workers > 1:  # the same seed, workers and envs: the same rows
+        again = _two_rollouts(make, seeds, workers, policy, act_space)
+        for ours, theirs in zip((first, second), again):
+            for field in dataclasses.fields(ours):
+                assert np.array_equal(getattr(ours, field.name), getattr(theirs, field.name))
+        assert set(first.traj % workers) == set(range(workers))  # every worker's rows
     for roll in (first, second):
         has = roll.successor >= 0
         assert has.any() and (~has).any()
@@ -164,8 +177,8 @@ def test_the_numpy_actor_samples_the_policy_distribution(space):
         for p in policy.parameters():
             p.add_(torch.randn(p.shape, generator=torch.Generator().manual_seed(1)))
     obs = np.tile(np.linspace(-1, 1, 6, dtype=np.float32), (20_000, 1))
-    actor = ppo.Actor(policy, np.random.default_rng(0))
-    draws = actor(obs)
+    actor = ppo.Actor(policy, space)
+    draws = actor.sample(obs, np.random.default_rng(0))
     _, log_prob, _ = policy.evaluate_actions(torch.as_tensor(obs[:1]),
                                              ppo.action_tensor(draws[:1]))
     dist = policy.get_distribution(torch.as_tensor(obs[:1]))

@@ -7,6 +7,13 @@ takes one env per worker; highway-env and Gymnasium envs may share a worker). At
 learner gets the observations of *every live vehicle of every env* as one array and answers with
 one array of actions, so the policy runs one batched forward pass per step, in the learner.
 
+That lock-step costs a round trip per env step, and the learner does every vehicle's bookkeeping,
+so ``step`` does not get faster with more workers. ``collect`` is the fast path for on-policy
+rollouts: the learner sends each worker a frozen, picklable actor (``actor(obs, rng) ->
+(sampled, executed)``) once per rollout, every process — the learner's included — collects its
+share of rows from its own envs with its own noise stream, and the learner joins the parts. One
+round trip per rollout, and the bookkeeping runs where the envs are.
+
 Vehicles are addressed by *slot*: env ``e``'s agent ``possible_agents[j]`` is slot
 ``e * max_agents + j``. ``step`` returns, for each row that acted, the reward, whether the vehicle
 terminated or was truncated there and the observation it ended in (``next_obs``), and then the rows
@@ -31,7 +38,7 @@ from typing import Any
 
 import numpy as np
 
-from roadmimic.envs import outputs
+from roadmimic.envs import outputs, seeding
 
 # why a vehicle left, as small integers in the step result
 ENDS = ("", "collision", "off_road", "arrived", "horizon", "done")
@@ -64,6 +71,20 @@ class Outcome:
     finished: list[int]  # envs whose episode ended at this step
 
 
+ROLLOUT_FIELDS = ("obs", "actions", "executed", "next_obs", "env_reward", "terminated",
+                  "truncated", "failed", "successor", "traj", "step")
+_ARRIVED = ENDS.index("arrived")
+_FAILED = (ENDS.index("collision"), ENDS.index("off_road"))
+
+
+@dataclasses.dataclass
+class Rows:
+    """One ``collect``: every live vehicle's transitions, in step order (see ``collect``)."""
+
+    arrays: dict[str, np.ndarray]  # ROLLOUT_FIELDS -> (N, ...) arrays
+    finished_returns: list[float]  # the env return of each vehicle that ended in these rows
+
+
 class EnvGroup:
     """Some envs stepped together, in this process; a worker process runs one of these."""
 
@@ -81,6 +102,14 @@ class EnvGroup:
         self._obs: list[dict[str, np.ndarray]] = [{} for _ in self.envs]
         self._acting: list[list[str]] = [[] for _ in self.envs]
         self._new: list[set[str]] = [set() for _ in self.envs]
+        # collect's bookkeeping, kept across rollouts: slot -> its vehicle's trajectory id,
+        # age and return so far; the action noise stream and the seed it came from
+        self._traj: dict[int, int] = {}
+        self._age: dict[int, int] = {}
+        self._return: dict[int, float] = {}
+        self._next_traj = 0
+        self._rng: np.random.Generator | None = None
+        self._rng_seed: int | None = None
 
     # --- commands -------------------------------------------------------------------------------
 
@@ -93,7 +122,7 @@ class EnvGroup:
             self._start(i, seed)
         return self._live()
 
-    def step(self, actions: np.ndarray) -> tuple[Outcome, Live]:
+    def step(self, actions: np.ndarray, labels: bool = True) -> tuple[Outcome, Live]:
         n_rows = sum(len(a) for a in self._acting)
         reward = np.zeros(n_rows)
         terminated = np.zeros(n_rows, bool)
@@ -125,7 +154,70 @@ class EnvGroup:
                 finished.append(i + self.first_env)
                 if self.auto_reset:
                     self._start(i, None)
-        return Outcome(reward, terminated, truncated, next_obs, end, finished), self._live()
+        return (Outcome(reward, terminated, truncated, next_obs, end, finished),
+                self._live(labels))
+
+    def collect(self, actor: Callable[[np.ndarray, np.random.Generator], tuple], rows: int,
+                seed: int) -> tuple[Rows, Live]:
+        """Step this group's envs with ``actor`` until at least ``rows`` rows (whole env steps).
+
+        A row is one live vehicle's step. ``successor`` is the row of the same vehicle's next
+        step in these rows, or -1; ``traj`` numbers each vehicle's trajectory, and a vehicle
+        still driving at the end goes on in the next ``collect`` under the same number.
+        ``terminated`` means no successor state (a crash, leaving the road); arriving at the end
+        of the map counts as ``truncated``, like the horizon. The noise stream starts from
+        ``seed`` and goes on across calls with the same seed.
+        """
+        if self._rng is None or self._rng_seed != seed:
+            self._rng, self._rng_seed = np.random.default_rng(seed), seed
+        live = self._live(labels=False)
+        parts: dict[str, list[np.ndarray]] = {k: [] for k in ROLLOUT_FIELDS if k != "successor"}
+        successor: list[int] = []
+        row_of_slot: dict[int, int] = {}  # the last row of each live slot, to link successors
+        finished_returns: list[float] = []
+        done = 0
+        while done < rows:
+            n = len(live.slot)
+            if n == 0:
+                raise RuntimeError("no vehicle is live in any env")
+            slots = live.slot.tolist()
+            for k, (slot, first) in enumerate(zip(slots, live.first.tolist())):
+                if first or slot not in self._traj:
+                    self._traj[slot] = self._next_traj
+                    self._next_traj += 1
+                    self._age[slot] = 0
+                    self._return[slot] = 0.0
+                elif slot in row_of_slot:
+                    successor[row_of_slot[slot]] = done + k
+            obs = live.obs
+            sampled, executed = actor(obs, self._rng)
+            outcome, live = self.step(executed, labels=False)
+            arrived = outcome.end == _ARRIVED
+            parts["obs"].append(obs)
+            parts["actions"].append(sampled)
+            parts["executed"].append(executed)
+            parts["next_obs"].append(outcome.next_obs)
+            parts["env_reward"].append(outcome.reward)
+            parts["terminated"].append(outcome.terminated & ~arrived)
+            parts["truncated"].append(outcome.truncated | arrived)
+            parts["failed"].append(np.isin(outcome.end, _FAILED))
+            parts["traj"].append(np.array([self._traj[s] for s in slots], np.int64))
+            parts["step"].append(np.array([self._age[s] for s in slots], np.int64))
+            successor += [-1] * n
+            ended = (outcome.terminated | outcome.truncated).tolist()
+            for k, slot in enumerate(slots):
+                self._age[slot] += 1
+                self._return[slot] += float(outcome.reward[k])
+                if ended[k]:
+                    finished_returns.append(self._return.pop(slot))
+                    del self._traj[slot]
+                    row_of_slot.pop(slot, None)
+                else:
+                    row_of_slot[slot] = done + k
+            done += n
+        arrays = {k: np.concatenate(v) for k, v in parts.items()}
+        arrays["successor"] = np.asarray(successor, np.int64)
+        return Rows(arrays, finished_returns), self._live()
 
     def close(self) -> None:
         for env in self.envs:
@@ -139,7 +231,7 @@ class EnvGroup:
         self._acting[i] = list(self.envs[i].agents)
         self._new[i] = set(self._acting[i])
 
-    def _live(self) -> Live:
+    def _live(self, labels: bool = True) -> Live:
         slots, rows, first = [], [], []
         for i, acting in enumerate(self._acting):
             base = (i + self.first_env) * self.max_agents
@@ -149,15 +241,15 @@ class EnvGroup:
                 rows.append(obs[a])
                 first.append(a in new)
         obs = (np.asarray(rows, np.float32).reshape(len(rows), self.obs_dim))
-        labels = None
-        if self.oracles is not None:
-            found = []
-            for i, acting in enumerate(self._acting):
-                if acting:
-                    lab = self.oracles[i].label(acting)
-                    found += [np.asarray(lab[a]) for a in acting]
-            labels = np.asarray(found) if found else None
-        return Live(np.asarray(slots, np.int64), obs, np.asarray(first, bool), labels)
+        if not labels or self.oracles is None:
+            return Live(np.asarray(slots, np.int64), obs, np.asarray(first, bool))
+        found = []
+        for i, acting in enumerate(self._acting):
+            if acting:
+                lab = self.oracles[i].label(acting)
+                found += [np.asarray(lab[a]) for a in acting]
+        return Live(np.asarray(slots, np.int64), obs, np.asarray(first, bool),
+                    np.asarray(found) if found else None)
 
 
 def _worker(conn: multiprocessing.connection.Connection, make_env: Callable[[int], Any],
@@ -181,7 +273,12 @@ def _worker(conn: multiprocessing.connection.Connection, make_env: Callable[[int
             if command == "close":
                 break
             try:
-                result = group.reset(payload) if command == "reset" else group.step(payload)
+                if command == "reset":
+                    result = group.reset(payload)
+                elif command == "collect":
+                    result = group.collect(*payload)
+                else:
+                    result = group.step(payload)
             except BaseException:
                 conn.send(("error", traceback.format_exc(limit=8)))
                 break
@@ -271,6 +368,34 @@ class Sampler:
               ("reward", "terminated", "truncated", "next_obs", "end")),
             finished=[k for o in outcomes for k in o.finished])
         return outcome, _concat(self._lives)
+
+    def collect(self, actor: Callable[[np.ndarray, np.random.Generator], tuple], rows: int,
+                seed: int) -> Rows:
+        """At least ``rows`` on-policy rows from all envs (``EnvGroup.collect`` says what they
+        hold), each process collecting its share with ``actor`` (picklable when ``workers > 1``)
+        and a noise stream of its own: ``seed`` itself in the learner (so one worker draws what
+        one process always drew), a seed derived from it in each worker. Trajectory ids are
+        unique across workers (worker ``w``'s ``k``-th is ``k * workers + w``) and stable across
+        calls; the parts are joined in worker order. ``reset`` first."""
+        share = -(-rows // self.workers)
+        for w in range(1, self.workers):
+            self._send(w, ("collect", (actor, share, seeding.child_seed(seed, w))))
+        results = [self._local.collect(actor, share, seed)]
+        results += [self._receive(w) for w in range(1, self.workers)]
+        self._lives = [live for _, live in results]
+        parts = [rows_ for rows_, _ in results]
+        offsets = np.cumsum([0] + [len(p.arrays["obs"]) for p in parts])
+        for w, part in enumerate(parts):
+            a = part.arrays
+            a["traj"] = a["traj"] * self.workers + w
+            a["successor"] = np.where(a["successor"] >= 0, a["successor"] + offsets[w], -1)
+        return Rows({k: np.concatenate([p.arrays[k] for p in parts]) for k in ROLLOUT_FIELDS},
+                    [r for p in parts for r in p.finished_returns])
+
+    @property
+    def live_count(self) -> int:
+        """Rows in the current ``Live``: the vehicles that act next."""
+        return sum(len(live.slot) for live in self._lives)
 
     def close(self) -> None:
         if self._closed:
