@@ -11,8 +11,9 @@ Optionally the actor starts from behavioural cloning (``bc_epochs`` > 0, with th
 to the first rollouts before the actor moves, ``value_warmup_rounds``): a declared setting, saved
 with the policy and shown on the board, since it uses the expert's actions. ``timing`` splits the
 training time into starting the sampler's workers and envs, sampling, reward scoring, policy
-update and reward update (``roadmimic perf train``). The policy is SB3's ``ActorCriticPolicy``; its weights are saved as safetensors and it
-is rebuilt from the config on load (SB3's zip format is never used).
+update and reward update (``roadmimic perf train``). The policy is SB3's
+``ActorCriticPolicy``; its weights are saved as safetensors and it is rebuilt from the config on
+load (SB3's zip format is never used).
 """
 
 from __future__ import annotations
