@@ -234,6 +234,7 @@ class CountedSampler:
         self.task = task
         self.labels = labels
         self.num_envs = sampler.num_envs
+        self.workers = sampler.workers
         self.max_agents = sampler.max_agents
         self._live = 0
 
@@ -252,17 +253,39 @@ class CountedSampler:
         return outcome, self._charged(live)
 
     def collect(self, actor: Any, rows: int, seed: int) -> Rows:
-        """``Sampler.collect``, charged: it may overshoot ``rows`` by one env step per env, so
-        that much must be left in the budget before it starts."""
+        """``Sampler.collect``, charged (see ``collect_local``)."""
+        share = -(-rows // self.workers)
+        self.start_remote(actor, share, seed)
+        return self.join(self.collect_local(actor, share, seed), self.gather_remote())
+
+    def start_remote(self, actor: Any, rows: int, seed: int) -> None:
+        self._check_room(rows * (self.workers - 1))
+        self.sampler.start_remote(actor, rows, seed)
+
+    def collect_local(self, actor: Any, rows: int, seed: int) -> Rows:
+        """A collect may overshoot its rows by one env step per env, so that much must be left
+        in the budget before it starts; the rows taken are charged when they arrive."""
+        self._check_room(rows)
+        return self._charged_rows([self.sampler.collect_local(actor, rows, seed)])[0]
+
+    def gather_remote(self) -> list[Rows]:
+        return self._charged_rows(self.sampler.gather_remote())
+
+    def join(self, local: Rows, remote: list[Rows]) -> Rows:
+        return self.sampler.join(local, remote)
+
+    def _check_room(self, rows: int) -> None:
         if self.labels:
             raise ValueError("collect gives no expert labels: use step")
-        overshoot = self.num_envs * self.max_agents
-        if rows + overshoot > self.task.budget.remaining(self.task.usage, "env_steps"):
-            self.task.charge("env_steps", rows + overshoot)  # refuses, naming the budget
-        got = self.sampler.collect(actor, rows, seed)
-        self.task.charge("env_steps", len(got.arrays["obs"]))
+        need = rows + self.num_envs * self.max_agents if rows else 0
+        if need > self.task.budget.remaining(self.task.usage, "env_steps"):
+            self.task.charge("env_steps", need)  # refuses, naming the budget
+
+    def _charged_rows(self, parts: list[Rows]) -> list[Rows]:
+        for part in parts:
+            self.task.charge("env_steps", len(part.arrays["obs"]))
         self._live = self.sampler.live_count
-        return got
+        return parts
 
     def close(self) -> None:
         self.sampler.close()

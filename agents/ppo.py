@@ -23,6 +23,7 @@ are written out here because the usual one-env-one-slot buffer does not fit traf
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -139,22 +140,35 @@ class Actor:
         self.log_std = None if self.dims else policy.log_std.detach().numpy().copy()
         self.action_space = action_space
 
-    def sample(self, obs: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-        """A draw per row (Box: unclipped, as its log-probability is of the raw draw)."""
+    def _forward(self, obs: np.ndarray) -> np.ndarray:
+        """The action head's output: logits, or the Gaussian's mean."""
         h = (np.asarray(obs, np.float32).reshape(len(obs), -1) - self.mean) / self.std
         for w, b in self.hidden:
             h = np.tanh(h @ w + b)
-        out = h @ self.head[0] + self.head[1]
-        if self.dims is None:
-            return (out + rng.standard_normal(out.shape, np.float32)
-                    * np.exp(self.log_std)).astype(np.float32)
-        u = np.clip(rng.random(out.shape, np.float32), 1e-12, 1.0)
-        return _picks(out - np.log(-np.log(u)), self.dims, self.scalar)
+        return h @ self.head[0] + self.head[1]
 
-    def __call__(self, obs: np.ndarray, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
-        """(sampled, executed): the draws and the actions the env takes (clipped to the space)."""
-        sampled = self.sample(obs, rng)
-        return sampled, clip_to_space(sampled, self.action_space)
+    def __call__(self, obs: np.ndarray, rng: np.random.Generator
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(sampled, executed, log_prob): the draws, the actions the env takes (clipped to the
+        space) and each draw's log-probability, as ``evaluate_actions`` would give it."""
+        out = self._forward(obs)
+        if self.dims is None:
+            std = np.exp(self.log_std)
+            sampled = (out + rng.standard_normal(out.shape, np.float32) * std).astype(np.float32)
+            z = (sampled - out) / std
+            log_prob = (-0.5 * z * z - self.log_std - 0.5 * np.log(2 * np.pi)).sum(-1)
+        else:
+            u = np.clip(rng.random(out.shape, np.float32), 1e-12, 1.0)
+            sampled = _picks(out - np.log(-np.log(u)), self.dims, self.scalar)
+            picks = sampled.reshape(len(sampled), -1)
+            log_prob = np.zeros(len(out))
+            bounds = np.cumsum([0, *self.dims])
+            for c, (lo, hi) in enumerate(zip(bounds[:-1], bounds[1:])):
+                logits = out[:, lo:hi].astype(np.float64)
+                top = logits.max(-1, keepdims=True)
+                norm = top[:, 0] + np.log(np.exp(logits - top).sum(-1))
+                log_prob += logits[np.arange(len(out)), picks[:, c]] - norm
+        return sampled, clip_to_space(sampled, self.action_space), log_prob.astype(np.float32)
 
 
 def clip_to_space(actions: np.ndarray, space: spaces.Space) -> np.ndarray:
@@ -178,9 +192,18 @@ class Rollout:
     successor: np.ndarray  # (N,) int64: row of the vehicle's next step here, or -1
     traj: np.ndarray  # (N,) int64: trajectory id, stable across rollouts
     step: np.ndarray  # (N,) int64: the vehicle's age at this row
+    log_prob: np.ndarray | None = None  # (N,) the acting policy's log-probability of the draw
+    stale: np.ndarray | None = None  # (N,) bool: drawn by the policy before the last update
 
     def __len__(self) -> int:
         return len(self.obs)
+
+    def old_log_prob(self, current: np.ndarray) -> np.ndarray:
+        """PPO's denominator: the current policy's log-probability (``current``) where it drew
+        the row, the acting policy's where an earlier one did (``stale``)."""
+        if self.stale is None or not self.stale.any():
+            return current
+        return np.where(self.stale, self.log_prob, current).astype(current.dtype)
 
     def transitions(self) -> Transitions:
         """The rows as ``Transitions`` (executed actions, ``done`` = terminated), for rewards and
@@ -191,20 +214,60 @@ class Rollout:
 
 class RolloutCollector:
     """Drives a ``Sampler`` with a policy; each vehicle's trajectory continues across rollouts.
-    The action noise is one stream per sampler process, started from ``seed``."""
+    The action noise is one stream per sampler process, started from ``seed``.
 
-    def __init__(self, sampler: Sampler, action_space: spaces.Space, seed: int):
+    With ``overlap`` (and more than one worker) the workers collect the next rollout's share
+    while the learner updates the policy: ``collect(..., next_too=True)`` starts them with the
+    policy it was given, so their rows of the next rollout are one update old (``stale``) and PPO
+    weighs them by the policy that drew them (``Rollout.old_log_prob``). The learner then
+    collects ``learner_share`` of each rollout itself, after its update, so neither side waits:
+    on two cores sampling takes about 70% of the learner's time (``roadmimic perf train``), hence
+    the default 0.3. Without ``overlap`` every rollout is on-policy, in equal shares.
+    """
+
+    def __init__(self, sampler: Sampler, action_space: spaces.Space, seed: int, *,
+                 overlap: bool = False, learner_share: float = 0.3):
         self.sampler = sampler
         self.action_space = action_space
         self.seed = int(seed)
+        self.overlap = overlap and sampler.workers > 1
+        self.learner_share = learner_share
         sampler.reset()
         self.finished_returns: list[float] = []  # env return of each vehicle that ended
+        self._started = False  # the workers are collecting the next rollout's share
 
-    def collect(self, policy: ActorCriticPolicy, agent_steps: int) -> Rollout:
-        """Step until at least ``agent_steps`` rows are collected (whole env steps per worker)."""
-        rows = self.sampler.collect(Actor(policy, self.action_space), agent_steps, self.seed)
+    def collect(self, policy: ActorCriticPolicy, agent_steps: int, *,
+                next_too: Callable[[], bool] = lambda: False) -> Rollout:
+        """At least ``agent_steps`` rows (whole env steps per worker). With ``overlap``, if
+        ``next_too()`` says so once this rollout's rows are counted, the workers start on the
+        next rollout before this returns."""
+        actor = Actor(policy, self.action_space)
+        if not self.overlap:
+            rows = self.sampler.collect(actor, agent_steps, self.seed)
+            self.finished_returns += rows.finished_returns
+            return Rollout(**rows.arrays)
+        local_rows = max(int(round(agent_steps * self.learner_share)), 1)
+        remote_rows = -(-(agent_steps - local_rows) // (self.sampler.workers - 1))
+        fresh = not self._started
+        if fresh:  # the first rollout: the workers start now, with this policy
+            self.sampler.start_remote(actor, remote_rows, self.seed)
+        local = self.sampler.collect_local(actor, local_rows, self.seed)
+        remote = self.sampler.gather_remote()
+        self._started = next_too()
+        if self._started:
+            self.sampler.start_remote(actor, remote_rows, self.seed)
+        rows = self.sampler.join(local, remote)
         self.finished_returns += rows.finished_returns
-        return Rollout(**rows.arrays)
+        stale = np.zeros(len(rows.arrays["obs"]), bool)
+        stale[len(local.arrays["obs"]):] = not fresh
+        return Rollout(stale=stale, **rows.arrays)
+
+    def finish(self) -> None:
+        """Wait for what the workers were still collecting (training ended early): those steps
+        were taken, so the sampler counts them, and nothing learns from them."""
+        if self._started:
+            self._started = False
+            self.sampler.gather_remote()
 
 
 def advantages(rollout: Rollout, rewards: np.ndarray, values: np.ndarray,

@@ -39,6 +39,8 @@ class PPOConfig:
     rollout_steps: int = 4096  # agent-steps per PPO rollout, over every env and vehicle
     workers: int = 1  # processes stepping envs (this one included)
     envs_per_worker: int = 1  # envs per process (SUMO: 1, libsumo runs one per process)
+    overlap: bool = True  # workers > 1: workers sample the next rollout during the update
+    learner_share: float = 0.3  # overlap: the share of each rollout the learner samples itself
     batch_size: int = 512
     n_epochs: int = 5
     learning_rate: float = 3e-4
@@ -61,6 +63,8 @@ class PPOConfig:
         for name in ("bc_epochs", "value_warmup_rounds"):
             if getattr(self, name) < 0:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
+        if not 0 < self.learner_share < 1:
+            raise ValueError(f"learner_share must be in (0, 1), got {self.learner_share}")
         if not 0 < self.gamma <= 1 or not 0 <= self.gae_lambda <= 1:
             raise ValueError("gamma must be in (0, 1] and gae_lambda in [0, 1]")
 
@@ -124,16 +128,23 @@ class PPOImitation(Agent):
         self.converged = False  # after_rollout may set it to end training early
         try:
             collector = ppo.RolloutCollector(sampler, self.action_space,
-                                             seeding.child_seed(self.seed, 1))
-            while (not self.converged and task.usage.env_steps - start_usage
-                   + cfg.rollout_steps + margin <= limit):
+                                             seeding.child_seed(self.seed, 1),
+                                             overlap=cfg.overlap, learner_share=cfg.learner_share)
+
+            def another_round() -> bool:
+                return (task.usage.env_steps - start_usage + cfg.rollout_steps + margin
+                        <= limit)
+
+            while not self.converged and another_round():
                 round_ += 1
                 t0 = time.perf_counter()
-                rollout = collector.collect(self.policy, cfg.rollout_steps)
+                rollout = collector.collect(self.policy, cfg.rollout_steps,
+                                            next_too=another_round)
                 t1 = time.perf_counter()
                 rewards = np.asarray(self.training_reward(rollout), np.float64)
                 t2 = time.perf_counter()
                 values, log_prob = ppo.evaluate(self.policy, rollout.obs, rollout.actions)
+                log_prob = rollout.old_log_prob(log_prob)
                 next_values = ppo.values_of(self.policy, rollout.next_obs)
                 adv, returns = ppo.advantages(rollout, rewards, values, next_values,
                                               gamma=cfg.gamma, lam=cfg.gae_lambda,
@@ -151,6 +162,7 @@ class PPOImitation(Agent):
                 self.log(round=round_, env_steps=task.usage.env_steps,
                          episode_return=float(np.mean(done)) if done else float("nan"),
                          learned_reward=float(rewards.mean()), **stats, **figures)
+            collector.finish()
         finally:
             sampler.close()
         self.extra["timing"] = dict(self.timing)

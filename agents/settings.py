@@ -57,6 +57,11 @@ SETTINGS: dict[str, Field] = {
     "rollout_steps": _count(1, 10**7, "agent-steps per PPO rollout, over every env and vehicle"),
     "workers": _count(1, 256, "processes stepping envs (this one included)"),
     "envs_per_worker": _count(1, 64, "envs per process (SUMO: 1, libsumo runs one per process)"),
+    "overlap": Field(bool, "with workers > 1, the workers sample the next rollout while the "
+                           "policy updates (their rows one update old, weighed by the policy "
+                           "that drew them)"),
+    "learner_share": Field((int, float), "with overlap, the share of each rollout the learner "
+                                         "samples itself", above=0, max=1),
     "n_epochs": _count(1, 10_000, "PPO passes over each rollout"),
     "gamma": _fraction("discount factor"),
     "gae_lambda": _fraction("GAE lambda (Schulman et al. 2016)"),

@@ -178,9 +178,12 @@ def test_the_numpy_actor_samples_the_policy_distribution(space):
             p.add_(torch.randn(p.shape, generator=torch.Generator().manual_seed(1)))
     obs = np.tile(np.linspace(-1, 1, 6, dtype=np.float32), (20_000, 1))
     actor = ppo.Actor(policy, space)
-    draws = actor.sample(obs, np.random.default_rng(0))
-    _, log_prob, _ = policy.evaluate_actions(torch.as_tensor(obs[:1]),
-                                             ppo.action_tensor(draws[:1]))
+    draws, executed, logp = actor(obs, np.random.default_rng(0))
+    _, log_prob, _ = policy.evaluate_actions(torch.as_tensor(obs[:50]),
+                                             ppo.action_tensor(draws[:50]))
+    # the actor's log-probability of its own draws is the one PPO's ratio is taken against
+    assert np.allclose(logp[:50], log_prob.detach().numpy(), atol=1e-4)
+    assert np.array_equal(executed, ppo.clip_to_space(draws, space))
     dist = policy.get_distribution(torch.as_tensor(obs[:1]))
     if isinstance(space, spaces.Box):
         mean = dist.distribution.mean.detach().numpy()[0]
@@ -196,7 +199,7 @@ def test_the_numpy_actor_samples_the_policy_distribution(space):
         assert np.allclose(freq, probs, atol=0.015)
     # deterministic acting (torch) and the numpy forward agree on the mode
     mode = ppo.sample_actions(policy, obs[:1], True)
-    assert np.isfinite(log_prob.item()) and mode.shape == draws[:1].shape
+    assert mode.shape == draws[:1].shape
 
 
 def test_max_margin_weights_known_answers():
@@ -219,3 +222,44 @@ def test_a_crash_enters_the_absorbing_state_until_the_horizon():
     assert absorbing_weight(2, 5, g) == pytest.approx(g**2 + g**3 + g**4)
     assert absorbing_weight(7, 5, g) == 0.0
     assert np.allclose(absorbing_weight(np.array([0, 4]), 5, 1.0), [5, 1])
+
+
+def test_overlapped_training_is_deterministic_within_budget_and_weighs_stale_rows(
+        short_scenario, tmp_path):
+    """With 2 workers the worker samples the next rollout while the learner updates: the rows
+    it drew with the previous policy are marked stale and PPO takes its ratio against that
+    policy; two runs with one seed train the same weights, and the budget holds."""
+    from roadmimic import agents
+    from roadmimic.agents.data import datasets
+    from roadmimic.agents.tasks import scenario_task
+
+    path = short_scenario("highway", horizon=8)
+    datasets.generate(path, split="train", episodes=2, seed=0, out=tmp_path / "demos")
+    demos = datasets.load(tmp_path / "demos")
+
+    def train():
+        task = scenario_task(path, demonstrations=demos, seed=3,
+                             budget=agents.Budget(env_steps=2_500))
+        return agents.make_agent("gail", seed=3, workers=2, rollout_steps=400, n_epochs=1,
+                                 disc_epochs=1).train(task)
+
+    first, second = train(), train()
+    assert first.usage.env_steps <= 2_500 and first.usage.env_steps > 1_500
+    for a, b in zip(first.policy.state_dict().values(), second.policy.state_dict().values()):
+        assert torch.equal(a, b)
+    assert [r["env_steps"] for r in first.curve] == [r["env_steps"] for r in second.curve]
+
+    make = ScenarioEnvs(load_scenario(path), "train")
+    env = make(0)
+    act_space = env.action_space("agent_0")
+    env.close()
+    with Sampler(make, [1, 2], workers=2) as sampler:
+        collector = ppo.RolloutCollector(sampler, act_space, 0, overlap=True, learner_share=0.3)
+        rollouts = [collector.collect(first.policy, 300, next_too=lambda: True) for _ in range(2)]
+        collector.finish()
+    assert not rollouts[0].stale.any()  # the first rollout is all the current policy's
+    stale = rollouts[1].stale
+    assert stale.any() and not stale.all()
+    current = np.zeros(len(stale), np.float32)
+    old = rollouts[1].old_log_prob(current)
+    assert np.array_equal(old[stale], rollouts[1].log_prob[stale]) and not old[~stale].any()

@@ -71,8 +71,8 @@ class Outcome:
     finished: list[int]  # envs whose episode ended at this step
 
 
-ROLLOUT_FIELDS = ("obs", "actions", "executed", "next_obs", "env_reward", "terminated",
-                  "truncated", "failed", "successor", "traj", "step")
+ROLLOUT_FIELDS = ("obs", "actions", "executed", "log_prob", "next_obs", "env_reward",
+                  "terminated", "truncated", "failed", "successor", "traj", "step")
 _ARRIVED = ENDS.index("arrived")
 _FAILED = (ENDS.index("collision"), ENDS.index("off_road"))
 
@@ -161,9 +161,11 @@ class EnvGroup:
                 seed: int) -> tuple[Rows, Live]:
         """Step this group's envs with ``actor`` until at least ``rows`` rows (whole env steps).
 
-        A row is one live vehicle's step. ``successor`` is the row of the same vehicle's next
-        step in these rows, or -1; ``traj`` numbers each vehicle's trajectory, and a vehicle
-        still driving at the end goes on in the next ``collect`` under the same number.
+        ``actor(obs, rng)`` returns (sampled, executed, log_prob): the draws, the actions the env
+        takes and the log-probability of each draw. A row is one live vehicle's step.
+        ``successor`` is the row of the same vehicle's next step in these rows, or -1; ``traj``
+        numbers each vehicle's trajectory, and a vehicle still driving at the end goes on in the
+        next ``collect`` under the same number.
         ``terminated`` means no successor state (a crash, leaving the road); arriving at the end
         of the map counts as ``truncated``, like the horizon. The noise stream starts from
         ``seed`` and goes on across calls with the same seed.
@@ -190,12 +192,13 @@ class EnvGroup:
                 elif slot in row_of_slot:
                     successor[row_of_slot[slot]] = done + k
             obs = live.obs
-            sampled, executed = actor(obs, self._rng)
+            sampled, executed, log_prob = actor(obs, self._rng)
             outcome, live = self.step(executed, labels=False)
             arrived = outcome.end == _ARRIVED
             parts["obs"].append(obs)
             parts["actions"].append(sampled)
             parts["executed"].append(executed)
+            parts["log_prob"].append(log_prob)
             parts["next_obs"].append(outcome.next_obs)
             parts["env_reward"].append(outcome.reward)
             parts["terminated"].append(outcome.terminated & ~arrived)
@@ -313,6 +316,7 @@ class Sampler:
         self._conns: list[multiprocessing.connection.Connection] = []
         self._lives: list[Live] = []
         self._closed = False
+        self._pending = False  # the workers are collecting (start_remote, not yet gathered)
         self._local: EnvGroup | None = None
         per = self.per_worker
         ctx = multiprocessing.get_context("spawn")
@@ -372,24 +376,52 @@ class Sampler:
     def collect(self, actor: Callable[[np.ndarray, np.random.Generator], tuple], rows: int,
                 seed: int) -> Rows:
         """At least ``rows`` on-policy rows from all envs (``EnvGroup.collect`` says what they
-        hold), each process collecting its share with ``actor`` (picklable when ``workers > 1``)
-        and a noise stream of its own: ``seed`` itself in the learner (so one worker draws what
-        one process always drew), a seed derived from it in each worker. Trajectory ids are
-        unique across workers (worker ``w``'s ``k``-th is ``k * workers + w``) and stable across
-        calls; the parts are joined in worker order. ``reset`` first."""
+        hold), each process collecting an equal share with ``actor`` (picklable when
+        ``workers > 1``) and a noise stream of its own: ``seed`` itself in the learner (so one
+        worker draws what one process always drew), a seed derived from it in each worker.
+        Trajectory ids are unique across workers (worker ``w``'s ``k``-th is ``k * workers + w``)
+        and stable across calls; the parts are joined in worker order. ``reset`` first."""
         share = -(-rows // self.workers)
+        self.start_remote(actor, share, seed)
+        return self.join(self.collect_local(actor, share, seed), self.gather_remote())
+
+    # ``collect`` in parts, so that the learner can work while the workers collect:
+    # ``start_remote`` returns at once, ``gather_remote`` waits for what it started.
+
+    def start_remote(self, actor: Callable, rows: int, seed: int) -> None:
+        """Each worker process starts collecting ``rows`` rows with ``actor``."""
+        if self._pending:
+            raise RuntimeError("the workers are still collecting: gather_remote first")
         for w in range(1, self.workers):
-            self._send(w, ("collect", (actor, share, seeding.child_seed(seed, w))))
-        results = [self._local.collect(actor, share, seed)]
-        results += [self._receive(w) for w in range(1, self.workers)]
-        self._lives = [live for _, live in results]
-        parts = [rows_ for rows_, _ in results]
+            self._send(w, ("collect", (actor, rows, seeding.child_seed(seed, w))))
+        self._pending = self.workers > 1
+
+    def collect_local(self, actor: Callable, rows: int, seed: int) -> Rows:
+        """The learner's own share: ``rows`` rows from its envs."""
+        part, self._lives[0] = self._local.collect(actor, rows, seed)
+        return part
+
+    def gather_remote(self) -> list[Rows]:
+        """The workers' parts of what ``start_remote`` started, in worker order."""
+        if not self._pending:
+            return []
+        self._pending = False
+        parts = []
+        for w in range(1, self.workers):
+            part, self._lives[w] = self._receive(w)
+            parts.append(part)
+        return parts
+
+    def join(self, local: Rows, remote: list[Rows]) -> Rows:
+        """The learner's part and the workers' as one: trajectory ids made unique across
+        workers, successors offset to the joined rows."""
+        parts = [local, *remote]
         offsets = np.cumsum([0] + [len(p.arrays["obs"]) for p in parts])
         for w, part in enumerate(parts):
             a = part.arrays
             a["traj"] = a["traj"] * self.workers + w
             a["successor"] = np.where(a["successor"] >= 0, a["successor"] + offsets[w], -1)
-        return Rows({k: np.concatenate([p.arrays[k] for p in parts]) for k in ROLLOUT_FIELDS},
+        return Rows({k: np.concatenate([p.arrays[k] for p in parts]) for k in parts[0].arrays},
                     [r for p in parts for r in p.finished_returns])
 
     @property
