@@ -39,6 +39,7 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import time
 from typing import Any
 
 import numpy as np
@@ -99,6 +100,7 @@ class DAgger(BC):
         train, held = demos.split_trajectories(cfg.validation, rng)
         self._data = [(train, train.actions)]
         self._val = [(held, held.actions)]
+        self.timing = {"sampling": 0.0, "policy_update": 0.0}  # roadmimic perf train
         self.fit_supervised(train, train.actions, held, held.actions, rng, round=1, beta=1.0)
         candidates = [copy.deepcopy(self.net.state_dict())]
         on_policy: list[float | None] = [None]  # per candidate; None = not scored
@@ -137,6 +139,36 @@ class DAgger(BC):
         finally:
             env.close()
         self._keep_best(candidates, on_policy)
+        self.extra["timing"] = dict(self.timing)
+
+    def fit_supervised(self, *args: Any, **kwargs: Any) -> float:
+        t0 = time.perf_counter()
+        try:
+            return super().fit_supervised(*args, **kwargs)
+        finally:
+            self.timing["policy_update"] += time.perf_counter() - t0
+
+    def sampling_only(self, task: Task, agent_steps: int) -> tuple[int, float]:
+        """Roll out the untrained policy alone with the expert labelling every state, as a
+        round does, learning nothing: (agent-steps taken, seconds) (``roadmimic perf
+        train``)."""
+        self.observation_space, self.action_space = task.observation_space, task.action_space
+        self._build()
+        rng = task.rng
+        env = task.make_env()
+        oracle = task.expert(env)
+        taken, start = 0, time.perf_counter()
+        try:
+            while taken < agent_steps:
+                roll = collect(env, self._mixture(0.0, rng), episodes=1, seed=seeding.draw(rng),
+                               oracle=oracle, on_reset=self.reset,
+                               max_agent_steps=agent_steps - taken)
+                taken += roll.agent_steps
+        except NoStepsLeft:
+            pass
+        finally:
+            env.close()
+        return taken, time.perf_counter() - start
 
     # --- rounds ---------------------------------------------------------------------------------
 
@@ -148,12 +180,15 @@ class DAgger(BC):
                    task.budget.remaining(task.usage, "env_steps")) - reserve
         if left <= 0:
             return None
+        t0 = time.perf_counter()
         try:
             roll = collect(env, self._mixture(beta, rng), episodes=episodes,
                            seed=seeding.draw(rng), oracle=oracle, on_reset=self.reset,
                            max_agent_steps=int(min(left, 2**62)))
         except NoStepsLeft:
             return None
+        finally:
+            self.timing["sampling"] += time.perf_counter() - t0
         if roll.complete:
             self._episode_steps = max(self._episode_steps,
                                       int(np.ceil(roll.agent_steps / roll.episodes)))

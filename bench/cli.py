@@ -508,9 +508,15 @@ def cmd_perf_train(args: argparse.Namespace) -> Output:
     from roadmimic.bench import training
     from roadmimic.bench.perf import measure_train
 
-    if args.method not in agents.METHODS:
-        raise UsageError(Problem(f"unknown method {args.method!r} "
-                                 f"(known: {', '.join(agents.METHODS)})", where="METHOD"))
+    sampling = [m for m, cls in agents.METHODS.items() if hasattr(cls, "sampling_only")]
+    if args.method not in sampling:
+        raise UsageError(Problem(f"perf train measures the methods that sample the env: "
+                                 f"{', '.join(sampling)} (got {args.method!r})", where="METHOD"))
+    if args.workers != [1] or args.envs_per_worker != 1:
+        fields = {f.name for f in dataclasses.fields(agents.METHODS[args.method].Config)}
+        if "workers" not in fields:
+            raise UsageError(Problem(f"{args.method} samples in one process: it takes neither "
+                                     "--workers nor --envs-per-worker", where="--workers"))
     scenario = envs.load_scenario(args.name)
     with _given_as("settings"):
         settings = training.parse_assignments(args.set)

@@ -9,6 +9,7 @@ agent-steps as controlled vehicles x policy steps over the same number of policy
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import struct
 import time
@@ -309,10 +310,13 @@ def measure_train(method: str, name: str, *, workers: list[int] = (1,), envs_per
         demos = datasets.generate(name, split="train", episodes=demo_episodes, seed=seed,
                                   out=Path(tmp) / "demos")
         loaded = datasets.load(demos.path)
+        cls = agents.resolve_method(method)
+        parallel = "workers" in {f.name for f in dataclasses.fields(cls.Config)}
         for count in workers:
-            chosen = {**(settings or {}), "workers": count, "envs_per_worker": envs_per_worker}
+            chosen = dict(settings or {})
+            if parallel:  # DAgger samples in one process: it has no such settings
+                chosen.update(workers=count, envs_per_worker=envs_per_worker)
             config = method_settings(method, chosen)
-            cls = agents.resolve_method(method)
 
             def task() -> Any:
                 return scenario_task(scenario, demonstrations=loaded, seed=seed,

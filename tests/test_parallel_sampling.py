@@ -57,7 +57,29 @@ def test_perf_sample_reports_each_worker_count(short_scenario, capsys):
     assert all(r["agent_steps_per_s"] > 0 for r in rows)
 
 
+def test_perf_train_reports_sampling_against_training(short_scenario, capsys):
+    """One run per worker count: the env driven by the untrained policy, then training, with
+    where the training time went; DAgger (one process) alike."""
+    scenario = str(short_scenario("ring", 5))
+    assert main(["perf", "train", "gail", scenario, "--workers", "1,2", "--steps", "3000",
+                 "--set", "rollout_steps=500", "--json"]) == 0
+    rows = json.loads(capsys.readouterr().out)
+    assert [r["workers"] for r in rows] == [1, 2]
+    for r in rows:
+        assert r["env_agent_steps_per_s"] > 0 and r["train_agent_steps_per_s"] > 0
+        assert r["efficiency"] == pytest.approx(
+            r["train_agent_steps_per_s"] / r["env_agent_steps_per_s"])
+        assert 0 < r["train_env_steps"] <= 3000
+        assert {"startup", "sampling", "policy_update", "reward_update"} <= set(r["timing_seconds"])
+    assert main(["perf", "train", "dagger", scenario, "--steps", "1500", "--set", "rounds=2",
+                 "--set", "epochs=2", "--json"]) == 0
+    (row,) = json.loads(capsys.readouterr().out)
+    assert row["timing_seconds"]["policy_update"] > 0 and row["timing_seconds"]["sampling"] > 0
+
+
 @pytest.mark.parametrize("argv,message", [
+    (["perf", "train", "bc", "ring"], "perf train measures the methods that sample the env"),
+    (["perf", "train", "dagger", "ring", "--workers", "1,2"], "dagger samples in one process"),
     (["demos", "generate", "ring", "--episodes", "1", "--seed", "0", "--out", "x",
       "--workers", "0"], "--workers must be in [1, 256], got 0"),
     (["perf", "sample", "ring", "--workers", "1,two"], "--workers must be whole numbers"),
