@@ -28,7 +28,6 @@ import contextlib
 import dataclasses
 import os
 import resource
-import shutil
 import signal
 import subprocess
 import sys
@@ -99,7 +98,7 @@ def run(job: str, payload: dict[str, Any], *, limits: Limits = DEFAULT_LIMITS) -
             proc.wait()
         return _answer(job, answer, code, log, limits)
     finally:
-        shutil.rmtree(scratch, ignore_errors=True)
+        outputs.release_scratch(scratch)
 
 
 def _answer(job: str, answer: Path, code: int, log: Path, limits: Limits) -> Any:

@@ -136,7 +136,7 @@ def conformance(sub: Submission, *, limits: sandbox.Limits = sandbox.DEFAULT_LIM
         raise SubmissionError(Problem(f"conformance check failed: {err}", "agent",
                                       str(sub.file))) from None
     finally:
-        outputs.remove(scratch)
+        outputs.release_scratch(scratch)
 
 
 COMPARE_WITH = ("bc",)  # the built-in learners a first submission to a board runs beside it
@@ -261,6 +261,6 @@ def verify(directory: Path, *, sample: int = 2, seed: int = 0, agent: str | None
                          "first_difference": diff})
             log(f"{spec.run_id}: " + ("reproduced" if diff is None else f"DIFFERS at {diff}"))
     finally:
-        outputs.remove(scratch)
+        outputs.release_scratch(scratch)
     return {"directory": str(directory), "checked": len(rows),
             "reproduced": sum(r["reproduced"] for r in rows), "runs": rows}

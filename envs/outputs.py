@@ -14,7 +14,8 @@ scratch directories, and worker processes that die with their parent.
   is refused, told who holds it.
 - ``scratch_dir(prefix)`` is where a simulator's working files go (SUMO's routes): inside the
   output directory when the command set one (``SCRATCH_ENV``), else under the system temporary
-  directory; leftovers of killed processes are swept by the next one.
+  directory; ``release_scratch`` removes it, and the shared base there once it is empty;
+  leftovers of killed processes are swept by the next one.
 - ``die_with_parent()`` makes a worker process exit when the process that started it dies.
 """
 
@@ -267,9 +268,9 @@ def _holder(fd: int) -> str:
 
 
 def scratch_dir(prefix: str) -> Path:
-    """A fresh private directory for working files (module docstring); the caller removes it."""
-    base = Path(os.environ.get(SCRATCH_ENV) or Path(tempfile.gettempdir())
-                / f"roadmimic-{os.getuid()}")
+    """A fresh private directory for working files (module docstring); the caller removes it
+    with ``release_scratch``."""
+    base = Path(os.environ.get(SCRATCH_ENV) or _shared_scratch())
     base.mkdir(parents=True, exist_ok=True)
     sweep(base)
     while True:  # a fresh name: one process may hold several (two SUMO envs, say)
@@ -279,6 +280,21 @@ def scratch_dir(prefix: str) -> Path:
             return path
         except FileExistsError:
             continue
+        except FileNotFoundError:  # another process released the shared base meanwhile
+            base.mkdir(parents=True, exist_ok=True)
+
+
+def release_scratch(path: Path) -> None:
+    """Remove a ``scratch_dir``, and the shared base under the system temporary directory once
+    nothing is left in it (``rmdir`` refuses a base another process is using)."""
+    shutil.rmtree(path, ignore_errors=True)
+    if Path(path).parent == _shared_scratch():
+        with contextlib.suppress(OSError):
+            os.rmdir(_shared_scratch())
+
+
+def _shared_scratch() -> Path:
+    return Path(tempfile.gettempdir()) / f"roadmimic-{os.getuid()}"
 
 
 _SCRATCH_NUMBERS = itertools.count()

@@ -264,6 +264,26 @@ def test_sumo_working_files_go_to_the_scratch_directory_and_are_swept(tmp_path, 
     assert not list(tmp_path.iterdir())
 
 
+def test_the_shared_scratch_base_goes_with_its_last_user(tmp_path, monkeypatch):
+    """Without an output directory, working files go under the system temporary directory in
+    one base per user; the last env to close takes the emptied base with it."""
+    import tempfile
+
+    from roadmimic import envs
+
+    monkeypatch.delenv(outputs.SCRATCH_ENV, raising=False)
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))
+    base = tmp_path / f"roadmimic-{os.getuid()}"
+    other = outputs.scratch_dir("other")  # say, a verify in progress
+    env = envs.make("ring", seed=0)  # libsumo: one simulation per process
+    env.reset(seed=0)
+    assert len(list(base.iterdir())) == 2
+    env.close()
+    assert list(base.iterdir()) == [other]  # still in use
+    outputs.release_scratch(other)
+    assert not base.exists()
+
+
 def test_a_lock_holder_that_dies_releases_the_lock(tmp_path):
     script = ("import os, sys; from pathlib import Path; from roadmimic.envs import outputs\n"
               "with outputs.lock(Path(sys.argv[1])):\n    os.kill(os.getpid(), 9)\n")
@@ -274,7 +294,7 @@ def test_a_lock_holder_that_dies_releases_the_lock(tmp_path):
 
 
 AREAS = {"submitted agents": len(AGENT_CASES) + len(BAD_ACTIONS), "locks and sweeps": 3,
-         "killed commands and workers": 2, "litter": 2}  # and the kill -9 grid: test_suites_boards
+         "killed commands and workers": 2, "litter": 3}  # and the kill -9 grid: test_suites_boards
 
 
 def test_the_corpus_counts_its_cases():

@@ -21,7 +21,6 @@ simulation subscription, and vehicle states from ``vehicle.getAllSubscriptionRes
 from __future__ import annotations
 
 import math
-import shutil
 from bisect import bisect_right
 from typing import Any
 
@@ -320,4 +319,4 @@ class SumoBackend(Backend):
             libsumo.close()
         self._started = False
         release_libsumo(self)
-        shutil.rmtree(self._tmp, ignore_errors=True)
+        outputs.release_scratch(self._tmp)
