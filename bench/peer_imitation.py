@@ -42,6 +42,12 @@ def mean_return(policy, episodes: int = 10, seed: int = 777) -> float:
     return total / episodes
 
 
+def warm_up() -> None:
+    """torch imports its compiler stack (seconds) when the first optimizer is made: both sides
+    pay that before their clocks start, so neither time includes it."""
+    torch.optim.Adam([torch.zeros(1, requires_grad=True)])
+
+
 def main() -> None:
     from imitation.algorithms import bc
     from imitation.algorithms.adversarial.gail import GAIL
@@ -80,6 +86,7 @@ def main() -> None:
     transitions = rollout.flatten_trajectories(demos)
     out: dict[str, dict] = {}
     methods = args.methods.split(",")
+    warm_up()
 
     if "bc" in methods:
         start = time.perf_counter()

@@ -424,6 +424,11 @@ def measure_peer(python: str, *, seed: int = 0, demo_episodes: int = 10,
             raise RuntimeError(f"the peer script failed:\n{done.stderr[-2000:]}")
         return json.loads(done.stdout.strip().splitlines()[-1])[method]
 
+    import torch
+
+    # torch imports its compiler stack (seconds) when the first optimizer is made; the peer
+    # script does the same before its clocks start (its warm_up), so neither time includes it
+    torch.optim.Adam([torch.zeros(1, requires_grad=True)])
     results: dict[str, Any] = {"seed": seed, "python": sys.executable, "peer_python": python}
     for method in methods:
         mine, peer = ours(method), theirs(method)

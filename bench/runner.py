@@ -213,10 +213,12 @@ def run_task(task: dict[str, Any]) -> dict[str, Any]:
 
 
 def make_demos(args: dict[str, Any]) -> str:
-    """Generate one scenario's expert demonstrations (a task, so the executor runs them too)."""
+    """Generate one scenario's expert demonstrations (a task, so the executor runs them too),
+    refused like ``roadmimic demos generate``'s when the expert fails too often."""
     out = Path(args["out"])
     datasets.generate(args["scenario"], split="train", episodes=args["episodes"],
-                      seed=args["seed"], out=out, force=True)
+                      seed=args["seed"], out=out, force=True,
+                      max_failure=datasets.EXPERT_FAILURE_LIMIT)
     return str(out)
 
 
@@ -350,6 +352,8 @@ def _run_grid(suite: Suite, specs: list[RunSpec], out: Path, executor: str, work
     if demo_tasks:
         log(f"demonstrations: {len(demo_tasks)} scenario(s), {suite.demo_episodes} episodes each")
         for task, _, error in run(make_demos, demo_tasks):
+            if isinstance(error, InputError):  # a scenario's expert that fails: one line, exit 2
+                raise error
             if error is not None:
                 raise RuntimeError(f"demos {task['scenario']}: {error}") from error
             log(f"  demos {task['scenario']}: {task['out']}")

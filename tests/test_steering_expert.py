@@ -83,12 +83,17 @@ def test_generate_reports_collision_and_off_road_rates(tmp_path, capsys):
     assert summary["off_road_rate"] == 0.0 and summary["collision_rate"] == 0.0
 
 
-def test_generate_refuses_an_expert_that_leaves_the_road(tmp_path, capsys):
+def _wide_roundabout(tmp_path):
     # the roundabout's curves need more steering than 0.3 rad: the expert runs wide
     text = (envs.scenario.SCENARIO_DIR / "roundabout.yaml").read_text()
     file = tmp_path / "roundabout.yaml"
     file.write_text(text.replace("mode: accel_lane", "mode: accel_steer\n  steer_max: 0.3")
                     .replace("policy_step: 0.5", "policy_step: 0.1"))
+    return file
+
+
+def test_generate_refuses_an_expert_that_leaves_the_road(tmp_path, capsys):
+    file = _wide_roundabout(tmp_path)
     out = tmp_path / "d"
     assert main(["demos", "generate", str(file), "--episodes", "2", "--seed", "0",
                  "--out", str(out)]) == 2
@@ -97,3 +102,15 @@ def test_generate_refuses_an_expert_that_leaves_the_road(tmp_path, capsys):
     assert f"{file}: action.steer_max: the expert crashed with" in err[0]
     assert "more than the 10% allowed" in err[0]
     assert not out.exists()
+
+
+def test_the_grid_refuses_an_expert_that_leaves_the_road_too(tmp_path):
+    """The grid makes its demonstrations under the same limit as ``demos generate``."""
+    from roadmimic.agents.data.datasets import DatasetError
+    from roadmimic.bench import runner
+
+    file = _wide_roundabout(tmp_path)
+    with pytest.raises(DatasetError, match=r"action\.steer_max: the expert crashed with"):
+        runner.make_demos({"scenario": str(file), "episodes": 2, "seed": 0,
+                           "out": str(tmp_path / "demos")})
+    assert not (tmp_path / "demos").exists()
