@@ -27,7 +27,7 @@ import torch
 from gymnasium import spaces
 from safetensors.torch import load_file, save_file
 
-from roadmimic.agents.data.sampler import Live, Outcome, Rows, Sampler
+from roadmimic.agents.data.sampler import Live, Outcome, Rows, Sampler, collect_in_parts
 from roadmimic.agents.data.spaces import SPACE, space_from_json, space_to_json
 from roadmimic.agents.data.transitions import Transitions
 from roadmimic.agents.settings import make_config
@@ -254,9 +254,7 @@ class CountedSampler:
 
     def collect(self, actor: Any, rows: int, seed: int) -> Rows:
         """``Sampler.collect``, charged (see ``collect_local``)."""
-        share = -(-rows // self.workers)
-        self.start_remote(actor, share, seed)
-        return self.join(self.collect_local(actor, share, seed), self.gather_remote())
+        return collect_in_parts(self, actor, rows, seed)
 
     def start_remote(self, actor: Any, rows: int, seed: int) -> None:
         self._check_room(rows * (self.workers - 1))

@@ -10,9 +10,11 @@ one array of actions, so the policy runs one batched forward pass per step, in t
 That lock-step costs a round trip per env step, and the learner does every vehicle's bookkeeping,
 so ``step`` does not get faster with more workers. ``collect`` is the fast path for on-policy
 rollouts: the learner sends each worker a frozen, picklable actor (``actor(obs, rng) ->
-(sampled, executed)``) once per rollout, every process — the learner's included — collects its
-share of rows from its own envs with its own noise stream, and the learner joins the parts. One
-round trip per rollout, and the bookkeeping runs where the envs are.
+(sampled, executed, log_prob)``) once per rollout, every process — the learner's included —
+collects its share of rows from its own envs with its own noise stream, and the learner joins the
+parts. One round trip per rollout, and the bookkeeping runs where the envs are. In parts
+(``start_remote``, ``collect_local``, ``gather_remote``, ``join``), the learner can work while the
+workers collect (``ppo.RolloutCollector``'s overlap).
 
 Vehicles are addressed by *slot*: env ``e``'s agent ``possible_agents[j]`` is slot
 ``e * max_agents + j``. ``step`` returns, for each row that acted, the reward, whether the vehicle
@@ -381,9 +383,7 @@ class Sampler:
         worker draws what one process always drew), a seed derived from it in each worker.
         Trajectory ids are unique across workers (worker ``w``'s ``k``-th is ``k * workers + w``)
         and stable across calls; the parts are joined in worker order. ``reset`` first."""
-        share = -(-rows // self.workers)
-        self.start_remote(actor, share, seed)
-        return self.join(self.collect_local(actor, share, seed), self.gather_remote())
+        return collect_in_parts(self, actor, rows, seed)
 
     # ``collect`` in parts, so that the learner can work while the workers collect:
     # ``start_remote`` returns at once, ``gather_remote`` waits for what it started.
@@ -483,6 +483,14 @@ class Sampler:
         proc.join(timeout=1)
         return SamplerError(f"sampler worker {w} (pid {proc.pid}) died "
                             f"(exit code {proc.exitcode})")
+
+
+def collect_in_parts(sampler: Any, actor: Callable, rows: int, seed: int) -> Rows:
+    """``collect`` on anything with the parts (a ``Sampler``, or one that counts what it takes):
+    equal shares, the workers collecting while the learner does."""
+    share = -(-rows // sampler.workers)
+    sampler.start_remote(actor, share, seed)
+    return sampler.join(sampler.collect_local(actor, share, seed), sampler.gather_remote())
 
 
 def _concat(lives: list[Live]) -> Live:
