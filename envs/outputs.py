@@ -293,6 +293,17 @@ def release_scratch(path: Path) -> None:
             os.rmdir(_shared_scratch())
 
 
+def sweep_scratch() -> None:
+    """Sweep the scratch base of dead processes' leftovers (``scratch_dir``'s sweep, without
+    making a new one), and remove the shared base if that empties it: for a process whose workers
+    were killed, so their working files do not wait for the next command."""
+    base = Path(os.environ.get(SCRATCH_ENV) or _shared_scratch())
+    sweep(base)
+    if base == _shared_scratch():
+        with contextlib.suppress(OSError):
+            os.rmdir(base)
+
+
 def _shared_scratch() -> Path:
     return Path(tempfile.gettempdir()) / f"roadmimic-{os.getuid()}"
 

@@ -55,11 +55,18 @@ def test_sumo_sampling_is_deterministic_across_runs(short_scenario):
     assert traces[0] == traces[1]
 
 
-def test_a_dead_worker_is_an_error_not_a_hang(short_scenario):
+def test_a_dead_worker_is_an_error_not_a_hang(short_scenario, tmp_path, monkeypatch):
+    """... and the learner sweeps the working files the killed worker left behind."""
+    from roadmimic.envs import outputs
+
+    scratch = tmp_path / "scratch"
+    scratch.mkdir()
+    monkeypatch.setenv(outputs.SCRATCH_ENV, str(scratch))  # inherited by the workers
     make = ScenarioEnvs(load_scenario(short_scenario("ring", horizon=5)), "train")
     sampler = Sampler(make, [1, 2], workers=2)
     try:
         live = sampler.reset()
+        assert len(list(scratch.iterdir())) == 2  # the learner's SUMO files and the worker's
         os.kill(sampler._procs[0].pid, signal.SIGKILL)
         start = time.monotonic()
         with pytest.raises(SamplerError, match=r"worker 1 \(pid \d+\) died \(exit code -9\)"):
@@ -68,6 +75,7 @@ def test_a_dead_worker_is_an_error_not_a_hang(short_scenario):
         assert time.monotonic() - start < 30
     finally:
         sampler.close()
+    assert not list(scratch.iterdir())
 
 
 def test_workers_die_with_the_learner(tmp_path):

@@ -447,6 +447,8 @@ class Sampler:
                 proc.join()
         for conn in self._conns:
             conn.close()
+        if any(proc.exitcode for proc in self._procs):  # killed or crashed: left its scratch
+            outputs.sweep_scratch()
 
     def __enter__(self) -> Sampler:
         return self
