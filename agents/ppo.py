@@ -217,12 +217,13 @@ class RolloutCollector:
     The action noise is one stream per sampler process, started from ``seed``.
 
     With ``overlap`` (and more than one worker) the workers collect the next rollout's share
-    while the learner updates the policy: ``collect(..., next_too=True)`` starts them with the
-    policy it was given, so their rows of the next rollout are one update old (``stale``) and PPO
-    weighs them by the policy that drew them (``Rollout.old_log_prob``). The learner then
-    collects ``learner_share`` of each rollout itself, after its update, so neither side waits:
-    on two cores sampling takes about 70% of the learner's time (``roadmimic perf train``), hence
-    the default 0.3. Without ``overlap`` every rollout is on-policy, in equal shares.
+    while the learner updates the policy: when ``next_too()`` says another rollout follows,
+    ``collect`` starts them with the policy it was given, so their rows of the next rollout are
+    one update old (``stale``) and PPO weighs them by the policy that drew them
+    (``Rollout.old_log_prob``). The learner then collects ``learner_share`` of each rollout
+    itself, after its update, so neither side waits: on two cores sampling takes about 70% of
+    the learner's time (``roadmimic perf train``), hence the default 0.3. Without ``overlap``
+    every rollout is on-policy, in equal shares.
     """
 
     def __init__(self, sampler: Sampler, action_space: spaces.Space, seed: int, *,
