@@ -148,27 +148,34 @@ class Actor:
         return h @ self.head[0] + self.head[1]
 
     def __call__(self, obs: np.ndarray, rng: np.random.Generator
-                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(sampled, executed, log_prob): the draws, the actions the env takes (clipped to the
-        space) and each draw's log-probability, as ``evaluate_actions`` would give it."""
+                 ) -> tuple[np.ndarray, np.ndarray]:
+        """(sampled, executed): the draws, and the actions the env takes (clipped to the space)."""
         out = self._forward(obs)
         if self.dims is None:
-            std = np.exp(self.log_std)
-            sampled = (out + rng.standard_normal(out.shape, np.float32) * std).astype(np.float32)
-            z = (sampled - out) / std
-            log_prob = (-0.5 * z * z - self.log_std - 0.5 * np.log(2 * np.pi)).sum(-1)
+            sampled = (out + rng.standard_normal(out.shape, np.float32)
+                       * np.exp(self.log_std)).astype(np.float32)
         else:
             u = np.clip(rng.random(out.shape, np.float32), 1e-12, 1.0)
             sampled = _picks(out - np.log(-np.log(u)), self.dims, self.scalar)
-            picks = sampled.reshape(len(sampled), -1)
-            log_prob = np.zeros(len(out))
-            bounds = np.cumsum([0, *self.dims])
-            for c, (lo, hi) in enumerate(zip(bounds[:-1], bounds[1:])):
-                logits = out[:, lo:hi].astype(np.float64)
-                top = logits.max(-1, keepdims=True)
-                norm = top[:, 0] + np.log(np.exp(logits - top).sum(-1))
-                log_prob += logits[np.arange(len(out)), picks[:, c]] - norm
-        return sampled, clip_to_space(sampled, self.action_space), log_prob.astype(np.float32)
+        return sampled, clip_to_space(sampled, self.action_space)
+
+    def log_prob(self, obs: np.ndarray, sampled: np.ndarray) -> np.ndarray:
+        """Each draw's log-probability, as ``evaluate_actions`` would give it; for a whole
+        rollout at once, after it (off the per-step path)."""
+        out = self._forward(obs).astype(np.float64)
+        if self.dims is None:
+            z = (sampled - out) / np.exp(self.log_std)
+            return (-0.5 * z * z - self.log_std - 0.5 * np.log(2 * np.pi)).sum(-1).astype(
+                np.float32)
+        picks = np.asarray(sampled).reshape(len(out), -1)
+        log_prob = np.zeros(len(out))
+        bounds = np.cumsum([0, *self.dims])
+        for c, (lo, hi) in enumerate(zip(bounds[:-1], bounds[1:])):
+            logits = out[:, lo:hi]
+            top = logits.max(-1, keepdims=True)
+            norm = top[:, 0] + np.log(np.exp(logits - top).sum(-1))
+            log_prob += logits[np.arange(len(out)), picks[:, c]] - norm
+        return log_prob.astype(np.float32)
 
 
 def clip_to_space(actions: np.ndarray, space: spaces.Space) -> np.ndarray:

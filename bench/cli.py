@@ -506,15 +506,14 @@ def cmd_perf_grid(args: argparse.Namespace) -> Output:
 def cmd_perf_train(args: argparse.Namespace) -> Output:
     from roadmimic import agents
     from roadmimic.bench import training
-    from roadmimic.bench.perf import measure_train
+    from roadmimic.bench.perf import measure_train, samples_in_parallel
 
     sampling = [m for m, cls in agents.METHODS.items() if hasattr(cls, "sampling_only")]
     if args.method not in sampling:
         raise UsageError(Problem(f"perf train measures the methods that sample the env: "
                                  f"{', '.join(sampling)} (got {args.method!r})", where="METHOD"))
     if args.workers != [1] or args.envs_per_worker != 1:
-        fields = {f.name for f in dataclasses.fields(agents.METHODS[args.method].Config)}
-        if "workers" not in fields:
+        if not samples_in_parallel(agents.METHODS[args.method]):
             raise UsageError(Problem(f"{args.method} samples in one process: it takes neither "
                                      "--workers nor --envs-per-worker", where="--workers"))
     scenario = envs.load_scenario(args.name)

@@ -287,6 +287,11 @@ def measure_grid(suite_name: str, *, executor: str = "local", workers: list[int]
 # --- training against sampling ----------------------------------------------------------------
 
 
+def samples_in_parallel(cls: type) -> bool:
+    """Does the method sample through the parallel sampler (``workers``, ``envs_per_worker``)?"""
+    return "workers" in {f.name for f in dataclasses.fields(cls.Config)}
+
+
 def measure_train(method: str, name: str, *, workers: list[int] = (1,), envs_per_worker: int = 1,
                   steps: int = 20_000, seed: int = 0, demo_episodes: int = 10,
                   settings: dict[str, Any] | None = None) -> list[dict[str, Any]]:
@@ -311,10 +316,9 @@ def measure_train(method: str, name: str, *, workers: list[int] = (1,), envs_per
                                   out=Path(tmp) / "demos")
         loaded = datasets.load(demos.path)
         cls = agents.resolve_method(method)
-        parallel = "workers" in {f.name for f in dataclasses.fields(cls.Config)}
         for count in workers:
             chosen = dict(settings or {})
-            if parallel:  # DAgger samples in one process: it has no such settings
+            if samples_in_parallel(cls):  # DAgger samples in one process: no such settings
                 chosen.update(workers=count, envs_per_worker=envs_per_worker)
             config = method_settings(method, chosen)
 

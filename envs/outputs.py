@@ -270,7 +270,7 @@ def _holder(fd: int) -> str:
 def scratch_dir(prefix: str) -> Path:
     """A fresh private directory for working files (module docstring); the caller removes it
     with ``release_scratch``."""
-    base = Path(os.environ.get(SCRATCH_ENV) or _shared_scratch())
+    base = _scratch_base()
     base.mkdir(parents=True, exist_ok=True)
     sweep(base)
     while True:  # a fresh name: one process may hold several (two SUMO envs, say)
@@ -288,24 +288,32 @@ def release_scratch(path: Path) -> None:
     """Remove a ``scratch_dir``, and the shared base under the system temporary directory once
     nothing is left in it (``rmdir`` refuses a base another process is using)."""
     shutil.rmtree(path, ignore_errors=True)
-    if Path(path).parent == _shared_scratch():
-        with contextlib.suppress(OSError):
-            os.rmdir(_shared_scratch())
+    _drop_if_empty_and_shared(Path(path).parent)
 
 
 def sweep_scratch() -> None:
     """Sweep the scratch base of dead processes' leftovers (``scratch_dir``'s sweep, without
     making a new one), and remove the shared base if that empties it: for a process whose workers
     were killed, so their working files do not wait for the next command."""
-    base = Path(os.environ.get(SCRATCH_ENV) or _shared_scratch())
+    base = _scratch_base()
     sweep(base)
-    if base == _shared_scratch():
-        with contextlib.suppress(OSError):
-            os.rmdir(base)
+    _drop_if_empty_and_shared(base)
+
+
+def _scratch_base() -> Path:
+    return Path(os.environ.get(SCRATCH_ENV) or _shared_scratch())
 
 
 def _shared_scratch() -> Path:
     return Path(tempfile.gettempdir()) / f"roadmimic-{os.getuid()}"
+
+
+def _drop_if_empty_and_shared(base: Path) -> None:
+    """Remove the shared base once it is empty; a base the command set (``SCRATCH_ENV``) is its
+    own, and ``rmdir`` refuses one another process still uses."""
+    if base == _shared_scratch():
+        with contextlib.suppress(OSError):
+            os.rmdir(base)
 
 
 _SCRATCH_NUMBERS = itertools.count()

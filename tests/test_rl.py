@@ -186,7 +186,8 @@ def test_the_numpy_actor_samples_the_policy_distribution(space):
             p.add_(torch.randn(p.shape, generator=torch.Generator().manual_seed(1)))
     obs = np.tile(np.linspace(-1, 1, 6, dtype=np.float32), (20_000, 1))
     actor = ppo.Actor(policy, space)
-    draws, executed, logp = actor(obs, np.random.default_rng(0))
+    draws, executed = actor(obs, np.random.default_rng(0))
+    logp = actor.log_prob(obs[:50], draws[:50])
     _, log_prob, _ = policy.evaluate_actions(torch.as_tensor(obs[:50]),
                                              ppo.action_tensor(draws[:50]))
     # the actor's log-probability of its own draws is the one PPO's ratio is taken against

@@ -10,11 +10,11 @@ one array of actions, so the policy runs one batched forward pass per step, in t
 That lock-step costs a round trip per env step, and the learner does every vehicle's bookkeeping,
 so ``step`` does not get faster with more workers. ``collect`` is the fast path for on-policy
 rollouts: the learner sends each worker a frozen, picklable actor (``actor(obs, rng) ->
-(sampled, executed, log_prob)``) once per rollout, every process — the learner's included —
-collects its share of rows from its own envs with its own noise stream, and the learner joins the
-parts. One round trip per rollout, and the bookkeeping runs where the envs are. In parts
-(``start_remote``, ``collect_local``, ``gather_remote``, ``join``), the learner can work while the
-workers collect (``ppo.RolloutCollector``'s overlap).
+(sampled, executed)`` and ``actor.log_prob``) once per rollout, every process — the learner's
+included — collects its share of rows from its own envs with its own noise stream, and the
+learner joins the parts. One round trip per rollout, and the bookkeeping runs where the envs
+are. In parts (``start_remote``, ``collect_local``, ``gather_remote``, ``join``), the learner can
+work while the workers collect (``ppo.RolloutCollector``'s overlap).
 
 Vehicles are addressed by *slot*: env ``e``'s agent ``possible_agents[j]`` is slot
 ``e * max_agents + j``. ``step`` returns, for each row that acted, the reward, whether the vehicle
@@ -163,8 +163,9 @@ class EnvGroup:
                 seed: int) -> tuple[Rows, Live]:
         """Step this group's envs with ``actor`` until at least ``rows`` rows (whole env steps).
 
-        ``actor(obs, rng)`` returns (sampled, executed, log_prob): the draws, the actions the env
-        takes and the log-probability of each draw. A row is one live vehicle's step.
+        ``actor(obs, rng)`` returns (sampled, executed): the draws and the actions the env takes;
+        ``actor.log_prob(obs, sampled)`` scores the draws, once for all rows at the end. A row is
+        one live vehicle's step.
         ``successor`` is the row of the same vehicle's next step in these rows, or -1; ``traj``
         numbers each vehicle's trajectory, and a vehicle still driving at the end goes on in the
         next ``collect`` under the same number.
@@ -175,7 +176,8 @@ class EnvGroup:
         if self._rng is None or self._rng_seed != seed:
             self._rng, self._rng_seed = np.random.default_rng(seed), seed
         live = self._live(labels=False)
-        parts: dict[str, list[np.ndarray]] = {k: [] for k in ROLLOUT_FIELDS if k != "successor"}
+        parts: dict[str, list[np.ndarray]] = {k: [] for k in ROLLOUT_FIELDS
+                                              if k not in ("successor", "log_prob")}
         successor: list[int] = []
         row_of_slot: dict[int, int] = {}  # the last row of each live slot, to link successors
         finished_returns: list[float] = []
@@ -194,13 +196,12 @@ class EnvGroup:
                 elif slot in row_of_slot:
                     successor[row_of_slot[slot]] = done + k
             obs = live.obs
-            sampled, executed, log_prob = actor(obs, self._rng)
+            sampled, executed = actor(obs, self._rng)
             outcome, live = self.step(executed, labels=False)
             arrived = outcome.end == _ARRIVED
             parts["obs"].append(obs)
             parts["actions"].append(sampled)
             parts["executed"].append(executed)
-            parts["log_prob"].append(log_prob)
             parts["next_obs"].append(outcome.next_obs)
             parts["env_reward"].append(outcome.reward)
             parts["terminated"].append(outcome.terminated & ~arrived)
@@ -222,6 +223,7 @@ class EnvGroup:
             done += n
         arrays = {k: np.concatenate(v) for k, v in parts.items()}
         arrays["successor"] = np.asarray(successor, np.int64)
+        arrays["log_prob"] = actor.log_prob(arrays["obs"], arrays["actions"])  # once, batched
         return Rows(arrays, finished_returns), self._live()
 
     def close(self) -> None:
