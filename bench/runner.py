@@ -176,7 +176,8 @@ def run_one(spec_data: dict[str, Any]) -> dict[str, Any]:
     for split in spec.splits:
         target, target_split = spec.transfers.get(split, (scenario.name, split))
         splits[split] = evaluation.evaluate_policy(
-            agent, scenario if target == scenario.name else envs.load_scenario(target),
+            agent, scenario if target == scenario.name
+            else suites.transfer_scenario(scenario, target),
             split=target_split, episodes=spec.eval_episodes, seed=spec.eval_seeds[split],
             horizons=spec.horizons)
         if split in spec.transfers:

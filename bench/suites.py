@@ -17,7 +17,10 @@ and counted in every tier. The board ranks within a tier, never across (``bench.
 Transfer (cross-simulator) shift: a scenario entry may name ``transfer`` targets, other scenarios
 (``name`` or ``name/split``, default split ``train``) with the same observation and action spaces
 (the resolved ``observation`` mapping and the action mode, bins or steering limit, and range all
-equal). Each run of the entry is then also evaluated on every target, from the target's own
+equal). A policy keeps its sensors: the target is driven with the entry's observation options
+(``transfer_scenario``; ``lane_neighbours`` of highway-env's highway switched on in the SUMO
+target too), so that only the simulator, road and traffic change, not what the policy is shown.
+Each run of the entry is then also evaluated on every target, from the target's own
 evaluation seeds, as an extra split ``transfer:<name>`` (``transfer:<name>/<split>``): a policy
 trained on the SUMO ring driving highway-env's highway, say. It measures how much of what a method
 learnt survives a change of simulator — car-following and lane-change dynamics, background drivers
@@ -260,7 +263,7 @@ def _transfers(item: dict, scenario: envs.Scenario, at: str, v: Validator
         name, _, split = target.partition("/")
         split = split or "train"
         try:
-            other = envs.load_scenario(name)
+            other = transfer_scenario(scenario, name)
         except envs.ScenarioError as err:
             v.problem(where, err.entries[0].what)
             continue
@@ -280,6 +283,21 @@ def _transfers(item: dict, scenario: envs.Scenario, at: str, v: Validator
             else:
                 out.append((other.name, split))
     return tuple(out)
+
+
+def sensors(scenario: envs.Scenario) -> dict[str, bool]:
+    """The observation options ``scenario``'s policies are trained with, on or off."""
+    observation = scenario.config("train")["observation"]
+    return {k: bool(observation.get(k)) for k in OBSERVATION_OPTIONS}
+
+
+def transfer_scenario(source: envs.Scenario, target: str) -> envs.Scenario:
+    """Transfer target ``target`` as a policy of ``source`` drives it: with ``source``'s
+    observation options (a policy keeps its sensors across simulators)."""
+    plain = envs.load_scenario(target)
+    differ = {k: on for (k, on), theirs in zip(sensors(source).items(),
+                                               sensors(plain).values()) if on != theirs}
+    return envs.load_scenario(target, observation=differ) if differ else plain
 
 
 def _check_seeds_disjoint(suite: Suite, v: Validator) -> None:

@@ -400,6 +400,24 @@ def test_packaged_suites_load_with_disjoint_seeds(name):
     assert len(seeds) == sum(len(sc.splits) for sc in suite.scenarios)  # one per scenario/split
 
 
+def test_a_policy_keeps_its_sensors_on_the_transfer_target():
+    """highway's policies see lane-structured neighbours; on the SUMO target they still do, and
+    a SUMO policy without them drives highway without them: only the simulator changes."""
+    from roadmimic import envs
+    from roadmimic.bench.suites import transfer_scenario
+
+    highway, ring = envs.load_scenario("highway"), envs.load_scenario("ring")
+    assert highway.config()["observation"]["lane_neighbours"]
+    assert not ring.config()["observation"]["lane_neighbours"]
+    on_ring = transfer_scenario(highway, "ring")
+    assert on_ring.config()["observation"] == {**ring.config()["observation"],
+                                                "lane_neighbours": True}
+    assert on_ring.config()["traffic"] == ring.config()["traffic"]  # the target's own traffic
+    on_highway = transfer_scenario(ring, "highway")
+    assert not on_highway.config()["observation"]["lane_neighbours"]
+    assert transfer_scenario(ring, "onramp").hash == envs.load_scenario("onramp").hash
+
+
 def test_a_transfer_split_drives_the_other_simulator_and_shows_on_the_board(tmp_path):
     """Trained on the SUMO ring, driven on highway-env's highway: the transfer split's metrics
     are the highway's (the expert there is the highway expert, so it scores 1)."""

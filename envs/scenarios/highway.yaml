@@ -24,6 +24,7 @@ expert:
 observation:
   neighbours: 6
   radius: 80
+  lane_neighbours: true   # leader and follower per lane: what MOBIL acts on (scenarios README)
 action:
   mode: accel_lane
   accel_bins: 10
