@@ -110,6 +110,19 @@ def load_runs(directories: list[Path]) -> list[dict[str, Any]]:
     return list(runs.values())
 
 
+def _one_version_per_scenario(runs: list[dict[str, Any]]) -> None:
+    """A board compares methods on the same scenarios: runs of one scenario made from two
+    versions of its file (two content hashes) are refused."""
+    first: dict[str, dict[str, Any]] = {}
+    for r in sorted(runs, key=lambda r: r["_file"]):
+        seen = first.setdefault(r["scenario"]["name"], r)
+        if seen["scenario"]["hash"] != r["scenario"]["hash"]:
+            raise LeaderboardError(Problem(
+                f"{r['_file']} ran {r['scenario']['name']} {r['scenario']['hash']}, "
+                f"{seen['_file']} ran it {seen['scenario']['hash']}: the scenario changed "
+                "between them; re-run the older runs", "scenario.hash"))
+
+
 def _references(runs: list[dict[str, Any]]) -> dict[tuple[str, str], dict[str, dict]]:
     """(scenario, split) → {"expert": mean metrics, "random": mean metrics}."""
     acc: dict[tuple[str, str, str], list[dict[str, float]]] = defaultdict(list)
@@ -821,6 +834,7 @@ def build(suite: str, run_dirs: list[Path], out: Path, *, reps: int = 2000,
     if other:
         raise LeaderboardError(Problem(f"results from another suite ({', '.join(other)}); "
                                        f"this board is {suite}", "runs"))
+    _one_version_per_scenario(runs)
     references = score_runs(runs)
     board, shown = _by_tier(runs, reps)
     out = Path(out)

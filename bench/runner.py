@@ -291,14 +291,27 @@ def result_path(out: Path, spec: RunSpec) -> Path:
     return outputs.inside(out, "runs", f"{spec.run_id}.json")
 
 
-def finished(path: Path, spec: RunSpec) -> bool:
+def finished(path: Path, spec: RunSpec, scenario_hash: str) -> bool:
     """A complete result for this run (atomic writes mean a file is whole or absent; a file
-    from another spec — other settings, seeds or budget — is not this run's)."""
+    from another spec — other settings, seeds or budget — or of another version of the scenario
+    is not this run's)."""
     try:
         data = results.load_run(path)
     except InputError:
         return False
-    return data["spec"] == json.loads(json.dumps(dataclasses.asdict(spec)))
+    return (data["spec"] == json.loads(json.dumps(dataclasses.asdict(spec)))
+            and data["scenario"]["hash"] == scenario_hash)
+
+
+def _current_demos(path: Path, scenario_hash: str, suite: Suite) -> bool:
+    """A whole dataset at ``path`` made from this version of its scenario, with the suite's
+    demonstration episodes and seed."""
+    try:
+        meta = datasets.check(path)
+    except datasets.DatasetError:
+        return False
+    return (meta["scenario"]["hash"] == scenario_hash and meta["seed"] == suite.demo_seed
+            and meta["counts"]["episodes"] == suite.demo_episodes)
 
 
 def run_grid(suite: Suite, specs: list[RunSpec], out: Path, *, executor: str = "local",
@@ -336,7 +349,9 @@ def _run_grid(suite: Suite, specs: list[RunSpec], out: Path, executor: str, work
         outputs.sweep(out / sub)  # what killed runs left half-written
     run = executor_for(executor, workers, address)
 
-    todo = [s for s in specs if not finished(result_path(out, s), s)]
+    # a scenario edited since (another hash) makes its runs and demonstrations stale
+    hashes = {name: envs.load_scenario(name).hash for name in {s.scenario for s in specs}}
+    todo = [s for s in specs if not finished(result_path(out, s), s, hashes[s.scenario])]
     skipped = len(specs) - len(todo)
     log(f"{suite.name}: {len(specs)} runs, {skipped} already finished, {len(todo)} to run "
         f"({executor} executor, {workers} worker{'s' if workers != 1 else ''})")
@@ -345,9 +360,7 @@ def _run_grid(suite: Suite, specs: list[RunSpec], out: Path, executor: str, work
     demo_tasks = []
     for name in needed:
         path = out / "demos" / name
-        try:
-            datasets.check(path)
-        except datasets.DatasetError:
+        if not _current_demos(path, hashes[name], suite):
             demo_tasks.append({"scenario": name, "episodes": suite.demo_episodes,
                                "seed": suite.demo_seed, "out": str(path)})
     if demo_tasks:

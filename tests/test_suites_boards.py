@@ -85,6 +85,43 @@ def test_rerun_skips_finished_runs(smoke, capsys):
     assert after == before
 
 
+def test_runs_and_demos_of_another_scenario_version_are_made_again(tmp_path, short_scenario,
+                                                                    capsys):
+    """A resumed grid re-runs what an older version of a scenario made (another content hash),
+    demonstrations included, and a board of runs from two versions is refused, naming the
+    field."""
+    from roadmimic.agents.data import datasets
+
+    text = (Path(__file__).parent.parent / "bench" / "suites" / "smoke.yaml").read_text()
+    text = (text.replace("splits: [train, crowded]", "splits: [train]")
+            .replace("methods: [expert, random, constant_velocity, bc, dagger]",
+                     "methods: [expert, random]").replace("seeds: 2", "seeds: 1"))
+    text = "\n".join(line for line in text.splitlines() if ": {epochs" not in line)
+    suite, out, old_runs = _write(tmp_path / "mine.yaml", text), tmp_path / "out", tmp_path / "old"
+    assert main(["run", "--suite", str(suite), "--out", str(out), "--no-board"]) == 0
+    # what an older ring (a shorter horizon) would have left: its demonstrations and a run
+    older = datasets.generate(short_scenario("ring", 10), split="train", episodes=2, seed=0,
+                              out=out / "demos" / "ring", force=True).metadata["scenario"]["hash"]
+    expert = out / "runs" / "ring__expert__s0.json"
+    current = json.loads(expert.read_text())["scenario"]["hash"]
+    assert older != current
+    expert.write_text(expert.read_text().replace(current, older))
+    old_runs.mkdir()
+    shutil.copy(expert, old_runs)
+    capsys.readouterr()
+    assert main(["run", "--suite", str(suite), "--out", str(out), "--no-board"]) == 0
+    assert "1 already finished, 1 to run" in capsys.readouterr().out
+    assert json.loads(expert.read_text())["scenario"]["hash"] == current
+    assert json.loads((out / "demos" / "ring" / "metadata.json").read_text()
+                      )["scenario"]["hash"] == current
+    expert.unlink()  # the board: the old version's expert beside the current random
+    assert main(["leaderboard", "build", "--suite", "smoke", "--runs", str(old_runs), "--runs",
+                 str(out / "runs"), "--out", str(tmp_path / "board")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "scenario.hash" in err[0] and "the scenario changed" in err[0], err
+    assert not (tmp_path / "board").exists()
+
+
 KILL_AFTER = 3
 # the grid's driver, killed with SIGKILL by itself right after its third result is written (so
 # the test does not race the grid); first it notes its worker processes
