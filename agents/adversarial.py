@@ -14,8 +14,8 @@ that keep it informative, each off by default unless stated:
 - ``disc_label_smoothing`` — targets ``1 - eps`` and ``eps`` instead of 1 and 0;
 - ``disc_replay`` — D also sees generated rows of the last ``disc_replay`` rounds, so it does not
   forget what the generator did before (a replay of past generator samples);
-- ``reward_scale`` — divide the reward by a running estimate of its standard deviation. The
-  reward is never shifted: its sign is what makes staying on the road worth something.
+- ``reward_scale`` (``agents.rl``) — divide the reward by the running root mean square of its
+  discounted returns.
 
 The reward is computed for a whole rollout at once after it is collected (D does not change while
 the generator samples).
@@ -44,7 +44,6 @@ class AdversarialConfig(PPOConfig):
     disc_grad_penalty: float = 0.0
     disc_label_smoothing: float = 0.0
     disc_replay: int = 0  # earlier rounds of generated rows D keeps training on
-    reward_scale: bool = False
     ent_coef: float = 0.01  # the causal-entropy bonus of Ho & Ermon (2016)
 
     def __post_init__(self):
@@ -74,7 +73,6 @@ class AdversarialImitation(PPOImitation):
         self.disc_opt = torch.optim.Adam(self.discriminator.parameters(),
                                          lr=self.config.disc_learning_rate)
         self._replay: list[Transitions] = []
-        self._reward_var = _RunningVariance()
 
     def fit_input_statistics(self, expert_inputs: np.ndarray) -> None:
         """Standardise the discriminator's inputs by the expert data's statistics."""
@@ -136,11 +134,7 @@ class AdversarialImitation(PPOImitation):
 
     def training_reward(self, rollout: Rollout) -> np.ndarray:
         with torch.no_grad():
-            reward = self.transition_reward(rollout.transitions()).numpy().astype(np.float64)
-        if self.config.reward_scale:
-            self._reward_var.update(reward)
-            reward = reward / max(self._reward_var.std, 1e-8)
-        return reward
+            return self.transition_reward(rollout.transitions()).numpy().astype(np.float64)
 
     def _batch(self, obs: np.ndarray, actions: np.ndarray, next_obs: np.ndarray) -> Transitions:
         n = len(obs)
@@ -156,22 +150,3 @@ class AdversarialImitation(PPOImitation):
 
     def modules(self):
         return {"policy": self.policy, "discriminator": self.discriminator}
-
-
-class _RunningVariance:
-    """Running variance of a stream of batches (Chan et al.'s parallel update)."""
-
-    def __init__(self):
-        self.n, self.mean, self.m2 = 0, 0.0, 0.0
-
-    def update(self, x: np.ndarray) -> None:
-        n, mean = len(x), float(np.mean(x))
-        delta = mean - self.mean
-        total = self.n + n
-        self.m2 += float(np.var(x)) * n + delta * delta * self.n * n / total
-        self.mean += delta * n / total
-        self.n = total
-
-    @property
-    def std(self) -> float:
-        return float(np.sqrt(self.m2 / self.n)) if self.n else 1.0

@@ -314,11 +314,14 @@ class Agent(ABC):
     Subclasses set ``name``, ``needs``, ``summary`` and a ``Config`` dataclass (its fields are the
     method's settings, ``--set key=value`` on the CLI), and implement ``fit``, ``act`` and
     ``_build`` (make the modules for given spaces, so ``load`` can fill them with weights).
+    ``version`` goes up when a change to the method (its code or a default) changes what it
+    trains, so that a resumed grid makes its runs again (``bench.runner.finished``).
     """
 
     name: ClassVar[str]
     needs: ClassVar[frozenset[str]]
     summary: ClassVar[str]
+    version: ClassVar[int] = 1
     action_modes: ClassVar[tuple[str, ...]] = ("accel_lane", "accel_steer")
     Config: ClassVar[type]
 

@@ -33,6 +33,7 @@ class ApprenticeshipConfig(PPOConfig):
     algorithm: str = "projection"  # projection | max_margin
     epsilon: float = 0.05  # stop when the margin ||mu_E - mu|| is this small
     rounds_per_iteration: int = 5  # PPO rollouts with one w before the next step
+    reward_scale: bool = True  # ||w|| = ||mu_E - mu_bar|| changes as it is learned (agents.rl)
 
     def __post_init__(self):
         super().__post_init__()
@@ -49,6 +50,7 @@ class Apprenticeship(FeatureMatchingIRL):
     summary = ("apprenticeship IRL: linear reward, feature-expectation projection or max-margin "
                "(Abbeel & Ng 2004)")
     Config = ApprenticeshipConfig
+    version = 2  # the reward is scaled for PPO
 
     def start(self, task) -> None:
         super().start(task)

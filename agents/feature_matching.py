@@ -104,6 +104,8 @@ class FeatureMatchingIRL(PPOImitation):
         self.margins: list[float] = []
 
     def initial_weights(self) -> np.ndarray:
+        """w before the first update: mu_E's direction (apprenticeship replaces it after the
+        first rollout, with w = mu_E - mu_0 of the initial policy)."""
         return self.mu_expert / np.linalg.norm(self.mu_expert)
 
     def choose_weights(self, mu: np.ndarray) -> tuple[np.ndarray, float]:

@@ -297,6 +297,17 @@ def advantages(rollout: Rollout, rewards: np.ndarray, values: np.ndarray,
     return adv, adv + values
 
 
+def discounted_returns(rollout: Rollout, rewards: np.ndarray, gamma: float) -> np.ndarray:
+    """sum_k gamma^k r_{t+k} along each trajectory, up to where it ends in the rollout (no
+    bootstrap): the returns whose scale ``reward_scale`` divides by."""
+    out = np.array(rewards, np.float64)
+    succ = rollout.successor
+    for i in range(len(rollout) - 1, -1, -1):  # successors are later rows
+        if succ[i] >= 0:
+            out[i] += gamma * out[succ[i]]
+    return out
+
+
 @dataclasses.dataclass
 class PPOSettings:
     n_epochs: int

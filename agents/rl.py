@@ -7,6 +7,14 @@ learned reward, update the policy, then let the method update its reward (a disc
 feature-matching step). Rounds go on while the task's env-step budget covers a whole rollout, so
 a rollout is never cut off by ``BudgetExceeded``.
 
+With ``reward_scale`` the learned reward — and the value of what follows a terminal step with
+it — is divided by the running root mean square of the discounted returns seen so far
+(``RunningScale``; what SB3's ``VecNormalize`` does with the std), so the critic's targets are of
+order 1. A learned reward whose scale grows as it is learned (the weights of a linear reward do)
+would otherwise make the critic's loss, and with it the gradient norm PPO clips for critic and
+actor together, so large that the actor stops moving. The reward is scaled, never shifted: its
+sign is what makes staying on the road worth something.
+
 Optionally the actor starts from behavioural cloning (``bc_epochs`` > 0, with the critic fitted
 to the first rollouts before the actor moves, ``value_warmup_rounds``): a declared setting, saved
 with the policy and shown on the board, since it uses the expert's actions. ``timing`` splits the
@@ -54,6 +62,7 @@ class PPOConfig:
     net_arch: tuple[int, ...] = (64, 64)
     bc_epochs: int = 0  # behavioural-cloning warm start of the actor (0 = none)
     value_warmup_rounds: int = 0  # rounds that fit only the critic (after a warm start)
+    reward_scale: bool = False  # divide the learned reward by the running RMS of its returns
 
     def __post_init__(self):
         for name in ("rollout_steps", "workers", "envs_per_worker", "batch_size",
@@ -67,6 +76,20 @@ class PPOConfig:
             raise ValueError(f"learner_share must be in (0, 1), got {self.learner_share}")
         if not 0 < self.gamma <= 1 or not 0 <= self.gae_lambda <= 1:
             raise ValueError("gamma must be in (0, 1] and gae_lambda in [0, 1]")
+
+
+class RunningScale:
+    """The root mean square of every value seen so far (``reward_scale``)."""
+
+    def __init__(self):
+        self.count, self.sum_of_squares = 0, 0.0
+
+    def update(self, x: np.ndarray) -> float:
+        """Take in ``x``; the scale to divide by (1 while nothing non-zero was seen)."""
+        self.count += len(x)
+        self.sum_of_squares += float(np.square(x).sum())
+        rms = float(np.sqrt(self.sum_of_squares / max(self.count, 1)))
+        return rms if rms > 1e-8 else 1.0
 
 
 class PPOImitation(Agent):
@@ -125,6 +148,7 @@ class PPOImitation(Agent):
         # a round takes rollout_steps agent-steps plus at most one env step's worth more
         margin = sampler.num_envs * sampler.max_agents
         round_ = 0
+        reward_scale = RunningScale()
         self.converged = False  # after_rollout may set it to end training early
         try:
             collector = ppo.RolloutCollector(sampler, self.action_space,
@@ -142,13 +166,18 @@ class PPOImitation(Agent):
                                             next_too=another_round)
                 t1 = time.perf_counter()
                 rewards = np.asarray(self.training_reward(rollout), np.float64)
+                terminal_value = self.terminal_value(rollout)
+                if cfg.reward_scale:
+                    scale = reward_scale.update(ppo.discounted_returns(rollout, rewards,
+                                                                       cfg.gamma))
+                    rewards, terminal_value = rewards / scale, terminal_value / scale
                 t2 = time.perf_counter()
                 values, log_prob = ppo.evaluate(self.policy, rollout.obs, rollout.actions)
                 log_prob = rollout.old_log_prob(log_prob)
                 next_values = ppo.values_of(self.policy, rollout.next_obs)
                 adv, returns = ppo.advantages(rollout, rewards, values, next_values,
                                               gamma=cfg.gamma, lam=cfg.gae_lambda,
-                                              terminal_value=self.terminal_value(rollout))
+                                              terminal_value=terminal_value)
                 stats = ppo.update(self.policy, optimizer, rollout.obs, rollout.actions,
                                    log_prob, adv, returns, settings, generator,
                                    train_actor=round_ > cfg.value_warmup_rounds)

@@ -89,8 +89,8 @@ SETTINGS: dict[str, Field] = {
     "reward_learning_rate": _rate("ascent step on the reward weights, per unit of ||mu_E||"),
     "reward_l2": Field((int, float), "L2 pull on the reward weights", min=0, max=1e6),
     "normalize_advantage": Field(bool, "standardise the advantages of each PPO minibatch"),
-    "reward_scale": Field(bool, "divide the learned reward by a running estimate of its "
-                                "standard deviation"),
+    "reward_scale": Field(bool, "divide the learned reward (and a terminal state's value) by "
+                                "the running root mean square of its discounted returns"),
 }
 
 GENERIC: dict[type, Field] = {

@@ -109,6 +109,8 @@ RUN_RESULT: dict[str, Field] = {
     "method": name_field("the name on the board", required=True),
     "agent": Field(str, max_length=300),
     "config": Field(dict, "the method's configuration"),
+    "method_version": Field(int, "the built-in method's version (1 when absent)", min=1,
+                            max=10**6),
     "seed": Field(int, "run seed", required=True, min=0, max=10**6),
     "budget": Field(dict, "budget", schema=BUDGET),
     "submission": name_field("submission name"),

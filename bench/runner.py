@@ -36,7 +36,7 @@ from typing import Any
 
 from roadmimic import agents, envs
 from roadmimic.agents.data import datasets
-from roadmimic.bench import evaluation, results, sandbox, suites
+from roadmimic.bench import evaluation, results, sandbox, suites, training
 from roadmimic.bench.results import RESULT_SCHEMA
 from roadmimic.bench.suites import Suite
 from roadmimic.envs import outputs
@@ -162,7 +162,6 @@ def run_one(spec_data: dict[str, Any]) -> dict[str, Any]:
 
     from roadmimic.agents.api import Budget
     from roadmimic.agents.testing import CheckedAgent
-    from roadmimic.bench import training
 
     torch.set_num_threads(1)  # one core per run: the executor parallelises across runs
     spec = RunSpec.from_dict(spec_data)
@@ -186,7 +185,8 @@ def run_one(spec_data: dict[str, Any]) -> dict[str, Any]:
     return {
         "schema_version": RESULT_SCHEMA, "run_id": spec.run_id, "suite": spec.suite,
         "scenario": {"name": scenario.name, "hash": scenario.hash}, "method": spec.method,
-        "agent": spec.agent, "config": dataclasses.asdict(trained.config), "seed": spec.seed,
+        "agent": spec.agent, "config": dataclasses.asdict(trained.config),
+        "method_version": type(trained).version, "seed": spec.seed,
         "budget": spec.budget, "submission": spec.submission,
         "resources": {**usage, "train_seconds": usage["wall_seconds"],
                       "eval_seconds": sum(s["wall_seconds"] for s in splits.values())},
@@ -293,14 +293,30 @@ def result_path(out: Path, spec: RunSpec) -> Path:
 
 def finished(path: Path, spec: RunSpec, scenario_hash: str) -> bool:
     """A complete result for this run (atomic writes mean a file is whole or absent; a file
-    from another spec — other settings, seeds or budget — or of another version of the scenario
-    is not this run's)."""
+    from another spec — other settings, seeds or budget —, of another version of the scenario,
+    or of a built-in method whose defaults have changed since is not this run's)."""
     try:
         data = results.load_run(path)
     except InputError:
         return False
     return (data["spec"] == json.loads(json.dumps(dataclasses.asdict(spec)))
-            and data["scenario"]["hash"] == scenario_hash)
+            and data["scenario"]["hash"] == scenario_hash
+            and _same_method(data, spec))
+
+
+def _same_method(data: dict[str, Any], spec: RunSpec) -> bool:
+    """Is a built-in method today what made ``data``: the same ``Agent.version``, and its config
+    equal on every key both have? A key added since, at a default that keeps what came before,
+    is no difference (a default that does not comes with a new version). A submitted agent is
+    not read here (its code runs only in the sandbox)."""
+    if spec.agent not in agents.METHODS:
+        return True
+    method = agents.METHODS[spec.agent]
+    today = json.loads(json.dumps(dataclasses.asdict(
+        training.method_settings(method, dict(spec.settings)))))
+    recorded = data.get("config") or {}
+    return (data.get("method_version", 1) == method.version
+            and all(recorded[k] == v for k, v in today.items() if k in recorded))
 
 
 def _current_demos(path: Path, scenario_hash: str, suite: Suite) -> bool:

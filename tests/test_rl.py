@@ -176,6 +176,28 @@ def test_gae_bootstraps_truncations_and_not_terminations():
     assert np.allclose(ret, expected + values)
 
 
+def test_reward_scale_divides_by_the_rms_of_the_returns_never_shifts():
+    """The same two vehicles: returns are summed along each trajectory in the rollout, and the
+    scale is their running root mean square over every rollout so far."""
+    from roadmimic.agents.rl import RunningScale
+
+    n = 5  # rows: A0 B0 A1 B1 A2
+    roll = ppo.Rollout(
+        obs=np.zeros((n, 1), np.float32), actions=np.zeros(n, np.int64),
+        executed=np.zeros(n, np.int64), next_obs=np.zeros((n, 1), np.float32),
+        env_reward=np.zeros(n), terminated=np.array([0, 0, 0, 1, 0], bool),
+        truncated=np.array([0, 0, 0, 0, 1], bool), failed=np.array([0, 0, 0, 1, 0], bool),
+        successor=np.array([2, 3, 4, -1, -1]), traj=np.array([0, 1, 0, 1, 0]),
+        step=np.array([0, 0, 1, 1, 2]))
+    g = 0.5
+    returns = ppo.discounted_returns(roll, np.array([1.0, 2.0, 1.0, 2.0, 1.0]), g)
+    assert np.allclose(returns, [1 + g + g * g, 2 + 2 * g, 1 + g, 2, 1])
+    scale = RunningScale()
+    assert scale.update(np.zeros(3)) == 1.0  # nothing to scale by yet
+    assert scale.update(np.array([3.0, -4.0])) == pytest.approx(np.sqrt(25 / 5))
+    assert scale.update(np.array([5.0])) == pytest.approx(np.sqrt(50 / 6))
+
+
 @pytest.mark.parametrize("space", [spaces.MultiDiscrete([10, 3]), spaces.Discrete(4),
                                    spaces.Box(-1, 1, (2,), np.float32)])
 def test_the_numpy_actor_samples_the_policy_distribution(space):

@@ -122,6 +122,27 @@ def test_runs_and_demos_of_another_scenario_version_are_made_again(tmp_path, sho
     assert not (tmp_path / "board").exists()
 
 
+def test_a_run_made_by_another_version_of_its_method_is_not_finished(smoke, tmp_path):
+    """A built-in method whose version or defaults changed since a run was made re-runs it; a
+    setting added since (absent from the recorded config) keeps what came before, so it does
+    not."""
+    path = smoke / "out" / "runs" / "ring__bc__s0.json"
+    data = json.loads(path.read_text())
+    spec = runner.RunSpec.from_dict(data["spec"])
+    scenario_hash = data["scenario"]["hash"]
+    assert runner.finished(path, spec, scenario_hash) and data["method_version"] == 1
+    changed = tmp_path / path.name
+    changed.write_text(json.dumps({**data, "method_version": 2}))
+    assert not runner.finished(changed, spec, scenario_hash)
+    changed = tmp_path / path.name
+    data["config"]["learning_rate"] *= 2  # as if the default had been another
+    changed.write_text(json.dumps(data))
+    assert not runner.finished(changed, spec, scenario_hash)
+    del data["config"]["learning_rate"]  # a run from before the setting existed
+    changed.write_text(json.dumps(data))
+    assert runner.finished(changed, spec, scenario_hash)
+
+
 KILL_AFTER = 3
 # the grid's driver, killed with SIGKILL by itself right after its third result is written (so
 # the test does not race the grid); first it notes its worker processes
