@@ -272,6 +272,28 @@ class CountedSampler:
     def join(self, local: Rows, remote: list[Rows]) -> Rows:
         return self.sampler.join(local, remote)
 
+    def episodes(self, actors: list[Any], counts: list[int], seeds: list[int],
+                 max_agent_steps: list[int]) -> list[Any]:
+        """``Sampler.episodes``, each part's agent-steps (and labels) charged as it arrives;
+        ``max_agent_steps`` must fit in what the budget has left."""
+        room = min(self.task.budget.remaining(self.task.usage, "env_steps"),
+                   self.task.budget.remaining(self.task.usage, "expert_queries")
+                   if self.labels else float("inf"))
+        if sum(max_agent_steps) > room:
+            raise ValueError(f"episodes: {sum(max_agent_steps)} agent-steps asked for, "
+                             f"{room} left in the budget")
+        parts = self.sampler.episodes(actors, counts, seeds, max_agent_steps)
+        for part in parts:
+            if part is not None:
+                self.task.charge("env_steps", part.agent_steps)
+                if self.labels:
+                    self.task.charge("expert_queries", part.agent_steps)
+        return parts
+
+    @property
+    def first_env(self) -> Any:
+        return self.sampler.first_env
+
     def _check_room(self, rows: int) -> None:
         if self.labels:
             raise ValueError("collect gives no expert labels: use step")

@@ -33,6 +33,13 @@ Which pi_hat_i is returned (``select``):
   says is the wrong one to optimise; kept as a setting for comparison.
 
 A budget that runs out mid-round ends training: the rounds trained so far are the candidates.
+
+With ``workers > 1`` a round's episodes are rolled out in that many processes at once, one env
+each (``Sampler.episodes``): each gets a copy of pi_hat_i (``MixtureActor``), its share of the
+episodes, of the budget left and a noise stream of its own, and the expert labels the states
+where the env lives. One worker rolls out in this process as before, so its results are those
+of earlier versions. The supervised fits stay in this process, and they are most of DAgger's
+time (``roadmimic perf train dagger``).
 """
 
 from __future__ import annotations
@@ -64,6 +71,7 @@ class DAggerConfig(BCConfig):
     epochs: int = 30  # per round (each round warm-starts from the previous weights)
     select: str = "on_policy"  # on_policy | validation: which round's policy is returned
     selection_episodes: int = 1  # on_policy: episodes of pi_hat_i alone that score it
+    workers: int = 1  # processes rolling out episodes (this one included; one env each)
 
     def __post_init__(self):
         super().__post_init__()
@@ -75,7 +83,7 @@ class DAggerConfig(BCConfig):
         if self.select not in SELECTIONS:
             raise ValueError(f"select must be one of {', '.join(SELECTIONS)}, "
                              f"not {self.select!r}")
-        for name in ("rounds", "selection_episodes"):
+        for name in ("rounds", "selection_episodes", "workers"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
 
@@ -106,8 +114,7 @@ class DAgger(BC):
         on_policy: list[float | None] = [None]  # per candidate; None = not scored
         self._episode_steps = 0  # the most agent-steps one episode has taken so far
         on = cfg.select == "on_policy"
-        env = task.make_env()
-        oracle = task.expert(env)
+        env, oracle = self._open(task)
         codec = getattr(env, "codec", None)  # roadmimic envs: actions in physical units
         try:
             for i in range(1, cfg.rounds + 1):
@@ -137,7 +144,7 @@ class DAgger(BC):
                     if not roll.complete:
                         break
         finally:
-            env.close()
+            self._close()
         self._keep_best(candidates, on_policy)
         self.extra["timing"] = dict(self.timing)
 
@@ -154,20 +161,25 @@ class DAgger(BC):
         train``)."""
         self.observation_space, self.action_space = task.observation_space, task.action_space
         self._build()
-        rng = task.rng
-        env = task.make_env()
-        oracle = task.expert(env)
+        rng, workers = task.rng, self.config.workers
+        env, oracle = self._open(task)
         taken, start = 0, time.perf_counter()
         try:
             while taken < agent_steps:
-                roll = collect(env, self._mixture(0.0, rng), episodes=1, seed=seeding.draw(rng),
-                               oracle=oracle, on_reset=self.reset,
-                               max_agent_steps=agent_steps - taken)
+                if workers > 1:
+                    roll = self._rollout_in_workers(self._sampler, 0.0, workers,
+                                                    seeding.draw(rng), agent_steps - taken)
+                    if roll is None:
+                        break
+                else:
+                    roll = collect(env, self._mixture(0.0, rng), episodes=1,
+                                   seed=seeding.draw(rng), oracle=oracle, on_reset=self.reset,
+                                   max_agent_steps=agent_steps - taken)
                 taken += roll.agent_steps
         except NoStepsLeft:
             pass
         finally:
-            env.close()
+            self._close()
         return taken, time.perf_counter() - start
 
     # --- rounds ---------------------------------------------------------------------------------
@@ -182,17 +194,61 @@ class DAgger(BC):
             return None
         t0 = time.perf_counter()
         try:
-            roll = collect(env, self._mixture(beta, rng), episodes=episodes,
-                           seed=seeding.draw(rng), oracle=oracle, on_reset=self.reset,
-                           max_agent_steps=int(min(left, 2**62)))
+            if self.config.workers > 1:
+                roll = self._rollout_in_workers(self._sampler, beta, episodes, seeding.draw(rng),
+                                                int(min(left, 2**62)))
+            else:
+                roll = collect(env, self._mixture(beta, rng), episodes=episodes,
+                               seed=seeding.draw(rng), oracle=oracle, on_reset=self.reset,
+                               max_agent_steps=int(min(left, 2**62)))
         except NoStepsLeft:
             return None
         finally:
             self.timing["sampling"] += time.perf_counter() - t0
+        if roll is None:
+            return None
         if roll.complete:
             self._episode_steps = max(self._episode_steps,
                                       int(np.ceil(roll.agent_steps / roll.episodes)))
         return roll
+
+    def _open(self, task: Task) -> tuple[Any, Any]:
+        """(the env, its expert oracle) with one worker; with more, a labelling sampler's
+        first env (what the envs share: codec, horizon) and no oracle (the workers label where
+        their envs are). ``_close`` closes what it opened."""
+        if self.config.workers == 1:
+            env = task.make_env()
+            self._close = env.close
+            return env, task.expert(env)
+        self._sampler = task.make_sampler(workers=self.config.workers, labels=True,
+                                          auto_reset=False)
+        self._close = self._sampler.close
+        return self._sampler.first_env, None
+
+    def _rollout_in_workers(self, sampler: Any, beta: float, episodes: int, seed: int,
+                            max_agent_steps: int) -> Rollouts | None:
+        """``episodes`` episodes spread over the sampler's workers, each with a copy of
+        pi_hat_i, its own episode seeds and noise, and an equal share of ``max_agent_steps``."""
+        w = sampler.workers
+        counts = [episodes // w + (k < episodes % w) for k in range(w)]
+        policy = self._snapshot()
+        parts = sampler.episodes(
+            [MixtureActor(policy, beta, seeding.child_seed(seed, w + k)) for k in range(w)],
+            counts, [seeding.child_seed(seed, k) for k in range(w)], [max_agent_steps // w] * w)
+        taken = [part for part, n in zip(parts, counts) if n and part is not None]
+        if not taken:
+            return None
+        roll = Rollouts.concatenate(taken)
+        roll.complete = roll.complete and len(taken) == sum(1 for n in counts if n)
+        return roll
+
+    def _snapshot(self) -> BC:
+        """pi_hat_i alone (a BC agent with this one's weights), to send to the workers."""
+        policy = BC(self.config, seed=self.seed)
+        policy.observation_space, policy.action_space = self.observation_space, self.action_space
+        policy._build()
+        policy.net.load_state_dict(self.net.state_dict())
+        return policy
 
     def _reserve(self, env: Any) -> int:
         """Agent-steps kept back for the selection rollouts of the policy a round trains: a full
@@ -207,7 +263,7 @@ class DAgger(BC):
             need = int(np.ceil(1.5 * self._episode_steps))
         return self.config.selection_episodes * need
 
-    def _mixture(self, beta: float, rng: np.random.Generator):
+    def _mixture(self, beta: float, rng: np.random.Generator):  # one worker: in this process
         """pi_i: per vehicle and step the expert's label with probability beta, else pi_hat's."""
         def act(obs, labels):
             mine = self.act(obs)
@@ -257,3 +313,18 @@ class DAgger(BC):
         del self._data, self._val
         self.extra.update(round_agreement=agreement, round_on_policy_error=on_policy,
                           best_round=best + 1, selected_by=rule)
+
+
+class MixtureActor:
+    """pi_i for a worker process: a copy of pi_hat_i, the expert's label with probability beta
+    per vehicle and step, and a noise stream of its own."""
+
+    def __init__(self, policy: BC, beta: float, seed: int):
+        self.policy, self.beta, self.rng = policy, beta, np.random.default_rng(seed)
+
+    def reset(self) -> None:
+        self.policy.reset()
+
+    def __call__(self, obs, labels):
+        mine = self.policy.act(obs)
+        return {a: labels[a] if self.rng.random() < self.beta else mine[a] for a in obs}

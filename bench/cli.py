@@ -506,16 +506,19 @@ def cmd_perf_grid(args: argparse.Namespace) -> Output:
 def cmd_perf_train(args: argparse.Namespace) -> Output:
     from roadmimic import agents
     from roadmimic.bench import training
-    from roadmimic.bench.perf import measure_train, samples_in_parallel
+    from roadmimic.bench.perf import measure_train, parallel_settings
 
     sampling = [m for m, cls in agents.METHODS.items() if hasattr(cls, "sampling_only")]
     if args.method not in sampling:
         raise UsageError(Problem(f"perf train measures the methods that sample the env: "
                                  f"{', '.join(sampling)} (got {args.method!r})", where="METHOD"))
-    if args.workers != [1] or args.envs_per_worker != 1:
-        if not samples_in_parallel(agents.METHODS[args.method]):
-            raise UsageError(Problem(f"{args.method} samples in one process: it takes neither "
-                                     "--workers nor --envs-per-worker", where="--workers"))
+    takes = parallel_settings(agents.METHODS[args.method])
+    for flag, given, default in (("workers", args.workers, [1]),
+                                 ("envs_per_worker", args.envs_per_worker, 1)):
+        if given != default and flag not in takes:
+            raise UsageError(Problem(f"{args.method} runs one env per worker: it takes no "
+                                     f"--{flag.replace('_', '-')}",
+                                     where=f"--{flag.replace('_', '-')}"))
     scenario = envs.load_scenario(args.name)
     with _given_as("settings"):
         settings = training.parse_assignments(args.set)

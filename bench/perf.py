@@ -287,9 +287,13 @@ def measure_grid(suite_name: str, *, executor: str = "local", workers: list[int]
 # --- training against sampling ----------------------------------------------------------------
 
 
-def samples_in_parallel(cls: type) -> bool:
-    """Does the method sample through the parallel sampler (``workers``, ``envs_per_worker``)?"""
-    return "workers" in {f.name for f in dataclasses.fields(cls.Config)}
+PARALLEL_SETTINGS = ("workers", "envs_per_worker")
+
+
+def parallel_settings(cls: type) -> set[str]:
+    """Which of ``workers`` and ``envs_per_worker`` the method takes (DAgger: one env per
+    worker, so only ``workers``)."""
+    return set(PARALLEL_SETTINGS) & {f.name for f in dataclasses.fields(cls.Config)}
 
 
 def measure_train(method: str, name: str, *, workers: list[int] = (1,), envs_per_worker: int = 1,
@@ -318,8 +322,8 @@ def measure_train(method: str, name: str, *, workers: list[int] = (1,), envs_per
         cls = agents.resolve_method(method)
         for count in workers:
             chosen = dict(settings or {})
-            if samples_in_parallel(cls):  # DAgger samples in one process: no such settings
-                chosen.update(workers=count, envs_per_worker=envs_per_worker)
+            chosen.update({k: v for k, v in zip(PARALLEL_SETTINGS, (count, envs_per_worker))
+                           if k in parallel_settings(cls)})
             config = method_settings(method, chosen)
 
             def task() -> Any:

@@ -79,7 +79,8 @@ def test_perf_train_reports_sampling_against_training(short_scenario, capsys):
 
 @pytest.mark.parametrize("argv,message", [
     (["perf", "train", "bc", "ring"], "perf train measures the methods that sample the env"),
-    (["perf", "train", "dagger", "ring", "--workers", "1,2"], "dagger samples in one process"),
+    (["perf", "train", "dagger", "ring", "--envs-per-worker", "2"],
+     "dagger runs one env per worker: it takes no --envs-per-worker"),
     (["demos", "generate", "ring", "--episodes", "1", "--seed", "0", "--out", "x",
       "--workers", "0"], "--workers must be in [1, 256], got 0"),
     (["perf", "sample", "ring", "--workers", "1,two"], "--workers must be whole numbers"),
@@ -89,3 +90,43 @@ def test_bad_worker_and_engine_options_are_one_line_usage_errors(argv, message, 
     assert main(argv) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and message in err[0] and "Traceback" not in err[0]
+
+
+def _weights(agent) -> list:
+    return [v.numpy().copy() for v in agent.net.state_dict().values()]
+
+
+def test_dagger_rolls_out_in_two_workers_deterministically_within_budget():
+    """DAgger's episodes spread over two processes: it still solves CartPole, counts a query per
+    labelled state within the budget, and the same seed trains the same weights."""
+    from roadmimic.agents import make_agent
+    from roadmimic.agents.api import Budget
+    from tests.helpers import cartpole_task, mean_return
+
+    settings = {"rounds": 4, "episodes_per_round": 2, "workers": 2}
+    trained = [make_agent("dagger", seed=0, **settings).train(
+        cartpole_task(budget=Budget(env_steps=6000, expert_queries=6000))) for _ in range(2)]
+    one = trained[0]
+    assert 0 < one.usage.expert_queries == one.usage.env_steps <= 6000
+    assert all((a == b).all() for a, b in zip(_weights(one), _weights(trained[1])))
+    assert mean_return(one) >= 400
+
+
+def test_dagger_with_workers_scores_its_rounds_on_traffic(short_scenario):
+    """On the SUMO ring (physical-unit mistakes, a budget cut mid-round): each worker's env labels
+    its own states and the rounds' own-rollout errors are scored."""
+    from roadmimic import envs
+    from roadmimic.agents import make_agent
+    from roadmimic.agents.api import Budget
+    from roadmimic.agents.tasks import scenario_task
+
+    scenario = short_scenario("ring", 10)
+    demos = datasets.load(datasets.generate(scenario, split="train", episodes=2, seed=0,
+                                            out=scenario.parent / "demos").path)
+    task = scenario_task(envs.load_scenario(scenario), demonstrations=demos, seed=0,
+                         budget=Budget(env_steps=700, expert_queries=700))
+    agent = make_agent("dagger", seed=0, rounds=6, episodes_per_round=2, epochs=2,
+                       hidden=(32, 32), workers=2).train(task)
+    assert 0 < agent.usage.env_steps == agent.usage.expert_queries <= 700
+    scored = [e for e in agent.extra["round_on_policy_error"] if e is not None]
+    assert scored and all(0 <= e <= 1 for e in scored)

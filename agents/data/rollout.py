@@ -40,6 +40,23 @@ class Rollouts:
     def agent_steps(self) -> int:
         return len(self.transitions)
 
+    @classmethod
+    def concatenate(cls, parts: list[Rollouts]) -> Rollouts:
+        """One rollout of several collected apart (a sampler's workers): trajectory ids and
+        episode indices made distinct, in the order given; complete if every part is."""
+        first_episode = np.cumsum([0] + [p.episodes for p in parts])
+        keys = [(int(e) + int(first_episode[i]), a) for i, p in enumerate(parts)
+                for e, a in p.keys]
+        labels = [p.labels for p in parts]
+        commands = [p.commands for p in parts]
+        return cls(Transitions.concatenate([p.transitions for p in parts]),
+                   np.concatenate(labels) if all(x is not None for x in labels) else None,
+                   [r for p in parts for r in p.returns], [e for p in parts for e in p.ends],
+                   [d for p in parts for d in p.distance], int(first_episode[-1]), keys,
+                   complete=all(p.complete for p in parts),
+                   commands=np.concatenate(commands) if all(c is not None for c in commands)
+                   else None)
+
     def absorbing(self, wrong: np.ndarray) -> list[np.ndarray]:
         """Per trajectory, the per-row indicators ``wrong`` (e.g. expert disagreement) by age,
         failure absorbing as in Ross & Bagnell's cost: a vehicle that crashed or left the road

@@ -40,6 +40,7 @@ from typing import Any
 
 import numpy as np
 
+from roadmimic.agents.data.rollout import NoStepsLeft, Rollouts, collect
 from roadmimic.envs import outputs, seeding
 
 # why a vehicle left, as small integers in the step result
@@ -226,6 +227,21 @@ class EnvGroup:
         arrays["log_prob"] = actor.log_prob(arrays["obs"], arrays["actions"])  # once, batched
         return Rows(arrays, finished_returns), self._live()
 
+    def episodes(self, actor: Any, episodes: int, seed: int, max_agent_steps: int
+                 ) -> Rollouts | None:
+        """``episodes`` whole episodes of this group's env (seeds from ``seed``), acting with
+        ``actor(obs, labels)`` (``actor.reset()`` at each episode's start) and the expert
+        labelling every state: ``rollout.collect``, where the env lives. ``None`` when
+        ``max_agent_steps`` allows not one step."""
+        if len(self.envs) != 1:
+            raise ValueError("episodes: one env per worker")
+        try:
+            return collect(self.envs[0], actor, episodes=episodes, seed=seed,
+                           oracle=self.oracles[0] if self.oracles else None,
+                           on_reset=actor.reset, max_agent_steps=max_agent_steps)
+        except NoStepsLeft:
+            return None
+
     def close(self) -> None:
         for env in self.envs:
             env.close()
@@ -284,6 +300,8 @@ def _worker(conn: multiprocessing.connection.Connection, make_env: Callable[[int
                     result = group.reset(payload)
                 elif command == "collect":
                     result = group.collect(*payload)
+                elif command == "episodes":
+                    result = group.episodes(*payload)
                 else:
                     result = group.step(payload)
             except BaseException:
@@ -425,6 +443,24 @@ class Sampler:
             a["successor"] = np.where(a["successor"] >= 0, a["successor"] + offsets[w], -1)
         return Rows({k: np.concatenate([p.arrays[k] for p in parts]) for k in parts[0].arrays},
                     [r for p in parts for r in p.finished_returns])
+
+    def episodes(self, actors: Sequence[Any], counts: Sequence[int], seeds: Sequence[int],
+                 max_agent_steps: Sequence[int]) -> list[Rollouts | None]:
+        """Whole episodes in every process at once (``EnvGroup.episodes``; one env per
+        worker): process ``w`` runs ``counts[w]`` episodes from ``seeds[w]`` within
+        ``max_agent_steps[w]``, acting with ``actors[w]`` (picklable). The parts, in worker
+        order; a process with no episodes to run gives ``None``."""
+        for w in range(1, self.workers):
+            if counts[w]:
+                self._send(w, ("episodes", (actors[w], counts[w], seeds[w], max_agent_steps[w])))
+        parts = [self._local.episodes(actors[0], counts[0], seeds[0], max_agent_steps[0])
+                 if counts[0] else None]
+        return parts + [self._receive(w) if counts[w] else None for w in range(1, self.workers)]
+
+    @property
+    def first_env(self) -> Any:
+        """The learner's first env (for what all envs share: spaces, codec, horizon)."""
+        return self._local.envs[0]
 
     @property
     def live_count(self) -> int:
