@@ -275,3 +275,18 @@ def test_render_and_raw_benchmark():
     raw = raw_benchmark(scenario.config(), scenario, steps=20, seed=0)
     assert raw["agent_steps"] == 20 * scenario.config()["controlled"]["count"]
     assert raw["seconds"] > 0
+
+
+def test_an_env_nobody_closed_removes_its_working_files_at_exit(tmp_path):
+    """SUMO's routes and the like go to a scratch directory; a script that never closes its env
+    leaves nothing there when it exits."""
+    import os
+    import subprocess
+    import sys
+
+    from roadmimic.envs.outputs import SCRATCH_ENV
+
+    script = "from roadmimic import envs\nenv = envs.make('ring')\nenv.reset(seed=0)\n"
+    subprocess.run([sys.executable, "-c", script], check=True, timeout=300,
+                   env={**os.environ, SCRATCH_ENV: str(tmp_path)})
+    assert list(tmp_path.iterdir()) == []

@@ -21,6 +21,7 @@ simulation subscription, and vehicle states from ``vehicle.getAllSubscriptionRes
 from __future__ import annotations
 
 import math
+import weakref
 from bisect import bisect_right
 from typing import Any
 
@@ -113,6 +114,8 @@ class SumoBackend(Backend):
                              v_top ** 2 / (2 * b_max) + v_top * self.policy_step + 20.0)
         # routes and the like; inside the grid's output directory when there is one
         self._tmp = outputs.scratch_dir("sumo")
+        # an env nobody closes still removes them: when it is collected, or at exit
+        self._release_tmp = weakref.finalize(self, outputs.release_scratch, self._tmp)
         self._started = False
         self._closed = False
         self._lane_cache: dict[str, tuple[list[float], list[float], int, int]] = {}
@@ -319,4 +322,4 @@ class SumoBackend(Backend):
             libsumo.close()
         self._started = False
         release_libsumo(self)
-        outputs.release_scratch(self._tmp)
+        self._release_tmp()
