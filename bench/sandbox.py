@@ -140,6 +140,8 @@ def _last_line(log: Path) -> str:
 def conformance(payload: dict[str, Any]) -> dict[str, Any]:
     """``check_agent`` on a scenario with two demonstration episodes and a small budget: needs
     honoured, valid actions, seeded determinism, save/load equivalence."""
+    import torch
+
     from roadmimic import agents
     from roadmimic.agents.api import Budget
     from roadmimic.agents.data import datasets
@@ -153,6 +155,9 @@ def conformance(payload: dict[str, Any]) -> dict[str, Any]:
     except InputError as err:
         raise InputError.of(err, "agent.settings") from None
     data = datasets.load(Path(payload["demos"]))
+    # one thread, as every run has (bench.runner): the check compares two trainings' weights bit
+    # for bit, and on a busy machine work split over threads need not add up the same way twice
+    torch.set_num_threads(1)
 
     def make_task():
         return scenario_task(payload["scenario"], demonstrations=data, seed=0,

@@ -36,14 +36,18 @@ def test_blocks_are_appended_scaled_in_a_fixed_order():
     assert not builder.build(_snapshot({}), ["ego"])[0][3:].any()
 
 
-@pytest.mark.parametrize("name", ["highway", "ring"])
-def test_options_off_change_neither_the_hash_nor_the_observation(name):
-    off = envs.load_scenario(name, observation={o: False for o in OBSERVATION_OPTIONS
-                                                if name == "ring" or o != "signals"})
-    assert off.hash == envs.load_scenario(name).hash
+@pytest.mark.parametrize("name, size", [("merge", 42), ("ring", 42), ("highway", 66)])
+def test_options_off_change_neither_the_hash_nor_the_observation(name, size):
+    """Naming an option that is off changes nothing (highway has lane_neighbours on: 24 more)."""
+    scenario = envs.load_scenario(name)
+    on = scenario.config()["observation"]
+    off = envs.load_scenario(name, observation={
+        o: False for o in OBSERVATION_OPTIONS
+        if not on.get(o) and (scenario.backend == "sumo" or o != "signals")})
+    assert off.hash == scenario.hash
     env = envs.make(off, seed=0)
     try:
-        assert env.observation_space("agent_0").shape == (42,)
+        assert env.observation_space("agent_0").shape == (size,)
     finally:
         env.close()
 
@@ -55,7 +59,8 @@ def test_options_off_change_neither_the_hash_nor_the_observation(name):
 def test_blocks_follow_the_default_observation_and_read_like_the_expert(name, options):
     """The same seed and actions: the first 42 values are the default observation, unchanged
     (the queries change nothing), and the own leader's gap is the kinematic record's."""
-    plain, rich = envs.make(name, seed=0), None
+    plain = envs.make(envs.load_scenario(name, observation={o: False for o in options}), seed=0)
+    rich = None
     try:
         obs, _ = plain.reset(seed=3)
         expert = envs.expert_for(plain)

@@ -214,18 +214,23 @@ def test_scenario_readme_field_reference_is_current():
     assert block == schema_markdown(), "run scripts/schema-doc"
 
 
-def test_accel_lane_scenarios_share_spaces_across_simulators():
-    """A policy trained on one simulator can be run on the other: same observation and action
-    spaces for every accel_lane scenario of the suite."""
+@pytest.mark.parametrize("sensors", [{}, {"lane_neighbours": True}])
+def test_accel_lane_scenarios_share_spaces_across_simulators(sensors):
+    """A policy trained on one simulator can be run on the other: with the same observation
+    options (a transfer keeps the policy's: bench.suites.transfer_scenario), the same
+    observation and action spaces for every accel_lane scenario of the suite."""
     from roadmimic.envs.actions import ActionCodec
     from roadmimic.envs.observation import ObservationBuilder
+    from roadmimic.envs.scenario import OBSERVATION_OPTIONS
 
     spaces = {}
     for s in envs.iter_scenarios():
         if s.action_mode == "accel_lane":
             cfg = s.config("train")
             codec = ActionCodec(cfg["action"])
-            observer = ObservationBuilder(cfg["observation"], codec.accel_range)
+            observation = {**cfg["observation"], **dict.fromkeys(OBSERVATION_OPTIONS, False),
+                           **sensors}
+            observer = ObservationBuilder(observation, codec.accel_range)
             spaces[s.name] = (observer.space, codec.space, observer.feature_names())
     assert {"highway", "ring"} <= set(spaces)
     first = next(iter(spaces.values()))
