@@ -153,16 +153,21 @@ def test_rollouts_follow_each_vehicle(short_scenario, workers):
     assert set(second.traj) - set(first.traj)  # ... and new vehicles start new ones
 
 
-def test_gae_bootstraps_truncations_and_not_terminations():
-    """Two vehicles: A runs 3 steps and is truncated (time limit), B runs 2 and crashes."""
+def _two_vehicles() -> ppo.Rollout:
+    """A runs 3 steps and is truncated (time limit), B runs 2 and crashes."""
     n = 5  # rows: A0 B0 A1 B1 A2
-    roll = ppo.Rollout(
+    return ppo.Rollout(
         obs=np.zeros((n, 1), np.float32), actions=np.zeros(n, np.int64),
         executed=np.zeros(n, np.int64), next_obs=np.zeros((n, 1), np.float32),
         env_reward=np.zeros(n), terminated=np.array([0, 0, 0, 1, 0], bool),
         truncated=np.array([0, 0, 0, 0, 1], bool), failed=np.array([0, 0, 0, 1, 0], bool),
         successor=np.array([2, 3, 4, -1, -1]), traj=np.array([0, 1, 0, 1, 0]),
         step=np.array([0, 0, 1, 1, 2]))
+
+
+def test_gae_bootstraps_truncations_and_not_terminations():
+    """Two vehicles: A runs 3 steps and is truncated (time limit), B runs 2 and crashes."""
+    roll = _two_vehicles()
     rewards = np.array([1.0, 2.0, 1.0, 2.0, 1.0])
     values = np.array([0.5, 0.4, 0.6, 0.3, 0.7])
     next_values = np.array([0.6, 0.3, 0.7, 9.0, 0.8])  # B1's is never used: it terminated
@@ -181,14 +186,7 @@ def test_reward_scale_divides_by_the_rms_of_the_returns_never_shifts():
     scale is their running root mean square over every rollout so far."""
     from roadmimic.agents.rl import RunningScale
 
-    n = 5  # rows: A0 B0 A1 B1 A2
-    roll = ppo.Rollout(
-        obs=np.zeros((n, 1), np.float32), actions=np.zeros(n, np.int64),
-        executed=np.zeros(n, np.int64), next_obs=np.zeros((n, 1), np.float32),
-        env_reward=np.zeros(n), terminated=np.array([0, 0, 0, 1, 0], bool),
-        truncated=np.array([0, 0, 0, 0, 1], bool), failed=np.array([0, 0, 0, 1, 0], bool),
-        successor=np.array([2, 3, 4, -1, -1]), traj=np.array([0, 1, 0, 1, 0]),
-        step=np.array([0, 0, 1, 1, 2]))
+    roll = _two_vehicles()
     g = 0.5
     returns = ppo.discounted_returns(roll, np.array([1.0, 2.0, 1.0, 2.0, 1.0]), g)
     assert np.allclose(returns, [1 + g + g * g, 2 + 2 * g, 1 + g, 2, 1])
