@@ -294,7 +294,7 @@ def result_path(out: Path, spec: RunSpec) -> Path:
 def finished(path: Path, spec: RunSpec, scenario_hash: str) -> bool:
     """A complete result for this run (atomic writes mean a file is whole or absent; a file
     from another spec — other settings, seeds or budget —, of another version of the scenario,
-    or of a built-in method whose defaults have changed since is not this run's)."""
+    or of another version or other defaults of a built-in method is not this run's)."""
     try:
         data = results.load_run(path)
     except InputError:
@@ -312,8 +312,11 @@ def _same_method(data: dict[str, Any], spec: RunSpec) -> bool:
     if spec.agent not in agents.METHODS:
         return True
     method = agents.METHODS[spec.agent]
-    today = json.loads(json.dumps(dataclasses.asdict(
-        training.method_settings(method, dict(spec.settings)))))
+    try:
+        today = json.loads(json.dumps(dataclasses.asdict(
+            training.method_settings(method, dict(spec.settings)))))
+    except InputError:  # a setting the method no longer has: the run cannot be this one
+        return False
     recorded = data.get("config") or {}
     return (data.get("method_version", 1) == method.version
             and all(recorded[k] == v for k, v in today.items() if k in recorded))
