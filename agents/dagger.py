@@ -157,27 +157,19 @@ class DAgger(BC):
 
     def sampling_only(self, task: Task, agent_steps: int) -> tuple[int, float]:
         """Roll out the untrained policy alone with the expert labelling every state, as a
-        round does, learning nothing: (agent-steps taken, seconds) (``roadmimic perf
-        train``)."""
+        round does (one episode per worker at a time), learning nothing, within the task's
+        budget: (agent-steps taken, seconds) (``roadmimic perf train``)."""
         self.observation_space, self.action_space = task.observation_space, task.action_space
         self._build()
-        rng, workers = task.rng, self.config.workers
+        self.timing, self._episode_steps = {"sampling": 0.0}, 0
         env, oracle = self._open(task)
         taken, start = 0, time.perf_counter()
         try:
             while taken < agent_steps:
-                if workers > 1:
-                    roll = self._rollout_in_workers(self._sampler, 0.0, workers,
-                                                    seeding.draw(rng), agent_steps - taken)
-                    if roll is None:
-                        break
-                else:
-                    roll = collect(env, self._mixture(0.0, rng), episodes=1,
-                                   seed=seeding.draw(rng), oracle=oracle, on_reset=self.reset,
-                                   max_agent_steps=agent_steps - taken)
+                roll = self._rollout(task, env, oracle, 0.0, self.config.workers, task.rng, 0)
+                if roll is None:
+                    break
                 taken += roll.agent_steps
-        except NoStepsLeft:
-            pass
         finally:
             self._close()
         return taken, time.perf_counter() - start
@@ -235,7 +227,7 @@ class DAgger(BC):
         parts = sampler.episodes(
             [MixtureActor(policy, beta, seeding.child_seed(seed, w + k)) for k in range(w)],
             counts, [seeding.child_seed(seed, k) for k in range(w)], [max_agent_steps // w] * w)
-        taken = [part for part, n in zip(parts, counts) if n and part is not None]
+        taken = [part for part in parts if part is not None]  # None: no episodes, or no room
         if not taken:
             return None
         roll = Rollouts.concatenate(taken)

@@ -299,13 +299,11 @@ def advantages(rollout: Rollout, rewards: np.ndarray, values: np.ndarray,
 
 def discounted_returns(rollout: Rollout, rewards: np.ndarray, gamma: float) -> np.ndarray:
     """sum_k gamma^k r_{t+k} along each trajectory, up to where it ends in the rollout (no
-    bootstrap): the returns whose scale ``reward_scale`` divides by."""
-    out = np.array(rewards, np.float64)
-    succ = rollout.successor
-    for i in range(len(rollout) - 1, -1, -1):  # successors are later rows
-        if succ[i] >= 0:
-            out[i] += gamma * out[succ[i]]
-    return out
+    bootstrap): the returns whose scale ``reward_scale`` divides by. GAE with lambda = 1 and
+    no values is exactly that sum."""
+    zeros = np.zeros(len(rollout))
+    return advantages(rollout, np.asarray(rewards, np.float64), zeros, zeros, gamma=gamma,
+                      lam=1.0)[0]
 
 
 @dataclasses.dataclass
