@@ -389,10 +389,13 @@ def cmd_demos_export(args: argparse.Namespace) -> Output:
     from roadmimic.agents.data import export
 
     done = export.export(Path(args.dir), Path(args.out), format=args.format, force=args.force)
+    read = (f"MINARI_DATASETS_PATH={args.out} and minari.load_dataset({done['dataset_id']!r})"
+            if args.format == "minari" else
+            f"imitation.data.serialize.load_with_rewards({args.out!r})")
     return Output({"out": args.out, **done},
-                  [f"{args.out}: {done['dataset_id']}, {done['episodes']} episodes (one per agent "
-                   f"trajectory), {done['steps']} steps; read it with MINARI_DATASETS_PATH="
-                   f"{args.out} and minari.load_dataset({done['dataset_id']!r})"])
+                  [f"{args.out}: {done['dataset_id']} as {args.format}, {done['episodes']} "
+                   f"trajectories (one per agent trajectory), {done['steps']} steps; read it with "
+                   f"{read}"])
 
 
 # --- performance -------------------------------------------------------------------------------
@@ -830,9 +833,12 @@ def _add_demos(top: Any) -> None:
                    help="highway-env engine (default: the scenario's, fast)")
     _json_option(p)
     p.set_defaults(func=cmd_demos_generate)
-    p = sub.add_parser("export", help="write a dataset in another library's format (Minari)")
+    p = sub.add_parser("export", help="write a dataset in another library's format (Minari, "
+                       "imitation)")
     p.add_argument("dir", metavar="DIR")
-    p.add_argument("--format", choices=("minari",), default="minari")
+    p.add_argument("--format", choices=("minari", "imitation"), default="minari",
+                   help="minari: a Minari dataset; imitation: imitation's trajectory format "
+                        "(imitation.data.serialize.load reads it)")
     _out_option(p, metavar="OUT_DIR")
     _force_option(p, "export")
     _json_option(p)

@@ -49,7 +49,7 @@ MARKERS: dict[str, tuple[str, dict[str, object]]] = {
     "dataset": ("metadata.json", {"kind": "roadmimic.demonstrations"}),
     "policy": ("config.json", {"method": None, "observation_space": None, "action_space": None}),
     "board": ("results.json", {"suite": None, "ranks": None, "methods": None}),
-    "minari export": ("roadmimic-export.json", {"kind": "roadmimic.minari"}),
+    "export": ("roadmimic-export.json", {"kind": None}),  # any format of agents/data/export.py
 }
 
 

@@ -1,15 +1,23 @@
-"""Demonstrations out to the formats other libraries read.
+"""Demonstrations out to the formats other libraries read, one trajectory per agent trajectory
+— the rows of one vehicle in one episode, in step order, its observations with the final
+``next_obs`` appended (T + 1 observations for T actions, as both libraries store them).
 
-``minari``: a `Minari <https://minari.farama.org>`_ dataset (arrow format), one Minari episode per
-agent trajectory — the rows of one vehicle in one episode, in step order, its observations with
-the final ``next_obs`` appended (Minari stores T + 1 observations for T actions), actions,
-rewards, terminations and truncations. The dataset id is ``roadmimic/SCENARIO-SPLIT-POLICY-v0``;
-its description names the scenario, hash, split, policy and seed, and the whole source
-``metadata.json`` is kept beside it in ``roadmimic-export.json`` (the directory's marker, so
-``force`` replaces only an earlier export). Read it with ``MINARI_DATASETS_PATH=OUT`` and
-``minari.load_dataset(ID)``.
+``minari``: a `Minari <https://minari.farama.org>`_ dataset (arrow format) with actions, rewards,
+terminations and truncations. The dataset id is ``roadmimic/SCENARIO-SPLIT-POLICY-v0``; its
+description names the scenario, hash, split, policy and seed. Read it with
+``MINARI_DATASETS_PATH=OUT`` and ``minari.load_dataset(ID)``.
+
+``imitation``: the `imitation <https://imitation.readthedocs.io>`_ library's trajectory format,
+what ``imitation.data.serialize.save`` writes — a HuggingFace ``datasets`` directory, one row per
+trajectory with ``obs``, ``acts``, ``infos`` (JSON strings, as imitation stores them), ``terminal``
+and ``rews``. ``terminal`` is true when the vehicle's episode ended (a crash, leaving, or the time
+limit); the last step's info says which (``terminated``, ``truncated``). Read it with
+``imitation.data.serialize.load_with_rewards(OUT)``; writing it needs the ``datasets`` package,
+which imitation brings (``pip install roadmimic[imitation]`` without it).
+
+Both keep the whole source ``metadata.json`` beside the data in ``roadmimic-export.json``, the
+directory's marker, so ``force`` replaces only an earlier export.
 """
-
 from __future__ import annotations
 
 import contextlib
@@ -17,7 +25,7 @@ import json
 import os
 import warnings
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 from gymnasium import spaces as gym_spaces
@@ -28,8 +36,18 @@ from roadmimic.agents.data.transitions import Transitions
 from roadmimic.envs import outputs
 from roadmimic.envs.userinput import Problem
 
-FORMATS = ("minari",)
+FORMATS = ("minari", "imitation")
 MARKER = "roadmimic-export.json"
+
+
+class Trajectory(NamedTuple):
+    """One vehicle's trajectory in one episode: ``obs`` has one row more than ``actions``."""
+
+    obs: np.ndarray
+    actions: np.ndarray
+    rewards: np.ndarray
+    terminations: np.ndarray
+    truncations: np.ndarray
 
 
 def export(path: Path, out: Path, *, format: str = "minari", force: bool = False
@@ -40,61 +58,67 @@ def export(path: Path, out: Path, *, format: str = "minari", force: bool = False
         raise datasets.DatasetError(Problem(
             f"unknown format {format!r} (known: {', '.join(FORMATS)})", "format"))
     path, out = Path(path), Path(out)
-    outputs.check_output(out, kind="minari export", force=force, inputs=[path])
+    outputs.check_output(out, kind="export", force=force, inputs=[path])
+    if format == "imitation":
+        _require_datasets()
     meta = datasets.check(path)
     loaded = datasets.load(path)
     demos = Transitions.from_demonstrations(loaded)
-    obs_space = gym_spaces.Box(meta["spaces"]["observation"]["low"],
-                               meta["spaces"]["observation"]["high"],
-                               shape=tuple(meta["spaces"]["observation"]["shape"]),
-                               dtype=np.float32)
     act_space = space_from_json(meta["spaces"]["action"], "spaces.action")
-    buffers = _episodes(demos, loaded.rewards, loaded.truncated, act_space)
+    trajectories = _trajectories(demos, loaded.rewards, loaded.truncated, act_space)
     info = meta["scenario"]
     dataset_id = f"roadmimic/{info['name']}-{meta['split']}-{meta['policy']}-v0"
     with outputs.replacing(out, directory=True) as tmp:
-        _write_minari(tmp, dataset_id, buffers, obs_space, act_space, (
-            f"roadmimic demonstrations of scenario {info['name']} (hash {info['hash']}), split "
-            f"{meta['split']}, driven by {meta['policy']}, dataset seed {meta['seed']}; one "
-            f"episode per agent trajectory. Source metadata: {MARKER}."))
-        (tmp / MARKER).write_text(json.dumps({"kind": "roadmimic.minari",
+        if format == "minari":
+            obs_space = gym_spaces.Box(meta["spaces"]["observation"]["low"],
+                                       meta["spaces"]["observation"]["high"],
+                                       shape=tuple(meta["spaces"]["observation"]["shape"]),
+                                       dtype=np.float32)
+            _write_minari(tmp, dataset_id, trajectories, obs_space, act_space, (
+                f"roadmimic demonstrations of scenario {info['name']} (hash {info['hash']}), "
+                f"split {meta['split']}, driven by {meta['policy']}, dataset seed "
+                f"{meta['seed']}; one episode per agent trajectory. Source metadata: {MARKER}."))
+        else:
+            _write_imitation(tmp, trajectories)
+        (tmp / MARKER).write_text(json.dumps({"kind": f"roadmimic.{format}",
                                               "dataset_id": dataset_id, "source": meta},
                                              indent=2, sort_keys=True) + "\n")
-    return {"dataset_id": dataset_id, "episodes": len(buffers), "steps": len(demos)}
+    return {"dataset_id": dataset_id, "format": format, "episodes": len(trajectories),
+            "steps": len(demos)}
 
 
-def _episodes(demos: Transitions, rewards: np.ndarray, truncated: np.ndarray,
-              act_space: gym_spaces.Space) -> list[Any]:
-    """One Minari ``EpisodeBuffer`` per agent trajectory (``Transitions.traj``), in order."""
-    from minari.data_collector import EpisodeBuffer
-
+def _trajectories(demos: Transitions, rewards: np.ndarray, truncated: np.ndarray,
+                  act_space: gym_spaces.Space) -> list[Trajectory]:
+    """One ``Trajectory`` per agent trajectory (``Transitions.traj``), in order."""
     out = []
     order = np.lexsort((demos.step, demos.traj))
     bounds = np.flatnonzero(np.diff(demos.traj[order])) + 1
-    for number, rows in enumerate(np.split(order, bounds)):
+    for rows in np.split(order, bounds):
         if not len(rows):
             continue
-        obs = np.concatenate([demos.obs[rows], demos.next_obs[rows[-1:]]])
-        actions = demos.actions[rows]
-        actions = actions.astype(np.float32 if isinstance(act_space, gym_spaces.Box)
-                                 else np.int64)
-        ended = demos.done[rows] | truncated[rows]
+        actions = demos.actions[rows].astype(
+            np.float32 if isinstance(act_space, gym_spaces.Box) else np.int64)
         trunc = truncated[rows].copy()
-        if not ended[-1]:  # an agent the dataset left without an end: its data stops there
-            trunc[-1] = True
-        out.append(EpisodeBuffer(id=number, observations=list(obs), actions=list(actions),
-                                 rewards=[float(r) for r in rewards[rows]],
-                                 terminations=[bool(t) for t in demos.done[rows]],
-                                 truncations=[bool(t) for t in trunc]))
+        if not (demos.done[rows[-1]] or trunc[-1]):
+            trunc[-1] = True  # an agent the dataset left without an end: its data stops there
+        out.append(Trajectory(np.concatenate([demos.obs[rows], demos.next_obs[rows[-1:]]]),
+                              actions, rewards[rows].astype(np.float64),
+                              demos.done[rows].astype(bool), trunc.astype(bool)))
     return out
 
 
-def _write_minari(root: Path, dataset_id: str, buffers: list[Any], obs_space: Any,
+def _write_minari(root: Path, dataset_id: str, trajectories: list[Trajectory], obs_space: Any,
                   act_space: Any, description: str) -> None:
     """``minari.create_dataset_from_buffers`` into ``root``: Minari writes under
     ``MINARI_DATASETS_PATH``, set for the call and restored after."""
     import minari
+    from minari.data_collector import EpisodeBuffer
 
+    buffers = [EpisodeBuffer(id=number, observations=list(t.obs), actions=list(t.actions),
+                             rewards=[float(r) for r in t.rewards],
+                             terminations=[bool(x) for x in t.terminations],
+                             truncations=[bool(x) for x in t.truncations])
+               for number, t in enumerate(trajectories)]
     before = os.environ.get("MINARI_DATASETS_PATH")
     os.environ["MINARI_DATASETS_PATH"] = str(Path(root).resolve())
     try:
@@ -110,3 +134,36 @@ def _write_minari(root: Path, dataset_id: str, buffers: list[Any], obs_space: An
             os.environ.pop("MINARI_DATASETS_PATH", None)
         else:
             os.environ["MINARI_DATASETS_PATH"] = before
+
+
+def _require_datasets() -> None:
+    try:
+        import datasets as _  # noqa: F401
+    except ImportError:
+        raise datasets.DatasetError(Problem(
+            "format 'imitation' is written with the `datasets` package, which is not installed "
+            "(imitation brings it; or pip install 'roadmimic[imitation]')", "format")) from None
+
+
+def _write_imitation(root: Path, trajectories: list[Trajectory]) -> None:
+    """The layout of imitation 1.0's ``huggingface_utils.trajectories_to_dict``, saved as
+    ``serialize.save`` does (``Dataset.save_to_disk``)."""
+    import datasets as hf
+
+    def info(t: Trajectory, i: int) -> str:
+        last = i == len(t.actions) - 1
+        return json.dumps({"terminated": bool(t.terminations[i]),
+                           "truncated": bool(t.truncations[i])} if last else {})
+
+    table = {"obs": [t.obs for t in trajectories],
+             "acts": [t.actions for t in trajectories],
+             "infos": [[info(t, i) for i in range(len(t.actions))] for t in trajectories],
+             "terminal": [bool(t.terminations[-1] or t.truncations[-1]) for t in trajectories],
+             "rews": [t.rewards for t in trajectories]}
+    bars = hf.is_progress_bar_enabled()
+    hf.disable_progress_bars()
+    try:
+        hf.Dataset.from_dict(table).save_to_disk(str(root))
+    finally:
+        if bars:
+            hf.enable_progress_bars()
