@@ -389,6 +389,11 @@ def cmd_demos_export(args: argparse.Namespace) -> Output:
     from roadmimic.agents.data import export
 
     done = export.export(Path(args.dir), Path(args.out), format=args.format, force=args.force)
+    if args.format == "highd":
+        return Output({"out": args.out, **done},
+                      [f"{args.out}: {done['recordings']} highD recordings (NN_tracks.csv, "
+                       f"NN_recordingMeta.csv), {done['vehicles']} vehicles; `roadmimic demos "
+                       "import` reads them"])
     read = (f"MINARI_DATASETS_PATH={args.out} and minari.load_dataset({done['dataset_id']!r})"
             if args.format == "minari" else
             f"imitation.data.serialize.load_with_rewards({args.out!r})")
@@ -396,6 +401,17 @@ def cmd_demos_export(args: argparse.Namespace) -> Output:
                   [f"{args.out}: {done['dataset_id']} as {args.format}, {done['episodes']} "
                    f"trajectories (one per agent trajectory), {done['steps']} steps; read it with "
                    f"{read}"])
+
+
+def cmd_demos_import(args: argparse.Namespace) -> Output:
+    from roadmimic.agents.data import tracks
+
+    done = tracks.read([Path(f) for f in args.tracks], args.scenario, split=args.split,
+                       out=Path(args.out), force=args.force)
+    return Output({"out": args.out, **done},
+                  [f"{args.out}: {args.scenario}/{args.split} from {done['episodes']} recordings, "
+                   f"{done['transitions']} transitions of {done['agents']} vehicles (actions "
+                   "inferred from the kinematics)"])
 
 
 # --- performance -------------------------------------------------------------------------------
@@ -836,13 +852,25 @@ def _add_demos(top: Any) -> None:
     p = sub.add_parser("export", help="write a dataset in another library's format (Minari, "
                        "imitation)")
     p.add_argument("dir", metavar="DIR")
-    p.add_argument("--format", choices=("minari", "imitation"), default="minari",
+    p.add_argument("--format", choices=("minari", "imitation", "highd"), default="minari",
                    help="minari: a Minari dataset; imitation: imitation's trajectory format "
-                        "(imitation.data.serialize.load reads it)")
+                        "(imitation.data.serialize.load reads it); highd: every vehicle's "
+                        "track as highD recordings (demos import reads them)")
     _out_option(p, metavar="OUT_DIR")
     _force_option(p, "export")
     _json_option(p)
     p.set_defaults(func=cmd_demos_export)
+    p = sub.add_parser("import", help="a dataset from highD-layout vehicle tracks, actions "
+                       "inferred from the kinematics")
+    p.add_argument("tracks", nargs="+", metavar="NN_tracks.csv",
+                   help="recordings, each with its NN_recordingMeta.csv beside it")
+    p.add_argument("--scenario", required=True, metavar="NAME",
+                   help="a straight highway-env scenario whose observations to build")
+    p.add_argument("--split", default="train")
+    _out_option(p, metavar="OUT_DIR")
+    _force_option(p, "dataset")
+    _json_option(p)
+    p.set_defaults(func=cmd_demos_import)
     p = sub.add_parser("check", help="verify datasets (checksums, schema, counts, values)")
     p.add_argument("dirs", nargs="+", metavar="DIR")
     _episodes_option(p, name="--relabel")

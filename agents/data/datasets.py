@@ -88,7 +88,8 @@ METADATA: dict[str, Field] = {
                              choices=envs.scenario.ACTION_MODES),
     }),
     "split": name_field("split", required=True),
-    "policy": Field(str, "who drove", required=True, choices=tuple(DRIVERS)),
+    "policy": Field(str, "who drove (tracks: imported, agents/data/tracks.py)", required=True,
+                    choices=(*DRIVERS, "tracks")),
     "seed": Field(int, "dataset seed", required=True, min=0, max=seeding.SEED_LIMIT),
     "episode_seeds": Field(list, "env seed per episode", required=True,
                            items=Field(int, min=0, max=seeding.SEED_LIMIT, required=True)),
@@ -179,17 +180,23 @@ class _Episode:
 class _Sampler:
     """An env and a policy that roll out episodes, in this process or in a worker."""
 
-    def __init__(self, scenario_name: str | Path, split: str, policy: str,
+    def __init__(self, scenario: str | Path | envs.Scenario, split: str, policy: str,
                  overrides: dict[str, Any]):
-        self.env = envs.make(envs.load_scenario(scenario_name, **overrides), split=split)
+        if not isinstance(scenario, envs.Scenario):
+            scenario = envs.load_scenario(scenario, **overrides)
+        self.env = envs.make(scenario, split=split)
         self.policy = policy
         self.schema = _arrow_schema(self.env.observer.size, self.env.scenario.action_mode)
 
-    def episode(self, task: tuple[int, int, int]) -> _Episode:
+    def episode(self, task: tuple[int, int, int],
+                watch: Callable[[envs.RoadmimicEnv], None] | None = None) -> _Episode:
+        """One episode; ``watch(env)`` sees the env after the reset and after every step."""
         ep, episode_seed, driver_seed = task
         env = self.env
         driver = DRIVERS[self.policy](env, seed=driver_seed)
         obs, infos = env.reset(seed=episode_seed)
+        if watch:
+            watch(env)
         rows: list[dict[str, Any]] = []
         speeds: list[float] = []
         ends: list[str] = []
@@ -215,6 +222,8 @@ class _Sampler:
             seen.update(env.agents)
             obs, infos = next_obs, next_infos
             step += 1
+            if watch:
+                watch(env)
         queries = driver.expert.queries if self.policy == "expert" else 0
         return _Episode(_episode_table(rows, self.schema), speeds, ends, len(seen), queries)
 
@@ -267,7 +276,6 @@ def generate(scenario_name: str | Path, *, split: str, episodes: int, seed: int,
     env = sampler.env
     seeds = seeding.dataset_episode_seeds(seed, episodes)
     tasks = [(ep, seeds[ep], seeding.dataset_driver_seed(seed, ep)) for ep in range(episodes)]
-    obs_size = env.observer.size
     schema = sampler.schema
     counts = {"episodes": 0, "transitions": 0, "agents": 0, "expert_queries": 0}
     ends: dict[str, int] = {}
@@ -302,38 +310,16 @@ def generate(scenario_name: str | Path, *, split: str, episodes: int, seed: int,
             if pool is not None:
                 pool.close()
                 pool.join()
-            files = {DATA_FILE: {"sha256": _sha256(tmp / DATA_FILE),
-                                 "bytes": (tmp / DATA_FILE).stat().st_size}}
-            meta = {
-                "schema_version": SCHEMA_VERSION,
-                "kind": "roadmimic.demonstrations",
-                "scenario": {"name": scenario.name, "hash": scenario.hash,
-                             "file": str(scenario.file), "yaml": scenario.text,
-                             "version": scenario.splits[split]["version"],
-                             "backend": scenario.backend, "action_mode": scenario.action_mode},
-                "split": split,
-                "policy": policy,
-                "seed": seed,
-                "episode_seeds": seeds,
-                "counts": counts,
-                "spaces": {"observation": {"shape": [obs_size],
-                                           "low": float(env.observer.space.low[0]),
-                                           "high": float(env.observer.space.high[0]),
-                                           "features": env.observer.feature_names()},
-                           "action": space_to_json(env.codec.space)},
-                "summary": {
-                    "ends": dict(sorted(ends.items())),
-                    "collision_rate": ends.get("collision", 0) / max(counts["agents"], 1),
-                    "off_road_rate": ends.get("off_road", 0) / max(counts["agents"], 1),
-                    "mean_speed": speed_sum / max(counts["transitions"], 1),
-                },
-                "packages": package_versions(),
-                "files": files,
+            summary = {
+                "ends": dict(sorted(ends.items())),
+                "collision_rate": ends.get("collision", 0) / max(counts["agents"], 1),
+                "off_road_rate": ends.get("off_road", 0) / max(counts["agents"], 1),
+                "mean_speed": speed_sum / max(counts["transitions"], 1),
             }
             if max_failure is not None and policy == "expert":
-                _refuse_failing_expert(scenario, split, meta["summary"], counts, max_failure)
-            (tmp / META_FILE).write_text(json.dumps(meta, indent=2, sort_keys=True,
-                                                    allow_nan=False) + "\n")
+                _refuse_failing_expert(scenario, split, summary, counts, max_failure)
+            meta = _write_metadata(tmp, scenario, split, policy, seed, seeds, counts, summary,
+                                   env.observer, env.codec)
     except BaseException:
         if pool is not None:
             pool.terminate()
@@ -343,6 +329,55 @@ def generate(scenario_name: str | Path, *, split: str, episodes: int, seed: int,
     finally:
         sampler.close()
     return GenerateResult(out, meta)
+
+
+def _write_metadata(tmp: Path, scenario: envs.Scenario, split: str, policy: str, seed: int,
+                    episode_seeds: list[int], counts: dict[str, int], summary: dict[str, Any],
+                    observer: ObservationBuilder, codec: ActionCodec) -> dict[str, Any]:
+    """``metadata.json`` for the data file written in ``tmp``; returns it."""
+    files = {DATA_FILE: {"sha256": _sha256(tmp / DATA_FILE),
+                         "bytes": (tmp / DATA_FILE).stat().st_size}}
+    meta = {
+        "schema_version": SCHEMA_VERSION,
+        "kind": "roadmimic.demonstrations",
+        "scenario": {"name": scenario.name, "hash": scenario.hash,
+                     "file": str(scenario.file), "yaml": scenario.text,
+                     "version": scenario.splits[split]["version"],
+                     "backend": scenario.backend, "action_mode": scenario.action_mode},
+        "split": split,
+        "policy": policy,
+        "seed": seed,
+        "episode_seeds": episode_seeds,
+        "counts": counts,
+        "spaces": {"observation": {"shape": [observer.size],
+                                   "low": float(observer.space.low[0]),
+                                   "high": float(observer.space.high[0]),
+                                   "features": observer.feature_names()},
+                   "action": space_to_json(codec.space)},
+        "summary": summary,
+        "packages": package_versions(),
+        "files": files,
+    }
+    (tmp / META_FILE).write_text(json.dumps(meta, indent=2, sort_keys=True, allow_nan=False)
+                                 + "\n")
+    return meta
+
+
+def write_tables(out: Path, tables: list[pa.Table], scenario: envs.Scenario, split: str, *,
+                 policy: str, agents: int, summary: dict[str, Any],
+                 observer: ObservationBuilder, codec: ActionCodec) -> dict[str, Any]:
+    """A dataset of episodes made elsewhere (``_episode_table`` each, e.g. imported tracks),
+    written as ``generate`` writes one; the caller checked ``out``. Returns the metadata."""
+    with outputs.replacing(Path(out), directory=True) as tmp:
+        schema = _arrow_schema(observer.size, scenario.action_mode)
+        with pq.ParquetWriter(tmp / DATA_FILE, schema, compression="zstd",
+                              write_statistics=False) as writer:
+            for table in tables:
+                writer.write_table(table)
+        counts = {"episodes": len(tables), "transitions": sum(t.num_rows for t in tables),
+                  "agents": agents, "expert_queries": 0}
+        return _write_metadata(tmp, scenario, split, policy, 0, [], counts, summary, observer,
+                               codec)
 
 
 EXPERT_FAILURE_LIMIT = 0.10
@@ -402,7 +437,8 @@ def read_metadata(path: Path) -> dict[str, Any]:
     v = Validator(str(meta_file))
     v.mapping(meta, METADATA)
     v.raise_problems(DatasetError)
-    if len(meta["episode_seeds"]) != meta["counts"]["episodes"]:
+    seeds = 0 if meta["policy"] == "tracks" else meta["counts"]["episodes"]  # tracks: none
+    if len(meta["episode_seeds"]) != seeds:
         raise DatasetError(Problem(f"{len(meta['episode_seeds'])} seeds for "
                                    f"{meta['counts']['episodes']} episodes", "episode_seeds",
                                    str(meta_file)))
@@ -585,6 +621,9 @@ def relabel(path: Path, *, episodes: int | None = None) -> dict[str, float]:
     visited state; compare with the stored actions (the expert's labels should reproduce them)."""
     demos = load(path)
     meta = demos.metadata
+    if meta["policy"] == "tracks":
+        raise DatasetError(Problem("imported tracks have no seeds to replay", "policy",
+                                   str(Path(path) / META_FILE)))
     env = envs.make(scenario_of(meta, Path(path)), split=meta["split"])
     expert = envs.expert_for(env)
     n_ep = meta["counts"]["episodes"] if episodes is None else min(episodes,

@@ -15,7 +15,10 @@ limit); the last step's info says which (``terminated``, ``truncated``). Read it
 ``imitation.data.serialize.load_with_rewards(OUT)``; writing it needs the ``datasets`` package,
 which imitation brings (``pip install roadmimic[imitation]`` without it).
 
-Both keep the whole source ``metadata.json`` beside the data in ``roadmimic-export.json``, the
+``highd``: every vehicle of the dataset's episodes, background traffic too, re-simulated from
+their seeds, as highD recordings (``agents/data/tracks.py``, which also reads them back).
+
+Each keeps the whole source ``metadata.json`` beside the data in ``roadmimic-export.json``, the
 directory's marker, so ``force`` replaces only an earlier export.
 """
 from __future__ import annotations
@@ -30,13 +33,13 @@ from typing import Any, NamedTuple
 import numpy as np
 from gymnasium import spaces as gym_spaces
 
-from roadmimic.agents.data import datasets
+from roadmimic.agents.data import datasets, tracks
 from roadmimic.agents.data.spaces import space_from_json
 from roadmimic.agents.data.transitions import Transitions
 from roadmimic.envs import outputs
 from roadmimic.envs.userinput import Problem
 
-FORMATS = ("minari", "imitation")
+FORMATS = ("minari", "imitation", "highd")
 MARKER = "roadmimic-export.json"
 
 
@@ -58,6 +61,8 @@ def export(path: Path, out: Path, *, format: str = "minari", force: bool = False
         raise datasets.DatasetError(Problem(
             f"unknown format {format!r} (known: {', '.join(FORMATS)})", "format"))
     path, out = Path(path), Path(out)
+    if format == "highd":
+        return {"format": format, **tracks.write(path, out, force=force)}
     outputs.check_output(out, kind="export", force=force, inputs=[path])
     if format == "imitation":
         _require_datasets()

@@ -1,0 +1,385 @@
+"""Vehicle tracks in and out, in the layout of the highD dataset's files (Krajewski et al. 2018).
+
+A *recording* is a pair of CSV files, as highD ships them: ``NN_tracks.csv``, one row per vehicle
+per frame, and ``NN_recordingMeta.csv``, one row. Columns read (others are ignored):
+
+``NN_tracks.csv``: ``frame`` (int), ``id`` (int), ``x``, ``y`` (the bounding box's upper-left
+corner [m], image frame: x along the road, y *down*), ``width`` (the box along x: the vehicle's
+length [m]), ``height`` (across: its width), ``xVelocity``, ``yVelocity`` [m/s],
+``xAcceleration``, ``yAcceleration`` [m/s²], ``laneId``.
+``NN_recordingMeta.csv``: ``frameRate`` [Hz] and ``lowerLaneMarkings`` (the lane markings' y
+[m], ``;``-separated, top to bottom).
+
+Only the lower carriageway is read, driving in +x, as highD's lower half drives: its lanes lie
+between the markings, laneId grows to the right. highway-env's frame is the same (x along the road,
+y down, lane ids growing to the right), so a straight ``highway`` scenario's vehicles are written
+as they are.
+
+``write`` re-simulates a dataset's episodes (same seeds: the same bytes, checked row by row) and
+writes every vehicle of each, background traffic too, as one recording per episode, one frame per
+policy step. ``read`` turns recordings into a dataset of the scenario given: every vehicle a
+demonstrator, its observation built from the other tracks by the scenario's own
+``ObservationBuilder`` at each policy step (tracks are interpolated linearly in time when the frame
+rate is not a multiple of the policy rate), and its actions *inferred from the kinematics*
+(``infer_actions``): the acceleration bin nearest to Δv/Δt over the step, and a lane change at
+the step its lateral motion towards the new lane begins. GAIfO uses only the observations;
+the other methods learn from the inferred actions. A vehicle's last frame is only a next
+observation; it leaves truncated. Rewards are not recorded (0).
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from roadmimic import envs
+from roadmimic.agents.data import datasets
+from roadmimic.envs import outputs, seeding
+from roadmimic.envs.actions import ActionCodec
+from roadmimic.envs.observation import ObservationBuilder, Snapshot
+from roadmimic.envs.records import KINEMATIC_FIELDS, KinematicRecord
+from roadmimic.envs.userinput import MAX_FILE_BYTES, Problem
+
+TRACK_COLUMNS = ("frame", "id", "x", "y", "width", "height", "xVelocity", "yVelocity",
+                 "xAcceleration", "yAcceleration", "laneId")
+META_COLUMNS = ("id", "frameRate", "lowerLaneMarkings")
+MARKER = "roadmimic-export.json"
+ON_LANE_MARGIN = 1.0  # [m] highway-env's Road.neighbour_vehicles: on a lane within 1 m of it
+LATERAL_START = 0.1  # [m/s] lateral speed at which a lane change counts as begun
+MAX_RECORDINGS = 1000
+MAX_ROWS = 5_000_000
+
+
+class TracksError(datasets.DatasetError):
+    """A track file that cannot be read as the layout above; names the file and column."""
+
+
+def _refuse_unless_straight(scenario: envs.Scenario, what: str) -> None:
+    if scenario.backend != "highway" or scenario.config()["road"]["type"] != "highway":
+        raise TracksError(Problem(
+            f"{what} needs a straight highway-env road (backend highway, road.type highway); "
+            f"scenario {scenario.name} is a {scenario.backend} "
+            f"{scenario.config()['road']['type']}", "scenario"))
+
+
+# --- out --------------------------------------------------------------------------------------
+
+def write(path: Path, out: Path, *, force: bool = False) -> dict[str, Any]:
+    """Recordings of every vehicle of dataset ``path``'s episodes into directory ``out``."""
+    path, out = Path(path), Path(out)
+    outputs.check_output(out, kind="export", force=force, inputs=[path])
+    meta = datasets.check(path)
+    scenario = datasets.scenario_of(meta, path)
+    _refuse_unless_straight(scenario, "a highD export")
+    if meta["policy"] == "tracks":
+        raise TracksError(Problem("an imported dataset has no seeds to re-simulate", "policy"))
+    demos = datasets.load(path)
+    sampler = datasets._Sampler(scenario, meta["split"], meta["policy"], {})
+    cfg = scenario.config(meta["split"])
+    rate = 1.0 / float(cfg["timing"]["policy_step"])
+    lanes = int(cfg["road"]["lanes"])
+    markings = [4.0 * i - 2.0 for i in range(lanes + 1)]  # highway-env: lane i centred at 4 i
+    ids: list[dict[str, int]] = []
+    try:
+        with outputs.replacing(out, directory=True) as tmp:
+            for ep, episode_seed in enumerate(meta["episode_seeds"]):
+                frames: list[list[list[Any]]] = []
+                number: dict[str, int] = {}
+                episode = sampler.episode(
+                    (ep, episode_seed, seeding.dataset_driver_seed(meta["seed"], ep)),
+                    watch=lambda env, frames=frames, number=number: frames.append(
+                        _frame(env, number, markings)))
+                stored = demos.obs[demos.episode == ep]
+                made = np.stack(episode.table.column("obs").to_numpy(zero_copy_only=False))
+                if made.shape != stored.shape or not np.array_equal(made, stored):
+                    raise TracksError(Problem(f"episode {ep} does not re-simulate to the stored "
+                                              "rows (made by other code?)", "episode_seeds"))
+                stem = f"{ep + 1:02d}"
+                _write_csv(tmp / f"{stem}_tracks.csv", TRACK_COLUMNS,
+                           sorted((row for f, rows in enumerate(frames) for row in
+                                   ([f, *r] for r in rows)), key=lambda r: (r[1], r[0])))
+                _write_csv(tmp / f"{stem}_recordingMeta.csv", META_COLUMNS,
+                           [[ep + 1, rate, ";".join(f"{m:.2f}" for m in markings)]])
+                ids.append(number)
+            (tmp / MARKER).write_text(json.dumps(
+                {"kind": "roadmimic.highd", "ids": ids, "source": meta}, indent=2,
+                sort_keys=True) + "\n")
+    finally:
+        sampler.close()
+    return {"recordings": len(ids), "vehicles": sum(len(n) for n in ids)}
+
+
+def _frame(env: envs.RoadmimicEnv, number: dict[str, int], markings: list[float]
+           ) -> list[list[Any]]:
+    """One frame's rows (without the frame number): every vehicle on the road, in road order,
+    with its velocity and acceleration along its heading (highway-env's ``velocity``)."""
+    rows = []
+    for v in env.backend.road.vehicles:
+        vid = number.setdefault(v.roadmimic_id, len(number) + 1)
+        x, y = float(v.position[0]), float(v.position[1])
+        c, s = math.cos(v.heading), math.sin(v.heading)
+        a = float(v.action["acceleration"]) if getattr(v, "action", None) else 0.0
+        lane = int(np.clip(np.searchsorted(markings, y), 1, len(markings) - 1))
+        rows.append([vid, x - v.LENGTH / 2, y - v.WIDTH / 2, float(v.LENGTH), float(v.WIDTH),
+                     v.speed * c, v.speed * s, a * c, a * s, lane])
+    return rows
+
+
+def _write_csv(file: Path, columns: tuple[str, ...], rows: list[list[Any]]) -> None:
+    with file.open("w", newline="") as fh:
+        writer = csv.writer(fh)
+        writer.writerow(columns)
+        writer.writerows([repr(v) if isinstance(v, float) else v for v in row] for row in rows)
+
+
+# --- in ---------------------------------------------------------------------------------------
+
+def read(files: list[Path], scenario_name: str | Path, *, split: str, out: Path,
+         force: bool = False) -> dict[str, Any]:
+    """A dataset of scenario ``scenario_name`` from recordings (``NN_tracks.csv`` files, each
+    with its ``NN_recordingMeta.csv`` beside it), one episode per recording."""
+    out = Path(out)
+    files = [Path(f) for f in files]
+    if not files or len(files) > MAX_RECORDINGS:
+        raise TracksError(Problem(f"give 1 to {MAX_RECORDINGS} track files", "tracks"))
+    outputs.check_output(out, kind="dataset", force=force, inputs=files)
+    scenario = envs.load_scenario(scenario_name)
+    _refuse_unless_straight(scenario, "a highD import")
+    if split not in scenario.splits:
+        raise TracksError(Problem(f"scenario {scenario.name} has no split {split!r}", "split"))
+    cfg = scenario.config(split)
+    if cfg["action"]["mode"] != "accel_lane":
+        raise TracksError(Problem("tracks infer accel_lane actions; the scenario acts in "
+                                  f"{cfg['action']['mode']!r}", "action.mode"))
+    codec = ActionCodec(cfg["action"])
+    observer = ObservationBuilder(cfg["observation"], codec.accel_range)
+    dt = float(cfg["timing"]["policy_step"])
+    schema = datasets._arrow_schema(observer.size, "accel_lane")
+    tables, agents, speeds = [], 0, []
+    for ep, file in enumerate(files):
+        rate, markings = _read_meta(file)
+        tracks = _read_tracks(file)
+        rows = _episode_rows(ep, tracks, rate, markings, dt, observer, codec)
+        agents += len({r["vehicle_id"] for r in rows})
+        speeds += [r["speed"] for r in rows]
+        tables.append(datasets._episode_table(rows, schema))
+    summary = {"ends": {"left": agents}, "collision_rate": 0.0, "off_road_rate": 0.0,
+               "mean_speed": float(np.mean(speeds)) if speeds else 0.0,
+               "tracks": [str(f) for f in files], "actions": "inferred from the kinematics"}
+    datasets.write_tables(out, tables, scenario, split, policy="tracks", agents=agents,
+                          summary=summary, observer=observer, codec=codec)
+    return {"episodes": len(tables), "transitions": sum(t.num_rows for t in tables),
+            "agents": agents}
+
+
+def _read_meta(tracks: Path) -> tuple[float, np.ndarray]:
+    file = tracks.with_name(tracks.name.replace("_tracks.csv", "_recordingMeta.csv"))
+    if file == tracks or not file.is_file():
+        raise TracksError(Problem("no NN_recordingMeta.csv beside it (frameRate, "
+                                  "lowerLaneMarkings)", where=str(tracks)))
+    rows = _csv_rows(file, ("frameRate", "lowerLaneMarkings"))
+    if len(rows) != 1:
+        raise TracksError(Problem(f"{len(rows)} rows; expected 1", where=str(file)))
+    rate = _number(rows[0]["frameRate"], "frameRate", file, row=2)
+    if not 0 < rate <= 1000:
+        raise TracksError(Problem(f"{rate} Hz is not in (0, 1000]", "frameRate", str(file)))
+    try:
+        markings = np.array([float(m) for m in rows[0]["lowerLaneMarkings"].split(";")])
+    except ValueError:
+        markings = np.array([])
+    if (len(markings) < 2 or not np.all(np.isfinite(markings))
+            or not np.all(np.diff(markings) > 0)):
+        raise TracksError(Problem("expected 2 or more increasing numbers separated by ';'",
+                                  "lowerLaneMarkings", str(file)))
+    return rate, markings
+
+
+def _csv_rows(file: Path, need: tuple[str, ...]) -> list[dict[str, str]]:
+    if file.stat().st_size > MAX_FILE_BYTES * 64:
+        raise TracksError(Problem("larger than a track file may be", where=str(file)))
+    try:
+        with file.open(newline="", encoding="utf-8") as fh:
+            reader = csv.DictReader(fh)
+            missing = [c for c in need if c not in (reader.fieldnames or [])]
+            if missing:
+                raise TracksError(Problem(f"no column {missing[0]!r}", missing[0], str(file)))
+            rows = []
+            for row in reader:
+                rows.append(row)
+                if len(rows) > MAX_ROWS:
+                    raise TracksError(Problem(f"more than {MAX_ROWS} rows", where=str(file)))
+            return rows
+    except (UnicodeDecodeError, csv.Error) as exc:
+        raise TracksError(Problem(f"not a readable CSV file: {exc}", where=str(file))) from None
+
+
+def _number(text: str | None, column: str, file: Path, row: int) -> float:
+    try:
+        value = float(text)  # type: ignore[arg-type]
+    except (TypeError, ValueError):
+        value = math.nan
+    if not math.isfinite(value):
+        raise TracksError(Problem(f"row {row}: {text!r} is not a finite number", column,
+                                  str(file)))
+    return value
+
+
+def _read_tracks(file: Path) -> dict[int, np.ndarray]:
+    """Per vehicle id, its rows in frame order: frame, centre x, centre y (image frame), length,
+    width, vx, vy, ax, ay."""
+    rows = _csv_rows(file, TRACK_COLUMNS)
+    by_id: dict[int, list[list[float]]] = {}
+    for n, row in enumerate(rows, start=2):
+        v = {c: _number(row[c], c, file, n) for c in TRACK_COLUMNS}
+        if v["frame"] != int(v["frame"]) or v["id"] != int(v["id"]):
+            raise TracksError(Problem(f"row {n}: frame and id must be whole numbers", "frame",
+                                      str(file)))
+        if not (0 < v["width"] < 50 and 0 < v["height"] < 10):
+            raise TracksError(Problem(f"row {n}: a vehicle {v['width']} m by {v['height']} m",
+                                      "width", str(file)))
+        if v["xVelocity"] < 0:
+            raise TracksError(Problem(f"row {n}: drives in -x (the upper carriageway, which "
+                                      "is not read)", "xVelocity", str(file)))
+        by_id.setdefault(int(v["id"]), []).append([
+            v["frame"], v["x"] + v["width"] / 2, v["y"] + v["height"] / 2, v["width"],
+            v["height"], v["xVelocity"], v["yVelocity"], v["xAcceleration"],
+            v["yAcceleration"]])
+    out = {}
+    for vid, track in by_id.items():
+        arr = np.array(sorted(track))
+        if len(arr) > 1 and not np.all(np.diff(arr[:, 0]) == 1):
+            raise TracksError(Problem(f"vehicle {vid}: frames are not consecutive", "frame",
+                                      str(file)))
+        out[vid] = arr
+    return out
+
+
+def _episode_rows(ep: int, tracks: dict[int, np.ndarray], rate: float, markings: np.ndarray,
+                  dt: float, observer: ObservationBuilder, codec: ActionCodec
+                  ) -> list[dict[str, Any]]:
+    """Dataset rows of one recording: tracks sampled every policy step from the first frame."""
+    first = min(t[0, 0] for t in tracks.values())
+    times: dict[int, np.ndarray] = {}  # per vehicle: its states at the steps it is seen whole
+    start: dict[int, int] = {}
+    for vid, t in tracks.items():
+        k0 = math.ceil((t[0, 0] - first) / (rate * dt) - 1e-9)
+        k1 = math.floor((t[-1, 0] - first) / (rate * dt) + 1e-9)
+        if k1 <= k0:
+            continue  # seen for less than a step: no transition
+        frames = first + np.arange(k0, k1 + 1) * rate * dt
+        times[vid] = np.stack([np.interp(frames, t[:, 0], t[:, j]) for j in range(1, 9)],
+                              axis=1)
+        start[vid] = k0
+    steps = max((start[v] + len(s) for v, s in times.items()), default=0)
+    obs: dict[int, list[np.ndarray]] = {v: [] for v in times}
+    recs: dict[int, list[KinematicRecord]] = {v: [] for v in times}
+    for k in range(steps):
+        here = [v for v in times if start[v] <= k < start[v] + len(times[v])]
+        if not here:
+            continue
+        state = np.stack([times[v][k - start[v]] for v in here])
+        snap = _snapshot([str(v) for v in here], state, markings, observer.options)
+        built = observer.build(snap, snap.ids)
+        for i, v in enumerate(here):
+            obs[v].append(built[i])
+            recs[v].append(snap.records[str(v)])
+    rows = []
+    for v in sorted(times):
+        accel = np.diff([r["speed"] for r in recs[v]]) / dt
+        lanes = [r["lane_index"] for r in recs[v]]
+        lateral = [r["speed"] * math.sin(r["heading"]) for r in recs[v]]
+        actions = infer_actions(accel, lanes, lateral, codec)
+        for j in range(len(recs[v]) - 1):
+            last = j == len(recs[v]) - 2
+            rows.append({"episode": ep, "step": start[v] + j, "agent": f"vehicle_{v}",
+                         "vehicle_id": str(v), "obs": obs[v][j], "action": actions[j],
+                         "next_obs": obs[v][j + 1], "terminated": False, "truncated": last,
+                         "reward": 0.0, "end": "left" if last else "",
+                         **{f: recs[v][j][f] for f in KINEMATIC_FIELDS}})
+    rows.sort(key=lambda r: (r["step"], int(r["vehicle_id"])))
+    return rows
+
+
+def infer_actions(accel: np.ndarray, lanes: list[int], lateral: list[float],
+                  codec: ActionCodec) -> np.ndarray:
+    """``accel_lane`` actions for one vehicle's T steps from its T + 1 states: the bin nearest
+    to each step's mean acceleration ``accel``; a lane change (to the lane index it reaches)
+    at the last step, going back from the step it crosses into the new lane, at which its
+    ``lateral`` speed [m/s, + left] towards that lane was below ``LATERAL_START``."""
+    bins = codec.accel_values
+    out = np.zeros((len(accel), 2), dtype=np.int64)
+    out[:, 0] = np.abs(np.asarray(accel)[:, None] - bins[None, :]).argmin(axis=1)
+    out[:, 1] = 1  # keep
+    for k in range(len(lanes) - 1):
+        change = lanes[k + 1] - lanes[k]
+        if change == 0:
+            continue
+        side = 1.0 if change > 0 else -1.0  # lane index counts from the right: up is left
+        j = k
+        while j > 0 and side * lateral[j] > LATERAL_START and out[j - 1, 1] == 1:
+            j -= 1
+        out[j, 1] = 0 if change > 0 else 2  # accel_lane: 0 left, 1 keep, 2 right
+    return out
+
+
+def _snapshot(ids: list[str], state: np.ndarray, markings: np.ndarray,
+              options: list[str]) -> Snapshot:
+    """Our frame (y left) from the image frame (y down), records for every vehicle, and the
+    opt-in blocks the scenario observes (``lane_neighbours`` as highway-env computes it)."""
+    x, y_img, length, width, vx, vy_img, ax, ay_img = state.T
+    n_lanes = len(markings) - 1
+    lane_img = np.clip(np.searchsorted(markings, y_img) - 1, 0, n_lanes - 1)  # 0: top lane
+    centres = (markings[:-1] + markings[1:]) / 2
+    speed = np.hypot(vx, vy_img)
+    heading = np.arctan2(-vy_img, vx)
+    snap = Snapshot(ids=ids, xy=np.stack([x, -y_img], axis=1), heading=heading, speed=speed,
+                    visible=np.ones(len(ids), dtype=bool))
+    order = np.argsort(x, kind="stable")
+    for i, sid in enumerate(ids):
+        lane = int(lane_img[i])
+        ahead = [j for j in order if j != i and x[j] >= x[i]
+                 and abs(y_img[j] - centres[lane]) <= 2.0 + ON_LANE_MARGIN]
+        gap = (float(x[ahead[0]] - x[i] - (length[i] + length[ahead[0]]) / 2) if ahead
+               else math.inf)
+        accel = float((ax[i] * vx[i] + ay_img[i] * vy_img[i]) / speed[i]) if speed[i] else 0.0
+        snap.records[sid] = KinematicRecord(
+            x=float(x[i]), y=-float(y_img[i]), heading=float(heading[i]), speed=float(speed[i]),
+            accel=accel, lane_index=n_lanes - 1 - lane,
+            lane_offset=-float(y_img[i] - centres[lane]),
+            length=float(length[i]), width=float(width[i]),
+            leader_id=ids[ahead[0]] if ahead else "", gap=gap, collided=False, off_road=False)
+        snap.lane_heading[sid] = 0.0
+        snap.side_lanes[sid] = (lane > 0, lane < n_lanes - 1)
+        if "lane_neighbours" in options:
+            snap.extras[sid] = {"lane_neighbours": _lane_neighbours(
+                i, lane, x, y_img, length, speed, vy_img, centres, order)}
+    return snap
+
+
+def _lane_neighbours(i: int, lane: int, x: np.ndarray, y_img: np.ndarray, length: np.ndarray,
+                     speed: np.ndarray, vy_img: np.ndarray, centres: np.ndarray,
+                     order: np.ndarray) -> tuple[float, ...]:
+    """``envs.highway.features.lane_neighbours`` on tracks: front and rear on the own, left and
+    right lane, a vehicle being on a lane within ``ON_LANE_MARGIN`` of its edge."""
+    values: list[float] = []
+    for other_lane in (lane, lane - 1, lane + 1):  # own, left (up in the image), right
+        if not 0 <= other_lane < len(centres):
+            values += [0.0] * 8
+            continue
+        on = [j for j in order if j != i
+              and abs(y_img[j] - centres[other_lane]) <= 2.0 + ON_LANE_MARGIN]
+        front = [j for j in on if x[j] >= x[i]]
+        rear = [j for j in on if x[j] < x[i]]
+        for j, ahead in ((front[0] if front else None, True), (rear[-1] if rear else None, False)):
+            if j is None:
+                values += [0.0] * 4
+                continue
+            d = x[j] - x[i]
+            values += [1.0, float((d if ahead else -d) - (length[i] + length[j]) / 2),
+                       float(speed[j] - speed[i]), float(-vy_img[j])]
+    return tuple(values)
