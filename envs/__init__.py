@@ -31,7 +31,7 @@ def make(name_or_path: str | Path | Scenario, split: str = "train", seed: int | 
     """
     if isinstance(name_or_path, Scenario):
         scenario = name_or_path if not overrides else scenario_from_text(
-            name_or_path.text, name_or_path.file, **overrides)
+            name_or_path.text, name_or_path.file, base=name_or_path.base, **overrides)
     else:
         scenario = load_scenario(name_or_path, **overrides)
     cfg = scenario.config(split)

@@ -73,7 +73,12 @@ DRIVER = {
                   only=("sumo",)),
     "model": Field(str, "SUMO car-following model", "IDM", choices=("IDM", "Krauss"),
                    only=("sumo",)),
+    "length": _num("vehicle length [m] (SUMO vType length; default SUMO's 5 m car)", None, 2,
+                   25, only=("sumo",)),
+    "width": _num("vehicle width [m] (SUMO vType width; default 1.8 m)", None, 1, 3.5,
+                  only=("sumo",)),
 }
+VEHICLE_SIZE = ("length", "width")  # left out of the hash when unset (see _hashed)
 
 DRIVER_TYPE = {
     "name": Field(str, "driver type name", required=True),
@@ -97,7 +102,7 @@ SCHEMA: dict[str, Field] = {
                     "fast", choices=ENGINES, only=("highway",)),
     "road": Field(dict, "road or network", required=True, schema={
         "type": Field(str, "highway: highway, merge, roundabout, intersection; "
-                           "sumo: ring, onramp, grid", required=True),
+                           "sumo: ring, onramp, grid, net (your own network)", required=True),
         "lanes": _int("lanes per direction", 2, 1, 6),
         "length": _num("road length / ring circumference [m]", None, 50, 20_000),
         "speed_limit": _num("speed limit [m/s]", 30.0, 5, 60),
@@ -106,6 +111,17 @@ SCHEMA: dict[str, Field] = {
         "block_length": _num("distance between intersections [m]", 150.0, 50, 1000,
                              only=("sumo",)),
         "signal_cycle": _num("traffic-light cycle [s]", 60.0, 10, 240, only=("sumo",)),
+        "net_file": Field(str, "type net: your own SUMO network (.net.xml), relative to the "
+                               "scenario file; its content is part of the hash", None,
+                          max_length=500, only=("sumo",)),
+        "routes": Field(dict, "type net: the routes vehicles drive, by name: {edges: [edge "
+                              "ids, each connected to the next], flow: veh/h}", None,
+                        max_items=100, only=("sumo",), values=Field(dict, "route", schema={
+                            "edges": Field(list, "edge ids in driving order", required=True,
+                                           items=Field(str, "edge id", max_length=200),
+                                           max_items=1000),
+                            "flow": _num("demand on this route [veh/h]", required=True, lo=0,
+                                         hi=10_000)})),
     }),
     "traffic": Field(dict, "background traffic", required=True, schema={
         "vehicles": _int("background vehicles at reset (highway) / on the ring (sumo)", 20, 0, 400),
@@ -167,7 +183,9 @@ SCHEMA: dict[str, Field] = {
 }
 
 ROAD_TYPES = {"highway": ("highway", "merge", "roundabout", "intersection"),
-              "sumo": ("ring", "onramp", "grid")}
+              "sumo": ("ring", "onramp", "grid", "net")}
+NET_FIELDS = ("net_file", "routes")  # road fields of type net, left out of the hash when unset
+MAX_NET_BYTES = 50_000_000
 SPLIT_FIXED = ("name", "backend", "splits", "version")  # a split may not change these
 
 
@@ -181,6 +199,7 @@ class Scenario:
     hash: str
     splits: dict[str, dict[str, Any]] = field(repr=False)
     text: str = field(default="", repr=False, compare=False)  # the YAML it was read from
+    base: Path | None = field(default=None, repr=False, compare=False)  # for relative paths
 
     def config(self, split: str = "train") -> dict[str, Any]:
         """The resolved configuration of ``split`` (a fresh deep copy)."""
@@ -291,9 +310,79 @@ def _check_resolved(cfg: dict[str, Any], v: Validator, prefix: str) -> None:
         v.problem(at("controlled.max_agents"), f"must be >= controlled.count ({ctl['count']})")
     if backend == "highway" and road != "highway" and cfg["road"]["length"] is not None:
         v.problem(at("road.length"), f"the highway-env {road} road has a fixed layout")
+    if backend == "sumo":
+        for key in NET_FIELDS:
+            if (road == "net") != (cfg["road"][key] is not None):
+                v.problem(at(f"road.{key}"), "required with road.type net" if road == "net"
+                          else "only for road.type net (your own network)")
 
 
-def _validate(data: dict[str, Any], file: Path, lines: Mapping[str, int]) -> dict[str, dict]:
+def _check_net(cfg: dict[str, Any], v: Validator, prefix: str, root: Path,
+               checked: dict[str, Any]) -> None:
+    """A type-net road's file (a SUMO network: its edges and connections) and routes that drive
+    on it; records the file's absolute path and sha256 in the resolved road. ``checked`` keeps
+    what earlier splits found, so a problem a split inherits is reported once."""
+    road = cfg["road"]
+    at = f"{prefix}.road" if prefix else "road"
+    key = json.dumps([road["net_file"], road["routes"]], sort_keys=True)
+    if key in checked:
+        if checked[key] is not None:
+            road["net_path"], road["net_sha256"] = checked[key]
+        return
+    checked[key] = None
+    path = (root / road["net_file"]).resolve()
+    file_key = f"file:{path}"
+    seen = file_key in checked
+    problem = checked[file_key] = checked[file_key] if seen else _net_problem(path)
+    if isinstance(problem, str):
+        if not seen:
+            v.problem(f"{at}.net_file", f"{road['net_file']}: {problem}")
+        return
+    edges, connections, digest = problem
+    ok = True
+    for name, route in road["routes"].items():
+        where = f"{at}.routes.{name}.edges"
+        unknown = [e for e in route["edges"] if e not in edges]
+        if not route["edges"] or unknown:
+            v.problem(where, f"edge {unknown[0]!r} is not in {road['net_file']}" if unknown
+                      else "needs at least one edge")
+            ok = False
+            continue
+        for a, b in zip(route["edges"], route["edges"][1:]):
+            if (a, b) not in connections:
+                v.problem(where, f"edge {a!r} does not connect to {b!r} in {road['net_file']}")
+                ok = False
+                break
+    if ok:
+        checked[key] = road["net_path"], road["net_sha256"] = str(path), digest
+
+
+def _net_problem(path: Path) -> str | tuple[set[str], set[tuple[str, str]], str]:
+    """What is wrong with SUMO network file ``path``, or its normal edges, connections and
+    sha256. Read with ElementTree (expat: no external entities, bounded entity expansion)."""
+    from xml.etree import ElementTree
+
+    if not path.is_file():
+        return "no such file"
+    if path.stat().st_size > MAX_NET_BYTES:
+        return f"larger than {MAX_NET_BYTES // 1_000_000} MB"
+    data = path.read_bytes()
+    try:
+        root = ElementTree.fromstring(data)
+    except ElementTree.ParseError as exc:
+        return f"not readable XML ({exc})"
+    if root.tag != "net":
+        return f"not a SUMO network (its root is <{root.tag}>, expected <net>)"
+    edges = {e.get("id") for e in root.iter("edge") if e.get("function") in (None, "normal")}
+    if not edges:
+        return "has no edges"
+    connections = {(c.get("from"), c.get("to")) for c in root.iter("connection")}
+    return edges, connections, hashlib.sha256(data).hexdigest()
+
+
+def _validate(data: dict[str, Any], file: Path, lines: Mapping[str, int],
+              root: Path) -> dict[str, dict]:
+    """The resolved configuration of every split; ``root``: where relative paths start."""
     backend = data.get("backend") if data.get("backend") in BACKENDS else None
     v = Validator(str(file), lines, backend)
     base = {k: val for k, val in data.items() if k != "splits"}
@@ -308,7 +397,10 @@ def _validate(data: dict[str, Any], file: Path, lines: Mapping[str, int]) -> dic
         v.problem("splits", "needs at least one shift split besides 'train'")
     split_schema = {k: f for k, f in SCHEMA.items() if k not in SPLIT_FIXED}
     resolved: dict[str, dict] = {}
-    for split, override in splits.items():
+    nets: dict[str, Any] = {}  # own networks checked, for the splits that inherit them
+    base_found: set[tuple[str, str]] = set()  # train's cross-field problems
+    # train first: a split's problem that only repeats the base's is reported once, there
+    for split, override in sorted(splits.items(), key=lambda item: item[0] != "train"):
         path = f"splits.{split}"
         if override is None:
             override = {}
@@ -325,7 +417,18 @@ def _validate(data: dict[str, Any], file: Path, lines: Mapping[str, int]) -> dic
             continue
         cfg = _defaults(SCHEMA, _deep_merge(base, override), data["backend"])
         cfg["splits"] = None
-        _check_resolved(cfg, v, path if split != "train" else "")
+        before = len(v.problems)
+        prefix = path if split != "train" else ""
+        _check_resolved(cfg, v, prefix)
+        if cfg["road"]["type"] == "net" and len(v.problems) == before:
+            _check_net(cfg, v, prefix, root, nets)
+        if prefix:  # a problem the split only inherits from the base was reported there
+            found = v.problems[before:]
+            del v.problems[before:]
+            v.problems += [p for p in found if (p.field.removeprefix(prefix + "."), p.what)
+                           not in base_found]
+        else:
+            base_found = {(p.field, p.what) for p in v.problems[before:]}
         del cfg["splits"]
         cfg["split"] = split
         resolved[split] = cfg
@@ -371,7 +474,7 @@ def load_scenario(name_or_path: str | Path, **overrides: Any) -> Scenario:
         text = read_text(file)
     except InputError as err:
         raise ScenarioError.of(err) from None
-    return scenario_from_text(text, file, **overrides)
+    return scenario_from_text(text, file, base=file.parent, **overrides)
 
 
 class _PlainDumper(yaml.SafeDumper):
@@ -381,10 +484,13 @@ class _PlainDumper(yaml.SafeDumper):
         return True
 
 
-def scenario_from_text(text: str, file: str | Path, **overrides: Any) -> Scenario:
+def scenario_from_text(text: str, file: str | Path, base: Path | None = None,
+                       **overrides: Any) -> Scenario:
     """``load_scenario`` of a scenario file's ``text`` (a dataset keeps its scenario so:
-    ``agents.data.datasets``); ``file`` is where problems are reported. ``Scenario.text`` is the
+    ``agents.data.datasets``); ``file`` is where problems are reported, ``base`` the directory
+    a relative ``road.net_file`` is found in (default: ``file``'s). ``Scenario.text`` is the
     text, or with ``overrides`` the merged document, so that it loads to the same hash."""
+    base = Path(file).parent if base is None else Path(base)
     try:
         data, lines = parse_yaml(text, str(file))
     except InputError as err:
@@ -392,7 +498,7 @@ def scenario_from_text(text: str, file: str | Path, **overrides: Any) -> Scenari
     if overrides:
         data = _deep_merge(data, overrides)
         text = yaml.dump(data, Dumper=_PlainDumper, sort_keys=False)
-    splits = _validate(data, Path(file), lines)
+    splits = _validate(data, Path(file), lines, base)
     # The engine changes speed, not results (envs.highway.fast), so it does not change the hash;
     # nor do observation options left off, so scenarios (and datasets) from before they existed
     # keep their hashes.
@@ -400,15 +506,26 @@ def scenario_from_text(text: str, file: str | Path, **overrides: Any) -> Scenari
     canonical = json.dumps(hashed, sort_keys=True, separators=(",", ":"))
     digest = hashlib.sha256(canonical.encode()).hexdigest()[:16]
     return Scenario(name=data["name"], file=Path(file), backend=data["backend"], hash=digest,
-                    splits=splits, text=text)
+                    splits=splits, text=text, base=base)
 
 
 def _hashed(cfg: dict[str, Any]) -> dict[str, Any]:
     """What a split's content hash is taken over: no ``engine``, no observation option that is
-    off."""
+    off, no vehicle size or own-network field that is unset (so the scenarios from before they
+    existed keep their hashes), and an own network by its content, not where it lies."""
     out = {k: v for k, v in cfg.items() if k != "engine"}
     out["observation"] = {k: v for k, v in cfg["observation"].items()
                           if not (k in OBSERVATION_OPTIONS and not v)}
+    if cfg["backend"] == "sumo":
+        out["road"] = {k: v for k, v in cfg["road"].items()
+                       if k != "net_path" and not (k in NET_FIELDS and v is None)}
+
+        def sized(params: dict[str, Any]) -> dict[str, Any]:
+            return {k: v for k, v in params.items() if not (k in VEHICLE_SIZE and v is None)}
+
+        out["expert"] = sized(cfg["expert"])
+        out["traffic"] = {**cfg["traffic"], "drivers": [
+            {**d, "params": sized(d["params"])} for d in cfg["traffic"]["drivers"]]}
     return out
 
 

@@ -38,6 +38,9 @@ LONG = {  # README commands that are minutes of work: checked by the parser, run
 }
 
 
+SUMO_TOOLS = ("netgenerate", "netconvert")
+
+
 def blocks(readme: Path) -> list[tuple[str, str]]:
     """(language, code) of every fenced block."""
     return re.findall(r"(?m)^```(\w*)\n(.*?)^```", readme.read_text(), re.S)
@@ -74,8 +77,10 @@ def test_readme_yaml_blocks_are_valid_files(tmp_path):
         for lang, code in blocks(readme):
             if lang != "yaml":
                 continue
-            if code.startswith("name:") and "\nbackend:" in code:  # a scenario
-                name = re.match(r"name: (\S+)", code).group(1)
+            if "\nbackend:" in code and re.search(r"(?m)^name:", code):  # a scenario
+                name = re.search(r"(?m)^name: (\S+)", code).group(1)
+                if "net_file:" in code:  # an own network: made by the README's own command
+                    _run_sumo_tools(readme, tmp_path)
                 file = tmp_path / f"{name}.yaml"
                 file.write_text(code)
                 load_scenario(file)
@@ -87,6 +92,30 @@ def test_readme_yaml_blocks_are_valid_files(tmp_path):
                 pytest.fail(f"{readme}: a yaml block of unknown kind:\n{code}")
             checked += 1
     assert checked >= 2
+
+
+def _run_sumo_tools(readme: Path, cwd: Path) -> None:
+    for lang, code in blocks(readme):
+        for command in commands(code) if lang == "bash" else []:
+            argv = shlex.split(command)
+            if argv[0] in SUMO_TOOLS:
+                subprocess.run([str(BIN / argv[0]), *argv[1:]], cwd=cwd, check=True,
+                               capture_output=True)
+
+
+def test_own_network_example_runs_verbatim(tmp_path):
+    readme = ROOT / "envs" / "scenarios" / "README.md"
+    section = readme.read_text().split("## Your own SUMO network", 1)[1].split("\n## ", 1)[0]
+    code = re.search(r"```bash\n(.*?)```", section, re.S).group(1)
+    example = re.search(r"```yaml\n(.*?)```", section, re.S).group(1)
+    (tmp_path / "my_loop.yaml").write_text(example)
+    for command in commands(code):
+        argv = shlex.split(command)
+        done = subprocess.run([str(BIN / argv[0]), *argv[1:]], cwd=tmp_path, text=True,
+                              capture_output=True, timeout=600,
+                              env={**_env(), "ROADMIMIC_CACHE": str(tmp_path / "cache")})
+        assert done.returncode == 0, f"{command!r} failed:\n{done.stderr[-3000:]}"
+    assert "collision rate 0.000" in done.stdout  # the expert drives the own network
 
 
 def test_readme_commands_parse_and_scripts_exist():
@@ -105,6 +134,8 @@ def test_readme_commands_parse_and_scripts_exist():
                         pytest.fail(f"{readme}: {command!r} does not parse: {exc}")
                 elif argv[0].startswith("scripts/"):
                     assert os.access(ROOT / argv[0], os.X_OK), f"{readme}: {argv[0]}"
+                elif argv[0] in SUMO_TOOLS:  # eclipse-sumo's, installed beside roadmimic
+                    assert (BIN / argv[0]).is_file(), f"{readme}: {argv[0]}"
                 elif command != "source .venv/bin/activate":
                     pytest.fail(f"{readme}: {command!r} is neither roadmimic nor a script")
                 seen += 1

@@ -83,6 +83,8 @@ METADATA: dict[str, Field] = {
         "yaml": Field(str, "the scenario itself: the file's text (overrides merged)",
                       max_length=MAX_FILE_BYTES),
         "version": Field(int, "scenario version", min=1),
+        "base": Field(str, "where the scenario's own network (road.net_file) is found",
+                      max_length=4096),
         "backend": Field(str, "simulator", choices=envs.scenario.BACKENDS),
         "action_mode": Field(str, "action mode", required=True,
                              choices=envs.scenario.ACTION_MODES),
@@ -358,6 +360,8 @@ def _write_metadata(tmp: Path, scenario: envs.Scenario, split: str, policy: str,
         "packages": package_versions(),
         "files": files,
     }
+    if scenario.config(split)["road"]["type"] == "net":
+        meta["scenario"]["base"] = str(Path(scenario.base or ".").resolve())
     (tmp / META_FILE).write_text(json.dumps(meta, indent=2, sort_keys=True, allow_nan=False)
                                  + "\n")
     return meta
@@ -521,7 +525,9 @@ def scenario_of(meta: dict[str, Any], path: Path) -> envs.Scenario:
     meta_file = str(Path(path) / META_FILE)
     try:
         if info.get("yaml"):
-            scenario = envs.scenario_from_text(info["yaml"], f"{meta_file}: scenario.yaml")
+            # an own network (road.net_file) is found where the scenario file found it
+            scenario = envs.scenario_from_text(info["yaml"], f"{meta_file}: scenario.yaml",
+                                               base=Path(info.get("base") or path))
         else:
             source = info.get("file") if info.get("file") and Path(info["file"]).is_file() \
                 else info["name"]

@@ -34,7 +34,7 @@ from roadmimic.envs.base import Backend
 from roadmimic.envs.observation import Snapshot
 from roadmimic.envs.records import KinematicRecord
 from roadmimic.envs.scenario import OBSERVATION_OPTIONS, Scenario
-from roadmimic.envs.sumo.demand import VEHICLE_LENGTH, VEHICLE_WIDTH, Demand, generate
+from roadmimic.envs.sumo.demand import EXPERT_TYPE, VEHICLE_LENGTH, Demand, generate
 from roadmimic.envs.sumo.network import Network, build_network
 
 # SUMO speed mode 32 = only bit 5 set: every safety check off, and right of way inside
@@ -148,6 +148,8 @@ class SumoBackend(Backend):
             self._started = True
         self._reset_state()
         self._is_controlled = set(self.demand.controlled)
+        # SUMO reports the front bumper; positions are vehicle centres, half a length back
+        self._half = {vid: 0.5 * self.demand.size[t][0] for vid, t in self.demand.vtype.items()}
         libsumo.simulation.subscribe(list(SIM_VARS))
         # warm up in whole policy steps until a controlled vehicle is driving
         limit = self.demand.warmup + self.cfg["timing"]["horizon"] + 600.0
@@ -230,7 +232,8 @@ class SumoBackend(Backend):
     def _update_records(self) -> None:
         """Records of live controlled vehicles from their subscriptions (``KinematicRecord``)."""
         res = self._results
-        half = 0.5 * VEHICLE_LENGTH
+        length, width = self.demand.size[EXPERT_TYPE]  # controlled vehicles are the expert's
+        half = 0.5 * length
         min_gap = self.min_gap
         cos, sin = math.cos, math.sin
         for vid in self._controlled:
@@ -245,7 +248,7 @@ class SumoBackend(Backend):
                 "x": fx - half * cos(heading), "y": fy - half * sin(heading),
                 "heading": heading, "speed": r[SPEED], "accel": r[ACCEL],
                 "lane_index": index, "lane_offset": r[LANE_LAT],
-                "length": VEHICLE_LENGTH, "width": VEHICLE_WIDTH,
+                "length": length, "width": width,
                 # getLeader's distance excludes the ego's minGap; records want bumper to bumper
                 "leader_id": leader[0] if leader else "",
                 "gap": leader[1] + min_gap if leader and leader[0] else math.inf,
@@ -258,12 +261,13 @@ class SumoBackend(Backend):
         gone = [self._records[v] for v in ended]
         n = len(ids)
         # per-vehicle scalar math and one array: cheaper than numpy on a few dozen rows
-        half = 0.5 * VEHICLE_LENGTH
+        halves, default = self._half, 0.5 * VEHICLE_LENGTH
         cos, sin = math.cos, math.sin
         rows = []
-        for r in res.values():
+        for vid, r in res.items():
             x, y = r[POS]
             h = (90.0 - r[ANGLE]) * DEG
+            half = halves.get(vid, default)
             rows.append((x - half * cos(h), y - half * sin(h), h, r[SPEED]))
         state = np.array(rows, dtype=float).reshape(n, 4)
         xy, heading, speed = state[:, :2], state[:, 2], state[:, 3]
@@ -310,7 +314,7 @@ class SumoBackend(Backend):
 
         if self._renderer is None:
             self._renderer = Renderer(self.net)
-        return self._renderer.draw(self._results, set(self._controlled))
+        return self._renderer.draw(self._results, set(self._controlled), self.demand)
 
     def close(self) -> None:
         if self._closed:

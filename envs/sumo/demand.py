@@ -31,12 +31,24 @@ class Demand:
     warmup: float  # [s] background-only fill time before controlled vehicles depart
     controlled: list[str]  # in planned departure order
     min_gap: dict[str, float] = field(default_factory=dict)  # by vType id
+    size: dict[str, tuple[float, float]] = field(default_factory=dict)  # (length, width) by vType
+    vtype: dict[str, str] = field(default_factory=dict)  # by vehicle id
+
+    def length(self, vid: str) -> float:
+        return self.size[self.vtype[vid]][0] if vid in self.vtype else VEHICLE_LENGTH
+
+
+def vehicle_size(params: dict[str, Any]) -> tuple[float, float]:
+    """(length, width) of a driver type: its own, else SUMO's passenger car."""
+    return (float(params.get("length") or VEHICLE_LENGTH),
+            float(params.get("width") or VEHICLE_WIDTH))
 
 
 def vtype_xml(type_id: str, params: dict[str, Any]) -> str:
     """A ``<vType>`` from roadmimic driver parameters (``envs.scenario.DRIVER``)."""
+    length, width = vehicle_size(params)
     attrs = {
-        "id": type_id, "length": VEHICLE_LENGTH, "width": VEHICLE_WIDTH,
+        "id": type_id, "length": length, "width": width,
         "carFollowModel": params["model"], "maxSpeed": params["target_speed"],
         "tau": params["time_gap"], "minGap": params["min_gap"], "accel": params["accel_max"],
         "decel": params["decel_comfort"], "sigma": params["sigma"],
@@ -48,11 +60,15 @@ def vtype_xml(type_id: str, params: dict[str, Any]) -> str:
     return "<vType " + " ".join(f"{k}={quoteattr(str(v))}" for k, v in attrs.items()) + "/>"
 
 
-def warmup_time(road: dict[str, Any]) -> float:
+def warmup_time(road: dict[str, Any], net: Network) -> float:
     """Background-only fill time so controlled vehicles meet traffic; 0 on the closed ring."""
     if road["type"] == "ring":
         return 0.0
-    if road["type"] == "onramp":
+    if road["type"] == "net":  # half the longest route
+        lengths = net.meta["edge_lengths"]
+        extent = 0.5 * max(sum(lengths[e] for e in edges)
+                           for edges in net.meta["routes"].values())
+    elif road["type"] == "onramp":
         extent = 0.6 * road["length"]
     else:
         extent = 0.5 * (road["grid_size"] + 1) * road["block_length"]
@@ -68,10 +84,13 @@ def generate(net: Network, cfg: dict[str, Any], seed: int, out: Path) -> Demand:
     shares /= shares.sum()
     types = [vtype_xml(EXPERT_TYPE, cfg["expert"])]
     types += [vtype_xml(f"bg_{d['name']}", d["params"]) for d in drivers]
-    demand = Demand(route_file=out, warmup=warmup_time(road), controlled=[])
+    demand = Demand(route_file=out, warmup=warmup_time(road, net), controlled=[])
     demand.min_gap[EXPERT_TYPE] = float(cfg["expert"]["min_gap"])
+    demand.size[EXPERT_TYPE] = vehicle_size(cfg["expert"])
     for d in drivers:
         demand.min_gap[f"bg_{d['name']}"] = float(d["params"]["min_gap"])
+        demand.size[f"bg_{d['name']}"] = vehicle_size(d["params"])
+    longest = max(length for length, _ in demand.size.values())
     end = demand.warmup + cfg["timing"]["horizon"] + 10.0
 
     def bg_type() -> str:
@@ -88,7 +107,7 @@ def generate(net: Network, cfg: dict[str, Any], seed: int, out: Path) -> Demand:
             routes.append(f'<route id="r_{name}" edges="{" ".join(edges)}" repeat="{laps}"/>')
         # front bumpers are placed on [length, edge end] of each half, so no car straddles a
         # junction at insertion; positions are spread evenly over that usable length
-        usable = {e: net.meta["edge_lengths"][e] - VEHICLE_LENGTH - 0.5 for e in ("top", "bottom")}
+        usable = {e: net.meta["edge_lengths"][e] - longest - 0.5 for e in ("top", "bottom")}
         total_len = usable["top"] + usable["bottom"]
         n_ctl = int(ctl["count"] or max(1, round(ctl["fraction"] * traffic["vehicles"])))
         n_ctl = min(n_ctl, ctl["max_agents"])
@@ -99,30 +118,41 @@ def generate(net: Network, cfg: dict[str, Any], seed: int, out: Path) -> Demand:
         chosen = {(offset + round(i * total / n_ctl)) % total for i in range(n_ctl)}
         # jitter the even spacing, but never below a car length plus the largest minGap (SUMO
         # would refuse to insert such a car at t = 0)
-        needed = VEHICLE_LENGTH + max(demand.min_gap.values()) + 0.5
+        needed = longest + max(demand.min_gap.values()) + 0.5
         jitter = max(0.0, min(0.1 * spacing, 0.5 * (spacing - needed)))
         for i in range(total):
             pos = (start + i * spacing + rng.uniform(-jitter, jitter)) % total_len
             edge = "top" if pos < usable["top"] else "bottom"
-            pos = VEHICLE_LENGTH + (pos if edge == "top" else pos - usable["top"])
+            pos = longest + (pos if edge == "top" else pos - usable["top"])
             lane = int(rng.integers(road["lanes"]))
             if i in chosen:
                 vid, vtype = chooser.controlled_id(), EXPERT_TYPE
             else:
                 vid, vtype = chooser.background_id(), bg_type()
+            demand.vtype[vid] = vtype
             vehicles.append((0.0, f'<vehicle id="{vid}" type="{vtype}" route="r_{edge}" '
                                   f'depart="0" departPos="{pos:.2f}" departLane="{lane}" '
                                   'departSpeed="0"/>'))
-    elif road["type"] == "onramp":
+    elif road["type"] in ("onramp", "net"):
         for name, edges in net.meta["routes"].items():
-            routes.append(f'<route id="r_{name}" edges="{" ".join(edges)}"/>')
-        arrivals = [(t, "main") for t in _poisson(rng, traffic["flow"], end)]
-        arrivals += [(t, "ramp") for t in _poisson(rng, traffic["ramp_flow"], end)]
+            routes.append(f'<route id={quoteattr("r_" + name)} '
+                          f'edges={quoteattr(" ".join(edges))}/>')
+        if road["type"] == "onramp":
+            arrivals = [(t, "main") for t in _poisson(rng, traffic["flow"], end)]
+            arrivals += [(t, "ramp") for t in _poisson(rng, traffic["ramp_flow"], end)]
+        else:  # one Poisson stream per route, in the routes' order
+            arrivals = [(t, name) for name, r in road["routes"].items()
+                        for t in _poisson(rng, r["flow"], end)]
         for t, route in sorted(arrivals):
-            lane = int(rng.integers(net.meta["main_lanes"])) if route == "main" else 0
+            if road["type"] == "net":
+                lane = "best"
+            else:
+                lane = str(int(rng.integers(net.meta["main_lanes"]))) if route == "main" else "0"
             vid, vtype = chooser.draw(t, bg_type)
-            vehicles.append((t, f'<vehicle id="{vid}" type="{vtype}" route="r_{route}" '
-                                f'depart="{t:.2f}" departLane="{lane}" departSpeed="max"/>'))
+            demand.vtype[vid] = vtype
+            vehicles.append((t, f'<vehicle id="{vid}" type="{vtype}" '
+                                f'route={quoteattr("r_" + route)} depart="{t:.2f}" '
+                                f'departLane="{lane}" departSpeed="max"/>'))
     else:
         entries, exits = net.meta["entries"], net.meta["exits"]
         for t in _poisson(rng, traffic["flow"], end):
@@ -130,6 +160,7 @@ def generate(net: Network, cfg: dict[str, Any], seed: int, out: Path) -> Demand:
             # any exit but straight back out where the vehicle came in (no U-turns)
             j = int(rng.choice([k for k in range(len(exits)) if k != i]))
             vid, vtype = chooser.draw(t, bg_type)
+            demand.vtype[vid] = vtype
             vehicles.append((t, f'<trip id="{vid}" type="{vtype}" from="{entries[i]}" '
                                 f'to="{exits[j]}" depart="{t:.2f}" departLane="best" '
                                 'departSpeed="max"/>'))

@@ -35,7 +35,7 @@ import libsumo
 import numpy as np
 
 from roadmimic.envs.actions import Command
-from roadmimic.envs.sumo.demand import VEHICLE_LENGTH
+from roadmimic.envs.sumo.demand import EXPERT_TYPE
 
 if TYPE_CHECKING:
     from roadmimic.envs.sumo.backend import SumoBackend
@@ -61,6 +61,7 @@ class SumoExpert:
         n = int(round(self.horizon / self.dt))
         self.t = self.dt * np.arange(1, n + 1)  # SUMO step times within a policy step
         self._decel: dict[str, float] = {}
+        self.length = backend.demand.size[EXPERT_TYPE][0]  # the controlled vehicles' own
 
     # --- queries ------------------------------------------------------------------------------
 
@@ -178,7 +179,7 @@ class SumoExpert:
 
     def conflict_distance(self, vid: str) -> float:
         """Closer than this along the lane, two vehicles must not enter one lane together."""
-        return 2 * VEHICLE_LENGTH + 2 * float(self.params["min_gap"]) + self.speed(vid) * (
+        return 2 * self.length + 2 * float(self.params["min_gap"]) + self.speed(vid) * (
             self.horizon + 1.0)
 
     def _contested(self, vid: str, edge: str, beyond: int, towards: int, n_lanes: int) -> bool:
@@ -241,7 +242,7 @@ class SumoExpert:
                 gain += p * (a_nf_after - a_nf_before)
             if follower:
                 a_of_before = self._follower_accel(follower, vid, f_gap)
-                of_gap = (f_gap + VEHICLE_LENGTH + float(self.params["min_gap"]) + lead_gap
+                of_gap = (f_gap + self.length + float(self.params["min_gap"]) + lead_gap
                           if lead else FREE_GAP)
                 a_of_after = self._follower_accel(follower, lead, of_gap)
                 gain += p * (a_of_after - a_of_before)

@@ -1,7 +1,9 @@
 """SUMO networks built from a scenario's ``road`` section, cached by content hash.
 
 ``ring`` and ``onramp`` are plain node/edge(/connection) XML files turned into a ``.net.xml`` by
-``netconvert``; ``grid`` is ``netgenerate --grid`` with every interior junction signalised. The
+``netconvert``; ``grid`` is ``netgenerate --grid`` with every interior junction signalised;
+``net`` is the user's own ``.net.xml`` (``road.net_file``, checked and hashed by
+``envs.scenario``), used as it is. The
 result lives in ``$ROADMIMIC_CACHE`` (default ``~/.cache/roadmimic/sumo/``) under
 ``sha256(road config + SUMO version)``; it is built in a temporary directory and renamed into place
 atomically, so parallel test processes never see a half-written network.
@@ -215,4 +217,14 @@ def _grid(road: dict[str, Any], out: Path) -> dict[str, Any]:
     return {"entries": entries, "exits": exits}
 
 
-_BUILDERS = {"ring": _ring, "onramp": _onramp, "grid": _grid}
+def _net(road: dict[str, Any], out: Path) -> dict[str, Any]:
+    """The user's network, copied as it is (its frame is its own), refused if it changed since
+    the scenario was loaded; its routes are the scenario's ``road.routes``."""
+    data = Path(road["net_path"]).read_bytes()
+    if hashlib.sha256(data).hexdigest() != road["net_sha256"]:
+        raise RuntimeError(f"{road['net_path']} changed since the scenario was loaded")
+    (out / "net.net.xml").write_bytes(data)
+    return {"routes": {name: list(r["edges"]) for name, r in road["routes"].items()}}
+
+
+_BUILDERS = {"ring": _ring, "onramp": _onramp, "grid": _grid, "net": _net}

@@ -16,7 +16,7 @@ from matplotlib.collections import LineCollection, PolyCollection  # noqa: E402
 from matplotlib.patches import Patch  # noqa: E402
 
 from roadmimic.envs.records import LANE_WIDTH  # noqa: E402
-from roadmimic.envs.sumo.demand import VEHICLE_LENGTH, VEHICLE_WIDTH  # noqa: E402
+from roadmimic.envs.sumo.demand import Demand, vehicle_size  # noqa: E402
 from roadmimic.envs.sumo.network import Network  # noqa: E402
 
 AGENT_COLOUR, BACKGROUND_COLOUR = "#d62728", "#1f77b4"
@@ -54,15 +54,18 @@ class Renderer:
                                 Patch(color=BACKGROUND_COLOUR, label="background (SUMO)")],
                        loc="upper right", fontsize=8, framealpha=0.85)
 
-    def draw(self, results: dict[str, dict[int, Any]], agents: set[str]) -> np.ndarray:
+    def draw(self, results: dict[str, dict[int, Any]], agents: set[str],
+             demand: Demand | None = None) -> np.ndarray:
         polys, colours = [], []
         for vid, r in results.items():
             fx, fy = r[libsumo.VAR_POSITION]
             h = math.radians(90.0 - r[libsumo.VAR_ANGLE])
             c, s = math.cos(h), math.sin(h)
+            length, width = (demand.size[demand.vtype[vid]]
+                             if demand is not None and vid in demand.vtype else vehicle_size({}))
             # rectangle from the front bumper backwards
-            corners = [(0, VEHICLE_WIDTH / 2), (0, -VEHICLE_WIDTH / 2),
-                       (-VEHICLE_LENGTH, -VEHICLE_WIDTH / 2), (-VEHICLE_LENGTH, VEHICLE_WIDTH / 2)]
+            corners = [(0, width / 2), (0, -width / 2), (-length, -width / 2),
+                       (-length, width / 2)]
             polys.append([(fx + c * dx - s * dy, fy + s * dx + c * dy) for dx, dy in corners])
             colours.append(AGENT_COLOUR if vid in agents else BACKGROUND_COLOUR)
         self.cars.set_verts(polys)
