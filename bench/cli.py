@@ -281,7 +281,7 @@ def cmd_scenarios_show(args: argparse.Namespace) -> Output:
     import yaml
 
     scenario = envs.load_scenario(args.name)
-    cfg = scenario.config(_split(scenario, args.split))
+    cfg = envs.scenario.applicable(scenario.config(_split(scenario, args.split)))
     cfg["hash"] = scenario.hash
     return Output(cfg, [yaml.safe_dump(cfg, sort_keys=False).rstrip("\n")])
 

@@ -529,6 +529,35 @@ def _hashed(cfg: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
+# Fields that only some road types read (the rest apply to every road of their backend).
+ROAD_TYPE_FIELDS: dict[str, dict[str, tuple[str, ...]]] = {
+    "road": {"lanes": ("highway", "ring", "onramp", "grid"),
+             "length": ("highway", "ring", "onramp"), "ramp_length": ("onramp",),
+             "grid_size": ("grid",), "block_length": ("grid",), "signal_cycle": ("grid",),
+             "net_file": ("net",), "routes": ("net",)},
+    "traffic": {"vehicles": ("highway", "merge", "roundabout", "intersection", "ring"),
+                "flow": ("onramp", "grid"), "ramp_flow": ("onramp",)},
+}
+
+
+def applicable(cfg: dict[str, Any]) -> dict[str, Any]:
+    """A resolved configuration with only the fields its road type reads (``scenarios show``);
+    an unset vehicle size (the simulator's default) and where an own network lies are left
+    out too."""
+    out = copy.deepcopy(cfg)
+    road = cfg["road"]["type"]
+    for section, fields in ROAD_TYPE_FIELDS.items():
+        for key, types in fields.items():
+            if road not in types:
+                out[section].pop(key, None)
+    out["road"].pop("net_path", None)
+    for params in [out["expert"], *(d["params"] for d in out["traffic"]["drivers"])]:
+        for key in VEHICLE_SIZE:
+            if params.get(key, 0) is None:
+                del params[key]
+    return out
+
+
 def iter_scenarios() -> Iterator[Scenario]:
     for file in scenario_files():
         yield load_scenario(file)

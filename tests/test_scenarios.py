@@ -159,6 +159,25 @@ def test_cli_show_resolves_split(capsys):
     assert cfg["traffic"]["vehicles"] == 24 and cfg["split"] == "crowded"
 
 
+@pytest.mark.parametrize("name, shown, hidden", [
+    ("onramp", {"road": ["ramp_length", "length"], "traffic": ["flow", "ramp_flow"]},
+     {"road": ["grid_size", "signal_cycle", "net_file", "routes"], "traffic": ["vehicles"]}),
+    ("grid", {"road": ["grid_size", "block_length", "signal_cycle"], "traffic": ["flow"]},
+     {"road": ["ramp_length", "length", "net_file"], "traffic": ["vehicles", "ramp_flow"]}),
+    ("merge", {"road": ["speed_limit"], "traffic": ["vehicles", "density"]},
+     {"road": ["lanes", "length"], "traffic": []}),
+])
+def test_cli_show_prints_only_the_fields_its_road_reads(name, shown, hidden, capsys):
+    assert main(["scenarios", "show", name, "--json"]) == 0
+    cfg = json.loads(capsys.readouterr().out)
+    for section, keys in shown.items():
+        assert set(keys) <= set(cfg[section]), (section, keys)
+    for section, keys in hidden.items():
+        assert not set(keys) & set(cfg[section]), (section, keys)
+    for params in [cfg["expert"], *(d["params"] for d in cfg["traffic"]["drivers"])]:
+        assert "length" not in params  # unset: the simulator's own car
+
+
 @pytest.mark.parametrize("argv,needle", [
     (["scenarios", "show", "nope"], "unknown scenario"),
     (["scenarios", "show", "ring", "--split", "x"], "--split"),
