@@ -128,7 +128,7 @@ def conformance(sub: Submission, *, limits: sandbox.Limits = sandbox.DEFAULT_LIM
     try:
         demos = scratch / "demos"
         datasets.generate(scenario, split="train", episodes=2, seed=sub.suite.demo_seed,
-                          out=demos)
+                          out=demos, max_failure=datasets.EXPERT_FAILURE_LIMIT)
         return sandbox.run("conformance", {"agent": sub.agent, "settings": sub.settings,
                                            "scenario": scenario, "demos": str(demos)},
                            limits=limits)
@@ -242,7 +242,8 @@ def verify(directory: Path, *, sample: int = 2, seed: int = 0, agent: str | None
                 log(f"{spec.run_id}: regenerating demonstrations ({spec.demo_episodes} "
                     f"episodes, seed {spec.demo_seed})")
                 datasets.generate(spec.scenario, split="train", episodes=spec.demo_episodes,
-                                  seed=spec.demo_seed, out=demos)
+                                  seed=spec.demo_seed, out=demos,
+                                  max_failure=datasets.EXPERT_FAILURE_LIMIT)
             spec = dataclasses.replace(spec, demos=str(demos),
                                        policy_dir=str(outputs.inside(scratch, "policies",
                                                                      spec.run_id)))

@@ -8,6 +8,7 @@ import json
 import pytest
 
 from roadmimic import envs
+from roadmimic.agents.data import datasets
 from roadmimic.bench.cli import main
 from roadmimic.envs.scenario import MAX_STEER_HOLD, ScenarioError
 
@@ -114,3 +115,20 @@ def test_the_grid_refuses_an_expert_that_leaves_the_road_too(tmp_path):
         runner.make_demos({"scenario": str(file), "episodes": 2, "seed": 0,
                            "out": str(tmp_path / "demos")})
     assert not (tmp_path / "demos").exists()
+
+
+def test_a_submissions_conformance_demos_refuse_a_failing_expert_too(tmp_path):
+    """``submit``'s two-episode conformance demonstrations are made under the same limit."""
+    import dataclasses
+
+    from roadmimic.bench import submissions
+
+    file = _wide_roundabout(tmp_path)
+    (tmp_path / "sub.yaml").write_text("name: bc-small\nauthors: [A]\nagent: {method: bc}\n"
+                                       "suite: smoke\nseeds: 1\n")
+    sub = submissions.load_submission(tmp_path / "sub.yaml")
+    first = dataclasses.replace(sub.suite.scenarios[0], name=str(file))
+    sub = dataclasses.replace(sub, suite=dataclasses.replace(
+        sub.suite, scenarios=(first, *sub.suite.scenarios[1:])))
+    with pytest.raises(datasets.DatasetError, match=r"action\.steer_max: the expert crashed"):
+        submissions.conformance(sub)
