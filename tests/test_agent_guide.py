@@ -5,6 +5,7 @@ is never evaluated with code the command line did not name (issue 15, bug 5)."""
 
 from __future__ import annotations
 
+import json
 import re
 import shlex
 import subprocess
@@ -45,7 +46,9 @@ def user_dir(tmp_path_factory):
 def test_the_guide_runs_as_written(user_dir):
     for method in ("knn", "sb3"):
         assert (user_dir / "policies" / f"ring-{method}" / "weights.safetensors").is_file()
-        assert (user_dir / "results" / f"ring-{method}.json").is_file()
+        metrics = json.loads((user_dir / "results" / f"ring-{method}.json").read_text())["metrics"]
+        # both examples drive the ring as the guide says: no crash, and around it
+        assert metrics["collision_rate"] == 0.0 and metrics["progress"] >= 0.9, (method, metrics)
 
 
 @pytest.mark.slow
