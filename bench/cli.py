@@ -411,7 +411,8 @@ def cmd_demos_import(args: argparse.Namespace) -> Output:
     return Output({"out": args.out, **done},
                   [f"{args.out}: {args.scenario}/{args.split} from {done['episodes']} recordings, "
                    f"{done['transitions']} transitions of {done['agents']} vehicles (actions "
-                   "inferred from the kinematics)"])
+                   "inferred from the kinematics); "
+                   f"{done['upper_carriageway_left_out']} vehicles driving in -x left out"])
 
 
 # --- performance -------------------------------------------------------------------------------

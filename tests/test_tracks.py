@@ -98,7 +98,6 @@ def _second_row(column, value):
     (lambda t: t.replace("laneId", "lane", 1), None, "laneId"),
     (_second_row("x", "nan"), None, "x"),
     (_second_row("xVelocity", "abc"), None, "xVelocity"),
-    (_second_row("xVelocity", "-20.0"), None, "xVelocity"),
     (_second_row("width", "0"), None, "width"),
     (_second_row("frame", "1.5"), None, "frame"),
     (lambda t: "\n".join(t.splitlines()[:2] + t.splitlines()[3:]) + "\n", None, "frame"),
@@ -116,6 +115,19 @@ def test_a_malformed_track_file_is_one_line_naming_the_column(round_trip, tmp_pa
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and field in err[0], err
     assert not (tmp_path / "out").exists()
+
+
+def test_vehicles_of_the_upper_carriageway_are_left_out_and_counted(round_trip, tmp_path,
+                                                                    capsys):
+    root, scenario, _ = round_trip
+    bad = _mangled(root, tmp_path, _second_row("xVelocity", "-20.0"))  # vehicle 1 drives in -x
+    assert main(["demos", "import", str(bad), "--scenario", str(scenario),
+                 "--out", str(tmp_path / "out"), "--json"]) == 0
+    done = json.loads(capsys.readouterr().out)
+    ids = json.loads((root / "highd" / "roadmimic-export.json").read_text())["ids"][0]
+    assert done["upper_carriageway_left_out"] == 1 and done["agents"] == len(ids) - 1
+    table = pq.read_table(tmp_path / "out" / datasets.DATA_FILE, columns=["vehicle_id"])
+    assert "1" not in set(table.column(0).to_pylist())
 
 
 def test_import_refuses_what_it_cannot_read(round_trip, tmp_path, capsys):

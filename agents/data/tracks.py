@@ -11,7 +11,8 @@ length [m]), ``height`` (across: its width), ``xVelocity``, ``yVelocity`` [m/s],
 [m], ``;``-separated, top to bottom).
 
 Only the lower carriageway is read, driving in +x, as highD's lower half drives: its lanes lie
-between the markings, laneId grows to the right. highway-env's frame is the same (x along the road,
+between the markings (which, not ``laneId``, place a vehicle in its lane); vehicles driving in -x
+are left out and counted. highway-env's frame is the same (x along the road,
 y down, lane ids growing to the right), so a straight ``highway`` scenario's vehicles are written
 as they are.
 
@@ -32,6 +33,7 @@ from __future__ import annotations
 import csv
 import json
 import math
+from array import array
 from pathlib import Path
 from typing import Any
 
@@ -52,7 +54,8 @@ MARKER = "roadmimic-export.json"
 ON_LANE_MARGIN = 1.0  # [m] highway-env's Road.neighbour_vehicles: on a lane within 1 m of it
 LATERAL_START = 0.1  # [m/s] lateral speed at which a lane change counts as begun
 MAX_RECORDINGS = 1000
-MAX_ROWS = 5_000_000
+MAX_ROWS = 50_000_000
+MAX_TRACK_BYTES = 4 * 10**9
 
 
 class TracksError(datasets.DatasetError):
@@ -160,21 +163,23 @@ def read(files: list[Path], scenario_name: str | Path, *, split: str, out: Path,
     observer = ObservationBuilder(cfg["observation"], codec.accel_range)
     dt = float(cfg["timing"]["policy_step"])
     schema = datasets._arrow_schema(observer.size, "accel_lane")
-    tables, agents, speeds = [], 0, []
+    tables, agents, speeds, upper = [], 0, [], 0
     for ep, file in enumerate(files):
         rate, markings = _read_meta(file)
-        tracks = _read_tracks(file)
+        tracks, left_out = _read_tracks(file)
+        upper += left_out
         rows = _episode_rows(ep, tracks, rate, markings, dt, observer, codec)
         agents += len({r["vehicle_id"] for r in rows})
         speeds += [r["speed"] for r in rows]
         tables.append(datasets._episode_table(rows, schema))
     summary = {"ends": {"left": agents}, "collision_rate": 0.0, "off_road_rate": 0.0,
                "mean_speed": float(np.mean(speeds)) if speeds else 0.0,
-               "tracks": [str(f) for f in files], "actions": "inferred from the kinematics"}
+               "tracks": [str(f) for f in files], "actions": "inferred from the kinematics",
+               "upper_carriageway_left_out": upper}
     datasets.write_tables(out, tables, scenario, split, policy="tracks", agents=agents,
                           summary=summary, observer=observer, codec=codec)
     return {"episodes": len(tables), "transitions": sum(t.num_rows for t in tables),
-            "agents": agents}
+            "agents": agents, "upper_carriageway_left_out": upper}
 
 
 def _read_meta(tracks: Path) -> tuple[float, np.ndarray]:
@@ -200,20 +205,16 @@ def _read_meta(tracks: Path) -> tuple[float, np.ndarray]:
 
 
 def _csv_rows(file: Path, need: tuple[str, ...]) -> list[dict[str, str]]:
-    if file.stat().st_size > MAX_FILE_BYTES * 64:
-        raise TracksError(Problem("larger than a track file may be", where=str(file)))
+    """The rows of a small CSV file (a recording's meta) as dicts."""
+    if file.stat().st_size > MAX_FILE_BYTES:
+        raise TracksError(Problem("larger than a recording's meta file may be", where=str(file)))
     try:
         with file.open(newline="", encoding="utf-8") as fh:
             reader = csv.DictReader(fh)
             missing = [c for c in need if c not in (reader.fieldnames or [])]
             if missing:
                 raise TracksError(Problem(f"no column {missing[0]!r}", missing[0], str(file)))
-            rows = []
-            for row in reader:
-                rows.append(row)
-                if len(rows) > MAX_ROWS:
-                    raise TracksError(Problem(f"more than {MAX_ROWS} rows", where=str(file)))
-            return rows
+            return list(reader)
     except (UnicodeDecodeError, csv.Error) as exc:
         raise TracksError(Problem(f"not a readable CSV file: {exc}", where=str(file))) from None
 
@@ -229,34 +230,73 @@ def _number(text: str | None, column: str, file: Path, row: int) -> float:
     return value
 
 
-def _read_tracks(file: Path) -> dict[int, np.ndarray]:
-    """Per vehicle id, its rows in frame order: frame, centre x, centre y (image frame), length,
-    width, vx, vy, ax, ay."""
-    rows = _csv_rows(file, TRACK_COLUMNS)
-    by_id: dict[int, list[list[float]]] = {}
-    for n, row in enumerate(rows, start=2):
-        v = {c: _number(row[c], c, file, n) for c in TRACK_COLUMNS}
-        if v["frame"] != int(v["frame"]) or v["id"] != int(v["id"]):
-            raise TracksError(Problem(f"row {n}: frame and id must be whole numbers", "frame",
-                                      str(file)))
-        if not (0 < v["width"] < 50 and 0 < v["height"] < 10):
-            raise TracksError(Problem(f"row {n}: a vehicle {v['width']} m by {v['height']} m",
-                                      "width", str(file)))
-        if v["xVelocity"] < 0:
-            raise TracksError(Problem(f"row {n}: drives in -x (the upper carriageway, which "
-                                      "is not read)", "xVelocity", str(file)))
-        by_id.setdefault(int(v["id"]), []).append([
-            v["frame"], v["x"] + v["width"] / 2, v["y"] + v["height"] / 2, v["width"],
-            v["height"], v["xVelocity"], v["yVelocity"], v["xAcceleration"],
-            v["yAcceleration"]])
-    out = {}
-    for vid, track in by_id.items():
-        arr = np.array(sorted(track))
-        if len(arr) > 1 and not np.all(np.diff(arr[:, 0]) == 1):
-            raise TracksError(Problem(f"vehicle {vid}: frames are not consecutive", "frame",
-                                      str(file)))
-        out[vid] = arr
+def _columns(file: Path) -> dict[str, np.ndarray]:
+    """``TRACK_COLUMNS`` of a track file as float arrays, one value per row (a track file of a
+    highD recording holds about a million rows; each is parsed and checked once)."""
+    if file.stat().st_size > MAX_TRACK_BYTES:
+        raise TracksError(Problem(f"larger than {MAX_TRACK_BYTES // 10**9} GB", where=str(file)))
+    values = {c: array("d") for c in TRACK_COLUMNS}
+    try:
+        with file.open(newline="", encoding="utf-8") as fh:
+            reader = csv.reader(fh)
+            header = next(reader, [])
+            missing = [c for c in TRACK_COLUMNS if c not in header]
+            if missing:
+                raise TracksError(Problem(f"no column {missing[0]!r}", missing[0], str(file)))
+            at = [(values[c].append, header.index(c), c) for c in TRACK_COLUMNS]
+            for n, row in enumerate(reader, start=2):
+                if n > MAX_ROWS + 1:
+                    raise TracksError(Problem(f"more than {MAX_ROWS} rows", where=str(file)))
+                try:
+                    for append, i, _ in at:
+                        append(float(row[i]))
+                except (ValueError, IndexError):
+                    for _, i, column in at:  # which cell: the slow way, once
+                        _number(row[i] if i < len(row) else None, column, file, n)
+    except (UnicodeDecodeError, csv.Error) as exc:
+        raise TracksError(Problem(f"not a readable CSV file: {exc}", where=str(file))) from None
+    out = {c: np.frombuffer(v, dtype=np.float64) for c, v in values.items()}
+    for column, v in out.items():
+        bad = np.flatnonzero(~np.isfinite(v))
+        if len(bad):
+            raise TracksError(Problem(f"row {bad[0] + 2}: {v[bad[0]]} is not a finite number",
+                                      column, str(file)))
     return out
+
+
+def _read_tracks(file: Path) -> tuple[dict[int, np.ndarray], int]:
+    """Per vehicle id driving in +x, its rows in frame order: frame, centre x, centre y (image
+    frame), length, width, vx, vy, ax, ay; and how many vehicles drove in -x (left out)."""
+    c = _columns(file)
+    for column in ("frame", "id"):
+        bad = np.flatnonzero(c[column] != np.round(c[column]))
+        if len(bad):
+            raise TracksError(Problem(f"row {bad[0] + 2}: {c[column][bad[0]]} is not a whole "
+                                      "number", column, str(file)))
+    bad = np.flatnonzero(~((c["width"] > 0) & (c["width"] < 50) & (c["height"] > 0)
+                           & (c["height"] < 10)))
+    if len(bad):
+        raise TracksError(Problem(f"row {bad[0] + 2}: a vehicle {c['width'][bad[0]]} m by "
+                                  f"{c['height'][bad[0]]} m", "width", str(file)))
+    ids = c["id"].astype(np.int64)
+    upper = set(ids[c["xVelocity"] < 0].tolist())  # the upper carriageway: not read
+    keep = ~np.isin(ids, list(upper)) if upper else np.ones(len(ids), dtype=bool)
+    table = np.stack([c["frame"], c["x"] + c["width"] / 2, c["y"] + c["height"] / 2,
+                      c["width"], c["height"], c["xVelocity"], c["yVelocity"],
+                      c["xAcceleration"], c["yAcceleration"]], axis=1)[keep]
+    ids = ids[keep]
+    order = np.lexsort((table[:, 0], ids))
+    table, ids = table[order], ids[order]
+    out = {}
+    for rows in np.split(np.arange(len(ids)), np.flatnonzero(np.diff(ids)) + 1):
+        if not len(rows):
+            continue
+        track = table[rows]
+        if len(track) > 1 and not np.all(np.diff(track[:, 0]) == 1):
+            raise TracksError(Problem(f"vehicle {ids[rows[0]]}: frames are not consecutive",
+                                      "frame", str(file)))
+        out[int(ids[rows[0]])] = track
+    return out, len(upper)
 
 
 def _episode_rows(ep: int, tracks: dict[int, np.ndarray], rate: float, markings: np.ndarray,
