@@ -126,7 +126,7 @@ def package_versions() -> dict[str, str]:
     return out
 
 
-def _arrow_schema(obs_size: int, action_mode: str) -> pa.Schema:
+def arrow_schema(obs_size: int, action_mode: str) -> pa.Schema:
     action_type = pa.int64() if action_mode == "accel_lane" else pa.float32()
     fields = [
         pa.field("episode", pa.int32()), pa.field("step", pa.int32()),
@@ -149,7 +149,7 @@ def _sha256(path: Path) -> str:
     return digest.hexdigest()
 
 
-def _episode_table(rows: list[dict[str, Any]], schema: pa.Schema) -> pa.Table:
+def episode_table(rows: list[dict[str, Any]], schema: pa.Schema) -> pa.Table:
     columns = {name: [r[name] for r in rows] for name in schema.names}
     obs_size = schema.field("obs").type.list_size
     for key in ("obs", "next_obs"):
@@ -179,7 +179,7 @@ class _Episode:
     expert_queries: int
 
 
-class _Sampler:
+class EpisodeSampler:
     """An env and a policy that roll out episodes, in this process or in a worker."""
 
     def __init__(self, scenario: str | Path | envs.Scenario, split: str, policy: str,
@@ -188,7 +188,7 @@ class _Sampler:
             scenario = envs.load_scenario(scenario, **overrides)
         self.env = envs.make(scenario, split=split)
         self.policy = policy
-        self.schema = _arrow_schema(self.env.observer.size, self.env.scenario.action_mode)
+        self.schema = arrow_schema(self.env.observer.size, self.env.scenario.action_mode)
 
     def episode(self, task: tuple[int, int, int],
                 watch: Callable[[envs.RoadmimicEnv], None] | None = None) -> _Episode:
@@ -227,19 +227,19 @@ class _Sampler:
             if watch:
                 watch(env)
         queries = driver.expert.queries if self.policy == "expert" else 0
-        return _Episode(_episode_table(rows, self.schema), speeds, ends, len(seen), queries)
+        return _Episode(episode_table(rows, self.schema), speeds, ends, len(seen), queries)
 
     def close(self) -> None:
         self.env.close()
 
 
-_WORKER: _Sampler | None = None  # the sampler of a worker process
+_WORKER: EpisodeSampler | None = None  # the sampler of a worker process
 
 
 def _start_worker(parent: int, *args: Any) -> None:
     global _WORKER
     outputs.die_with_parent(parent)
-    _WORKER = _Sampler(*args)
+    _WORKER = EpisodeSampler(*args)
 
 
 def _worker_episode(task: tuple[int, int, int]) -> _Episode:
@@ -274,7 +274,7 @@ def generate(scenario_name: str | Path, *, split: str, episodes: int, seed: int,
     if workers < 1:
         raise DatasetError(Problem(f"must be >= 1, got {workers}", "workers"))
     scenario = envs.load_scenario(scenario_name, **overrides)
-    sampler = _Sampler(scenario_name, split, policy, overrides)
+    sampler = EpisodeSampler(scenario_name, split, policy, overrides)
     env = sampler.env
     seeds = seeding.dataset_episode_seeds(seed, episodes)
     tasks = [(ep, seeds[ep], seeding.dataset_driver_seed(seed, ep)) for ep in range(episodes)]
@@ -370,10 +370,10 @@ def _write_metadata(tmp: Path, scenario: envs.Scenario, split: str, policy: str,
 def write_tables(out: Path, tables: list[pa.Table], scenario: envs.Scenario, split: str, *,
                  policy: str, agents: int, summary: dict[str, Any],
                  observer: ObservationBuilder, codec: ActionCodec) -> dict[str, Any]:
-    """A dataset of episodes made elsewhere (``_episode_table`` each, e.g. imported tracks),
+    """A dataset of episodes made elsewhere (``episode_table`` each, e.g. imported tracks),
     written as ``generate`` writes one; the caller checked ``out``. Returns the metadata."""
     with outputs.replacing(Path(out), directory=True) as tmp:
-        schema = _arrow_schema(observer.size, scenario.action_mode)
+        schema = arrow_schema(observer.size, scenario.action_mode)
         with pq.ParquetWriter(tmp / DATA_FILE, schema, compression="zstd",
                               write_statistics=False) as writer:
             for table in tables:
@@ -473,7 +473,7 @@ def check(path: Path) -> dict[str, Any]:
         raise DatasetError(Problem(f"not a readable Parquet file: {exc}", where=str(file))
                            ) from None
     obs_size = meta["spaces"]["observation"]["shape"][0]
-    expected = _arrow_schema(obs_size, meta["scenario"]["action_mode"])
+    expected = arrow_schema(obs_size, meta["scenario"]["action_mode"])
     if not parquet.schema_arrow.equals(expected):
         raise DatasetError(Problem(f"columns do not match schema version {SCHEMA_VERSION}",
                                    where=str(file)))

@@ -82,7 +82,7 @@ def write(path: Path, out: Path, *, force: bool = False) -> dict[str, Any]:
     if meta["policy"] == "tracks":
         raise TracksError(Problem("an imported dataset has no seeds to re-simulate", "policy"))
     demos = datasets.load(path)
-    sampler = datasets._Sampler(scenario, meta["split"], meta["policy"], {})
+    sampler = datasets.EpisodeSampler(scenario, meta["split"], meta["policy"], {})
     cfg = scenario.config(meta["split"])
     rate = 1.0 / float(cfg["timing"]["policy_step"])
     lanes = int(cfg["road"]["lanes"])
@@ -162,7 +162,7 @@ def read(files: list[Path], scenario_name: str | Path, *, split: str, out: Path,
     codec = ActionCodec(cfg["action"])
     observer = ObservationBuilder(cfg["observation"], codec.accel_range)
     dt = float(cfg["timing"]["policy_step"])
-    schema = datasets._arrow_schema(observer.size, "accel_lane")
+    schema = datasets.arrow_schema(observer.size, "accel_lane")
     tables, agents, speeds, upper = [], 0, [], 0
     for ep, file in enumerate(files):
         rate, markings = _read_meta(file)
@@ -171,7 +171,7 @@ def read(files: list[Path], scenario_name: str | Path, *, split: str, out: Path,
         rows = _episode_rows(ep, tracks, rate, markings, dt, observer, codec)
         agents += len({r["vehicle_id"] for r in rows})
         speeds += [r["speed"] for r in rows]
-        tables.append(datasets._episode_table(rows, schema))
+        tables.append(datasets.episode_table(rows, schema))
     summary = {"ends": {"left": agents}, "collision_rate": 0.0, "off_road_rate": 0.0,
                "mean_speed": float(np.mean(speeds)) if speeds else 0.0,
                "tracks": [str(f) for f in files], "actions": "inferred from the kinematics",
