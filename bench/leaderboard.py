@@ -234,7 +234,8 @@ def aggregate(runs: list[dict[str, Any]], *, reps: int = 2000, seed: int = 0) ->
                                   if r["scenario"]["name"] == sc])
                  for k in PER_SCENARIO}
             for sc in scenarios}
-        entry["growth"] = _growth(rs, scenarios, reps=reps, seed=seed)
+        entry["seed_ci"] = _seed_cis(rs, scenarios, reps=reps, seed=seed)
+        entry["growth"] = _growth(entry["seed_ci"])
         entry["per_split"] = {  # shift robustness: the headline on every split
             f"{sc}/{split}": _finite_mean([r["scores"][split]["headline"] for r in rs
                                            if r["scenario"]["name"] == sc
@@ -292,24 +293,34 @@ def _by_tier(runs: list[dict[str, Any]], reps: int
     return board, [r for r in runs if tier_of(r) in (None, top)]
 
 
-def _growth(runs: list[dict[str, Any]], scenarios: list[str], *, reps: int, seed: int
-            ) -> dict[str, dict[str, tuple[float, float, float]]]:
-    """Per scenario, α of J(t) and β of RMSE(t) on the train split: the mean over seeds and its
-    bootstrap 95% CI over seeds (NaN where no seed has a fit, e.g. the expert's J(t) = 0)."""
+VALIDITY_KEYS = ("error_on_policy", "collision_rate", "mistakes_alpha", "rmse_beta")
+
+
+def _seed_cis(runs: list[dict[str, Any]], scenarios: list[str], *, reps: int, seed: int
+              ) -> dict[str, dict[str, tuple[float, float, float]]]:
+    """Per scenario, the train-split figures the validity checks compare (``VALIDITY_KEYS``):
+    the mean over seeds and its bootstrap 95% CI over seeds (NaN where no seed has a value,
+    e.g. no α when J(t) = 0)."""
     def mean(tasks: list[np.ndarray]) -> float:
         return float(np.mean(tasks[0]))
 
     out = {}
     for sc in scenarios:
         out[sc] = {}
-        for name, key in (("alpha", "mistakes_alpha"), ("beta", "rmse_beta")):
+        for key in VALIDITY_KEYS:
             values = np.asarray([r["splits"]["train"]["metrics"].get(key, math.nan)
                                  for r in runs if r["scenario"]["name"] == sc], dtype=float)
             values = values[np.isfinite(values)]
-            out[sc][name] = (ranking.stratified_bootstrap_ci([values], mean, reps=reps,
-                                                             seed=seed)
-                             if len(values) else (math.nan,) * 3)
+            out[sc][key] = (ranking.stratified_bootstrap_ci([values], mean, reps=reps,
+                                                            seed=seed)
+                            if len(values) else (math.nan,) * 3)
     return out
+
+
+def _growth(cis: dict[str, dict[str, tuple[float, float, float]]]
+            ) -> dict[str, dict[str, tuple[float, float, float]]]:
+    """Per scenario, α of J(t) and β of RMSE(t) with their CIs over seeds (``_seed_cis``)."""
+    return {sc: {"alpha": c["mistakes_alpha"], "beta": c["rmse_beta"]} for sc, c in cis.items()}
 
 
 def _validity(methods: dict[str, Any], ranks: dict[str, int], scenarios: list[str]
@@ -322,27 +333,35 @@ def _validity(methods: dict[str, Any], ranks: dict[str, int], scenarios: list[st
         out["random_bottom"] = ranks["random"] == max(ranks.values())
         out["ranked_below_random"] = [m for m in ranks if ranks[m] > ranks["random"]]
     if "bc" in methods and "dagger" in methods:
-        rows = {}
-        for sc in scenarios:
-            b, d = methods["bc"]["per_scenario"][sc], methods["dagger"]["per_scenario"][sc]
-            rows[sc] = {"error_on_policy": {"bc": b["error_on_policy"],
-                                            "dagger": d["error_on_policy"]},
-                        "dagger_error_below_bc": _less(d["error_on_policy"], b["error_on_policy"]),
-                        "mistakes_alpha": {"bc": b["mistakes_alpha"],
-                                           "dagger": d["mistakes_alpha"]},
-                        "bc_alpha_above_dagger": _less(d["mistakes_alpha"], b["mistakes_alpha"]),
-                        "rmse_beta": {"bc": b["rmse_beta"], "dagger": d["rmse_beta"]},
-                        "bc_beta_above_dagger": _less(d["rmse_beta"], b["rmse_beta"])}
-        out["bc_vs_dagger"] = rows
+        out["bc_vs_dagger"] = {sc: {
+            **_ordered(methods, sc, "error_on_policy", lower="dagger", than="bc",
+                       name="dagger_error_below_bc"),
+            **_ordered(methods, sc, "mistakes_alpha", lower="dagger", than="bc",
+                       name="bc_alpha_above_dagger"),
+            **_ordered(methods, sc, "rmse_beta", lower="dagger", than="bc",
+                       name="bc_beta_above_dagger")} for sc in scenarios}
     if "bc" in methods and "gail" in methods:  # PS-GAIL (Bhattacharyya et al. 2018) on highways
-        out["gail_vs_bc"] = {
-            sc: {"collision_rate": {m: methods[m]["per_scenario"][sc]["collision_rate"]
-                                    for m in ("gail", "bc")},
-                 "gail_collisions_below_bc": _less(
-                     methods["gail"]["per_scenario"][sc]["collision_rate"],
-                     methods["bc"]["per_scenario"][sc]["collision_rate"])}
-            for sc in scenarios}
+        out["gail_vs_bc"] = {sc: _ordered(methods, sc, "collision_rate", lower="gail",
+                                          than="bc", name="gail_collisions_below_bc")
+                             for sc in scenarios}
     return out
+
+
+def _ordered(methods: dict[str, Any], sc: str, key: str, *, lower: str, than: str, name: str
+             ) -> dict[str, Any]:
+    """Whether ``lower``'s ``key`` is below ``than``'s on ``sc`` (the point estimates: the mean
+    over seeds), and whether their CIs over seeds separate: ``{key: {method: value}, name:
+    bool | None, name_separated: bool | None}``."""
+    a, b = methods[lower]["seed_ci"][sc][key], methods[than]["seed_ci"][sc][key]
+    separated = None
+    if all(math.isfinite(v) for v in (*a, *b)):
+        separated = a[2] < b[1] or b[2] < a[1]
+    return {key: {lower: methods[lower]["per_scenario"][sc][key],
+                  than: methods[than]["per_scenario"][sc][key]},
+            f"{key}_ci": {lower: list(a), than: list(b)},
+            name: _less(methods[lower]["per_scenario"][sc][key],
+                        methods[than]["per_scenario"][sc][key]),
+            f"{name}_separated": separated}
 
 
 def _less(a: float, b: float) -> bool | None:
@@ -352,6 +371,16 @@ def _less(a: float, b: float) -> bool | None:
 
 def _holds(value: bool | None, word: str) -> str:
     return "n/a" if value is None else (word if value else f"NOT {word}")
+
+
+def _verdict(row: dict[str, Any], name: str, word: str) -> str:
+    """``_holds``, and whether the seeds' CIs separate the two: an ordering inside the noise is
+    not one the board can claim."""
+    held = _holds(row[name], word)
+    separated = row.get(f"{name}_separated")
+    if row[name] is None or separated is None:
+        return held
+    return f"{held}, {'CIs separate' if separated else 'within the CIs'}"
 
 
 def _fmt(ci: tuple[float, float, float] | list[float]) -> str:
@@ -466,15 +495,15 @@ def _validity_lines(board: dict[str, Any]) -> list[str]:
     for sc, row in v.get("bc_vs_dagger", {}).items():
         e, a, b = row["error_on_policy"], row["mistakes_alpha"], row["rmse_beta"]
         lines.append(f"{sc}: DAgger's on-policy error {e['dagger']:.3f} vs BC's {e['bc']:.3f} "
-                     f"({_holds(row['dagger_error_below_bc'], 'lower')}); BC's α "
+                     f"({_verdict(row, 'dagger_error_below_bc', 'lower')}); BC's α "
                      f"{a['bc']:.2f} vs DAgger's {a['dagger']:.2f} "
-                     f"({_holds(row['bc_alpha_above_dagger'], 'higher')}); BC's β "
+                     f"({_verdict(row, 'bc_alpha_above_dagger', 'higher')}); BC's β "
                      f"{b['bc']:.2f} vs DAgger's {b['dagger']:.2f} "
-                     f"({_holds(row['bc_beta_above_dagger'], 'higher')})")
+                     f"({_verdict(row, 'bc_beta_above_dagger', 'higher')})")
     for sc, row in v.get("gail_vs_bc", {}).items():
         c = row["collision_rate"]
         lines.append(f"{sc}: GAIL's collision rate {c['gail']:.3f} vs BC's {c['bc']:.3f} "
-                     f"({_holds(row['gail_collisions_below_bc'], 'lower')})")
+                     f"({_verdict(row, 'gail_collisions_below_bc', 'lower')})")
     return lines
 
 

@@ -259,3 +259,28 @@ def test_nan_methods_rank_last():
 def test_ranks_refuse_an_inverted_interval():
     with pytest.raises(ValueError, match="'a' has lower bound"):
         shared_ranks({"a": (0.5, 0.6, 0.4)})
+
+
+def test_a_validity_ordering_says_whether_the_seed_cis_separate_it():
+    """The board claims an ordering of theory only as far as its seeds do."""
+    from roadmimic.bench.leaderboard import _ordered, _verdict
+
+    def method(mean, lo, hi):
+        return {"per_scenario": {"s": {"error_on_policy": mean}},
+                "seed_ci": {"s": {"error_on_policy": (mean, lo, hi)}}}
+
+    apart = {"dagger": method(0.1, 0.05, 0.15), "bc": method(0.3, 0.2, 0.4)}
+    row = _ordered(apart, "s", "error_on_policy", lower="dagger", than="bc", name="x")
+    assert row["x"] is True and row["x_separated"] is True
+    assert _verdict(row, "x", "lower") == "lower, CIs separate"
+    close = {"dagger": method(0.25, 0.1, 0.35), "bc": method(0.3, 0.2, 0.4)}
+    row = _ordered(close, "s", "error_on_policy", lower="dagger", than="bc", name="x")
+    assert row["x"] is True and row["x_separated"] is False
+    assert _verdict(row, "x", "lower") == "lower, within the CIs"
+    wrong = {"dagger": method(0.5, 0.45, 0.55), "bc": method(0.3, 0.2, 0.4)}
+    row = _ordered(wrong, "s", "error_on_policy", lower="dagger", than="bc", name="x")
+    assert _verdict(row, "x", "lower") == "NOT lower, CIs separate"
+    nan = float("nan")  # e.g. no α: no mistakes to grow
+    none = {"dagger": method(nan, nan, nan), "bc": method(0.3, 0.2, 0.4)}
+    row = _ordered(none, "s", "error_on_policy", lower="dagger", than="bc", name="x")
+    assert _verdict(row, "x", "lower") == "n/a"
