@@ -356,12 +356,9 @@ def _ordered(methods: dict[str, Any], sc: str, key: str, *, lower: str, than: st
     separated = None
     if all(math.isfinite(v) for v in (*a, *b)):
         separated = a[2] < b[1] or b[2] < a[1]
-    return {key: {lower: methods[lower]["per_scenario"][sc][key],
-                  than: methods[than]["per_scenario"][sc][key]},
-            f"{key}_ci": {lower: list(a), than: list(b)},
-            name: _less(methods[lower]["per_scenario"][sc][key],
-                        methods[than]["per_scenario"][sc][key]),
-            f"{name}_separated": separated}
+    x, y = methods[lower]["per_scenario"][sc][key], methods[than]["per_scenario"][sc][key]
+    return {key: {lower: x, than: y}, f"{key}_ci": {lower: list(a), than: list(b)},
+            name: _less(x, y), f"{name}_separated": separated, f"{name}_equal": x == y}
 
 
 def _less(a: float, b: float) -> bool | None:
@@ -376,6 +373,8 @@ def _holds(value: bool | None, word: str) -> str:
 def _verdict(row: dict[str, Any], name: str, word: str) -> str:
     """``_holds``, and whether the seeds' CIs separate the two: an ordering inside the noise is
     not one the board can claim."""
+    if row.get(f"{name}_equal"):
+        return "equal"
     held = _holds(row[name], word)
     separated = row.get(f"{name}_separated")
     if row[name] is None or separated is None:

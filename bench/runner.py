@@ -249,17 +249,21 @@ def ray_executor(fn: Callable[[dict], Any], tasks: list[dict], workers: int,
     import ray
 
     started = not ray.is_initialized()
+    scratch = None
     if started:
         if address:
             ray.init(address=address, log_to_driver=False)
         else:
+            # a local cluster keeps its session files in our scratch, not in /tmp/ray; a short
+            # path, as Ray's sockets live there
+            scratch = outputs.scratch_dir("r", short=True)
             # the working directory too: a submission's module:Class may live there
             path = os.pathsep.join([str(REPO), os.getcwd()])
             env = {"PYTHONPATH": path}
             if outputs.SCRATCH_ENV in os.environ:
                 env[outputs.SCRATCH_ENV] = os.environ[outputs.SCRATCH_ENV]
             ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False,
-                     runtime_env={"env_vars": env})
+                     runtime_env={"env_vars": env}, _temp_dir=str(scratch.resolve()))
     try:
         remote = ray.remote(num_cpus=1)(fn)
         pending = {remote.remote(t): t for t in tasks}
@@ -274,6 +278,8 @@ def ray_executor(fn: Callable[[dict], Any], tasks: list[dict], workers: int,
     finally:
         if started:
             ray.shutdown()
+        if scratch is not None:
+            outputs.release_scratch(scratch)
 
 
 def executor_for(name: str, workers: int, address: str | None = None

@@ -267,10 +267,12 @@ def _holder(fd: int) -> str:
 # --- scratch directories and worker processes ---------------------------------------------------
 
 
-def scratch_dir(prefix: str) -> Path:
+def scratch_dir(prefix: str, *, short: bool = False) -> Path:
     """A fresh private directory for working files (module docstring); the caller removes it
-    with ``release_scratch``."""
-    base = _scratch_base()
+    with ``release_scratch``. ``short``: under the shared base in the system temporary
+    directory whatever ``SCRATCH_ENV`` says, for paths with a length limit (a Unix socket's
+    107 bytes)."""
+    base = _shared_scratch() if short else _scratch_base()
     base.mkdir(parents=True, exist_ok=True)
     sweep(base)
     while True:  # a fresh name: one process may hold several (two SUMO envs, say)

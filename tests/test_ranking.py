@@ -280,6 +280,9 @@ def test_a_validity_ordering_says_whether_the_seed_cis_separate_it():
     wrong = {"dagger": method(0.5, 0.45, 0.55), "bc": method(0.3, 0.2, 0.4)}
     row = _ordered(wrong, "s", "error_on_policy", lower="dagger", than="bc", name="x")
     assert _verdict(row, "x", "lower") == "NOT lower, CIs separate"
+    same = {"dagger": method(0.0, 0.0, 0.0), "bc": method(0.0, 0.0, 0.0)}
+    assert _verdict(_ordered(same, "s", "error_on_policy", lower="dagger", than="bc",
+                             name="x"), "x", "lower") == "equal"
     nan = float("nan")  # e.g. no α: no mistakes to grow
     none = {"dagger": method(nan, nan, nan), "bc": method(0.3, 0.2, 0.4)}
     row = _ordered(none, "s", "error_on_policy", lower="dagger", than="bc", name="x")

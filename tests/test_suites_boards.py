@@ -11,6 +11,7 @@ import shutil
 import signal
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -197,9 +198,12 @@ def test_kill_9_then_resume_loses_and_duplicates_nothing(smoke, tmp_path):
 @pytest.mark.slow
 def test_ray_executor_gives_the_same_result_files(smoke, tmp_path):
     out = tmp_path / "ray"
+    ray_sessions = Path(tempfile.gettempdir()) / "ray"  # Ray's own default: not used
+    before = set(ray_sessions.iterdir()) if ray_sessions.is_dir() else set()
     code = main(["run", "--suite", "smoke", "--methods", "expert,random,bc", "--seeds", "1",
                  "--executor", "ray", "--workers", "2", "--out", str(out), "--no-board"])
     assert code == 0
+    assert (set(ray_sessions.iterdir()) if ray_sessions.is_dir() else set()) == before
     ray_results = _results(out / "runs")
     local = _results(smoke / "out" / "runs")
     assert set(ray_results) == {"ring__expert__s0.json", "ring__random__s0.json",
