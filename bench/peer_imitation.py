@@ -49,12 +49,20 @@ def warm_up() -> None:
 
 
 def main() -> None:
+    # imitation's trainers log to a new /tmp/imitation-<time> folder unless given a logger:
+    # theirs go to one temporary folder of ours, removed at the end
+    with tempfile.TemporaryDirectory(prefix="roadmimic-peer-") as logs:
+        _main(logs)
+
+
+def _main(logs: str) -> None:
     from imitation.algorithms import bc
     from imitation.algorithms.adversarial.gail import GAIL
     from imitation.algorithms.dagger import SimpleDAggerTrainer
     from imitation.data import rollout
     from imitation.data.wrappers import RolloutInfoWrapper
     from imitation.rewards.reward_nets import BasicRewardNet
+    from imitation.util import logger as imit_logger
     from imitation.util.networks import RunningNorm
     from imitation.util.util import make_vec_env
     from stable_baselines3 import PPO
@@ -69,6 +77,7 @@ def main() -> None:
     parser.add_argument("--methods", default="bc,dagger,gail")
     args = parser.parse_args()
     rng = np.random.default_rng(args.seed)
+    log = imit_logger.configure(folder=logs, format_strs=[])
 
     venv = make_vec_env("CartPole-v1", rng=rng, n_envs=8,
                         post_wrappers=[lambda env, _: RolloutInfoWrapper(env)])
@@ -91,7 +100,8 @@ def main() -> None:
     if "bc" in methods:
         start = time.perf_counter()
         trainer = bc.BC(observation_space=venv.observation_space,
-                        action_space=venv.action_space, demonstrations=transitions, rng=rng)
+                        action_space=venv.action_space, demonstrations=transitions, rng=rng,
+                        custom_logger=log)
         trainer.train(n_epochs=10)
         seconds = time.perf_counter() - start
         out["bc"] = {"seconds": seconds, "env_steps": 0,
@@ -100,9 +110,9 @@ def main() -> None:
     if "dagger" in methods:
         with tempfile.TemporaryDirectory(prefix="roadmimic-peer-") as tmp:
             trainer = bc.BC(observation_space=venv.observation_space,
-                            action_space=venv.action_space, rng=rng)
+                            action_space=venv.action_space, rng=rng, custom_logger=log)
             dagger = SimpleDAggerTrainer(venv=venv, scratch_dir=tmp, expert_policy=expert,
-                                         bc_trainer=trainer, rng=rng)
+                                         bc_trainer=trainer, rng=rng, custom_logger=log)
             start = time.perf_counter()
             dagger.train(args.dagger_steps)
             seconds = time.perf_counter() - start
@@ -117,7 +127,7 @@ def main() -> None:
                                     normalize_input_layer=RunningNorm)
         gail = GAIL(demonstrations=demos, demo_batch_size=1024, gen_replay_buffer_capacity=512,
                     n_disc_updates_per_round=8, venv=venv, gen_algo=learner,
-                    reward_net=reward_net, allow_variable_horizon=True)
+                    reward_net=reward_net, allow_variable_horizon=True, custom_logger=log)
         state = {"eval": 0.0, "reached": None, "steps": 0}
         start = time.perf_counter()
 
