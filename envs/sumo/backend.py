@@ -149,7 +149,7 @@ class SumoBackend(Backend):
         self._reset_state()
         self._is_controlled = set(self.demand.controlled)
         # SUMO reports the front bumper; positions are vehicle centres, half a length back
-        self._half = {vid: 0.5 * self.demand.size[t][0] for vid, t in self.demand.vtype.items()}
+        self._half = {vid: 0.5 * self.demand.size_of(vid)[0] for vid in self.demand.vtype}
         libsumo.simulation.subscribe(list(SIM_VARS))
         # warm up in whole policy steps until a controlled vehicle is driving
         limit = self.demand.warmup + self.cfg["timing"]["horizon"] + 600.0

@@ -34,8 +34,9 @@ class Demand:
     size: dict[str, tuple[float, float]] = field(default_factory=dict)  # (length, width) by vType
     vtype: dict[str, str] = field(default_factory=dict)  # by vehicle id
 
-    def length(self, vid: str) -> float:
-        return self.size[self.vtype[vid]][0] if vid in self.vtype else VEHICLE_LENGTH
+    def size_of(self, vid: str) -> tuple[float, float]:
+        """(length, width) of vehicle ``vid``: its vType's."""
+        return self.size[self.vtype[vid]] if vid in self.vtype else vehicle_size({})
 
 
 def vehicle_size(params: dict[str, Any]) -> tuple[float, float]:

@@ -61,8 +61,7 @@ class Renderer:
             fx, fy = r[libsumo.VAR_POSITION]
             h = math.radians(90.0 - r[libsumo.VAR_ANGLE])
             c, s = math.cos(h), math.sin(h)
-            length, width = (demand.size[demand.vtype[vid]]
-                             if demand is not None and vid in demand.vtype else vehicle_size({}))
+            length, width = demand.size_of(vid) if demand is not None else vehicle_size({})
             # rectangle from the front bumper backwards
             corners = [(0, width / 2), (0, -width / 2), (-length, -width / 2),
                        (-length, width / 2)]
