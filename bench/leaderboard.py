@@ -528,7 +528,7 @@ def render_readme(suite: str, board: dict[str, Any], runs: list[dict[str, Any]],
     tables = _tables(board, submissions or {})
     lines = [f"# Leaderboard: `{suite}` suite", "",
              f"Built from {len(runs)} runs on {', '.join(board['scenarios'])} by commit(s) "
-             f"{', '.join(_commits(runs, short=True))}. The page with plots: "
+             f"{', '.join(_commits(runs, short=True))}. {_cost_line(board)} The page with plots: "
              "[index.html](index.html); definitions: `bench/leaderboard.py`.", "",
              tables[0].intro, "", *_md_table(tables[0])]
     if board["incomplete"]:
@@ -822,7 +822,8 @@ img {{ max-width: 100%; }} figure {{ margin: 1.5em 0; }}
 figcaption {{ max-width: 70em; color: #333; }}
 </style></head><body>
 <h1>roadmimic leaderboard: <code>{esc(suite)}</code></h1>
-<p>{len(runs)} runs on {esc(", ".join(board["scenarios"]))}; commit(s) {commits}.</p>
+<p>{len(runs)} runs on {esc(", ".join(board["scenarios"]))}; commit(s) {commits}.
+{esc(_cost_line(board))}</p>
 {body}
 </body></html>
 """
@@ -852,6 +853,22 @@ def update(suite: str, board: Path, runs: Path, *,
     return build(suite, dirs, board, submission=submission)
 
 
+def _cost(runs: list[dict[str, Any]]) -> dict[str, float]:
+    """What the board's runs cost: every run, every tier; a run's training and evaluation time,
+    each on one core (the grid runs one run per core)."""
+    seconds = sum((r["resources"].get("train_seconds") or 0.0)
+                  + (r["resources"].get("eval_seconds") or 0.0) for r in runs)
+    return {"runs": len(runs), "core_hours": seconds / 3600}
+
+
+def _cost_line(board: dict[str, Any]) -> str:
+    cost = board.get("cost")
+    if not cost:
+        return ""
+    return (f"All {cost['runs']} runs of every tier took {cost['core_hours']:.1f} core-hours "
+            "(each run's training and evaluation, on one core).")
+
+
 def build(suite: str, run_dirs: list[Path], out: Path, *, reps: int = 2000,
           submission: tuple[str, Path] | None = None) -> dict[str, Any]:
     """Write the board for ``suite`` from the RunResults in ``run_dirs`` into ``out`` (which may
@@ -865,6 +882,7 @@ def build(suite: str, run_dirs: list[Path], out: Path, *, reps: int = 2000,
     _one_version_per_scenario(runs)
     references = score_runs(runs)
     board, shown = _by_tier(runs, reps)
+    board["cost"] = _cost(runs)
     out = Path(out)
     with outputs.replacing(out, directory=True) as tmp:
         (tmp / "runs").mkdir()

@@ -223,6 +223,9 @@ def test_board_ranks_the_references_and_is_complete(smoke):
     assert len(list((board / "runs").glob("*.json"))) == SMOKE_RUNS
     readme = (board / "README.md").read_text()
     assert "| 1 | expert |" in readme and "commit" in readme
+    cost = results["cost"]  # what the board took, stated on it
+    assert cost["runs"] == SMOKE_RUNS and 0 < cost["core_hours"] < 1
+    assert f"All {SMOKE_RUNS} runs of every tier took" in readme
     assert results["commits"][0][:12] in readme
     assert set(results["methods"]["bc"]["metric_scores"]) >= {"error_on_policy", "c2st_auc",
                                                                "realism_meta", "position_rmse_4s"}
