@@ -480,7 +480,9 @@ def test_a_policy_keeps_its_sensors_on_the_transfer_target():
     assert on_ring.config()["traffic"] == ring.config()["traffic"]  # the target's own traffic
     on_highway = transfer_scenario(ring, "highway")
     assert not on_highway.config()["observation"]["lane_neighbours"]
-    assert transfer_scenario(ring, "onramp").hash == envs.load_scenario("onramp").hash
+    # the same sensors on both sides: the target as it is (onramp has lane_neighbours too)
+    assert transfer_scenario(highway, "onramp").hash == envs.load_scenario("onramp").hash
+    assert not transfer_scenario(ring, "onramp").config()["observation"]["lane_neighbours"]
 
 
 def test_a_transfer_split_drives_the_other_simulator_and_shows_on_the_board(tmp_path):

@@ -24,6 +24,7 @@ expert:
   time_gap: 1.2
 observation:
   neighbours: 6
+  lane_neighbours: true   # leader and follower per lane: what MOBIL acts on (scenarios README)
 action:
   mode: accel_lane
   accel_bins: 10
