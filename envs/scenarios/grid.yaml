@@ -26,6 +26,8 @@ expert:
 observation:
   neighbours: 6
   radius: 60
+  signals: true           # the next light, red or yellow, and its distance: what the expert stops for
+  route: true             # the next turn and the distance to the junction (scenarios README)
 action:
   mode: accel_lane
   accel_bins: 10
