@@ -851,7 +851,7 @@ def _add_demos(top: Any) -> None:
     _json_option(p)
     p.set_defaults(func=cmd_demos_generate)
     p = sub.add_parser("export", help="write a dataset in another library's format (Minari, "
-                       "imitation)")
+                       "imitation, highD tracks)")
     p.add_argument("dir", metavar="DIR")
     p.add_argument("--format", choices=("minari", "imitation", "highd"), default="minari",
                    help="minari: a Minari dataset; imitation: imitation's trajectory format "
