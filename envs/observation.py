@@ -10,9 +10,10 @@ Opt-in blocks (``observation.<option>: true``; layouts in ``OPTION_LAYOUT``) fol
 order, for what the experts act on and the nearest-neighbour block leaves implicit: the leader and
 follower in the own and each side lane with gaps along the lane (IDM's and MOBIL's inputs) and
 their lateral speed (a lane change in progress); whether the own lane ends, how far ahead and on
-which side to leave it; the route's next and final turn; the next traffic light (SUMO). Backends
-fill ``Snapshot.extras`` with raw values (metres, m/s, flags) only for options that are on, so
-with every option off the observation is exactly what it was before they existed.
+which side to leave it; the route's next and final turn; the next traffic light (SUMO); what the
+junction rules see (highway-env). Backends fill ``Snapshot.extras`` with raw values (metres, m/s,
+flags) only for options that are on, so with every option off the observation is exactly what it
+was before they existed.
 """
 
 from __future__ import annotations
@@ -42,6 +43,10 @@ OPTION_LAYOUT: dict[str, tuple[tuple[str, str], ...]] = {
     "route": (("next_turn_sin", "1"), ("next_turn_cos", "1"), ("final_turn_sin", "1"),
               ("final_turn_cos", "1"), ("lane_remaining", "m")),
     "signals": (("signal_red", "1"), ("signal_yellow", "1"), ("signal_distance", "m")),
+    "junction": (("yield_ahead", "1"), ("yield_distance", "m"), ("yield_conflict", "1"),
+                 ("crossing_ahead", "1"), ("crossing_distance", "m"), ("crossing_conflict", "1"),
+                 ("path_leader_present", "1"), ("path_leader_gap", "m"),
+                 ("path_leader_dv", "m/s")),
 }
 """Raw values per option, as the backends compute them (``Snapshot.extras``):
 
@@ -53,6 +58,11 @@ OPTION_LAYOUT: dict[str, tuple[tuple[str, str], ...]] = {
 - ``route``: sine and cosine of the heading change from here to the start of the next road of
   the route, and to its end; the distance left on the current lane [m].
 - ``signals``: 1 if the next traffic light ahead is red, 1 if yellow, its distance [m].
+- ``junction`` (highway-env): 1 if a road of higher priority joins ours at the next node, the
+  distance to that node [m], 1 if a priority vehicle is there or arrives there about when we do;
+  1 if the line of a crossing is ahead within stopping reach, its distance [m], 1 if a vehicle
+  inside the crossing or approaching it with priority is predicted to meet our path; inside a
+  crossing, the vehicle ahead whose path meets ours: present, gap [m], its speed minus ours [m/s].
 """
 
 

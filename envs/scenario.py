@@ -90,7 +90,7 @@ EGO_FEATURES = ("speed", "accel", "heading", "lane_offset", "left_lane", "right_
 NEIGHBOUR_FEATURES = ("present", "dx", "dy", "dvx", "dvy", "heading")
 # Opt-in observation blocks (envs.observation), appended after the neighbours when switched on;
 # off, the observation and the scenario hash are what they were without them.
-OBSERVATION_OPTIONS = ("lane_neighbours", "lane_end", "route", "signals")
+OBSERVATION_OPTIONS = ("lane_neighbours", "lane_end", "route", "signals", "junction")
 
 SCHEMA: dict[str, Field] = {
     "name": name_field("scenario id", required=True),
@@ -157,6 +157,10 @@ SCHEMA: dict[str, Field] = {
                              "heading change) and the distance to the end of the lane", False),
         "signals": Field(bool, "opt-in: the next traffic light, red or yellow, and its distance",
                          False, only=("sumo",)),
+        "junction": Field(bool, "opt-in: the junction ahead as the expert's yielding and crossing "
+                                "rules see it: distance to the node or line, whether traffic "
+                                "there makes them stop; inside a crossing, the vehicle whose path "
+                                "meets ours", False, only=("highway",)),
     }),
     "action": Field(dict, "action space", required=True, schema={
         "mode": Field(str, "accel_lane (both simulators) or accel_steer (highway only)",

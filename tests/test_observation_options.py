@@ -8,7 +8,7 @@ import pytest
 
 from roadmimic import envs
 from roadmimic.envs.observation import OPTION_LAYOUT, ObservationBuilder, Snapshot
-from roadmimic.envs.scenario import OBSERVATION_OPTIONS
+from roadmimic.envs.scenario import OBSERVATION_OPTIONS, SCHEMA
 
 CFG = {"neighbours": 1, "radius": 50.0, "ego_features": ["speed"], "neighbour_features":
        ["present", "dx"], "distance_scale": 10.0, "speed_scale": 5.0}
@@ -41,9 +41,10 @@ def test_options_off_change_neither_the_hash_nor_the_observation(name, size):
     """Naming an option that is off changes nothing (highway has lane_neighbours on: 24 more)."""
     scenario = envs.load_scenario(name)
     on = scenario.config()["observation"]
+    fields = SCHEMA["observation"].schema
     off = envs.load_scenario(name, observation={
         o: False for o in OBSERVATION_OPTIONS
-        if not on.get(o) and (scenario.backend == "sumo" or o != "signals")})
+        if not on.get(o) and scenario.backend in (fields[o].only or (scenario.backend,))})
     assert off.hash == scenario.hash
     env = envs.make(off, seed=0)
     try:
@@ -110,5 +111,40 @@ def test_route_block_tells_the_turn_each_intersection_agent_then_makes():
         for a in made:
             expected = 0.0 if abs(turned[a]) < 0.5 else float(np.sign(turned[a]))
             assert announced[a] == pytest.approx(expected, abs=1e-3), (a, turned[a])
+    finally:
+        env.close()
+
+
+def test_junction_block_says_when_the_expert_stops_for_traffic():
+    """On the intersection and the roundabout, whenever the expert's acceleration comes from a
+    junction rule, the block says that rule's traffic conflicts (or, inside a crossing, that a
+    path leader is there); far from any junction (merge) the block is zeros."""
+    for name in ("intersection", "roundabout"):
+        env = envs.make(envs.load_scenario(name, observation={"junction": True}), seed=0)
+        try:
+            names = env.observer.feature_names()
+            at = {n: names.index(n) for n in ("yield_conflict", "crossing_conflict",
+                                              "path_leader_present")}
+            expert = envs.expert_for(env)
+            decided = 0
+            for seed in (1, 2):
+                obs, _ = env.reset(seed=seed)
+                while env.agents:
+                    actions = expert.label()
+                    for agent, rule in expert.rules(list(env.agents)).items():
+                        flag = {"yield": "yield_conflict", "crossing": "crossing_conflict",
+                                "in_crossing": "path_leader_present"}.get(rule[0])
+                        if flag is not None:
+                            assert obs[agent][at[flag]] == 1.0, (name, agent, rule)
+                            decided += 1
+                    obs, *_ = env.step(actions)
+            assert decided > 0, name
+        finally:
+            env.close()
+    env = envs.make(envs.load_scenario("merge", observation={"junction": True}), seed=0)
+    try:
+        obs, _ = env.reset(seed=0)
+        j = env.observer.feature_names().index("yield_ahead")
+        assert not any(o[j:].any() for o in obs.values())
     finally:
         env.close()

@@ -18,12 +18,14 @@ lanes, inside crossings (``in_crossing_acceleration``).
 from __future__ import annotations
 
 import copy
+from dataclasses import dataclass
 
 import numpy as np
 from highway_env import utils
 from highway_env.road.regulation import RegulatedRoad
 from highway_env.road.road import LaneIndex
 from highway_env.vehicle.controller import ControlledVehicle
+from highway_env.vehicle.kinematics import Vehicle
 from highway_env.vehicle.objects import Obstacle
 
 from roadmimic.envs.actions import Command
@@ -170,14 +172,24 @@ def _roads_into(graph: dict, node: str) -> list[tuple[str, str]]:
     return [(x, node) for x, tos in graph.items() if node in tos]
 
 
-def yield_acceleration(vehicle: CommandVehicle) -> float | None:
+@dataclass(frozen=True)
+class Junction:
+    """A junction rule's view ahead: the distance to its node or line [m], and whether another
+    vehicle makes the rule stop us."""
+
+    distance: float
+    conflict: bool
+
+
+def yield_situation(vehicle: CommandVehicle) -> Junction | None:
     """Gap acceptance where a road of higher priority joins ours (a roundabout entry, a turn onto a
-    priority road): if a priority vehicle reaches the junction node inside the window around our own
-    arrival, the IDM acceleration toward a stopped virtual leader at the node; else ``None``.
+    priority road): a conflict if a priority vehicle reaches the junction node inside the window
+    around our own arrival; ``None`` where no such road joins.
 
     Complements ``RegulatedRoad``, whose constant-speed conflict prediction misses a vehicle that
     pulls away from a stop. Looks at our lane and the next road of the route; priority vehicles on
-    the roads into the node and on the roads before those.
+    the roads into the node and on the roads before those. The first node with a conflict, else
+    the first such node.
     """
     network, road = vehicle.road.network, vehicle.road
     graph = network.graph
@@ -188,6 +200,7 @@ def yield_acceleration(vehicle: CommandVehicle) -> float | None:
     nxt = next((r[:2] for r in (vehicle.route or []) if r[0] == _to), None)
     if nxt is not None:
         roads.append(nxt)
+    first = None
     for k, (a, b) in enumerate(roads):
         dist = ahead + (network.get_lane((a, b, 0)).length if k else 0.0)
         own = network.get_lane((a, b, 0)).priority
@@ -195,6 +208,7 @@ def yield_acceleration(vehicle: CommandVehicle) -> float | None:
                    if r[0] != a and graph[r[0]][r[1]][0].priority > own]
         if not feeders:
             continue
+        first = first or Junction(float(dist), False)
         before = {r: network.get_lane((*r, 0)).length for r in feeders}
         for r in feeders:
             for back in _roads_into(graph, r[0]):
@@ -210,8 +224,17 @@ def yield_acceleration(vehicle: CommandVehicle) -> float | None:
             d_other = before[key] - s
             t_other = d_other / max(other.speed, 0.1)
             if d_other < YIELD_OCCUPIED or t_ego - YIELD_BEFORE < t_other < t_ego + YIELD_AFTER:
-                return _idm_to_stop(vehicle, dist)
-    return None
+                return Junction(float(dist), True)
+    return first
+
+
+def yield_acceleration(vehicle: CommandVehicle) -> float | None:
+    """The IDM acceleration toward a stopped virtual leader at the node ``yield_situation`` finds
+    a conflict at; else ``None``."""
+    situation = yield_situation(vehicle)
+    if situation is None or not situation.conflict:
+        return None
+    return _idm_to_stop(vehicle, situation.distance)
 
 
 YIELD_OCCUPIED = 8.0  # [m] a priority vehicle this close to the node is in the way already
@@ -219,13 +242,12 @@ YIELD_BEFORE = 2.0  # [s] a priority vehicle arriving this much earlier than us 
 YIELD_AFTER = 3.0  # [s] ...and one arriving this much later is far enough behind
 
 
-def crossing_acceleration(vehicle: CommandVehicle) -> float | None:
+def crossing_situation(vehicle: CommandVehicle) -> Junction | None:
     """Gap acceptance before an unsignalised crossing (a node with three or more roads out): on the
-    approach, stop at the line if ``RegulatedRoad.is_conflict_possible`` predicts a conflict, for
-    us pulling away at ``PROBE_SPEED_SHARE`` of our desired speed, with a vehicle inside the
-    crossing or with one approaching it on a road of higher priority than our path through it.
-    Once we could no longer stop comfortably before the line we commit; ``None`` when not
-    concerned.
+    approach, a conflict if ``RegulatedRoad.is_conflict_possible`` predicts one, for us pulling
+    away at ``PROBE_SPEED_SHARE`` of our desired speed, with a vehicle inside the crossing or with
+    one approaching it on a road of higher priority than our path through it. Once we could no
+    longer stop comfortably before the line we commit: ``None`` then, as when not concerned.
     """
     road, graph = vehicle.road, vehicle.road.network.graph
     _from, _to, _ = vehicle.lane_index
@@ -247,8 +269,16 @@ def crossing_acceleration(vehicle: CommandVehicle) -> float | None:
         inside = len(graph.get(o_from, {})) >= 3
         priority = len(graph.get(o_to, {})) >= 3 and other.lane.priority > own
         if (inside or priority) and conflict(probe, other):
-            return _idm_to_stop(vehicle, dist + vehicle.DISTANCE_WANTED - STOP_BACK)
-    return None
+            return Junction(float(dist), True)
+    return Junction(float(dist), False)
+
+
+def crossing_acceleration(vehicle: CommandVehicle) -> float | None:
+    """Stop at the line of the crossing ``crossing_situation`` finds a conflict at; else ``None``."""
+    situation = crossing_situation(vehicle)
+    if situation is None or not situation.conflict:
+        return None
+    return _idm_to_stop(vehicle, situation.distance + vehicle.DISTANCE_WANTED - STOP_BACK)
 
 
 CROSSING_LOOKAHEAD = 40.0  # [m] before the line
@@ -267,21 +297,29 @@ def _idm_to_stop(vehicle: CommandVehicle, dist: float) -> float:
     return float(free - vehicle.COMFORT_ACC_MAX * (gap / max(dist, 1e-2)) ** 2)
 
 
-def in_crossing_acceleration(vehicle: CommandVehicle) -> float | None:
-    """Inside a crossing, follow (``IDMVehicle.acceleration``) any vehicle ahead whose predicted
-    path meets ours (``RegulatedRoad.is_conflict_possible``): one stopped across our path is in no
-    lane of ours, so IDM's neighbour search would not see it."""
+def path_leader(vehicle: CommandVehicle) -> tuple[Vehicle, float] | None:
+    """Inside a crossing, the vehicle ahead whose predicted path meets ours
+    (``RegulatedRoad.is_conflict_possible``) that we must follow hardest, with the
+    ``IDMVehicle.acceleration`` behind it: one stopped across our path is in no lane of ours, so
+    IDM's neighbour search would not see it."""
     road, graph = vehicle.road, vehicle.road.network.graph
     if len(graph.get(vehicle.lane_index[0], {})) < 3:
         return None
     conflict = getattr(road, "is_conflict_possible", RegulatedRoad.is_conflict_possible)
-    accel = None
+    found = None
     for other in road.vehicles:
         if (other is not vehicle and vehicle.front_distance_to(other) > 0
                 and conflict(vehicle, other)):
             a = vehicle.acceleration(ego_vehicle=vehicle, front_vehicle=other)
-            accel = a if accel is None else min(accel, a)
-    return accel
+            if found is None or a < found[1]:
+                found = (other, a)
+    return found
+
+
+def in_crossing_acceleration(vehicle: CommandVehicle) -> float | None:
+    """Follow ``path_leader``, if any."""
+    found = path_leader(vehicle)
+    return None if found is None else found[1]
 
 
 def _with_yield(vehicle: CommandVehicle, accel: float, rule: str) -> tuple[float, str]:

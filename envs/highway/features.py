@@ -1,7 +1,8 @@
 """The opt-in observation blocks on highway-env (``envs.observation.OPTION_LAYOUT``), read from the
 road as the expert reads it: ``Road.neighbour_vehicles`` on the own and each side lane (the fronts
 and rears IDM and MOBIL use), ``lane_distance_to`` along that lane, the obstacle that closes a lane
-(``_lane_end_acceleration``'s cue) and the vehicle's planned ``route``. Frames: highway-env's y is
+(``_lane_end_acceleration``'s cue), the vehicle's planned ``route`` and the expert's
+junction rules' own view of the junction ahead. Frames: highway-env's y is
 down and its lane ids grow to the right, so signs flip to our left-positive frame.
 """
 
@@ -12,7 +13,8 @@ from typing import Any
 
 from highway_env.vehicle.objects import Obstacle
 
-from roadmimic.envs.highway.expert import _merge_lane
+from roadmimic.envs.highway.expert import (_merge_lane, crossing_situation, path_leader,
+                                           yield_situation)
 
 _ABSENT = (0.0, 0.0, 0.0, 0.0)
 
@@ -90,7 +92,25 @@ def route(vehicle: Any) -> tuple[float, float, float, float, float]:
     return (*turn(nxt), *turn(final), float(max(lane.length - s, 0.0)))
 
 
-BLOCKS = {"lane_neighbours": lane_neighbours, "lane_end": lane_end, "route": route}
+def junction(vehicle: Any) -> tuple[float, ...]:
+    """What the expert's junction rules decide on: the node where a priority road joins and the
+    crossing's line ahead, each with its distance and whether traffic there makes the rule stop
+    us (``yield_situation``, ``crossing_situation``); inside a crossing, the vehicle whose path
+    meets ours that the expert follows (``path_leader``)."""
+    values: list[float] = []
+    for situation in (yield_situation(vehicle), crossing_situation(vehicle)):
+        values += ((0.0, 0.0, 0.0) if situation is None
+                   else (1.0, situation.distance, float(situation.conflict)))
+    found = path_leader(vehicle)
+    if found is None:
+        return (*values, 0.0, 0.0, 0.0)
+    other = found[0]
+    gap = vehicle.front_distance_to(other) - (vehicle.LENGTH + other.LENGTH) / 2
+    return (*values, 1.0, float(gap), float(other.speed - vehicle.speed))
+
+
+BLOCKS = {"lane_neighbours": lane_neighbours, "lane_end": lane_end, "route": route,
+          "junction": junction}
 
 
 def extras(vehicles: list[Any], options: list[str]) -> dict[str, dict[str, tuple[float, ...]]]:

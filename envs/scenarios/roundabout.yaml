@@ -19,6 +19,9 @@ expert:
 observation:
   neighbours: 6
   radius: 60
+  route: true             # the next turn and the exit: which way the expert is going
+  lane_neighbours: true   # leader and follower per lane: IDM's and MOBIL's inputs
+  junction: true          # the junction ahead as the yielding and crossing rules see it (scenarios README)
 action:
   mode: accel_lane
   accel_bins: 10
