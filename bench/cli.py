@@ -30,7 +30,7 @@ from roadmimic.agents.data import datasets
 from roadmimic.agents.data.drivers import DRIVERS
 from roadmimic.envs.outputs import OutputError
 from roadmimic.envs.scenario import ScenarioError
-from roadmimic.envs.userinput import InputError, Problem
+from roadmimic.envs.userinput import InputError, Problem, to_json
 
 # library parameter -> the option (or argument) that gives it on the command line
 OPTIONS = {
@@ -73,7 +73,7 @@ def _write(text: str, stream: Any) -> None:
 def emit(out: Output, as_json: bool) -> None:
     """The one place a command's result is printed."""
     if as_json:
-        _write(json.dumps(out.data, indent=2, sort_keys=True), sys.stdout)
+        _write(to_json(out.data, sort_keys=True).rstrip("\n"), sys.stdout)
     elif out.text:
         _write("\n".join(out.text), sys.stdout)
 

@@ -6,7 +6,6 @@
 from __future__ import annotations
 
 import dataclasses
-import json
 from pathlib import Path
 from typing import Any
 
@@ -24,6 +23,7 @@ from roadmimic.envs.userinput import (
     Validator,
     parse_scalar,
     read_json,
+    to_json,
 )
 
 SCHEMA_VERSION = 1
@@ -122,7 +122,7 @@ def evaluate(policy_dir: Path, scenario_name: str, *, split: str, episodes: int,
         "training_usage": dataclasses.asdict(agent.usage), **result,
     }
     if out is not None:
-        write_json(Path(out), report)
+        outputs.write_text(Path(out), to_json(report))  # atomic: never half a report
     return report
 
 
@@ -163,8 +163,3 @@ def _is_evaluation(path: Path) -> bool:
     # results written before they carried their kind have these keys
     return isinstance(data, dict) and (data.get("kind") == EVALUATION_KIND or {
         "schema_version", "method", "policy_dir", "metrics"} <= set(data))
-
-
-def write_json(path: Path, data: dict[str, Any]) -> None:
-    """Write atomically, so an interrupted run never leaves half a result."""
-    outputs.write_text(Path(path), json.dumps(data, indent=2) + "\n")

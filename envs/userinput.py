@@ -485,10 +485,10 @@ def read_json(path: str | Path, *, error: type[InputError] = InputError,
         raise error.of(err) from None
 
 
-def to_json(data: Any) -> str:
+def to_json(data: Any, sort_keys: bool = False) -> str:
     """JSON text of ``data`` in the files' own style (indented, ending in a newline). Values that
     are not finite numbers (an undefined metric) are written as ``null``: ``NaN`` is not JSON."""
-    return json.dumps(_finite_or_null(data), indent=2, allow_nan=False) + "\n"
+    return json.dumps(_finite_or_null(data), indent=2, allow_nan=False, sort_keys=sort_keys) + "\n"
 
 
 def _finite_or_null(value: Any) -> Any:

@@ -9,6 +9,7 @@ import pickle
 import pytest
 
 from roadmimic.bench.cli import main
+from roadmimic.envs.userinput import parse_json, read_json
 
 
 @pytest.fixture(scope="module")
@@ -74,7 +75,14 @@ def test_train_then_evaluate_bc_on_the_ring(ring, tmp_path, capsys):
     result_file = tmp_path / "eval.json"
     assert main(["evaluate", str(out), str(path), "--episodes", "2", "--seed", "1000",
                  "--out", str(result_file)]) == 0
-    metrics = json.loads(result_file.read_text())["metrics"]
+    # our own strict reader takes it: an undefined figure is null, not NaN (which is not JSON)
+    metrics = read_json(result_file)["metrics"]
+    assert None in metrics.values()  # this policy makes no mistake for J(t)'s growth to fit
+    # and so does --json on stdout
+    capsys.readouterr()
+    assert main(["evaluate", str(out), str(path), "--episodes", "2", "--seed", "1000",
+                 "--out", str(tmp_path / "again.json"), "--json"]) == 0
+    assert parse_json(capsys.readouterr().out, "stdout")["metrics"] == metrics
     for key in ("collision_rate", "off_road_rate", "progress", "agreement_on_policy",
                 "agreement_expert_states"):
         assert key in metrics

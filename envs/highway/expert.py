@@ -274,7 +274,8 @@ def crossing_situation(vehicle: CommandVehicle) -> Junction | None:
 
 
 def crossing_acceleration(vehicle: CommandVehicle) -> float | None:
-    """Stop at the line of the crossing ``crossing_situation`` finds a conflict at; else ``None``."""
+    """Stop at the line of the crossing where ``crossing_situation`` finds a conflict; else
+    ``None``."""
     situation = crossing_situation(vehicle)
     if situation is None or not situation.conflict:
         return None

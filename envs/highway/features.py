@@ -13,8 +13,12 @@ from typing import Any
 
 from highway_env.vehicle.objects import Obstacle
 
-from roadmimic.envs.highway.expert import (_merge_lane, crossing_situation, path_leader,
-                                           yield_situation)
+from roadmimic.envs.highway.expert import (
+    _merge_lane,
+    crossing_situation,
+    path_leader,
+    yield_situation,
+)
 
 _ABSENT = (0.0, 0.0, 0.0, 0.0)
 
