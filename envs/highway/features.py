@@ -1,9 +1,9 @@
 """The opt-in observation blocks on highway-env (``envs.observation.OPTION_LAYOUT``), read from the
 road as the expert reads it: ``Road.neighbour_vehicles`` on the own and each side lane (the fronts
 and rears IDM and MOBIL use), ``lane_distance_to`` along that lane, the obstacle that closes a lane
-(``_lane_end_acceleration``'s cue), the vehicle's planned ``route`` and the expert's
-junction rules' own view of the junction ahead. Frames: highway-env's y is
-down and its lane ids grow to the right, so signs flip to our left-positive frame.
+(``_lane_end_acceleration``'s cue), the vehicle's planned ``route`` and the expert's junction
+rules' own view of the junction ahead. Frames: highway-env's y is down and its lane ids grow to
+the right, so signs flip to our left-positive frame.
 """
 
 from __future__ import annotations
