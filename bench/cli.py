@@ -759,7 +759,10 @@ def cmd_leaderboard_build(args: argparse.Namespace) -> Output:
             raise UsageError(Problem(f"no runs for suite {suite.name} (run `roadmimic run "
                                      f"--suite {suite.name}` first, or pass --runs DIR)",
                                      where="--runs"))
-    results = leaderboard.build(suite.name, dirs, board, reps=args.reps)
+    scenarios = (None if args.scenarios is None else
+                 _subset(args.scenarios, [sc.name for sc in suite.scenarios], "scenario", suite,
+                         "--scenarios"))
+    results = leaderboard.build(suite.name, dirs, board, reps=args.reps, scenarios=scenarios)
     text = []
     for m in results["order"]:
         p, lo, hi = results["methods"][m]["headline"]
@@ -944,6 +947,9 @@ def _add_benchmark(top: Any) -> None:
                 help="default leaderboards/<suite>; replaces only a board")
     p.add_argument("--reps", type=_whole("--reps", 1, 100_000), default=2000,
                    help="bootstrap replicates")
+    p.add_argument("--scenarios", default=None, metavar="A,B",
+                   help="only the runs on these of the suite's scenarios (a suite run in parts: "
+                        "the scenarios that are complete)")
     _json_option(p)
     p.set_defaults(func=cmd_leaderboard_build)
 

@@ -531,6 +531,9 @@ def render_readme(suite: str, board: dict[str, Any], runs: list[dict[str, Any]],
              f"{', '.join(_commits(runs, short=True))}. {_cost_line(board)} The page with plots: "
              "[index.html](index.html); definitions: `bench/leaderboard.py`.", "",
              tables[0].intro, "", *_md_table(tables[0])]
+    if board.get("left_out"):
+        lines += ["", "Left out of this board (`leaderboard build --scenarios`), though runs "
+                      "exist: " + ", ".join(board["left_out"]) + "."]
     if board["incomplete"]:
         lines += ["", "Not ranked (runs missing on some scenarios): " + ", ".join(
             f"{m} ({', '.join(s)})" for m, s in board["incomplete"].items())]
@@ -870,11 +873,20 @@ def _cost_line(board: dict[str, Any]) -> str:
 
 
 def build(suite: str, run_dirs: list[Path], out: Path, *, reps: int = 2000,
-          submission: tuple[str, Path] | None = None) -> dict[str, Any]:
+          submission: tuple[str, Path] | None = None,
+          scenarios: list[str] | None = None) -> dict[str, Any]:
     """Write the board for ``suite`` from the RunResults in ``run_dirs`` into ``out`` (which may
-    replace only a board), with ``submission`` (name, file) added to its submissions."""
+    replace only a board), with ``submission`` (name, file) added to its submissions; only the
+    runs on ``scenarios`` if given (a suite run in parts: the scenarios that are complete)."""
     outputs.check_output(Path(out), kind="board", force=True)
     runs = load_runs([Path(d) for d in run_dirs])
+    left_out: list[str] = []
+    if scenarios is not None:
+        left_out = sorted({r["scenario"]["name"] for r in runs} - set(scenarios))
+        runs = [r for r in runs if r["scenario"]["name"] in scenarios]
+        if not runs:
+            raise LeaderboardError(Problem(f"no runs on {', '.join(scenarios)} in "
+                                           f"{', '.join(map(str, run_dirs))}", "runs"))
     other = sorted({r["suite"] for r in runs} - {suite})
     if other:
         raise LeaderboardError(Problem(f"results from another suite ({', '.join(other)}); "
@@ -883,6 +895,7 @@ def build(suite: str, run_dirs: list[Path], out: Path, *, reps: int = 2000,
     references = score_runs(runs)
     board, shown = _by_tier(runs, reps)
     board["cost"] = _cost(runs)
+    board["left_out"] = left_out
     out = Path(out)
     with outputs.replacing(out, directory=True) as tmp:
         (tmp / "runs").mkdir()

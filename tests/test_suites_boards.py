@@ -600,3 +600,32 @@ def test_board_files_are_the_same_whatever_the_hash_seed(smoke, tmp_path):
                        env={**os.environ, "PYTHONHASHSEED": hash_seed})
         built.append(((out / "results.json").read_bytes(), (out / "README.md").read_bytes()))
     assert built[0] == built[1]
+
+
+def test_board_of_a_suite_run_in_parts_takes_the_scenarios_asked_for(smoke, tmp_path, capsys):
+    """``leaderboard build --scenarios``: a standard grid run in parts is put on the board
+    scenario by scenario, as each completes; runs of the others in the same directory are left
+    out, and the README says which. Here a second scenario's runs are the ring's renamed."""
+    runs = tmp_path / "runs"
+    runs.mkdir()
+    for f in (smoke / "out" / "runs").glob("*.json"):
+        shutil.copy(f, runs)
+        data = json.loads(f.read_text())
+        data["scenario"]["name"] = data["spec"]["scenario"] = "half_done"
+        data["run_id"] = data["run_id"].replace("ring__", "half_done__")
+        (runs / f.name.replace("ring__", "half_done__")).write_text(json.dumps(data))
+    board = tmp_path / "board"
+    assert main(["leaderboard", "build", "--suite", "smoke", "--runs", str(runs), "--out",
+                 str(board), "--reps", "200", "--scenarios", "ring", "--json"]) == 0
+    capsys.readouterr()
+    built = json.loads((board / "results.json").read_text())
+    assert {r["scenario"]["name"] for r in built["runs"]} == {"ring"}
+    assert len(built["runs"]) == SMOKE_RUNS and built["scenarios"] == ["ring"]
+    assert ("Left out of this board (`leaderboard build --scenarios`), though runs exist: "
+            "half_done.") in (board / "README.md").read_text()
+    before = (board / "results.json").read_bytes()
+    assert main(["leaderboard", "build", "--suite", "smoke", "--runs", str(runs), "--out",
+                 str(board), "--scenarios", "ring,moon"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == ["roadmimic: error: --scenarios: 'moon' is not a scenario of suite smoke (has: ring)"]
+    assert (board / "results.json").read_bytes() == before
