@@ -26,8 +26,9 @@ levers, each documented where defined:
 - neighbour search over per-lane buckets built once per move of the traffic
   (``FastRoad.neighbour_vehicles``) instead of every vehicle scanning every vehicle;
 - a broad phase before highway-env's collision test (``FastRoad.step``);
-- constant-speed predictions memoised per vehicle state and a vectorised pre-check before the
-  exact conflict test of ``RegulatedRoad`` (``FastPriorityRoad.is_conflict_possible``);
+- constant-speed predictions memoised per vehicle state, taken from the kernels' prediction of
+  every vehicle at once between frames (``FastRoad.predicted``), and a vectorised pre-check
+  before the exact conflict test of ``RegulatedRoad`` (``FastPriorityRoad.is_conflict_possible``);
 - ``np.clip`` of one number as two comparisons (``_clip``) in the decisions, copied line by line;
 - resets: ``create_random`` on memoised coordinates, the closest lane of new vehicles on the kernels
   (``FastRouteNetwork``).
@@ -317,7 +318,9 @@ class FastVehicle:
                tuple(self.route) if self.route else None, speed, math.copysign(1.0, speed))
         value = self._memo.get(key)
         if value is None:
-            positions, headings = super().predict_trajectory_constant_speed(times)
+            road = self.road
+            found = road.predicted(self, times) if isinstance(road, FastRoad) else None
+            positions, headings = found or super().predict_trajectory_constant_speed(times)
             value = self._memo[key] = (positions, headings, np.array(positions, dtype=float))
         return value
 
@@ -517,6 +520,27 @@ class FastRoad(JoinedLanesRoad):
         if cached is None or cached[1] is None or not cached[1].fresh():
             return None
         return cached[1]
+
+    def predicted(self, vehicle: Any, times: np.ndarray) -> tuple[tuple, tuple] | None:
+        """``vehicle.predict_trajectory_constant_speed(times)`` from the kernels, which predict
+        every vehicle at once (``Traffic.predict``, once per state of the traffic: the junction
+        rules and the observation's ``junction`` block ask for most vehicles' predictions every
+        step); ``None`` where the arrays are not the state now or do not hold ``vehicle`` (the
+        expert's probe, a copy)."""
+        traffic = self.fresh_traffic()
+        if traffic is None:
+            return None
+        state = (self._epoch, id(self._vehicles), self._vehicles.version, times.tobytes())
+        cached = self.__dict__.get("_predicted")
+        if cached is None or cached[0] != state:
+            rows = {id(v): i for i, v in enumerate(traffic.vehicles)}
+            cached = self._predicted = (state, rows, *traffic.predict(times))
+        _, rows, px, py, ph = cached
+        i = rows.get(id(vehicle))
+        if i is None:
+            return None
+        return (tuple(np.array(xy) for xy in zip(px[i].tolist(), py[i].tolist())),
+                tuple(ph[i].tolist()))
 
     def adopt(self) -> None:
         """Read the vehicles into the arrays now (constants included), so that the questions

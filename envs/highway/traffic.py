@@ -500,11 +500,10 @@ class Traffic:
         if count:
             self._collide(count, dt)
 
-    def conflicts(self, horizon: float, step: float) -> Conflicts:
-        """What ``is_conflict_possible(v1, v2, horizon, step)`` needs of every pair of vehicles now:
-        their predicted trajectories and the times to test (``kernels.conflict_candidates``)."""
+    def predict(self, times: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Every vehicle's ``predict_trajectory_constant_speed(times)`` now: positions x and y and
+        headings, a row per vehicle (``kernels.predict``)."""
         n = self.n
-        times = np.arange(step, horizon, step)
         self._encode_routes()
         px, py, ph, slopes = (np.zeros((n, len(times))) for _ in range(4))
         K.predict(self.lanes, self.cars, n, self.cs, self.road_rows, self.routes,
@@ -512,6 +511,13 @@ class Traffic:
         sine = ~np.isnan(slopes)
         if sine.any():  # SineLane.heading_at: heading + np.arctan(slope)
             ph[sine] = ph[sine] + np.arctan(slopes[sine])
+        return px, py, ph
+
+    def conflicts(self, horizon: float, step: float) -> Conflicts:
+        """What ``is_conflict_possible(v1, v2, horizon, step)`` needs of every pair of vehicles now:
+        their predicted trajectories and the times to test (``kernels.conflict_candidates``)."""
+        n = self.n
+        px, py, ph = self.predict(np.arange(step, horizon, step))
         out = np.zeros((max(n * n, 16), 4), dtype=np.int64)
         count = K.conflict_candidates(self.cars, n, px, py, ph, out)
         while count < 0:
