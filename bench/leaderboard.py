@@ -196,6 +196,16 @@ def _splits(runs: list[dict[str, Any]], scenario: str) -> list[str]:
     return sorted(names, key=lambda sp: (sp != "train", sp))
 
 
+def _missing(runs: list[dict[str, Any]], scenarios: list[str]) -> list[str]:
+    """What keeps a method off the ranking: a scenario without its runs, or seeds that one
+    scenario has and another lacks (the IQM over scenario x seed would then weigh the scenarios
+    unequally: a method short of seeds where every method scores high would rank lower)."""
+    seeds = {sc: {r["seed"] for r in runs if r["scenario"]["name"] == sc} for sc in scenarios}
+    everywhere = set().union(*seeds.values())
+    return [sc if not have else f"{sc}: seed {', '.join(map(str, sorted(everywhere - have)))}"
+            for sc, have in seeds.items() if have != everywhere]
+
+
 def aggregate(runs: list[dict[str, Any]], *, reps: int = 2000, seed: int = 0) -> dict[str, Any]:
     """Per method: IQM + CI of headline, shift and each family; ranks; probability of
     improvement; resources; and the validity facts the board must show."""
@@ -205,9 +215,9 @@ def aggregate(runs: list[dict[str, Any]], *, reps: int = 2000, seed: int = 0) ->
         by_method[r["method"]].append(r)
     methods, incomplete = {}, {}
     for method, rs in sorted(by_method.items()):
-        have = {r["scenario"]["name"] for r in rs}
-        if have != set(scenarios):
-            incomplete[method] = sorted(set(scenarios) - have)
+        missing = _missing(rs, scenarios)
+        if missing:
+            incomplete[method] = missing
             continue
         entry: dict[str, Any] = {"runs": len(rs), "seeds": sorted({r["seed"] for r in rs})}
         for key in ("headline", *FAMILIES):
@@ -535,8 +545,8 @@ def render_readme(suite: str, board: dict[str, Any], runs: list[dict[str, Any]],
         lines += ["", "Left out of this board (`leaderboard build --scenarios`), though runs "
                       "exist: " + ", ".join(board["left_out"]) + "."]
     if board["incomplete"]:
-        lines += ["", "Not ranked (runs missing on some scenarios): " + ", ".join(
-            f"{m} ({', '.join(s)})" for m, s in board["incomplete"].items())]
+        lines += ["", "Not ranked (runs missing: a scenario, or a seed its other scenarios have): "
+                  + ", ".join(f"{m} ({', '.join(s)})" for m, s in board["incomplete"].items())]
     pairs = board["separated_pairs"]
     lines += ["", "**Separated by the CIs** (better > worse): "
               + (", ".join(f"{a} > {b}" for a, b in pairs) if pairs else "none"), ""]

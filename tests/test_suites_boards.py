@@ -629,3 +629,24 @@ def test_board_of_a_suite_run_in_parts_takes_the_scenarios_asked_for(smoke, tmp_
     err = capsys.readouterr().err.strip().splitlines()
     assert err == ["roadmimic: error: --scenarios: 'moon' is not a scenario of suite smoke (has: ring)"]
     assert (board / "results.json").read_bytes() == before
+
+
+def test_a_method_short_of_a_scenario_or_a_seed_is_not_ranked(smoke, tmp_path):
+    """The IQM over scenario x seed weighs scenarios by their runs: a method with one seed where
+    the others have two, or without a scenario, would be ranked on other terms than the rest.
+    It is listed as not ranked, with what is missing."""
+    runs = tmp_path / "runs"
+    runs.mkdir()
+    for f in (smoke / "out" / "runs").glob("*.json"):
+        shutil.copy(f, runs)
+        if f.name.startswith(("ring__dagger__", "ring__bc__s1")):
+            continue  # the second scenario has no dagger and only seed 0 of bc
+        data = json.loads(f.read_text())
+        data["scenario"]["name"] = data["spec"]["scenario"] = "other"
+        data["run_id"] = data["run_id"].replace("ring__", "other__")
+        (runs / f.name.replace("ring__", "other__")).write_text(json.dumps(data))
+    board = leaderboard.build("smoke", [runs], tmp_path / "board", reps=200)
+    assert board["incomplete"] == {"bc": ["other: seed 1"], "dagger": ["other"]}
+    assert set(board["ranks"]) == {"expert", "random", "constant_velocity"}
+    assert ("Not ranked (runs missing: a scenario, or a seed its other scenarios have): "
+            "bc (other: seed 1), dagger (other)") in (tmp_path / "board" / "README.md").read_text()
