@@ -533,6 +533,19 @@ def _md_table(table: _Table) -> list[str]:
     return [row(table.header), "|" + "---|" * len(table.header), *map(row, table.rows)]
 
 
+def _coverage_notes(board: dict[str, Any]) -> list[str]:
+    """What the ranking leaves out: scenarios left off the build, methods not ranked."""
+    notes = []
+    if board.get("left_out"):
+        notes.append("Left out of this board (`leaderboard build --scenarios`), though runs "
+                     "exist: " + ", ".join(board["left_out"]) + ".")
+    if board["incomplete"]:
+        notes.append("Not ranked (runs missing: a scenario, or a seed its other scenarios "
+                     "have): " + ", ".join(f"{m} ({', '.join(s)})"
+                                           for m, s in board["incomplete"].items()))
+    return notes
+
+
 def render_readme(suite: str, board: dict[str, Any], runs: list[dict[str, Any]],
                   submissions: dict[str, dict[str, Any]] | None = None) -> str:
     tables = _tables(board, submissions or {})
@@ -541,12 +554,8 @@ def render_readme(suite: str, board: dict[str, Any], runs: list[dict[str, Any]],
              f"{', '.join(_commits(runs, short=True))}. {_cost_line(board)} The page with plots: "
              "[index.html](index.html); definitions: `bench/leaderboard.py`.", "",
              tables[0].intro, "", *_md_table(tables[0])]
-    if board.get("left_out"):
-        lines += ["", "Left out of this board (`leaderboard build --scenarios`), though runs "
-                      "exist: " + ", ".join(board["left_out"]) + "."]
-    if board["incomplete"]:
-        lines += ["", "Not ranked (runs missing: a scenario, or a seed its other scenarios have): "
-                  + ", ".join(f"{m} ({', '.join(s)})" for m, s in board["incomplete"].items())]
+    for note in _coverage_notes(board):
+        lines += ["", note]
     pairs = board["separated_pairs"]
     lines += ["", "**Separated by the CIs** (better > worse): "
               + (", ".join(f"{a} > {b}" for a, b in pairs) if pairs else "none"), ""]
@@ -805,7 +814,8 @@ def render_html(suite: str, board: dict[str, Any], runs: list[dict[str, Any]],
     esc = html.escape
     tables = _tables(board, submissions or {})
     ids = ["board", "per-scenario", "shift", "submissions"]
-    sections = [f"<p>{_html_text(tables[0].intro)}</p>", _html_table(tables[0], ids[0])]
+    sections = [f"<p>{_html_text(tables[0].intro)}</p>", _html_table(tables[0], ids[0]),
+                *(f"<p>{_html_text(note)}</p>" for note in _coverage_notes(board))]
     for ident, table in zip(ids[1:], tables[1:]):
         sections += [f'<h2 id="h-{ident}">{esc(table.title)}</h2>',
                      f"<p>{_html_text(table.intro)}</p>", _html_table(table, ident)]

@@ -623,6 +623,8 @@ def test_board_of_a_suite_run_in_parts_takes_the_scenarios_asked_for(smoke, tmp_
     assert len(built["runs"]) == SMOKE_RUNS and built["scenarios"] == ["ring"]
     assert ("Left out of this board (`leaderboard build --scenarios`), though runs exist: "
             "half_done.") in (board / "README.md").read_text()
+    assert ("<p>Left out of this board (<code>leaderboard build --scenarios</code>), though runs "
+            "exist: half_done.</p>") in (board / "index.html").read_text()
     before = (board / "results.json").read_bytes()
     assert main(["leaderboard", "build", "--suite", "smoke", "--runs", str(runs), "--out",
                  str(board), "--scenarios", "ring,moon"]) == 2
@@ -648,5 +650,7 @@ def test_a_method_short_of_a_scenario_or_a_seed_is_not_ranked(smoke, tmp_path):
     board = leaderboard.build("smoke", [runs], tmp_path / "board", reps=200)
     assert board["incomplete"] == {"bc": ["other: seed 1"], "dagger": ["other"]}
     assert set(board["ranks"]) == {"expert", "random", "constant_velocity"}
-    assert ("Not ranked (runs missing: a scenario, or a seed its other scenarios have): "
-            "bc (other: seed 1), dagger (other)") in (tmp_path / "board" / "README.md").read_text()
+    note = ("Not ranked (runs missing: a scenario, or a seed its other scenarios have): "
+            "bc (other: seed 1), dagger (other)")
+    assert note in (tmp_path / "board" / "README.md").read_text()
+    assert f"<p>{note}</p>" in (tmp_path / "board" / "index.html").read_text()  # the page too
