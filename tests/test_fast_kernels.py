@@ -98,6 +98,31 @@ def test_conflict_predictions(name):
                 assert bool(conflicts.possible(v, other)) == bool(expected)
 
 
+@pytest.mark.parametrize("name", ["roundabout", "intersection"])
+def test_conflict_tests_between_frames(name):
+    # the expert's and the junction block's tests (pairs in both orders, and the expert's probe:
+    # a copy at another speed) run the kernels' filter (kernels.pair_candidates) before the exact
+    # test; the answers are highway-env's
+    import copy
+
+    answers = {True: 0, False: 0}
+    for env, _ in _states(name, steps=20):
+        road, vehicles = env.backend.road, env.backend.road.vehicles
+        for v in vehicles:
+            probe = copy.copy(v)
+            probe.speed = max(v.speed, 0.5 * getattr(v, "desired_speed", v.speed))
+            for first in (v, probe):
+                for other in vehicles:
+                    if other is v:
+                        continue
+                    for a, b in ((first, other), (other, first)):
+                        expected = bool(RegulatedRoad.is_conflict_possible(
+                            a, b, PriorityRoad.CONFLICT_HORIZON))
+                        assert bool(road.is_conflict_possible(a, b)) == expected
+                        answers[expected] += 1
+    assert answers[True] > 0 and answers[False] > 0, answers
+
+
 @pytest.mark.parametrize("name", ["merge", "roundabout"])
 def test_without_the_kernels_the_python_engine_is_identical_too(name, monkeypatch):
     # a machine whose numpy the kernels do not reproduce (calibrated() false) runs in Python

@@ -27,8 +27,10 @@ levers, each documented where defined:
   (``FastRoad.neighbour_vehicles``) instead of every vehicle scanning every vehicle;
 - a broad phase before highway-env's collision test (``FastRoad.step``);
 - constant-speed predictions memoised per vehicle state, taken from the kernels' prediction of
-  every vehicle at once between frames (``FastRoad.predicted``), and a vectorised pre-check
-  before the exact conflict test of ``RegulatedRoad`` (``FastPriorityRoad.is_conflict_possible``);
+  every vehicle at once between frames, the expert's probe too (``FastRoad.predicted``), and the
+  kernels' conservative filter before the exact conflict test of ``RegulatedRoad``, which runs
+  only where the filter cannot decide (``FastPriorityRoad.is_conflict_possible``,
+  ``kernels.pair_candidates``);
 - ``np.clip`` of one number as two comparisons (``_clip``) in the decisions, copied line by line;
 - resets: ``create_random`` on memoised coordinates, the closest lane of new vehicles on the kernels
   (``FastRouteNetwork``).
@@ -305,23 +307,27 @@ class FastVehicle:
 
     def predict_trajectory_constant_speed(self, times: np.ndarray):
         """``ControlledVehicle.predict_trajectory_constant_speed``, memoised."""
-        positions, headings, _ = self.prediction(times)
-        return positions, headings
+        x, y, h = self.prediction(times)
+        return (tuple(np.array(xy) for xy in zip(x.tolist(), y.tolist())), tuple(h.tolist()))
 
-    def prediction(self, times: np.ndarray) -> tuple[tuple, tuple, np.ndarray]:
-        """Predicted positions and headings (``ControlledVehicle``'s, computed once per state),
-        plus the positions stacked into one array for vectorised pre-checks. Keyed on everything
-        the prediction reads besides the position (lane, route, speed, times); signed zeros are
-        told apart. ``RegulatedRoad`` asks for it once per pair of vehicles."""
+    def prediction(self, times: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``ControlledVehicle``'s predicted positions (x, y) and headings as arrays, computed
+        once per state. Keyed on everything the prediction reads besides the position (lane,
+        route, speed, times); signed zeros are told apart. ``RegulatedRoad`` asks for it once
+        per pair of vehicles."""
         speed = self.speed
         key = ("prediction", times.tobytes(), self.lane_index,
                tuple(self.route) if self.route else None, speed, math.copysign(1.0, speed))
         value = self._memo.get(key)
         if value is None:
             road = self.road
-            found = road.predicted(self, times) if isinstance(road, FastRoad) else None
-            positions, headings = found or super().predict_trajectory_constant_speed(times)
-            value = self._memo[key] = (positions, headings, np.array(positions, dtype=float))
+            value = road.predicted(self, times) if isinstance(road, FastRoad) else None
+            if value is None:
+                positions, headings = super().predict_trajectory_constant_speed(times)
+                xy = np.array(positions, dtype=float).reshape(-1, 2)
+                value = (np.ascontiguousarray(xy[:, 0]), np.ascontiguousarray(xy[:, 1]),
+                         np.array(headings, dtype=float))
+            self._memo[key] = value
         return value
 
     # --- the decisions, with np.clip on one number replaced by _clip --------------------------
@@ -521,12 +527,14 @@ class FastRoad(JoinedLanesRoad):
             return None
         return cached[1]
 
-    def predicted(self, vehicle: Any, times: np.ndarray) -> tuple[tuple, tuple] | None:
-        """``vehicle.predict_trajectory_constant_speed(times)`` from the kernels, which predict
-        every vehicle at once (``Traffic.predict``, once per state of the traffic: the junction
-        rules and the observation's ``junction`` block ask for most vehicles' predictions every
-        step); ``None`` where the arrays are not the state now or do not hold ``vehicle`` (the
-        expert's probe, a copy)."""
+    def predicted(self, vehicle: Any, times: np.ndarray) -> tuple[np.ndarray, ...] | None:
+        """``vehicle.predict_trajectory_constant_speed(times)`` as ``FastVehicle.prediction``'s
+        arrays, from the kernels, which predict every vehicle at once (``Traffic.predict``, once
+        per state of the traffic: the junction rules and the observation's ``junction`` block ask
+        for most vehicles' predictions every step). A copy of a vehicle that holds its position
+        array, lane and route (the expert's probe, at another speed) is predicted as that vehicle
+        at its own speed: the prediction reads nothing else. ``None`` where the arrays are not
+        the state now or hold no such vehicle."""
         traffic = self.fresh_traffic()
         if traffic is None:
             return None
@@ -534,13 +542,19 @@ class FastRoad(JoinedLanesRoad):
         cached = self.__dict__.get("_predicted")
         if cached is None or cached[0] != state:
             rows = {id(v): i for i, v in enumerate(traffic.vehicles)}
-            cached = self._predicted = (state, rows, *traffic.predict(times))
-        _, rows, px, py, ph = cached
+            at = {id(v.position): i for i, v in enumerate(traffic.vehicles)}
+            cached = self._predicted = (state, rows, at, *traffic.predict(times))
+        _, rows, at, px, py, ph = cached
         i = rows.get(id(vehicle))
         if i is None:
-            return None
-        return (tuple(np.array(xy) for xy in zip(px[i].tolist(), py[i].tolist())),
-                tuple(ph[i].tolist()))
+            i = at.get(id(vehicle.position))
+            row = traffic.vehicles[i] if i is not None else None
+            if (row is None or vehicle.position is not row.position
+                    or vehicle.lane_index != row.lane_index or vehicle.route != row.route):
+                return None
+            px, py, ph = traffic.predict(times, [i], [vehicle.speed])
+            i = 0
+        return px[i], py[i], ph[i]
 
     def adopt(self) -> None:
         """Read the vehicles into the arrays now (constants included), so that the questions
@@ -729,26 +743,32 @@ class FastPriorityRoad(FastRoad, PriorityRoad):
                              horizon: float = PriorityRoad.CONFLICT_HORIZON,
                              step: float = 0.25) -> bool | None:
         """``RegulatedRoad.is_conflict_possible``, from the kernels' predictions during their
-        regulation (``_regulation``); else the same predictions (memoised) and, at each
-        time in order, the same distance pre-check and rectangle test; times where the vectorised
-        distance exceeds ``LENGTH + MARGIN`` are skipped, as the exact pre-check would skip them."""
+        regulation (``_regulation``); else the same predictions (memoised) and, at each time in
+        order, the same distance pre-check and rectangle test, at the times the kernels' filter
+        leaves (``kernels.pair_candidates``: it skips a time only where both tests must be false,
+        and answers true only where both must be true, each by ``MARGIN``)."""
         if (self._conflicts is not None and horizon == self.CONFLICT_HORIZON
                 and step == 0.25):
             return self._conflicts.possible(v1, v2)
         if not (isinstance(v1, FastVehicle) and isinstance(v2, FastVehicle)):
             return PriorityRoad.is_conflict_possible(v1, v2, horizon, step)
         times = np.arange(step, horizon, step)
-        positions_1, headings_1, xy1 = v1.prediction(times)
-        positions_2, headings_2, xy2 = v2.prediction(times)
-        k = min(len(xy1), len(xy2))  # zip(strict=False)
-        near = ~(np.sqrt(((xy2[:k] - xy1[:k]) ** 2).sum(axis=1)) > v1.LENGTH + MARGIN)
-        for t in np.flatnonzero(near):
-            position_1, position_2 = positions_1[t], positions_2[t]
+        x1, y1, h1 = v1.prediction(times)
+        x2, y2, h2 = v2.prediction(times)
+        out = np.empty(len(times), dtype=np.int64)
+        count = K.pair_candidates(x1, y1, h1, x2, y2, h2, float(v1.LENGTH),
+                                  1.5 * v1.LENGTH, 0.9 * v1.WIDTH, 1.5 * v2.LENGTH,
+                                  0.9 * v2.WIDTH, out)
+        for t in out[:count].tolist():
+            if t < 0:
+                return True
+            position_1 = np.array([float(x1[t]), float(y1[t])])
+            position_2 = np.array([float(x2[t]), float(y2[t])])
             if np.linalg.norm(position_2 - position_1) > v1.LENGTH:
                 continue
             if utils.rotated_rectangles_intersect(
-                    (position_1, 1.5 * v1.LENGTH, 0.9 * v1.WIDTH, headings_1[t]),
-                    (position_2, 1.5 * v2.LENGTH, 0.9 * v2.WIDTH, headings_2[t])):
+                    (position_1, 1.5 * v1.LENGTH, 0.9 * v1.WIDTH, float(h1[t])),
+                    (position_2, 1.5 * v2.LENGTH, 0.9 * v2.WIDTH, float(h2[t]))):
                 return True
         return None
 

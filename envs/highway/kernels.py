@@ -686,18 +686,21 @@ def route_row(lanes, road_rows, routes, i, r, current_id):
 
 
 @njit(cache=True)
-def predict(lanes, cars, n, cs, road_rows, routes, route_lengths, times, px, py, ph, slopes):
-    """``ControlledVehicle.predict_trajectory_constant_speed(times)`` of vehicles ``0:n``
-    (``position_heading_along_route`` at ``s + speed * t``, lateral 0; ``route_lengths[i] = 0``:
-    no route, the current lane): positions ``px``, ``py``,
-    headings ``ph`` but on sine lanes, where ``slopes`` holds the argument of ``heading_at``'s
-    ``np.arctan`` (and ``ph`` the lane's own heading); elsewhere ``slopes`` is NaN."""
-    for i in range(n):
+def predict(lanes, cars, rows, speeds, cs, road_rows, routes, route_lengths, times, px, py, ph,
+            slopes):
+    """``ControlledVehicle.predict_trajectory_constant_speed(times)`` of the cars ``rows`` at
+    ``speeds`` (``position_heading_along_route`` at ``s + speed * t``, lateral 0;
+    ``route_lengths[i] = 0``: no route, the current lane), row ``o`` of the outputs for
+    ``rows[o]``: positions ``px``, ``py``, headings ``ph`` but on sine lanes, where ``slopes``
+    holds the argument of ``heading_at``'s ``np.arctan`` (and ``ph`` the lane's own heading);
+    elsewhere ``slopes`` is NaN."""
+    for o in range(len(rows)):
+        i = rows[o]
         car = cars[i]
         s0 = cs[i, car.lane]
         current_id = lanes[car.lane].id
         for t in range(len(times)):
-            longitudinal = s0 + car.speed * times[t]
+            longitudinal = s0 + speeds[o] * times[t]
             r = 0
             k = car.lane  # no route: [lane_index]
             if route_lengths[i]:
@@ -707,21 +710,21 @@ def predict(lanes, cars, n, cs, road_rows, routes, route_lengths, times, px, py,
                 r += 1
                 k = route_row(lanes, road_rows, routes, i, r, current_id)
             lane = lanes[k]
-            slopes[i, t] = np.nan
+            slopes[o, t] = np.nan
             if lane.kind == CIRCULAR:
                 phi = lane.orientation * longitudinal / lane.radius + lane.start_phase
-                px[i, t] = lane.cx + lane.radius * math.cos(phi)
-                py[i, t] = lane.cy + lane.radius * math.sin(phi)
-                ph[i, t] = heading_at(lane, longitudinal, 0.0)
+                px[o, t] = lane.cx + lane.radius * math.cos(phi)
+                py[o, t] = lane.cy + lane.radius * math.sin(phi)
+                ph[o, t] = heading_at(lane, longitudinal, 0.0)
                 continue
             lateral = 0.0
             if lane.kind == SINE:
                 lateral = 0.0 + lane.amplitude * math.sin(lane.pulsation * longitudinal
                                                           + lane.phase)
-                slopes[i, t] = sine_slope(lane, longitudinal)
-            px[i, t] = lane.sx + longitudinal * lane.ux + lateral * lane.nx
-            py[i, t] = lane.sy + longitudinal * lane.uy + lateral * lane.ny
-            ph[i, t] = lane.heading
+                slopes[o, t] = sine_slope(lane, longitudinal)
+            px[o, t] = lane.sx + longitudinal * lane.ux + lateral * lane.nx
+            py[o, t] = lane.sy + longitudinal * lane.uy + lateral * lane.ny
+            ph[o, t] = lane.heading
 
 
 @njit(cache=True)
@@ -741,6 +744,34 @@ def _centre_inside(xa, ya, xb, yb, hb, lb, wb):
     c, s = math.cos(hb), math.sin(hb)
     dx, dy = xa - xb, ya - yb
     return (abs(c * dx - s * dy) < lb / 2 - MARGIN) and (abs(s * dx + c * dy) < wb / 2 - MARGIN)
+
+
+@njit(cache=True)
+def pair_candidates(x1, y1, h1, x2, y2, h2, length_1, la, wa, lb, wb, out):
+    """``conflict_candidates`` for one pair on predictions given as arrays (the expert's and the
+    observation's conflict tests between the regulation's), with every test conservative, so that
+    it holds on a machine whose numpy the kernels do not reproduce: the times, in order, at which
+    ``is_conflict_possible`` may run ``rotated_rectangles_intersect`` (the distance pre-check
+    within ``MARGIN`` of ``length_1``, the rectangles not ``_separated``), written to ``out``;
+    ``-1`` for a time at which it certainly runs and is true (the distance under ``length_1``
+    by ``MARGIN``, a centre inside), after which none. Returns how many."""
+    count = 0
+    for t in range(min(len(x1), len(x2))):
+        dx, dy = x2[t] - x1[t], y2[t] - y1[t]
+        distance = math.sqrt(dx * dx + dy * dy)
+        if distance > length_1 + MARGIN:
+            continue
+        if (_separated(x1[t], y1[t], h1[t], la, wa, x2[t], y2[t], -h2[t], lb, wb)
+                and _separated(x2[t], y2[t], h2[t], lb, wb, x1[t], y1[t], -h1[t], la, wa)):
+            continue
+        if distance < length_1 - MARGIN and (
+                _centre_inside(x1[t], y1[t], x2[t], y2[t], h2[t], lb, wb)
+                or _centre_inside(x2[t], y2[t], x1[t], y1[t], h1[t], la, wa)):
+            out[count] = -1
+            return count + 1
+        out[count] = t
+        count += 1
+    return count
 
 
 @njit(cache=True)

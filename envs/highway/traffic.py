@@ -500,13 +500,18 @@ class Traffic:
         if count:
             self._collide(count, dt)
 
-    def predict(self, times: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Every vehicle's ``predict_trajectory_constant_speed(times)`` now: positions x and y and
-        headings, a row per vehicle (``kernels.predict``)."""
+    def predict(self, times: np.ndarray, rows: list[int] | None = None,
+                speeds: list[float] | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``predict_trajectory_constant_speed(times)`` now of every vehicle, or of the vehicles
+        ``rows`` as if at ``speeds`` (``kernels.predict``): positions x and y and headings, a row
+        per vehicle."""
         n = self.n
         self._encode_routes()
-        px, py, ph, slopes = (np.zeros((n, len(times))) for _ in range(4))
-        K.predict(self.lanes, self.cars, n, self.cs, self.road_rows, self.routes,
+        rows_ = np.arange(n) if rows is None else np.asarray(rows, dtype=np.int64)
+        speeds_ = (np.ascontiguousarray(self.cars["speed"][:n]) if speeds is None
+                   else np.asarray(speeds, dtype=float))
+        px, py, ph, slopes = (np.zeros((len(rows_), len(times))) for _ in range(4))
+        K.predict(self.lanes, self.cars, rows_, speeds_, self.cs, self.road_rows, self.routes,
                   self.route_lengths, times, px, py, ph, slopes)
         sine = ~np.isnan(slopes)
         if sine.any():  # SineLane.heading_at: heading + np.arctan(slope)
