@@ -98,6 +98,31 @@ def test_conflict_predictions(name):
                 assert bool(conflicts.possible(v, other)) == bool(expected)
 
 
+@pytest.mark.parametrize("name", ["highway", "roundabout", "intersection"])
+def test_lane_neighbours_block(name):
+    # the observation block from the kernels (kernels.lane_neighbours), bit for bit the Python one
+    from roadmimic.envs.highway import features
+
+    checked = present = crossing = 0
+    for env, traffic in _states(name, steps=20):
+        for v in traffic.vehicles:
+            got = traffic.lane_neighbours(v)
+            if got is None:  # an other on a sine lane: Python's
+                continue
+            road = env.backend.road
+            hook = type(road).lane_neighbours
+            try:
+                type(road).lane_neighbours = lambda self, vehicle: None
+                expected = features.lane_neighbours(v)
+            finally:
+                type(road).lane_neighbours = hook
+            assert [_bits(x) for x in got] == [_bits(x) for x in expected]
+            checked += 1
+            present += sum(got[0::4])
+            crossing += sum(x != 0.0 for x in got[3::4])
+    assert checked > 20 and present > checked / 2 and crossing > 0, (checked, present, crossing)
+
+
 @pytest.mark.parametrize("name", ["roundabout", "intersection"])
 def test_conflict_tests_between_frames(name):
     # the expert's and the junction block's tests (pairs in both orders, and the expert's probe:

@@ -24,7 +24,8 @@ levers, each documented where defined:
   itself, which evaluates only the lanes that cheap bounds cannot rule out (``FastVehicle.locate``,
   ``LaneBounds``);
 - neighbour search over per-lane buckets built once per move of the traffic
-  (``FastRoad.neighbour_vehicles``) instead of every vehicle scanning every vehicle;
+  (``FastRoad.neighbour_vehicles``) instead of every vehicle scanning every vehicle, and the
+  observation's ``lane_neighbours`` block from the kernels (``FastRoad.lane_neighbours``);
 - a broad phase before highway-env's collision test (``FastRoad.step``);
 - constant-speed predictions memoised per vehicle state, taken from the kernels' prediction of
   every vehicle at once between frames, the expert's probe too (``FastRoad.predicted``), and the
@@ -555,6 +556,12 @@ class FastRoad(JoinedLanesRoad):
             px, py, ph = traffic.predict(times, [i], [vehicle.speed])
             i = 0
         return px[i], py[i], ph[i]
+
+    def lane_neighbours(self, vehicle: Any) -> tuple[float, ...] | None:
+        """The observation block ``features.lane_neighbours`` from the kernels on fresh arrays
+        (``Traffic.lane_neighbours``); ``None``: compute it in Python."""
+        traffic = self.fresh_traffic()
+        return None if traffic is None else traffic.lane_neighbours(vehicle)
 
     def adopt(self) -> None:
         """Read the vehicles into the arrays now (constants included), so that the questions

@@ -19,6 +19,7 @@ from roadmimic.envs.highway.expert import (
     path_leader,
     yield_situation,
 )
+from roadmimic.envs.highway.vehicles import RoadUser
 
 _ABSENT = (0.0, 0.0, 0.0, 0.0)
 
@@ -32,7 +33,8 @@ def _lateral_speed(other: Any) -> float:
     lane = getattr(other, "lane", None)
     if lane is None or not other.speed:
         return 0.0
-    s = lane.local_coordinates(other.position)[0]
+    s = (other.lane_coordinates(lane) if isinstance(other, RoadUser)
+         else lane.local_coordinates(other.position))[0]
     return -float(other.speed) * math.sin(other.heading - lane.heading_at(s))
 
 
@@ -47,6 +49,10 @@ def _slot(vehicle: Any, other: Any, lane: Any, ahead: bool) -> tuple[float, floa
 def lane_neighbours(vehicle: Any) -> tuple[float, ...]:
     """Leader and follower in the own lane, the lane to the left and the one to the right."""
     road = vehicle.road
+    fast = getattr(road, "lane_neighbours", None)  # the fast engine's kernels, same numbers
+    found = fast(vehicle) if fast is not None else None
+    if found is not None:
+        return found
     network = road.network
     _from, _to, _id = vehicle.lane_index
     n_lanes = len(network.graph[_from][_to])

@@ -246,6 +246,47 @@ def neighbours(lanes, cars, cs, cl, link_ptr, link_lane, link_offset, e, k):
 
 
 @njit(cache=True)
+def lane_neighbours(lanes, cars, cs, cl, link_ptr, link_lane, link_offset, road_rows, e, out):
+    """``features.lane_neighbours`` of car ``e`` into ``out`` (24 values): for its own lane, the
+    one to the left and the one to the right, the leader then the follower
+    (``neighbours``): present, gap (``lane_distance_to`` along that lane less half of each
+    length), speed difference, and their speed across their own lane (``features._lateral_speed``).
+    Returns False, ``out`` unfinished, where that speed would need a sine lane's heading (an
+    ``np.arctan`` the kernels leave to numpy)."""
+    own = lanes[cars[e].lane]
+    first, count = road_rows[own.road, 0], road_rows[own.road, 1]
+    for slot in range(3):
+        lane_id = own.id + (0, -1, 1)[slot]  # own, left (ids grow to the right), right
+        if not 0 <= lane_id < count:
+            for c in range(8):
+                out[8 * slot + c] = 0.0
+            continue
+        k = first + lane_id
+        front, rear = neighbours(lanes, cars, cs, cl, link_ptr, link_lane, link_offset, e, k)
+        for side in range(2):
+            j = (front, rear)[side]
+            at = 8 * slot + 4 * side
+            if j < 0:
+                for c in range(4):
+                    out[at + c] = 0.0
+                continue
+            d = cs[j, k] - cs[e, k]
+            other = cars[j]
+            out[at] = 1.0
+            out[at + 1] = (d if side == 0 else -d) - (cars[e].length + other.length) / 2
+            out[at + 2] = other.speed - cars[e].speed
+            lateral = 0.0
+            if other.lane >= 0 and other.speed != 0.0:
+                lane = lanes[other.lane]
+                if lane.kind == SINE:
+                    return False
+                lateral = -other.speed * math.sin(
+                    other.heading - heading_at(lane, cs[j, other.lane], 0.0))
+            out[at + 3] = lateral
+    return True
+
+
+@njit(cache=True)
 def lane_distance(lanes, cars, cs, e, f):
     """``RoadUser.lane_distance_to``: car ``f`` from car ``e`` along ``e``'s lane, or along the
     lane that follows or leads to it."""

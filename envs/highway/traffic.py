@@ -429,6 +429,19 @@ class Traffic:
         return (everything[front] if front >= 0 else None,
                 everything[rear] if rear >= 0 else None)
 
+    def lane_neighbours(self, vehicle: Any) -> tuple[float, ...] | None:
+        """``features.lane_neighbours(vehicle)`` (``kernels.lane_neighbours``), or ``None`` if
+        ``vehicle`` has no row or the kernel leaves it to Python."""
+        i = self.rows.get(id(vehicle))
+        if i is None:
+            return None
+        out = np.empty(24)
+        link_ptr, link_lane, link_offset = self.links
+        if not K.lane_neighbours(self.lanes, self.cars, self.cs, self.cl, link_ptr, link_lane,
+                                 link_offset, self.road_rows, i, out):
+            return None
+        return tuple(out.tolist())
+
     def coordinates(self, obj: Any, lane: Any) -> tuple[float, float] | None:
         """``lane.local_coordinates(obj.position)``, or ``None`` without a row."""
         i, k = self.rows.get(id(obj)), self.lane_row.get(id(lane))
