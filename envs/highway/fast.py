@@ -54,6 +54,7 @@ from highway_env import utils
 from highway_env.road.lane import AbstractLane, CircularLane, SineLane, StraightLane
 from highway_env.road.road import Road
 from highway_env.vehicle.behavior import IDMVehicle
+from highway_env.vehicle.controller import ControlledVehicle, MDPVehicle
 from highway_env.vehicle.kinematics import Vehicle
 from highway_env.vehicle.objects import Landmark
 
@@ -718,7 +719,7 @@ class FastRoad(JoinedLanesRoad):
 
 class FastPriorityRoad(FastRoad, PriorityRoad):
     """``PriorityRoad`` on the fast engine: regulation as ``RegulatedRoad.step`` does it, with
-    memoised predictions and a vectorised pre-check in the conflict test."""
+    the kernels' predictions and filters in the conflict test and in the loop over pairs."""
 
     _conflicts: Conflicts | None = None  # while the kernels' regulation runs
 
@@ -738,6 +739,34 @@ class FastPriorityRoad(FastRoad, PriorityRoad):
                 traffic.gather_target_speeds()
 
         return regulate
+
+    def enforce_road_rules(self) -> None:
+        """``RegulatedRoad.enforce_road_rules`` line by line. During the kernels' regulation its
+        loop over pairs visits only those that ``Traffic.conflicts`` left candidate times for,
+        in the same order: for every other pair the conflict test is false, and the loop changes
+        only target speeds, which the predictions do not read."""
+        conflicts, vehicles = self._conflicts, self.vehicles
+        if conflicts is None or conflicts.rows != {id(v): i for i, v in enumerate(vehicles)}:
+            PriorityRoad.enforce_road_rules(self)
+            return
+        for v in vehicles:
+            if getattr(v, "is_yielding", False):
+                if v.yield_timer >= self.YIELD_DURATION * self.REGULATION_FREQUENCY:
+                    v.target_speed = v.lane.speed_limit
+                    delattr(v, "color")
+                    v.is_yielding = False
+                else:
+                    v.yield_timer += 1
+        for i, j in sorted(conflicts.candidates):
+            if self.is_conflict_possible(vehicles[i], vehicles[j]):
+                yielding_vehicle = self.respect_priorities(vehicles[i], vehicles[j])
+                if (yielding_vehicle is not None
+                        and isinstance(yielding_vehicle, ControlledVehicle)
+                        and not isinstance(yielding_vehicle, MDPVehicle)):
+                    yielding_vehicle.color = self.YIELDING_COLOR
+                    yielding_vehicle.target_speed = 0
+                    yielding_vehicle.is_yielding = True
+                    yielding_vehicle.yield_timer = 0
 
     def step(self, dt: float) -> None:
         """``RegulatedRoad.step``'s regulation, then ``FastRoad.step`` (``Road.step``)."""
