@@ -99,7 +99,7 @@ def test_conflict_predictions(name):
 
 
 @pytest.mark.parametrize("name", ["highway", "roundabout", "intersection"])
-def test_lane_neighbours_block(name):
+def test_lane_neighbours_block(name, monkeypatch):
     # the observation block from the kernels (kernels.lane_neighbours), bit for bit the Python one
     from roadmimic.envs.highway import features
 
@@ -109,13 +109,9 @@ def test_lane_neighbours_block(name):
             got = traffic.lane_neighbours(v)
             if got is None:  # an other on a sine lane: Python's
                 continue
-            road = env.backend.road
-            hook = type(road).lane_neighbours
-            try:
-                type(road).lane_neighbours = lambda self, vehicle: None
+            with monkeypatch.context() as m:  # the block without the kernels' answer
+                m.setattr(type(env.backend.road), "lane_neighbours", lambda self, vehicle: None)
                 expected = features.lane_neighbours(v)
-            finally:
-                type(road).lane_neighbours = hook
             assert [_bits(x) for x in got] == [_bits(x) for x in expected]
             checked += 1
             present += sum(got[0::4])
