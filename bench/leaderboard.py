@@ -592,10 +592,29 @@ def _tier_tables(board: dict[str, Any]) -> list[_Table]:
         for m, points in board["sample_efficiency"].items():
             at = {p["tier"]: _fmt(p["headline"]) for p in points}
             rows.append([m, *(at.get(t, "—") for t in tiers)])
-        tables.append(_Table("Sample efficiency", "Headline (IQM, 95% CI) of each method that "
-                             "uses the env, at each tier's budget (higher is better):",
-                             ["method", *tiers], rows))
+        unspent = _unspent(board)
+        intro = ("Headline (IQM, 95% CI) of each method that uses the env, at each tier's budget "
+                 "(higher is better)" + (f". {unspent}." if unspent else ":"))
+        tables.append(_Table("Sample efficiency", intro, ["method", *tiers], rows))
     return tables
+
+
+def _unspent(board: dict[str, Any]) -> str:
+    """The sentence naming the methods whose runs at the largest tier used no more env steps
+    than the smallest tier allows: their own settings end training first (DAgger's rounds), so
+    a reader is not left to wonder why their figures do not move with the budget."""
+    tiers = list(board["tiers"])
+    first, top = tiers[0], tiers[-1]
+    budget = board["tiers"][first]["env_steps"]
+    used = {m: p["env_steps_used"] for m, points in board["sample_efficiency"].items()
+            for p in points if p["tier"] == top and len(points) > 1}
+    within = [f"{m} {steps:,.0f}" for m, steps in used.items() if steps <= budget]
+    if not within:
+        return ""
+    return (f"Env agent-steps used per run at tier {top}, within tier {first}'s budget of "
+            f"{budget:,}: {', '.join(within)}. These methods' own settings (DAgger's rounds and "
+            "episodes per round) end their training before the budget does, so their figures do "
+            "not change with the tier")
 
 
 def _split_title(column: str) -> str:

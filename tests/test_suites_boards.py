@@ -511,6 +511,21 @@ def test_a_transfer_split_drives_the_other_simulator_and_shows_on_the_board(tmp_
     assert "ring → highway" in (tmp_path / "board" / "README.md").read_text()
 
 
+def test_sample_efficiency_says_which_methods_did_not_spend_the_smaller_budget():
+    # DAgger's default rounds stop at ~15k env steps, so its 1e5 and 1e6 runs are alike; the
+    # board says so rather than show a flat curve unexplained
+    def point(tier, used):
+        return {"tier": tier, "env_steps_used": used, "headline": (0.5,) * 3}
+
+    board = {"tiers": {"1e5": {"env_steps": 100_000}, "1e6": {"env_steps": 1_000_000}},
+             "sample_efficiency": {"dagger": [point("1e5", 14_590.0), point("1e6", 14_590.0)],
+                                   "gail": [point("1e5", 98_343.0), point("1e6", 998_254.0)]}}
+    note = leaderboard._unspent(board)
+    assert "dagger 14,590" in note and "gail" not in note and "100,000" in note
+    board["sample_efficiency"]["dagger"][1]["env_steps_used"] = 150_000.0
+    assert leaderboard._unspent(board) == ""
+
+
 def test_tiers_run_env_methods_per_tier_and_rank_within_each(tmp_path):
     """DAgger (it uses the env) runs at each tier, BC and the baselines once; the board ranks
     each tier with the untiered runs counted in it, and shows DAgger's sample efficiency."""
