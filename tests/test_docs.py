@@ -4,6 +4,7 @@ code's."""
 
 from __future__ import annotations
 
+import argparse
 import re
 from pathlib import Path
 
@@ -11,6 +12,7 @@ import pytest
 
 from roadmimic.agents.api import POLICY_FILE
 from roadmimic.agents.data.datasets import METADATA
+from roadmimic.bench import cli
 from roadmimic.bench.results import RUN_RESULT
 from roadmimic.bench.sandbox import DEFAULT_LIMITS
 from roadmimic.bench.submissions import SUBMISSION
@@ -72,3 +74,21 @@ def test_documented_limits_are_the_code_limits():
     assert f"at most {userinput.MAX_NODES:,} values" in text
     assert f"{userinput.MAX_DEPTH}\n  levels of nesting" in text or \
         f"{userinput.MAX_DEPTH} levels of nesting" in text
+
+
+def _subcommands(parser: argparse.ArgumentParser) -> dict[str, argparse.ArgumentParser]:
+    actions = [a for a in parser._actions if isinstance(a, argparse._SubParsersAction)]
+    return dict(actions[0].choices) if actions else {}
+
+
+def test_the_cli_line_lists_every_command():
+    # the "Interfaces" section's CLI sentence names each command as `cmd` or `cmd a|b|c`
+    text = (DOCS / "architecture.md").read_text()
+    body = text.split("\nCLI (`roadmimic`, `bench/cli.py`):", 1)[1].split("Every command", 1)[0]
+    listed = {}
+    for item in re.findall(r"`([^`]+)`", " ".join(body.split())):
+        command, _, actions = item.partition(" ")
+        listed[command] = sorted(actions.split("|")) if actions else []
+    wanted = {name: sorted(_subcommands(sub)) for name, sub in
+              _subcommands(cli.build_parser()).items()}
+    assert listed == wanted

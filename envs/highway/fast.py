@@ -41,7 +41,7 @@ Nothing in highway-env is patched: the fast classes subclass ours and are inject
 assume what highway-env's simulation loop guarantees: a vehicle's position, heading and lane change
 only in its ``step`` (``road.step``), vehicles join or leave only through ``road.vehicles``, and
 between two frames only the agents' commands change (``CommandVehicle.set_command``); whoever
-changes more calls ``road.moved()``.
+changes more calls ``road.moved()``. The design: docs/architecture.md#the-fast-highway-env-engine.
 """
 
 from __future__ import annotations
