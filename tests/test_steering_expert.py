@@ -10,6 +10,7 @@ import pytest
 from roadmimic import envs
 from roadmimic.agents.data import datasets
 from roadmimic.bench.cli import main
+from roadmimic.envs.actions import STEER_TOLERANCE
 from roadmimic.envs.scenario import MAX_STEER_HOLD, ScenarioError
 
 THREE_LANES = """\
@@ -62,6 +63,33 @@ def test_steering_expert_merges_at_the_longest_allowed_step():
     agents, ends = _ends(envs.load_scenario("merge", timing={"policy_step": MAX_STEER_HOLD}),
                          episodes=3)
     assert ends.get("off_road", 0) == 0 and ends.get("collision", 0) == 0, (agents, ends)
+
+
+def test_a_standing_expert_steers_as_its_observation_says():
+    """On merge, cars wait at the end of the ramp. Standing centred and aligned in its lane, and
+    keeping it, the expert steers straight: highway-env's speed floor of 1e-2 m/s had turned the heading error
+    its last move left (1e-6 rad) into full lock, left or right, on 80% of those states, where a
+    learner missed it."""
+    env = envs.make(envs.load_scenario("merge"), seed=0)
+    names = env.observer.feature_names()
+    speed, offset, heading = (names.index(n) for n in ("speed", "lane_offset", "heading"))
+    expert = envs.expert_for(env)
+    standing = 0
+    try:
+        for seed in (0, 1, 2):
+            obs, _ = env.reset(seed=seed)
+            while env.agents:
+                actions = expert.label()
+                rules = expert.rules(list(obs))
+                for agent, o in obs.items():
+                    if rules[agent][1] == "lane_keeping" and o[speed] < 0.01 \
+                            and abs(o[offset]) < 0.01 and abs(o[heading]) < 1e-3:
+                        standing += 1
+                        assert abs(expert.last_commands[agent][1]) < STEER_TOLERANCE, agent
+                obs, *_ = env.step(actions)
+    finally:
+        env.close()
+    assert standing > 50
 
 
 def test_schema_refuses_a_steering_hold_longer_than_the_expert_keeps_lanes_with(tmp_path):

@@ -344,12 +344,17 @@ def held_steering(vehicle: CommandVehicle, target: LaneIndex) -> float:
     factor of 1/2 or less per hold, with the heading lagging one hold behind), and the lane
     heading aimed for is the one a hold ahead, so a constant-curvature arc follows a curved lane.
     For holds up to the stock time constants (0.1 s: ``TAU_PURSUIT``) it is ``steering_control``
-    exactly.
+    exactly, above ``STEER_MIN_SPEED``: below it the controller runs at that speed, so it turns
+    more gently than it could. Both loops divide by the speed, so the steering per metre off the
+    lane centre grows as 1/speed² (at 1 m/s a centimetre is full lock), and highway-env's floor
+    (``not_zero``, 1e-2 m/s) turned a standing car's heading error of 1e-6 rad, rounding left by
+    its last move, into full lock either way: a label no observation predicts, on a car that does
+    not turn while it stands. At 5 m/s 3 cm off the centre asks for 0.05 rad.
     """
     hold = vehicle.hold
     lane = vehicle.road.network.get_lane(target)
     s, lateral = vehicle.lane_coordinates(lane)
-    speed = utils.not_zero(vehicle.speed)
+    speed = max(vehicle.speed, STEER_MIN_SPEED)
     kp_lateral = min(vehicle.KP_LATERAL, 1.0 / (LATERAL_HOLDS * hold))
     kp_heading = min(vehicle.KP_HEADING, 1.0 / hold)
     future_heading = lane.heading_at(s + vehicle.speed * max(vehicle.TAU_PURSUIT, hold))
@@ -362,6 +367,7 @@ def held_steering(vehicle: CommandVehicle, target: LaneIndex) -> float:
 
 
 LATERAL_HOLDS = 3.0
+STEER_MIN_SPEED = 5.0  # [m/s] see held_steering
 
 
 RULES = {

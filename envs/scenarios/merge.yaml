@@ -1,6 +1,6 @@
 # Highway with an on-ramp that ends: ramp vehicles must merge. Continuous acceleration + steering.
 name: merge
-version: 1
+version: 2  # 2: the expert steers a standing car by its observation (held_steering)
 description: On-ramp merge onto a two-lane highway with continuous acceleration and steering (highway-env)
 backend: highway
 road:
