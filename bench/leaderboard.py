@@ -611,10 +611,11 @@ def _unspent(board: dict[str, Any]) -> str:
     within = [f"{m} {steps:,.0f}" for m, steps in used.items() if steps <= budget]
     if not within:
         return ""
+    why = " (DAgger's rounds and episodes per round)" if "dagger" in used and \
+        used["dagger"] <= budget else ""
     return (f"Env agent-steps used per run at tier {top}, within tier {first}'s budget of "
-            f"{budget:,}: {', '.join(within)}. These methods' own settings (DAgger's rounds and "
-            "episodes per round) end their training before the budget does, so their figures do "
-            "not change with the tier")
+            f"{budget:,}: {', '.join(within)}. These methods' own settings{why} end their "
+            "training before the budget does, so their figures do not change with the tier")
 
 
 def _split_title(column: str) -> str:

@@ -522,8 +522,13 @@ def test_sample_efficiency_says_which_methods_did_not_spend_the_smaller_budget()
                                    "gail": [point("1e5", 98_343.0), point("1e6", 998_254.0)]}}
     note = leaderboard._unspent(board)
     assert "dagger 14,590" in note and "gail" not in note and "100,000" in note
+    assert "DAgger's rounds" in note
     board["sample_efficiency"]["dagger"][1]["env_steps_used"] = 150_000.0
     assert leaderboard._unspent(board) == ""
+    # another method that stops early is named without DAgger's reason
+    board["sample_efficiency"]["gail"][1]["env_steps_used"] = 50_000.0
+    note = leaderboard._unspent(board)
+    assert "gail 50,000" in note and "DAgger" not in note
 
 
 def test_tiers_run_env_methods_per_tier_and_rank_within_each(tmp_path):
