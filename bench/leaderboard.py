@@ -293,8 +293,13 @@ def _by_tier(runs: list[dict[str, Any]], reps: int
     boards = {t: aggregate([r for r in runs if tier_of(r) in (None, t)], reps=reps)
               for t in names}
     tiered = sorted({r["method"] for r in runs if tier_of(r) is not None})
+    def most(m: str, t: str) -> float:  # the env steps of the method's largest run there
+        return max(float(r["resources"].get("env_steps") or 0) for r in runs
+                   if r["method"] == m and tier_of(r) == t)
+
     efficiency = {m: [{"tier": t, "env_steps": budgets[t]["env_steps"],
                        "env_steps_used": boards[t]["methods"][m]["resources"]["env_steps"],
+                       "env_steps_most": most(m, t),
                        "headline": boards[t]["methods"][m]["headline"]}
                       for t in names if m in boards[t]["methods"]] for m in tiered}
     top = names[-1]
@@ -612,21 +617,22 @@ def _tier_tables(board: dict[str, Any]) -> list[_Table]:
 
 
 def _unspent(board: dict[str, Any]) -> str:
-    """The sentence naming the methods whose runs at the largest tier used no more env steps
-    than the smallest tier allows: their own settings end training first (DAgger's rounds), so
-    a reader is not left to wonder why their figures do not move with the budget."""
+    """The sentence naming the methods each of whose runs at the largest tier used no more env
+    steps than the smallest tier allows: their own settings end training first (DAgger's
+    rounds), so a reader is not left to wonder why their figures do not move with the budget.
+    A mean within that budget is not enough: the runs above it differ between the tiers."""
     tiers = list(board["tiers"])
     first, top = tiers[0], tiers[-1]
     budget = board["tiers"][first]["env_steps"]
-    used = {m: p["env_steps_used"] for m, points in board["sample_efficiency"].items()
-            for p in points if p["tier"] == top and len(points) > 1}
-    within = [f"{m} {steps:,.0f}" for m, steps in used.items() if steps <= budget]
+    at_top = {m: p for m, points in board["sample_efficiency"].items()
+              for p in points if p["tier"] == top and len(points) > 1}
+    within = [m for m, p in at_top.items() if p["env_steps_most"] <= budget]
     if not within:
         return ""
-    why = " (DAgger's rounds and episodes per round)" if "dagger" in used and \
-        used["dagger"] <= budget else ""
+    why = " (DAgger's rounds and episodes per round)" if "dagger" in within else ""
+    named = ", ".join(f"{m} {at_top[m]['env_steps_used']:,.0f}" for m in within)
     return (f"Env agent-steps used per run at tier {top}, within tier {first}'s budget of "
-            f"{budget:,}: {', '.join(within)}. These methods' own settings{why} end their "
+            f"{budget:,}: {named}. These methods' own settings{why} end their "
             "training before the budget does, so their figures do not change with the tier")
 
 

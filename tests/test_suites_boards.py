@@ -552,8 +552,9 @@ def test_a_transfer_split_drives_the_other_simulator_and_shows_on_the_board(tmp_
 def test_sample_efficiency_says_which_methods_did_not_spend_the_smaller_budget():
     # DAgger's default rounds stop at ~15k env steps, so its 1e5 and 1e6 runs are alike; the
     # board says so rather than show a flat curve unexplained
-    def point(tier, used):
-        return {"tier": tier, "env_steps_used": used, "headline": (0.5,) * 3}
+    def point(tier, used, most=None):
+        return {"tier": tier, "env_steps_used": used, "env_steps_most": most or used,
+                "headline": (0.5,) * 3}
 
     board = {"tiers": {"1e5": {"env_steps": 100_000}, "1e6": {"env_steps": 1_000_000}},
              "sample_efficiency": {"dagger": [point("1e5", 14_590.0), point("1e6", 14_590.0)],
@@ -561,10 +562,16 @@ def test_sample_efficiency_says_which_methods_did_not_spend_the_smaller_budget()
     note = leaderboard._unspent(board)
     assert "dagger 14,590" in note and "gail" not in note and "100,000" in note
     assert "DAgger's rounds" in note
-    board["sample_efficiency"]["dagger"][1]["env_steps_used"] = 150_000.0
+    board["sample_efficiency"]["dagger"][1].update(env_steps_used=150_000.0,
+                                                   env_steps_most=150_000.0)
+    assert leaderboard._unspent(board) == ""
+    # a mean within the smaller budget is not enough: the standard board's DAgger used 85,711
+    # on average at 1e6, but its highway, merge and onramp runs up to 166,500: those differ
+    board["sample_efficiency"]["dagger"][1].update(env_steps_used=85_711.0,
+                                                   env_steps_most=166_500.0)
     assert leaderboard._unspent(board) == ""
     # another method that stops early is named without DAgger's reason
-    board["sample_efficiency"]["gail"][1]["env_steps_used"] = 50_000.0
+    board["sample_efficiency"]["gail"][1].update(env_steps_used=50_000.0, env_steps_most=50_000.0)
     note = leaderboard._unspent(board)
     assert "gail 50,000" in note and "DAgger" not in note
 
