@@ -177,3 +177,28 @@ def test_the_expert_makes_no_mistakes_against_its_own_commands(name, horizon, sh
         env.close()
     assert roll.commands is not None and len(roll.commands) == len(roll.labels) > 0
     assert not env.codec.mistakes(roll.transitions.actions, roll.labels, roll.commands).any()
+
+
+def test_compounding_pairs_each_vehicle_with_itself_where_vehicles_depart_in_another_order():
+    """On onramp (SUMO flows) how the controlled cars drive changes when, and whether, later
+    ones get onto the road, so the n-th vehicle to appear is not the same car in the learner's
+    and the expert's rollouts. Paired by the simulator's vehicle, each learner track starts where its
+    expert track does, on the ramp or on the main road (paired by order of appearance, ramp
+    cars were measured against main-road ones: 77 m of position error after 1 s)."""
+    from roadmimic import agents, envs
+
+    env = envs.make("onramp", split="train", seed=0)
+    try:
+        pair = evaluation.paired_rollouts(env, agents.METHODS["constant_velocity"](seed=0),
+                                          episodes=1, seed=5)
+    finally:
+        env.close()
+    learner, expert = evaluation._tracks(pair.learner), evaluation._tracks(pair.expert)
+    # the premise: not the same cars get onto the road (within the horizon) in the two
+    assert set(learner) != set(expert)
+    both = [k for k in learner if k in expert]
+    assert len(both) >= 8
+    on_ramp = {k: (learner[k]["y"][0] < -20, expert[k]["y"][0] < -20) for k in both}
+    assert any(a for a, _ in on_ramp.values()) and all(a == b for a, b in on_ramp.values())
+    m, _ = evaluation.split_metrics(pair, horizons=(1, 2))
+    assert m["position_rmse_1s"] < 20

@@ -31,7 +31,10 @@ class Rollouts:
     ends: list[str]  # per trajectory: collision / off_road / arrived / horizon / ...
     distance: list[float]  # per trajectory: metres driven (0 without kinematic records)
     episodes: int
-    keys: list[tuple[int, str]]  # per trajectory: (episode index, agent id), to pair rollouts
+    # per trajectory: (episode index, the simulator's vehicle id where the env names it, else
+    # the agent id), to pair rollouts from the same seed: agent ids follow the order vehicles
+    # appear in, which on SUMO's flows depends on how the controlled ones drive
+    keys: list[tuple[int, str]]
     records: list[dict[str, Any]] | None = None  # per row: the kinematic record after the step
     complete: bool = True  # False when max_agent_steps cut the last episode short
     commands: np.ndarray | None = None  # (N, 2) the expert's unquantised command per row, if kept
@@ -87,6 +90,7 @@ def collect(env: Any, act: ActFn, *, episodes: int, seed: int, oracle: Any = Non
     records: list[dict[str, Any]] = []
     commands: list[Any] = []
     policy_step = float(getattr(env, "cfg", {}).get("timing", {}).get("policy_step", 0.0))
+    vehicle = getattr(getattr(env, "unwrapped", env), "sim_id", None) or (lambda a: a)
     taken = done_episodes = 0
     budget_left = True
     for episode, ep_seed in enumerate(seeding.rollout_episode_seeds(seed, episodes)):
@@ -109,7 +113,7 @@ def collect(env: Any, act: ActFn, *, episodes: int, seed: int, oracle: Any = Non
                     returns.append(0.0)
                     ends.append("running")
                     distance.append(0.0)
-                    keys.append((episode, a))
+                    keys.append((episode, vehicle(a)))
             lab = oracle.label(list(live)) if oracle is not None else None
             raw = getattr(oracle, "last_commands", None) if oracle is not None else None
             actions = act(live, lab)
