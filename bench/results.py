@@ -78,6 +78,7 @@ RUN_SPEC: dict[str, Field] = {
 _SPLIT_RESULT: dict[str, Field] = {
     "split": name_field("split", required=True),
     "scenario": name_field("the scenario evaluated on, when another (a transfer split)"),
+    "scenario_hash": _HEX16,  # that scenario's version: a transfer is stale when it changes
     "seed": _SEED,
     "episodes": Field(int, "episodes", required=True, min=1, max=10_000),
     "metrics": Field(dict, "metrics", required=True, keys=Field(str, max_length=100),

@@ -180,7 +180,8 @@ def run_one(spec_data: dict[str, Any]) -> dict[str, Any]:
             split=target_split, episodes=spec.eval_episodes, seed=spec.eval_seeds[split],
             horizons=spec.horizons)
         if split in spec.transfers:
-            splits[split]["scenario"] = target
+            splits[split].update(scenario=target, scenario_hash=suites.transfer_scenario(
+                scenario, target).hash)
     usage = dataclasses.asdict(trained.usage)
     return {
         "schema_version": RESULT_SCHEMA, "run_id": spec.run_id, "suite": spec.suite,
@@ -302,11 +303,12 @@ def result_path(out: Path, spec: RunSpec) -> Path:
 LOCATION_FIELDS = ("demos", "policy_dir")
 
 
-def finished(path: Path, spec: RunSpec, scenario_hash: str) -> bool:
+def finished(path: Path, spec: RunSpec, scenario_hash: str,
+             transfer_hashes: dict[str, str] | None = None) -> bool:
     """A complete result for this run (atomic writes mean a file is whole or absent; a file
     from another spec — other settings, seeds or budget, not ``LOCATION_FIELDS`` —, of another
-    version of the scenario, or of another version or other defaults of a built-in method is not
-    this run's)."""
+    version of the scenario or of a transfer split's scenario (``transfer_hashes``: split ->
+    hash), or of another version or other defaults of a built-in method is not this run's)."""
     try:
         data = results.load_run(path)
     except InputError:
@@ -317,6 +319,8 @@ def finished(path: Path, spec: RunSpec, scenario_hash: str) -> bool:
 
     return (what(data["spec"]) == what(json.loads(json.dumps(dataclasses.asdict(spec))))
             and data["scenario"]["hash"] == scenario_hash
+            and all(data["splits"].get(split, {}).get("scenario_hash") == h
+                    for split, h in (transfer_hashes or {}).items())
             and _same_method(data, spec))
 
 
@@ -384,9 +388,18 @@ def _run_grid(suite: Suite, specs: list[RunSpec], out: Path, executor: str, work
         outputs.sweep(out / sub)  # what killed runs left half-written
     run = executor_for(executor, workers, address)
 
-    # a scenario edited since (another hash) makes its runs and demonstrations stale
-    hashes = {name: envs.load_scenario(name).hash for name in {s.scenario for s in specs}}
-    todo = [s for s in specs if not finished(result_path(out, s), s, hashes[s.scenario])]
+    # a scenario edited since (another hash), its own or a transfer split's, makes its runs stale
+    scenarios = {name: envs.load_scenario(name) for name in {s.scenario for s in specs}}
+    hashes = {name: sc.hash for name, sc in scenarios.items()}
+    moved: dict[tuple[str, str], str] = {}  # (scenario, transfer target) -> target's hash
+    for s in specs:
+        for target, _ in s.transfers.values():
+            if (s.scenario, target) not in moved:
+                moved[s.scenario, target] = suites.transfer_scenario(scenarios[s.scenario],
+                                                                     target).hash
+    todo = [s for s in specs if not finished(
+        result_path(out, s), s, hashes[s.scenario],
+        {split: moved[(s.scenario, target)] for split, (target, _) in s.transfers.items()})]
     skipped = len(specs) - len(todo)
     log(f"{suite.name}: {len(specs)} runs, {skipped} already finished, {len(todo)} to run "
         f"({executor} executor, {workers} worker{'s' if workers != 1 else ''})")

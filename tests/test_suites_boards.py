@@ -523,9 +523,13 @@ def test_a_policy_keeps_its_sensors_on_the_transfer_target():
     assert not transfer_scenario(ring, "onramp").config()["observation"]["lane_neighbours"]
 
 
-def test_a_transfer_split_drives_the_other_simulator_and_shows_on_the_board(tmp_path):
+def test_a_transfer_split_drives_the_other_simulator_and_shows_on_the_board(tmp_path, capsys):
     """Trained on the SUMO ring, driven on highway-env's highway: the transfer split's metrics
-    are the highway's (the expert there is the highway expert, so it scores 1)."""
+    are the highway's (the expert there is the highway expert, so it scores 1). A run whose
+    transfer target has changed since is made again, as one whose own scenario has."""
+    from roadmimic import envs
+    from roadmimic.bench.suites import transfer_scenario
+
     text = (Path(__file__).parent.parent / "bench" / "suites" / "smoke.yaml").read_text()
     text = (text.replace("splits: [train, crowded]", "splits: [train], transfer: [highway]")
             .replace("methods: [expert, random, constant_velocity, bc, dagger]",
@@ -547,6 +551,22 @@ def test_a_transfer_split_drives_the_other_simulator_and_shows_on_the_board(tmp_
     assert "ring/transfer:highway" in board["methods"]["bc"]["per_split"]
     assert board["methods"]["bc"]["shift"][0] is None  # transfer is not a shift split
     assert "ring → highway" in (tmp_path / "board" / "README.md").read_text()
+
+    ring = envs.load_scenario("ring")
+    assert moved["scenario_hash"] == transfer_scenario(ring, "highway").hash
+    older = dict(run)  # as if made on another version of highway, or before hashes were kept
+    older["splits"] = {**run["splits"], "transfer:highway": {**moved, "scenario_hash": "0" * 16}}
+    expert = tmp_path / "out" / "runs" / "ring__expert__s0.json"
+    expert.write_text(json.dumps(older))
+    del bc["splits"]["transfer:highway"]["scenario_hash"]
+    (tmp_path / "out" / "runs" / "ring__bc__s0.json").write_text(json.dumps(bc))
+    capsys.readouterr()
+    assert main(["run", "--suite", str(suite), "--out", str(tmp_path / "out"), "--no-board"]) == 0
+    assert "1 already finished, 2 to run" in capsys.readouterr().out
+    again = json.loads(expert.read_text())["splits"]  # made again, the same
+    assert again["transfer:highway"]["scenario_hash"] == moved["scenario_hash"]
+    assert {s: r["metrics"] for s, r in again.items()} == {
+        s: r["metrics"] for s, r in run["splits"].items()}
 
 
 def test_sample_efficiency_says_which_methods_did_not_spend_the_smaller_budget():
