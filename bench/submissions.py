@@ -51,8 +51,10 @@ from roadmimic.envs.userinput import (
     read_yaml,
 )
 
-# Metrics that measure the machine, not the method: left out of reproduction checks.
-UNTIMED = ("wall_seconds", "train_seconds", "eval_seconds")
+# Metrics that measure the machine, not the method, and what a result records of the scenario
+# it was made on (a transfer split's hash, which results made before it lack; runner.finished
+# reads it): left out of reproduction checks, which compare figures.
+NOT_FIGURES = ("wall_seconds", "train_seconds", "eval_seconds", "scenario_hash")
 
 SUBMISSION: dict[str, Field] = {
     "name": name_field("the name on the board", required=True),
@@ -179,7 +181,7 @@ def _close(a: Any, b: Any, path: str = "") -> str | None:
     a, b = (math.nan if x is None else x for x in (a, b))
     if isinstance(a, dict) and isinstance(b, dict):
         for k in sorted(set(a) | set(b)):
-            if k in UNTIMED:
+            if k in NOT_FIGURES:
                 continue
             if k not in a or k not in b:
                 return f"{path}{k}"

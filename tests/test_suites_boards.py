@@ -335,6 +335,20 @@ def test_verify_reproduces_and_catches_a_tampered_result(smoke, tmp_path, capsys
     assert "DIFFERS at splits.train.metrics.collision_rate" in capsys.readouterr().out
 
 
+def test_verify_compares_figures_not_what_a_result_records_of_its_scenario():
+    """A transfer split made before its scenario's hash was recorded (the quick board's) still
+    reproduces on its figures; a figure that differs is still caught."""
+    from roadmimic.bench.submissions import _close
+
+    before = {"transfer:ring": {"scenario": "ring", "metrics": {"collision_rate": 0.1},
+                                "wall_seconds": 3.0}}
+    again = {"transfer:ring": {"scenario": "ring", "scenario_hash": "0123456789abcdef",
+                               "metrics": {"collision_rate": 0.1}, "wall_seconds": 4.0}}
+    assert _close(before, again, "splits.") is None
+    again["transfer:ring"]["metrics"]["collision_rate"] = 0.2
+    assert _close(before, again, "splits.") == "splits.transfer:ring.metrics.collision_rate"
+
+
 def _write(path: Path, text: str) -> Path:
     path.write_text(text)
     return path
