@@ -411,6 +411,8 @@ RESULT_CASES = [
     ("negative resources", _result(lambda d: d["resources"].update(env_steps=-1)), "resources.env_steps: must be >= 0"),
     ("checksum that is not one", _result(lambda d: d["provenance"].update(dataset_sha256={"x": "zz"})),
      "provenance.dataset_sha256.x: expected 64 hexadecimal digits"),
+    ("scenario hash that is not one", _result(lambda d: d["splits"]["train"].update(scenario_hash="../x")),
+     "splits.train.scenario_hash: expected 16 hexadecimal digits"),
     ("duplicate key", _result_text('"seed": 0,', '"seed": 0, "seed": 1,'), "duplicate key 'seed'"),
     ("nested thousands deep", _result(lambda d: d.update(extra=json.loads("[" * 100 + "]" * 100))), "nested more than"),
     ("over the size cap", lambda path: path.write_text(path.read_text() + " " * 21_000_000), "more than 20000000"),
