@@ -40,6 +40,18 @@ CURVE_POINTS = 60  # J(t) is stored at most at this many ages, for the board's p
 ALPHA_MIN_SPAN = 10.0  # J(t) > 0 over at least a decade of ages for α to be fitted
 DEFAULT_HORIZONS = (1.0, 2.0, 4.0, 8.0, 16.0)  # [s]; those a split does not reach are nan
 
+# The version of the figures computed here, recorded in every RunResult: a run whose figures an
+# older version computed otherwise is made again (``runner.finished``, ``still_current``).
+# 2: compounding pairs each car with itself (1 paired the n-th car to appear in each rollout).
+VERSION = 2
+
+
+def still_current(version: int, scenario: envs.Scenario) -> bool:
+    """Are figures of evaluation ``version`` on ``scenario`` what this version computes? Version
+    1's pairing by order of appearance was by identity wherever no controlled vehicle enters
+    after the reset (``Scenario.vehicles_enter_later``)."""
+    return version >= VERSION or (version == 1 and not scenario.vehicles_enter_later)
+
 
 class EvaluationError(ValueError):
     """The policy cannot be evaluated on this scenario (e.g. another action space)."""

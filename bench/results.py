@@ -112,6 +112,8 @@ RUN_RESULT: dict[str, Field] = {
     "config": Field(dict, "the method's configuration"),
     "method_version": Field(int, "the built-in method's version (1 when absent)", min=1,
                             max=10**6),
+    "evaluation_version": Field(int, "the evaluation's version (1 when absent)", min=1,
+                                max=10**6),
     "seed": Field(int, "run seed", required=True, min=0, max=10**6),
     "budget": Field(dict, "budget", schema=BUDGET),
     "submission": name_field("submission name"),

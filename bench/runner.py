@@ -187,7 +187,8 @@ def run_one(spec_data: dict[str, Any]) -> dict[str, Any]:
         "schema_version": RESULT_SCHEMA, "run_id": spec.run_id, "suite": spec.suite,
         "scenario": {"name": scenario.name, "hash": scenario.hash}, "method": spec.method,
         "agent": spec.agent, "config": dataclasses.asdict(trained.config),
-        "method_version": type(trained).version, "seed": spec.seed,
+        "method_version": type(trained).version, "evaluation_version": evaluation.VERSION,
+        "seed": spec.seed,
         "budget": spec.budget, "submission": spec.submission,
         "resources": {**usage, "train_seconds": usage["wall_seconds"],
                       "eval_seconds": sum(s["wall_seconds"] for s in splits.values())},
@@ -303,12 +304,13 @@ def result_path(out: Path, spec: RunSpec) -> Path:
 LOCATION_FIELDS = ("demos", "policy_dir")
 
 
-def finished(path: Path, spec: RunSpec, scenario_hash: str,
-             transfer_hashes: dict[str, str] | None = None) -> bool:
+def finished(path: Path, spec: RunSpec, scenario: envs.Scenario,
+             transfers: dict[str, envs.Scenario] | None = None) -> bool:
     """A complete result for this run (atomic writes mean a file is whole or absent; a file
     from another spec — other settings, seeds or budget, not ``LOCATION_FIELDS`` —, of another
-    version of the scenario or of a transfer split's scenario (``transfer_hashes``: split ->
-    hash), or of another version or other defaults of a built-in method is not this run's)."""
+    version of the scenario or of a transfer split's scenario (``transfers``: split -> the
+    scenario it drives), whose figures an older evaluation computed otherwise, or of another
+    version or other defaults of a built-in method is not this run's)."""
     try:
         data = results.load_run(path)
     except InputError:
@@ -317,10 +319,13 @@ def finished(path: Path, spec: RunSpec, scenario_hash: str,
     def what(spec_data: dict[str, Any]) -> dict[str, Any]:
         return {k: v for k, v in spec_data.items() if k not in LOCATION_FIELDS}
 
+    transfers = transfers or {}
     return (what(data["spec"]) == what(json.loads(json.dumps(dataclasses.asdict(spec))))
-            and data["scenario"]["hash"] == scenario_hash
-            and all(data["splits"].get(split, {}).get("scenario_hash") == h
-                    for split, h in (transfer_hashes or {}).items())
+            and data["scenario"]["hash"] == scenario.hash
+            and all(data["splits"].get(split, {}).get("scenario_hash") == sc.hash
+                    for split, sc in transfers.items())
+            and all(evaluation.still_current(data.get("evaluation_version", 1), sc)
+                    for sc in (scenario, *transfers.values()))
             and _same_method(data, spec))
 
 
@@ -390,15 +395,14 @@ def _run_grid(suite: Suite, specs: list[RunSpec], out: Path, executor: str, work
 
     # a scenario edited since (another hash), its own or a transfer split's, makes its runs stale
     scenarios = {name: envs.load_scenario(name) for name in {s.scenario for s in specs}}
-    hashes = {name: sc.hash for name, sc in scenarios.items()}
-    moved: dict[tuple[str, str], str] = {}  # (scenario, transfer target) -> target's hash
+    moved: dict[tuple[str, str], envs.Scenario] = {}  # (scenario, transfer target) -> target
     for s in specs:
         for target, _ in s.transfers.values():
             if (s.scenario, target) not in moved:
                 moved[s.scenario, target] = suites.transfer_scenario(scenarios[s.scenario],
-                                                                     target).hash
+                                                                     target)
     todo = [s for s in specs if not finished(
-        result_path(out, s), s, hashes[s.scenario],
+        result_path(out, s), s, scenarios[s.scenario],
         {split: moved[(s.scenario, target)] for split, (target, _) in s.transfers.items()})]
     skipped = len(specs) - len(todo)
     log(f"{suite.name}: {len(specs)} runs, {skipped} already finished, {len(todo)} to run "
@@ -408,7 +412,7 @@ def _run_grid(suite: Suite, specs: list[RunSpec], out: Path, executor: str, work
     demo_tasks = []
     for name in needed:
         path = out / "demos" / name
-        if not _current_demos(path, hashes[name], suite):
+        if not _current_demos(path, scenarios[name].hash, suite):
             demo_tasks.append({"scenario": name, "episodes": suite.demo_episodes,
                                "seed": suite.demo_seed, "out": str(path)})
     if demo_tasks:

@@ -137,21 +137,46 @@ def test_a_run_made_by_another_version_of_its_method_is_not_finished(smoke, tmp_
     """A built-in method whose version or defaults changed since a run was made re-runs it; a
     setting added since (absent from the recorded config) keeps what came before, so it does
     not."""
+    from roadmimic import envs
+
     path = smoke / "out" / "runs" / "ring__bc__s0.json"
     data = json.loads(path.read_text())
     spec = runner.RunSpec.from_dict(data["spec"])
-    scenario_hash = data["scenario"]["hash"]
-    assert runner.finished(path, spec, scenario_hash) and data["method_version"] == 1
+    ring = envs.load_scenario("ring")
+    assert runner.finished(path, spec, ring) and data["method_version"] == 1
     changed = tmp_path / path.name
     changed.write_text(json.dumps({**data, "method_version": 2}))
-    assert not runner.finished(changed, spec, scenario_hash)
+    assert not runner.finished(changed, spec, ring)
     changed = tmp_path / path.name
     data["config"]["learning_rate"] *= 2  # as if the default had been another
     changed.write_text(json.dumps(data))
-    assert not runner.finished(changed, spec, scenario_hash)
+    assert not runner.finished(changed, spec, ring)
     del data["config"]["learning_rate"]  # a run from before the setting existed
     changed.write_text(json.dumps(data))
-    assert runner.finished(changed, spec, scenario_hash)
+    assert runner.finished(changed, spec, ring)
+
+
+def test_a_run_an_older_evaluation_measured_otherwise_is_not_finished(smoke, tmp_path):
+    """Evaluation version 1 paired cars by their order of appearance. On the closed ring and on
+    highway-env every controlled car is there from the reset, so its figures stand; where cars
+    enter later (SUMO's flows: onramp, grid) they are measured again."""
+    from roadmimic import envs
+    from roadmimic.bench import evaluation
+
+    path = smoke / "out" / "runs" / "ring__bc__s0.json"
+    data = json.loads(path.read_text())
+    assert data["evaluation_version"] == evaluation.VERSION == 2
+    spec = runner.RunSpec.from_dict(data["spec"])
+    del data["evaluation_version"]  # a run made before the version was recorded
+    older = tmp_path / path.name
+    older.write_text(json.dumps(data))
+    assert runner.finished(older, spec, envs.load_scenario("ring"))
+    entered = {name: envs.load_scenario(name).vehicles_enter_later
+               for name in ("ring", "onramp", "grid", "highway", "merge", "intersection")}
+    assert entered == {"ring": False, "onramp": True, "grid": True, "highway": False,
+                       "merge": False, "intersection": False}
+    assert not evaluation.still_current(1, envs.load_scenario("onramp"))
+    assert evaluation.still_current(2, envs.load_scenario("onramp"))
 
 
 KILL_AFTER = 3
