@@ -4,9 +4,11 @@ the road's state as arrays (``envs.highway.traffic`` holds the arrays and runs t
 Each kernel is the arithmetic of the highway-env function it names, line by line, with the same
 floating-point operations in the same order. Numba compiles without ``fastmath``, so ``+ - * /``
 and ``sqrt`` are IEEE-exact and nothing is contracted or reassociated; ``math.cos``/``math.sin``
-call the C library, as numpy's float64 ``cos``/``sin`` do; ``np.dot`` of two 2-vectors is numpy's
-BLAS kernel, a fused multiply-add (``dot2``). Which of these hold on the running machine is checked
-once (``traffic.calibrated``) before the kernels are used.
+call the C library, as numpy's float64 ``cos``/``sin`` do; ``np.dot`` of two 2-vectors and ``@`` are
+numpy's BLAS kernels, whose rounding depends on the kernel OpenBLAS picks for the CPU: on the one
+``envs.numerics`` pins, ``ddot`` is unfused (``dot2``) and ``dgemm`` fused (``gemm2``). Which of
+these hold on the running machine is checked once (``traffic.calibrated``) before the kernels are
+used.
 
 What is *not* computed here: numpy's ``arctan``, ``arcsin``, ``tan``, ``arctan2`` and ``power``,
 which on CPUs with AVX-512 come from numpy's own vectorised implementations and differ from the C
@@ -76,8 +78,15 @@ def _fma(typingctx, a, b, c):
 
 @njit(cache=True)
 def dot2(a0, a1, b0, b1):
-    """``np.dot`` of ``(a0, a1)`` and ``(b0, b1)``: numpy adds 0 to BLAS ``ddot``, whose loop is
-    ``dot = fma(a[i], b[i], dot)`` from 0."""
+    """``np.dot`` of ``(a0, a1)`` and ``(b0, b1)``: numpy adds 0 to BLAS ``ddot``, whose loop on
+    the pinned OpenBLAS kernel (``envs.numerics``) is ``dot += a[i] * b[i]`` from 0, unfused."""
+    return ((0.0 + a0 * b0) + a1 * b1) + 0.0
+
+
+@njit(cache=True)
+def gemm2(a0, a1, b0, b1):
+    """An element of a 2 x 2 by 2 x 4 ``@`` (BLAS ``dgemm``), which on the pinned kernel adds
+    each product by a fused multiply-add, from 0, and numpy adds 0."""
     return _fma(a1, b1, a0 * b0 + 0.0) + 0.0
 
 
@@ -605,14 +614,14 @@ def collision_candidates(cars, n, dt, out):
 @njit(cache=True)
 def _polygon(car, out):
     """``RoadObject.polygon``: the rectangle's corners rotated (``rotation @ points``, numpy's
-    GEMM: one fused multiply-add per element, as ``dot2``) and shifted, the first repeated."""
+    GEMM, ``gemm2``) and shifted, the first repeated."""
     c, s = math.cos(car.heading), math.sin(car.heading)
     hl, hw = car.length / 2, car.width / 2
     corners = ((-hl, -hw), (-hl, hw), (hl, hw), (hl, -hw))
     for k in range(4):
         px, py = corners[k]
-        out[k, 0] = dot2(c, -s, px, py) + car.x
-        out[k, 1] = dot2(s, c, px, py) + car.y
+        out[k, 0] = gemm2(c, -s, px, py) + car.x
+        out[k, 1] = gemm2(s, c, px, py) + car.y
     out[4, 0], out[4, 1] = out[0, 0], out[0, 1]
 
 

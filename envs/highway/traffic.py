@@ -108,7 +108,7 @@ def calibrated() -> bool:
 
 def _collisions_agree(rng: np.random.Generator) -> bool:
     """``kernels.collide`` against ``RoadObject.handle_collisions`` on pairs of rectangles close
-    enough to touch (numpy's GEMM in ``polygon`` may round differently from ``dot2``)."""
+    enough to touch (numpy's GEMM in ``polygon``, ``gemm2``)."""
     from highway_env.road.road import Road, RoadNetwork
     from highway_env.vehicle.kinematics import Vehicle
 
