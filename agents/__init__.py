@@ -7,6 +7,9 @@ calibration baselines (``expert``, ``random``, ``constant_velocity``).
 
 from __future__ import annotations
 
+# first: the numeric platform is pinned before numpy and torch load (envs/numerics.py)
+from roadmimic.envs import numerics  # noqa: F401  # isort: skip
+
 import importlib
 import os
 import re

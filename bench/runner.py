@@ -39,7 +39,7 @@ from roadmimic.agents.data import datasets
 from roadmimic.bench import evaluation, results, sandbox, suites, training
 from roadmimic.bench.results import RESULT_SCHEMA
 from roadmimic.bench.suites import Suite
-from roadmimic.envs import outputs
+from roadmimic.envs import numerics, outputs
 from roadmimic.envs.userinput import InputError, Problem, Validator
 
 # beside the simulators datasets record: what training and scoring depend on
@@ -129,7 +129,8 @@ def plan(suite: Suite, out: Path, *, methods: Iterable[str] | None = None,
 
 
 def provenance(demos: Path | None = None) -> dict[str, Any]:
-    """Git commit (and whether the tree had changes), package versions, dataset checksums."""
+    """Git commit (and whether the tree had changes), package versions, the numeric platform,
+    dataset checksums."""
     def git(*args: str) -> str:
         try:
             return subprocess.run(["git", *args], cwd=REPO, capture_output=True, text=True,
@@ -147,7 +148,7 @@ def provenance(demos: Path | None = None) -> dict[str, Any]:
         except importlib_metadata.PackageNotFoundError:
             packages[name] = "not installed"
     out: dict[str, Any] = {"git_commit": commit, "git_dirty": dirty, "packages": packages,
-                           "python": platform.python_version()}
+                           "python": platform.python_version(), "numerics": numerics.platform()}
     if demos is not None:
         meta = datasets.read_metadata(demos)
         out["dataset_sha256"] = {name: f["sha256"] for name, f in meta["files"].items()}
@@ -310,7 +311,8 @@ def finished(path: Path, spec: RunSpec, scenario: envs.Scenario,
     from another spec — other settings, seeds or budget, not ``LOCATION_FIELDS`` —, of another
     version of the scenario or of a transfer split's scenario (``transfers``: split -> the
     scenario it drives), whose figures an older evaluation computed otherwise, or of another
-    version or other defaults of a built-in method is not this run's)."""
+    version or other defaults of a built-in method, or made on another numeric platform
+    (``envs.numerics``: its kernels round otherwise), is not this run's)."""
     try:
         data = results.load_run(path)
     except InputError:
@@ -326,6 +328,7 @@ def finished(path: Path, spec: RunSpec, scenario: envs.Scenario,
                     for split, sc in transfers.items())
             and all(evaluation.still_current(data.get("evaluation_version", 1), sc)
                     for sc in (scenario, *transfers.values()))
+            and data["provenance"].get("numerics") == numerics.platform()
             and _same_method(data, spec))
 
 

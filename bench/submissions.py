@@ -41,7 +41,7 @@ from roadmimic.agents import settings as method_settings
 from roadmimic.agents.data import datasets
 from roadmimic.bench import results, runner, sandbox
 from roadmimic.bench.suites import MAX_SEEDS, REFERENCE_METHODS, Suite, SuiteError, load_suite
-from roadmimic.envs import outputs
+from roadmimic.envs import numerics, outputs
 from roadmimic.envs.userinput import (
     Field,
     InputError,
@@ -260,6 +260,10 @@ def verify(directory: Path, *, sample: int = 2, seed: int = 0, agent: str | None
                 if recorded is not None and again["provenance"].get("dataset_sha256") != recorded:
                     diff = "provenance.dataset_sha256"
                 diff = diff or _close(result["splits"], again["splits"], "splits.")
+                made_on = result["provenance"].get("numerics")
+                if diff and made_on != numerics.platform():  # its kernels round otherwise
+                    diff += (" (made on another numeric platform: "
+                             f"{made_on or 'not recorded'}; envs/numerics.py)")
             rows.append({"run_id": spec.run_id, "reproduced": diff is None,
                          "first_difference": diff})
             log(f"{spec.run_id}: " + ("reproduced" if diff is None else f"DIFFERS at {diff}"))

@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+# first: the tests run on the pinned numeric platform, as runs do (envs/numerics.py)
+from roadmimic.envs import numerics  # noqa: F401  # isort: skip
+
 import os
 
 import pytest

@@ -179,6 +179,24 @@ def test_a_run_an_older_evaluation_measured_otherwise_is_not_finished(smoke, tmp
     assert evaluation.still_current(2, envs.load_scenario("onramp"))
 
 
+def test_a_run_made_on_another_numeric_platform_is_not_finished(smoke, tmp_path):
+    """Kernels chosen for another CPU round otherwise (envs/numerics.py): such a run, or one made
+    before the platform was recorded, is made again."""
+    from roadmimic import envs
+    from roadmimic.envs import numerics
+
+    path = smoke / "out" / "runs" / "ring__bc__s0.json"
+    data = json.loads(path.read_text())
+    spec = runner.RunSpec.from_dict(data["spec"])
+    assert data["provenance"]["numerics"] == numerics.platform()
+    assert runner.finished(path, spec, envs.load_scenario("ring"))
+    for made_on in ({**numerics.platform(), "openblas_core": "SkylakeX"}, None):
+        data["provenance"]["numerics"] = made_on
+        other = tmp_path / path.name
+        other.write_text(json.dumps(data))
+        assert not runner.finished(other, spec, envs.load_scenario("ring"))
+
+
 KILL_AFTER = 3
 # the grid's driver, killed with SIGKILL by itself right after its third result is written (so
 # the test does not race the grid); first it notes its worker processes

@@ -1,0 +1,38 @@
+"""The numeric platform is the same on every x86-64 machine (envs/numerics.py): every package of
+roadmimic pins the libraries' kernel choice before numpy and torch load."""
+
+from __future__ import annotations
+
+import json
+import os
+import platform
+import subprocess
+import sys
+
+import pytest
+
+from roadmimic.envs import numerics
+
+READ = "import json, {module}; from roadmimic.envs import numerics; " \
+       "print(json.dumps(numerics.platform()))"
+
+
+def _platform_in_a_new_process(module: str, **env: str) -> dict:
+    clean = {k: v for k, v in os.environ.items() if k not in numerics.SETTINGS}
+    out = subprocess.run([sys.executable, "-c", READ.format(module=module)], check=True,
+                         capture_output=True, text=True, env={**clean, **env}, timeout=120)
+    return json.loads(out.stdout)
+
+
+@pytest.mark.skipif(platform.machine() != "x86_64", reason="the pinned kernels are x86-64's")
+@pytest.mark.parametrize("module", ["roadmimic.envs", "roadmimic.agents", "roadmimic.bench.cli"])
+def test_importing_any_package_pins_the_platform_before_numpy_and_torch_load(module):
+    assert _platform_in_a_new_process(module) == numerics.PINNED
+
+
+@pytest.mark.skipif(platform.machine() != "x86_64", reason="the pinned kernels are x86-64's")
+def test_a_users_own_kernel_setting_is_kept_and_recorded():
+    made = _platform_in_a_new_process("roadmimic.agents", MKL_CBWR="AUTO",
+                                      OPENBLAS_CORETYPE="Nehalem")
+    assert made["mkl_cbwr"] == "AUTO" and made["openblas_core"] == "Nehalem"
+    assert made != numerics.PINNED
