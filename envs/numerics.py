@@ -21,6 +21,7 @@ from __future__ import annotations
 import functools
 import os
 import platform as _platform
+import tempfile
 from typing import Any
 
 SETTINGS = {
@@ -37,7 +38,12 @@ PINNED = {"machine": "x86_64", "openblas_core": "Haswell", "torch_capability": "
 
 def pin() -> None:
     """Set every library's kernel switch that the environment does not set already. Effective
-    for a library not yet loaded in this process, and for every process started from it."""
+    for a library not yet loaded in this process, and for every process started from it.
+
+    Also, as a switch read when torch loads its compiler (every optimiser does): torch's cache
+    directory is the temporary directory itself, which exists, so torch makes no
+    ``torchinductor_<user>`` there (roadmimic never compiles, so nothing is written in it)."""
+    os.environ.setdefault("TORCHINDUCTOR_CACHE_DIR", tempfile.gettempdir())
     if _platform.machine() in ("x86_64", "AMD64"):
         for name, value in SETTINGS.items():
             os.environ.setdefault(name, value)

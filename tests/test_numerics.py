@@ -36,3 +36,14 @@ def test_a_users_own_kernel_setting_is_kept_and_recorded():
                                       OPENBLAS_CORETYPE="Nehalem")
     assert made["mkl_cbwr"] == "AUTO" and made["openblas_core"] == "Nehalem"
     assert made != numerics.PINNED
+
+
+def test_training_leaves_nothing_in_the_temporary_directory(tmp_path):
+    """torch makes its compiler's cache directory when an optimiser is built, unless told
+    where (``numerics.pin``)."""
+    clean = {k: v for k, v in os.environ.items() if k != "TORCHINDUCTOR_CACHE_DIR"}
+    build = ("import roadmimic.agents, torch; "
+             "torch.optim.Adam(torch.nn.Linear(3, 2).parameters())")
+    subprocess.run([sys.executable, "-c", build], check=True, timeout=120,
+                   env={**clean, "TMPDIR": str(tmp_path)})
+    assert list(tmp_path.iterdir()) == []
