@@ -30,6 +30,28 @@ def test_importing_any_package_pins_the_platform_before_numpy_and_torch_load(mod
     assert _platform_in_a_new_process(module) == numerics.PINNED
 
 
+# the order imports start in: numerics must run (and pin) before numpy or torch is first asked for
+ORDER = """
+import sys
+asked = []
+class Record:
+    def find_spec(self, name, path=None, target=None):
+        asked.append(name)
+sys.meta_path.insert(0, Record())
+import {module}
+first = {{name: asked.index(name) for name in ("numpy", "torch") if name in asked}}
+print(bool(first) and asked.index("roadmimic.envs.numerics") < min(first.values()))
+"""
+
+
+@pytest.mark.parametrize("module", ["roadmimic.envs", "roadmimic.agents", "roadmimic.bench.cli"])
+def test_the_pin_comes_before_numpy_and_torch_are_imported(module):
+    # on a machine whose default kernels are the pinned ones, the platform alone cannot tell
+    out = subprocess.run([sys.executable, "-c", ORDER.format(module=module)], check=True,
+                         capture_output=True, text=True, timeout=120)
+    assert out.stdout.strip() == "True"
+
+
 @pytest.mark.skipif(platform.machine() != "x86_64", reason="the pinned kernels are x86-64's")
 def test_a_users_own_kernel_setting_is_kept_and_recorded():
     made = _platform_in_a_new_process("roadmimic.agents", MKL_CBWR="AUTO",
