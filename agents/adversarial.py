@@ -29,6 +29,7 @@ import numpy as np
 import torch
 from torch.nn import functional as F
 
+from roadmimic.agents import nets
 from roadmimic.agents.api import Task
 from roadmimic.agents.data.transitions import Transitions
 from roadmimic.agents.ppo import Rollout
@@ -70,8 +71,8 @@ class AdversarialImitation(PPOImitation):
     def start(self, task: Task) -> None:
         self.expert_data = self.expert_transitions(task)
         self.fit_input_statistics(self.disc_inputs(self.expert_data).numpy())
-        self.disc_opt = torch.optim.Adam(self.discriminator.parameters(),
-                                         lr=self.config.disc_learning_rate)
+        self.disc_opt = nets.adam(self.discriminator.parameters(),
+                                  lr=self.config.disc_learning_rate)
         self._replay: list[Transitions] = []
 
     def fit_input_statistics(self, expert_inputs: np.ndarray) -> None:

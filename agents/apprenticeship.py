@@ -50,7 +50,7 @@ class Apprenticeship(FeatureMatchingIRL):
     summary = ("apprenticeship IRL: linear reward, feature-expectation projection or max-margin "
                "(Abbeel & Ng 2004)")
     Config = ApprenticeshipConfig
-    version = 2  # the reward is scaled for PPO
+    version = 3  # 2: the reward is scaled for PPO; 3: Adam's fused kernel
 
     def start(self, task) -> None:
         super().start(task)

@@ -21,6 +21,7 @@ from collections import deque
 import numpy as np
 import torch
 
+from roadmimic.agents import nets
 from roadmimic.agents.api import Agent, Task
 from roadmimic.agents.data.transitions import Transitions
 from roadmimic.agents.nets import HEADS, PolicyNet
@@ -56,6 +57,7 @@ class BC(Agent):
     needs = frozenset({"demonstrations"})
     summary = "behavioural cloning: supervised log-likelihood of expert actions (Pomerleau 1991)"
     Config = BCConfig
+    version = 2  # Adam's fused kernel (nets.adam)
 
     def __init__(self, config=None, *, seed: int = 0, **settings):
         super().__init__(config, seed=seed, **settings)
@@ -93,8 +95,8 @@ class BC(Agent):
         xv = torch.as_tensor(held.history(cfg.history))
         yv = torch.as_tensor(np.asarray(held_labels))
         self.net.norm.fit(x.numpy())
-        opt = torch.optim.Adam(self.net.parameters(), lr=cfg.learning_rate,
-                               weight_decay=cfg.weight_decay)
+        opt = nets.adam(self.net.parameters(), lr=cfg.learning_rate,
+                        weight_decay=cfg.weight_decay)
         best, best_state, waited = float("inf"), copy.deepcopy(self.net.state_dict()), 0
         for epoch in range(cfg.epochs):
             order = torch.as_tensor(rng.permutation(len(x)))

@@ -51,7 +51,7 @@ class MaxEntIRL(FeatureMatchingIRL):
     summary = ("MaxEnt IRL: linear reward, gradient mu_E - mu_pi with an entropy-regularised "
                "PPO policy (Ziebart et al. 2008)")
     Config = MaxEntConfig
-    version = 2  # w starts at 0; the reward is scaled for PPO
+    version = 3  # 2: w starts at 0, the reward is scaled for PPO; 3: Adam's fused kernel
 
     def initial_weights(self) -> np.ndarray:
         """w = 0, the mode of the L2 prior: the first gradient step then points along

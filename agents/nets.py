@@ -25,6 +25,16 @@ from roadmimic.agents.spaces import action_dims, is_discrete
 HEADS = ("categorical", "gaussian", "mixture")
 
 
+def adam(params, **settings) -> torch.optim.Adam:
+    """torch's Adam, in its fused kernel: every method's optimiser. The other two kernels take the
+    square root of the second moment from MKL's vector library, whose square root refines the
+    CPU's approximate reciprocal square root (``rsqrtps``), which Intel's and AMD's CPUs compute
+    differently, so the weights differed in their last bits between them on the pinned platform.
+    The fused kernel's square root is the exact one
+    (docs/architecture.md#determinism-across-machines)."""
+    return torch.optim.Adam(params, fused=True, **settings)
+
+
 def mlp(sizes: list[int], activation: type[nn.Module] = nn.Tanh) -> nn.Sequential:
     layers: list[nn.Module] = []
     for i in range(len(sizes) - 1):

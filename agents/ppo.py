@@ -38,6 +38,7 @@ from stable_baselines3.common.policies import ActorCriticPolicy
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 from torch.nn import functional as F
 
+from roadmimic.agents import nets
 from roadmimic.agents.data.sampler import Sampler
 from roadmimic.agents.data.transitions import Transitions
 
@@ -393,7 +394,7 @@ def bc_warm_start(policy: ActorCriticPolicy, demos: Transitions, *, epochs: int,
     """Behavioural cloning of the actor on ``demos``: maximise log pi(a_E | s) for ``epochs``
     passes; returns the last epoch's mean negative log-likelihood."""
     policy.set_training_mode(True)
-    optimizer = torch.optim.Adam(policy.parameters(), lr=learning_rate)
+    optimizer = nets.adam(policy.parameters(), lr=learning_rate)
     x, a = torch.as_tensor(demos.obs), action_tensor(demos.actions)
     loss_sum = 0.0
     for _ in range(epochs):

@@ -33,7 +33,7 @@ import numpy as np
 import torch
 from stable_baselines3.common.policies import ActorCriticPolicy
 
-from roadmimic.agents import ppo
+from roadmimic.agents import nets, ppo
 from roadmimic.agents.api import Agent, Task
 from roadmimic.agents.ppo import Rollout
 from roadmimic.envs import seeding
@@ -95,6 +95,8 @@ class RunningScale:
 class PPOImitation(Agent):
     """Base of the methods whose policy is trained by PPO on a learned reward."""
 
+    version = 2  # Adam's fused kernel (nets.adam)
+
     def __init__(self, config=None, *, seed: int = 0, **settings):
         super().__init__(config, seed=seed, **settings)
         self.policy: ActorCriticPolicy | None = None
@@ -135,7 +137,7 @@ class PPOImitation(Agent):
                                     learning_rate=1e-3, generator=generator)
             self.timing["warm_start"] = time.perf_counter() - t0
             self.log(round=0, env_steps=0, bc_nll=nll)
-        optimizer = torch.optim.Adam(self.policy.parameters(), lr=cfg.learning_rate, eps=1e-5)
+        optimizer = nets.adam(self.policy.parameters(), lr=cfg.learning_rate, eps=1e-5)
         settings = ppo.settings_of(cfg)
         t0 = time.perf_counter()
         sampler = task.make_sampler(workers=cfg.workers, envs_per_worker=cfg.envs_per_worker)

@@ -69,3 +69,23 @@ def test_training_leaves_nothing_in_the_temporary_directory(tmp_path):
     subprocess.run([sys.executable, "-c", build], check=True, timeout=120,
                    env={**clean, "TMPDIR": str(tmp_path)})
     assert list(tmp_path.iterdir()) == []
+
+
+def test_every_method_optimises_with_adams_fused_kernel():
+    """torch's other Adam kernels take their square root from MKL's vector library, which rounds
+    otherwise on Intel's and AMD's CPUs (``nets.adam``; tests/test_cross_cpu.py measures it under
+    emulated CPUs); so no method builds an optimiser of its own."""
+    import inspect
+    import re
+    from pathlib import Path
+
+    import torch
+
+    from roadmimic.agents import nets
+
+    sources = Path(inspect.getfile(nets)).parent.rglob("*.py")
+    own = [f"{p.name}:{n}" for p in sources if p.name != "nets.py"
+           for n, line in enumerate(p.read_text().splitlines(), 1)
+           if re.search(r"\boptim\.\w+\(", line)]
+    assert own == []
+    assert nets.adam([torch.zeros(1, requires_grad=True)]).defaults["fused"] is True

@@ -137,15 +137,16 @@ def test_a_run_made_by_another_version_of_its_method_is_not_finished(smoke, tmp_
     """A built-in method whose version or defaults changed since a run was made re-runs it; a
     setting added since (absent from the recorded config) keeps what came before, so it does
     not."""
-    from roadmimic import envs
+    from roadmimic import agents, envs
 
     path = smoke / "out" / "runs" / "ring__bc__s0.json"
     data = json.loads(path.read_text())
     spec = runner.RunSpec.from_dict(data["spec"])
     ring = envs.load_scenario("ring")
-    assert runner.finished(path, spec, ring) and data["method_version"] == 1
+    version = agents.METHODS["bc"].version
+    assert runner.finished(path, spec, ring) and data["method_version"] == version
     changed = tmp_path / path.name
-    changed.write_text(json.dumps({**data, "method_version": 2}))
+    changed.write_text(json.dumps({**data, "method_version": version - 1}))
     assert not runner.finished(changed, spec, ring)
     changed = tmp_path / path.name
     data["config"]["learning_rate"] *= 2  # as if the default had been another
