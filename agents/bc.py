@@ -21,10 +21,9 @@ from collections import deque
 import numpy as np
 import torch
 
-from roadmimic.agents import nets
 from roadmimic.agents.api import Agent, Task
 from roadmimic.agents.data.transitions import Transitions
-from roadmimic.agents.nets import HEADS, PolicyNet
+from roadmimic.agents.nets import HEADS, PolicyNet, adam
 from roadmimic.agents.spaces import actions_agree, is_discrete
 
 
@@ -95,8 +94,7 @@ class BC(Agent):
         xv = torch.as_tensor(held.history(cfg.history))
         yv = torch.as_tensor(np.asarray(held_labels))
         self.net.norm.fit(x.numpy())
-        opt = nets.adam(self.net.parameters(), lr=cfg.learning_rate,
-                        weight_decay=cfg.weight_decay)
+        opt = adam(self.net.parameters(), lr=cfg.learning_rate, weight_decay=cfg.weight_decay)
         best, best_state, waited = float("inf"), copy.deepcopy(self.net.state_dict()), 0
         for epoch in range(cfg.epochs):
             order = torch.as_tensor(rng.permutation(len(x)))
