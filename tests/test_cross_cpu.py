@@ -2,9 +2,13 @@
 
 qemu-user runs the same Python under an emulated CPU whose CPUID names another maker and model:
 MKL, OpenBLAS and torch choose their kernels by it as they would on that CPU, so the libraries'
-dispatch differs as between real Intel and AMD machines (its instructions compute IEEE results;
-what differs between CPUs is which kernels the libraries pick). qemu's TCG has no AVX-512, so
-the AVX-512 machines' kernels are not covered here. Marked ``emulated`` (minutes each, needs
+dispatch differs as between real Intel and AMD machines. qemu computes the approximate
+instructions (``rsqrtps``, ``rcpps``) exactly, where each real CPU rounds them its own way: a
+kernel whose result depends on them differs between this machine and the emulated one, which
+is how MKL's square root under Adam was found (``agents.nets.adam``), but how real Intel
+hardware rounds them is not seen here. qemu's TCG has no AVX-512, so the AVX-512 machines'
+kernels are not covered either. The weights check is the sensitive one: a run's one-episode
+metrics did not tell the old Adam's last bits apart. Marked ``emulated`` (minutes each, needs
 qemu-user 8 or newer: Debian bookworm's 7.2 crashes in numpy's AVX2 argsort; bookworm-backports
 has 10.0): ``scripts/test -m emulated``.
 """
