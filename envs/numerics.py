@@ -59,12 +59,21 @@ def platform() -> dict[str, Any]:
 
     blas = [i for i in threadpoolctl.threadpool_info() if i.get("internal_api") == "openblas"
             and "numpy" in i.get("filepath", "")]
-    features = getattr(np._core._multiarray_umath, "__cpu_features__", {})
-    wide = any(on for name, on in features.items() if name.startswith(("AVX512", "X86_V4")))
+    umath = np._core._multiarray_umath
+    wide = _dispatches_avx512(getattr(umath, "__cpu_features__", {}),
+                              getattr(umath, "__cpu_dispatch__", []))
     return {"machine": _platform.machine(),
             "openblas_core": blas[0].get("architecture") if blas else None,
             "torch_capability": torch.backends.cpu.get_cpu_capability(),
             "mkl_cbwr": os.environ.get("MKL_CBWR"), "numpy_avx512": wide}
+
+
+
+def _dispatches_avx512(features: dict[str, bool], targets: list[str]) -> bool:
+    """Whether numpy dispatches to an AVX-512 loop: one of its AVX-512 targets is enabled.
+    ``NPY_DISABLE_CPU_FEATURES`` turns off the targets (``X86_V4``, ``AVX512_ICL``...), while the
+    CPU's single features (``AVX512F``...) stay reported as the hardware has them."""
+    return any(features.get(t, False) for t in targets if t.startswith(("AVX512", "X86_V4")))
 
 
 pin()

@@ -89,3 +89,27 @@ def test_every_method_optimises_with_adams_fused_kernel():
            if re.search(r"\boptim\.\w+\(", line)]
     assert own == []
     assert nets.adam([torch.zeros(1, requires_grad=True)]).defaults["fused"] is True
+
+
+def test_numpy_counts_as_avx512_only_when_it_dispatches_to_an_avx512_target():
+    # as numpy reports them on an AVX-512 machine (AMD EPYC, 2026-12-21): with the pin, the
+    # targets are off while the CPU's single AVX-512 features stay reported
+    targets = ["X86_V3", "X86_V4", "AVX512_ICL", "AVX512_SPR"]
+    pinned = {"X86_V3": True, "AVX512F": True, "AVX512BW": True, "X86_V4": False,
+              "AVX512_ICL": False, "AVX512_SPR": False}
+    assert not numerics._dispatches_avx512(pinned, targets)
+    assert numerics._dispatches_avx512({**pinned, "X86_V4": True}, targets)
+    assert not numerics._dispatches_avx512({"X86_V3": True}, ["X86_V3"])  # an AVX2 machine
+
+
+def _has_avx512() -> bool:
+    import numpy as np
+    return bool(np._core._multiarray_umath.__cpu_features__.get("AVX512F"))
+
+
+@pytest.mark.skipif(platform.machine() != "x86_64" or not _has_avx512(),
+                    reason="needs a CPU with AVX-512")
+def test_on_an_avx512_machine_numpys_wide_loops_are_what_the_pin_turns_off():
+    assert _platform_in_a_new_process("roadmimic.envs", NPY_DISABLE_CPU_FEATURES="")[
+        "numpy_avx512"]
+    assert not _platform_in_a_new_process("roadmimic.envs")["numpy_avx512"]
