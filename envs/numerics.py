@@ -68,7 +68,6 @@ def platform() -> dict[str, Any]:
             "mkl_cbwr": os.environ.get("MKL_CBWR"), "numpy_avx512": wide}
 
 
-
 def _dispatches_avx512(features: dict[str, bool], targets: list[str]) -> bool:
     """Whether numpy dispatches to an AVX-512 loop: one of its AVX-512 targets is enabled.
     ``NPY_DISABLE_CPU_FEATURES`` turns off the targets (``X86_V4``, ``AVX512_ICL``...), while the
