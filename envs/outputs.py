@@ -273,7 +273,7 @@ def scratch_dir(prefix: str, *, short: bool = False) -> Path:
     directory whatever ``SCRATCH_ENV`` says, for paths with a length limit (a Unix socket's
     107 bytes)."""
     base = _shared_scratch() if short else _scratch_base()
-    base.mkdir(parents=True, exist_ok=True)
+    _make_base(base)
     sweep(base)
     while True:  # a fresh name: one process may hold several (two SUMO envs, say)
         path = temporary_name(base / f"{prefix}-{next(_SCRATCH_NUMBERS)}")
@@ -283,7 +283,20 @@ def scratch_dir(prefix: str, *, short: bool = False) -> Path:
         except FileExistsError:
             continue
         except FileNotFoundError:  # another process released the shared base meanwhile
+            _make_base(base)
+
+
+def _make_base(base: Path) -> None:
+    """``mkdir -p`` of a base that other processes remove once it is empty
+    (``_drop_if_empty_and_shared``): it may exist when ``mkdir`` looks and be gone when the
+    ``exist_ok`` check looks again, which ``Path.mkdir`` reports as ``FileExistsError``."""
+    while True:
+        try:
             base.mkdir(parents=True, exist_ok=True)
+            return
+        except FileExistsError:
+            if base.exists():  # a file in the way: not a race
+                raise
 
 
 def release_scratch(path: Path) -> None:

@@ -20,8 +20,6 @@ import pytest
 from roadmimic.bench.cli import main
 from roadmimic.envs import outputs
 
-pytestmark = pytest.mark.xdist_group("hostile_agents")
-
 AGENT = '''
 import sys
 import time
@@ -282,6 +280,33 @@ def test_the_shared_scratch_base_goes_with_its_last_user(tmp_path, monkeypatch):
     assert list(base.iterdir()) == [other]  # still in use
     outputs.release_scratch(other)
     assert not base.exists()
+
+
+def test_a_scratch_directory_is_made_while_another_process_drops_the_empty_base(tmp_path,
+                                                                                monkeypatch):
+    """Found by a test run with 3 workers: the base existed when ``mkdir`` looked and another
+    process's ``release_scratch`` removed it before ``exist_ok`` looked again."""
+    import tempfile
+
+    monkeypatch.delenv(outputs.SCRATCH_ENV, raising=False)
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))
+    base = tmp_path / f"roadmimic-{os.getuid()}"
+    real_mkdir, raced = os.mkdir, []
+
+    def mkdir_then_dropped(path, mode=0o777):
+        if Path(path) == base and not raced:  # there when looked at, gone right after
+            raced.append(path)
+            raise FileExistsError(17, "File exists", str(path))
+        real_mkdir(path, mode)
+
+    monkeypatch.setattr(os, "mkdir", mkdir_then_dropped)
+    path = outputs.scratch_dir("sumo")
+    assert raced and path.parent == base and path.is_dir()
+    outputs.release_scratch(path)
+    assert not base.exists()
+    (tmp_path / base.name).write_text("not a directory")  # a file in the way is not a race
+    with pytest.raises(FileExistsError):
+        outputs.scratch_dir("sumo")
 
 
 def test_a_lock_holder_that_dies_releases_the_lock(tmp_path):
