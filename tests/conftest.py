@@ -18,6 +18,16 @@ os.environ.setdefault("MPLBACKEND", "Agg")
 torch.set_num_threads(1)
 
 
+@pytest.fixture(scope="session", autouse=True)
+def _own_network_cache(tmp_path_factory):
+    """SUMO networks are built into this session's temporaries (one cache per xdist worker), not
+    into the user's ~/.cache: a test run leaves nothing outside the repository's .cache/.
+    Session-scoped, so module fixtures and the subprocesses they start see it too."""
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setenv("ROADMIMIC_CACHE", str(tmp_path_factory.getbasetemp() / "cache"))
+        yield
+
+
 @pytest.fixture
 def short_scenario(tmp_path):
     return lambda name, horizon=10: short_copy(tmp_path, name, horizon)
@@ -27,3 +37,14 @@ def short_scenario(tmp_path):
 def scenario_copy():
     """``short_copy`` for module-scoped fixtures (which cannot use ``short_scenario``)."""
     return short_copy
+
+
+def pytest_collection_modifyitems(items):
+    """The tests of a module that use one of its module-scoped fixtures (a smoke grid, a board)
+    go to one xdist worker, so each fixture is made once (scripts/test runs ``--dist
+    loadgroup``); the module's other tests go to whichever worker is free."""
+    for item in items:
+        info = getattr(item, "_fixtureinfo", None)  # pytest's record of the fixtures a test uses
+        if info and any(defs and defs[-1].scope == "module"
+                        for defs in info.name2fixturedefs.values()):
+            item.add_marker(pytest.mark.xdist_group(item.nodeid.split("::")[0]))

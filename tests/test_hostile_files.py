@@ -24,7 +24,6 @@ from roadmimic.envs import ScenarioError, load_scenario
 from roadmimic.envs.scenario import SCENARIO_DIR
 from roadmimic.envs.userinput import InputError
 
-pytestmark = pytest.mark.xdist_group("hostile_files")
 ROOT = Path(__file__).resolve().parent.parent
 SMOKE = (ROOT / "bench" / "suites" / "smoke.yaml").read_text()
 RING = (SCENARIO_DIR / "ring.yaml").read_text()

@@ -21,8 +21,6 @@ from roadmimic.bench import leaderboard, runner
 from roadmimic.bench.cli import main
 from roadmimic.bench.suites import SuiteError, load_suite
 
-# one xdist worker runs the whole module, so the smoke grid fixture runs once
-pytestmark = pytest.mark.xdist_group("smoke_grid")
 CHROMIUM = "/usr/bin/chromium"
 SMOKE = load_suite("smoke")
 SMOKE_RUNS = len(runner.plan(SMOKE, Path("out")))  # scenarios x methods x seeds

@@ -21,12 +21,6 @@ def short(name: str, horizon: float = 15.0, **overrides) -> envs.RoadmimicEnv:
     return envs.make(name, timing={"horizon": horizon}, **overrides)
 
 
-@pytest.fixture(autouse=True)
-def _own_cache(tmp_path_factory, monkeypatch):
-    # one network cache per test session and worker, as parallel users share ~/.cache in real use
-    monkeypatch.setenv("ROADMIMIC_CACHE", str(tmp_path_factory.getbasetemp() / "cache"))
-
-
 @pytest.mark.parametrize("name", SCENARIOS)
 def test_parallel_api(name):
     env = short(name, horizon=10.0)
@@ -224,6 +218,14 @@ def test_lane_change_commands_are_executed_and_impossible_ones_ignored():
         env.close()
     assert tried > 0 and done == tried
     assert ignored > 0
+
+
+def test_the_test_run_builds_networks_in_its_own_temporaries(tmp_path_factory):
+    """tests/conftest.py points the cache into this run's temporaries, so a test run leaves
+    nothing in ~/.cache (docs/architecture.md, no litter)."""
+    from roadmimic.envs.sumo.network import cache_root
+
+    assert cache_root().is_relative_to(tmp_path_factory.getbasetemp())
 
 
 def test_network_cache_reuses_and_rebuilds(tmp_path, monkeypatch):
