@@ -295,7 +295,7 @@ def _make_base(base: Path) -> None:
             base.mkdir(parents=True, exist_ok=True)
             return
         except FileExistsError:
-            if base.exists():  # a file in the way: not a race
+            if base.exists() and not base.is_dir():  # a file in the way: not a race
                 raise
 
 
