@@ -5,6 +5,8 @@ through the ``roadmimic`` name (a user's own ``envs/`` or ``agents/`` folder can
 """
 
 import ast
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -82,3 +84,25 @@ def test_the_check_sees_an_upward_import(tmp_path):
     layers = [_layer_of(m) for _, m in _imports(tree)]
     assert layers == ["roadmimic.bench", "roadmimic.envs"]
     assert "roadmimic.bench" not in ALLOWED["roadmimic.agents"]
+
+
+def test_the_commands_that_never_train_load_neither_torch_nor_the_methods(tmp_path):
+    """`roadmimic scenarios ...` and `roadmimic demos ...` answer without torch's seconds of
+    import, and so does every process that makes demonstrations in parallel: importing the
+    demonstrations layer runs ``roadmimic/agents/__init__.py``, which loads the methods only
+    when one of its names is used. A method name still resolves through the package."""
+    script = """
+import sys
+from roadmimic.bench import cli
+assert cli.main(["scenarios", "list", "--json"]) == 0
+assert cli.main(["scenarios", "validate", sys.argv[1]]) == 0
+assert cli.main(["demos", "generate", "ring", "--episodes", "1", "--seed", "0", "--out", "d"]) == 0
+assert cli.main(["demos", "check", "d"]) == 0
+heavy = sorted(m for m in ("torch", "stable_baselines3", "roadmimic.agents.bc") if m in sys.modules)
+assert not heavy, heavy
+from roadmimic import agents
+assert agents.METHODS["bc"] is agents.BC and "torch" in sys.modules
+"""
+    done = subprocess.run([sys.executable, "-c", script, str(ROOT / "envs/scenarios/ring.yaml")],
+                          cwd=tmp_path, capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr[-2000:]
