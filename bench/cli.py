@@ -736,8 +736,13 @@ def cmd_run(args: argparse.Namespace) -> Output:
                          "--scenarios")
         specs = [s for s in specs if s.scenario in chosen]
     summary = runner.run_grid(suite, specs, out, executor=args.executor, workers=args.workers,
-                              address=args.address, log=_progress(args))
+                              address=args.address, log=_progress(args),
+                              within=None if args.within is None else 60.0 * args.within)
     text = _grid_text(summary)
+    if summary["left"]:
+        n = len(summary["left"])
+        text.append(f"{n} run{'s' if n != 1 else ''} left, expected to end past --within "
+                    f"{args.within}: the same command makes them")
     if summary["failed"]:
         for run_id, reason in summary["failed"].items():
             _write(f"failed: {run_id}: {reason}", sys.stderr)
@@ -940,6 +945,10 @@ def _add_benchmark(top: Any) -> None:
     _out_option(p, metavar="DIR", required=False, help="default out/suites/<suite>")
     p.add_argument("--board", default=None, metavar="DIR", help="default leaderboards/<suite>")
     p.add_argument("--no-board", action="store_true", help="only the runs")
+    p.add_argument("--within", type=_whole("--within", 1, 10**6), default=None,
+                   metavar="MINUTES",
+                   help="start only runs expected to end within MINUTES (by the longest "
+                        "finished run of their kind); the rest are left for a later run")
     _json_option(p)
     p.set_defaults(func=cmd_run)
 

@@ -231,24 +231,35 @@ def make_demos(args: dict[str, Any]) -> str:
 
 Outcome = tuple[dict, Any, BaseException | None]
 
-def local_executor(fn: Callable[[dict], Any], tasks: list[dict], workers: int
+def local_executor(fn: Callable[[dict], Any], tasks: Iterable[dict], workers: int
                    ) -> Iterator[Outcome]:
     """Spawned processes: each has its own simulator (libsumo allows one per process), and
-    dies with the driver."""
+    dies with the driver. A task is taken from ``tasks`` when a worker is free for it (at most
+    ``workers`` at once), so a lazy ``tasks`` chooses each next one then (``_feed``)."""
     ctx = multiprocessing.get_context("spawn")
+    feed = iter(tasks)
     with concurrent.futures.ProcessPoolExecutor(max_workers=workers, mp_context=ctx,
                                                 initializer=outputs.die_with_parent,
                                                 initargs=(os.getpid(),)) as pool:
-        futures = {pool.submit(fn, t): t for t in tasks}
-        for fut in concurrent.futures.as_completed(futures):
-            error = fut.exception()
-            yield futures[fut], None if error else fut.result(), error
+        running: dict[concurrent.futures.Future, dict] = {}
+        while True:
+            while len(running) < workers and (task := next(feed, None)) is not None:
+                running[pool.submit(fn, task)] = task
+            if not running:
+                return
+            done, _ = concurrent.futures.wait(running,
+                                              return_when=concurrent.futures.FIRST_COMPLETED)
+            for fut in done:
+                error = fut.exception()
+                yield running.pop(fut), None if error else fut.result(), error
 
 
-def ray_executor(fn: Callable[[dict], Any], tasks: list[dict], workers: int,
+def ray_executor(fn: Callable[[dict], Any], tasks: Iterable[dict], workers: int,
                  address: str | None = None) -> Iterator[Outcome]:
     """A Ray task per item on ``ray.init(address)``; a local cluster of ``workers`` CPUs when no
-    address is given. Each task asks for one CPU, so Ray runs at most that many at once."""
+    address is given. Each task asks for one CPU; at most as many are submitted at once as
+    there are CPUs (``workers`` on a local cluster, all of a cluster's), each taken from
+    ``tasks`` when one ends, as ``local_executor`` takes them."""
     import ray
 
     started = not ray.is_initialized()
@@ -269,8 +280,15 @@ def ray_executor(fn: Callable[[dict], Any], tasks: list[dict], workers: int,
                      runtime_env={"env_vars": env}, _temp_dir=str(scratch.resolve()))
     try:
         remote = ray.remote(num_cpus=1)(fn)
-        pending = {remote.remote(t): t for t in tasks}
-        while pending:
+        slots = workers if scratch is not None else max(
+            workers, int(ray.cluster_resources().get("CPU", 1)))
+        feed = iter(tasks)
+        pending: dict[Any, dict] = {}
+        while True:
+            while len(pending) < slots and (task := next(feed, None)) is not None:
+                pending[remote.remote(task)] = task
+            if not pending:
+                break
             done, _ = ray.wait(list(pending), num_returns=1)
             for ref in done:
                 task = pending.pop(ref)
@@ -286,7 +304,7 @@ def ray_executor(fn: Callable[[dict], Any], tasks: list[dict], workers: int,
 
 
 def executor_for(name: str, workers: int, address: str | None = None
-                 ) -> Callable[[Callable, list[dict]], Iterator[Outcome]]:
+                 ) -> Callable[[Callable, Iterable[dict]], Iterator[Outcome]]:
     if name == "local":
         return lambda fn, tasks: local_executor(fn, tasks, workers)
     if name == "ray":
@@ -363,10 +381,12 @@ def _current_demos(path: Path, scenario_hash: str, suite: Suite) -> bool:
 
 def run_grid(suite: Suite, specs: list[RunSpec], out: Path, *, executor: str = "local",
              workers: int = 1, address: str | None = None,
-             limits: sandbox.Limits = sandbox.DEFAULT_LIMITS,
+             limits: sandbox.Limits = sandbox.DEFAULT_LIMITS, within: float | None = None,
              log: Callable[[str], None] = print) -> dict[str, Any]:
     """Run every spec not yet finished, holding ``out``'s lock; returns counts and wall time,
-    and the one-line reason of each failed run."""
+    the one-line reason of each failed run, and the runs ``left`` unstarted: with ``within``
+    (seconds), a run starts only if it is expected to end within that long of the grid's start
+    (``_feed``), so a grid run in parts stops with no run cut off."""
     out = Path(out)
     with outputs.lock(out, f"roadmimic grid {suite.name}"):
         # the workers' working files (the simulators') stay in the output directory
@@ -374,7 +394,7 @@ def run_grid(suite: Suite, specs: list[RunSpec], out: Path, *, executor: str = "
         previous = {key: os.environ.get(key) for key in scratch}
         os.environ.update(scratch)
         try:
-            return _run_grid(suite, specs, out, executor, workers, address, limits, log)
+            return _run_grid(suite, specs, out, executor, workers, address, limits, within, log)
         finally:
             for key, value in previous.items():
                 if value is None:
@@ -384,8 +404,8 @@ def run_grid(suite: Suite, specs: list[RunSpec], out: Path, *, executor: str = "
 
 
 def _run_grid(suite: Suite, specs: list[RunSpec], out: Path, executor: str, workers: int,
-              address: str | None, limits: sandbox.Limits, log: Callable[[str], None]
-              ) -> dict[str, Any]:
+              address: str | None, limits: sandbox.Limits, within: float | None,
+              log: Callable[[str], None]) -> dict[str, Any]:
     start = time.perf_counter()
     for sub in ("runs", "policies", "demos", ".scratch"):
         try:
@@ -430,7 +450,10 @@ def _run_grid(suite: Suite, specs: list[RunSpec], out: Path, executor: str, work
     done = 0
     failed: dict[str, str] = {}
     tasks = [{"spec": dataclasses.asdict(s), "limits": dataclasses.asdict(limits)} for s in todo]
-    for task, result, error in run(run_task, tasks):
+    durations = _durations(out / "runs") if within is not None else {}
+    left: list[dict] = []
+    feed = _feed(tasks, durations, None if within is None else start + within, left)
+    for task, result, error in run(run_task, feed):
         spec = RunSpec.from_dict(task["spec"])
         if error is not None:
             reason = str(error) if isinstance(error, sandbox.AgentFailure | InputError) \
@@ -439,6 +462,7 @@ def _run_grid(suite: Suite, specs: list[RunSpec], out: Path, executor: str, work
             log(f"[failed] {spec.run_id}: {failed[spec.run_id]}")
             continue
         results.write_run(result_path(out, spec), result)
+        _record_duration(durations, result)
         done += 1
         train_metrics = result["splits"]["train"]["metrics"]
         log(f"[{skipped + done}/{len(specs)}] {spec.run_id}: error on own states "
@@ -447,4 +471,62 @@ def _run_grid(suite: Suite, specs: list[RunSpec], out: Path, executor: str, work
             f"{result['resources']['train_seconds'] + result['resources']['eval_seconds']:.0f} s")
         sys.stdout.flush()
     return {"runs": len(specs), "ran": done, "skipped": skipped, "failed": failed,
-            "wall_seconds": time.perf_counter() - start, "runs_dir": str(out / "runs")}
+            "left": [RunSpec.from_dict(t["spec"]).run_id for t in left],
+            "wall_seconds": time.perf_counter() - start,
+            "runs_dir": str(out / "runs")}
+
+
+# ---- a grid in parts: which run still fits the time given ----
+
+def _duration_keys(scenario: str, method: str, tier: str | None) -> tuple[tuple, tuple]:
+    """What a run's expected time is read from: runs of its scenario, method and tier; else of
+    its method and tier on any scenario."""
+    return (scenario, method, tier), (method, tier)
+
+
+def _record_duration(durations: dict[tuple, float], result: dict[str, Any]) -> None:
+    """Keep the longest training + evaluation time under each of the run's keys."""
+    used = result["resources"]
+    seconds = used.get("train_seconds", 0.0) + used.get("eval_seconds", 0.0)
+    spec = result["spec"]
+    for key in _duration_keys(spec["scenario"], spec["method"], spec.get("tier")):
+        durations[key] = max(durations.get(key, 0.0), seconds)
+
+
+def _durations(runs: Path) -> dict[tuple, float]:
+    """The longest time of the finished runs in ``runs`` under each key (``_duration_keys``),
+    as each run measured it, on the machine that made it."""
+    durations: dict[tuple, float] = {}
+    for path in sorted(runs.glob("*.json")):
+        try:
+            _record_duration(durations, results.load_run(path))
+        except InputError:
+            continue  # not a run: nothing to learn from it (``finished`` makes it again)
+    return durations
+
+
+def _feed(tasks: list[dict], durations: dict[tuple, float], deadline: float | None,
+          left: list[dict]) -> Iterator[dict]:
+    """``tasks`` in order, each chosen when a worker is free for it: before ``deadline``
+    (``time.perf_counter``), the first expected to end by then (the longest time of its kind in
+    ``durations``, which the grid's own runs add to; a run of a kind never made yet is started),
+    the others put in ``left`` once none fits."""
+    pending = list(tasks)
+    while pending:
+        pick = pending[0]
+        if deadline is not None:
+            remaining = deadline - time.perf_counter()
+            pick = next((t for t in pending if _expected(t, durations) <= remaining), None)
+            if pick is None:
+                break
+        pending.remove(pick)
+        yield pick
+    left.extend(pending)
+
+
+def _expected(task: dict, durations: dict[tuple, float]) -> float:
+    spec = task["spec"]
+    for key in _duration_keys(spec["scenario"], spec["method"], spec.get("tier")):
+        if key in durations:
+            return durations[key]
+    return 0.0

@@ -94,6 +94,32 @@ def test_runs_moved_from_another_output_directory_are_finished(smoke, tmp_path, 
     assert {f.name: f.read_bytes() for f in (tmp_path / "out" / "runs").glob("*.json")} == before
 
 
+def test_a_grid_given_minutes_starts_only_the_runs_expected_to_end_in_them(smoke, tmp_path,
+                                                                          capsys):
+    """`run --within` for a grid run in parts: a run whose kind (scenario, method, tier) took
+    longer than the minutes given is left unstarted, nothing of it written, while a later one
+    that fits is made; the next `run` makes what was left."""
+    out = tmp_path / "out"
+    for sub in ("runs", "demos"):
+        shutil.copytree(smoke / "out" / sub, out / sub)
+    slow = json.loads((out / "runs" / "ring__bc__s0.json").read_text())
+    slow["resources"]["train_seconds"] = 3600.0  # as if BC had trained for an hour on ring
+    (out / "runs" / "ring__bc__s0.json").write_text(json.dumps(slow))
+    for run in ("ring__bc__s1", "ring__dagger__s1"):
+        (out / "runs" / f"{run}.json").unlink()
+    argv = ["run", "--suite", "smoke", "--out", str(out), "--no-board", "--json"]
+    assert main([*argv, "--within", "30"]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["left"] == ["ring__bc__s1"] and summary["ran"] == 1
+    assert (out / "runs" / "ring__dagger__s1.json").is_file()
+    assert not (out / "runs" / "ring__bc__s1.json").exists()
+    assert not (out / "policies" / "ring__bc__s1").exists()
+    assert main(argv) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["left"] == [] and summary["ran"] == 1
+    assert (out / "runs" / "ring__bc__s1.json").is_file()
+
+
 def test_runs_and_demos_of_another_scenario_version_are_made_again(tmp_path, short_scenario,
                                                                     capsys):
     """A resumed grid re-runs what an older version of a scenario made (another content hash),
@@ -707,6 +733,12 @@ def test_cli_refuses_bad_arguments(tmp_path, capsys):
     assert main(["run", "--suite", "quick", "--scenarios", "ring,moon", "--out",
                  str(tmp_path / "o")]) == 2
     assert "--scenarios: 'moon' is not a scenario of suite quick" in capsys.readouterr().err
+    for within, message in (("0", "must be in [1, 1000000], got 0"),
+                            ("2h", "must be a whole number, got '2h'")):
+        assert main(["run", "--suite", "smoke", "--within", within, "--out",
+                     str(tmp_path / "o")]) == 2
+        err = capsys.readouterr().err
+        assert f"--within {message}" in err and len(err.strip().splitlines()) == 1, err
     assert not (tmp_path / "o").exists()
     assert main(["leaderboard", "build", "--suite", "smoke", "--runs",
                  str(tmp_path / "none")]) == 2
