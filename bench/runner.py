@@ -478,10 +478,11 @@ def _run_grid(suite: Suite, specs: list[RunSpec], out: Path, executor: str, work
 
 # ---- a grid in parts: which run still fits the time given ----
 
-def _duration_keys(scenario: str, method: str, tier: str | None) -> tuple[tuple, tuple]:
-    """What a run's expected time is read from: runs of its scenario, method and tier; else of
-    its method and tier on any scenario."""
-    return (scenario, method, tier), (method, tier)
+def _duration_keys(scenario: str, method: str, tier: str | None) -> tuple[tuple, ...]:
+    """What a run's expected time is read from, in turn: runs of its scenario, method and tier;
+    of its scenario and tier, any method (at one budget the simulator's steps dominate, and
+    scenarios differ most); of its method and tier on any scenario."""
+    return ("run", scenario, method, tier), ("scenario", scenario, tier), ("method", method, tier)
 
 
 def _record_duration(durations: dict[tuple, float], result: dict[str, Any]) -> None:

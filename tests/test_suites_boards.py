@@ -120,6 +120,33 @@ def test_a_grid_given_minutes_starts_only_the_runs_expected_to_end_in_them(smoke
     assert (out / "runs" / "ring__bc__s1.json").is_file()
 
 
+def test_a_run_of_a_kind_not_made_yet_is_expected_to_take_what_its_scenario_takes_at_its_tier():
+    """The estimate behind `--within`: a run's own kind; else its scenario at its tier (the
+    simulator's steps dominate, and scenarios differ most); else its method at its tier; else
+    nothing is known and it is started. The feed takes a later run that fits before one that
+    does not."""
+    durations: dict = {}
+    for scenario, method, tier, seconds in (("ring", "gail", "1e6", 100.0),
+                                            ("intersection", "airl", "1e6", 1800.0),
+                                            ("ring", "bc", None, 5.0)):
+        runner._record_duration(durations, {
+            "resources": {"train_seconds": seconds, "eval_seconds": 1.0},
+            "spec": {"scenario": scenario, "method": method, "tier": tier}})
+
+    def task(scenario, method, tier):
+        return {"spec": {"scenario": scenario, "method": method, "tier": tier}}
+
+    assert runner._expected(task("ring", "gail", "1e6"), durations) == 101.0
+    assert runner._expected(task("intersection", "gail", "1e6"), durations) == 1801.0
+    assert runner._expected(task("merge", "gail", "1e6"), durations) == 101.0
+    assert runner._expected(task("merge", "dagger", "1e5"), durations) == 0.0
+    tasks = [task("intersection", "gail", "1e6"), task("ring", "bc", None)]
+    left: list = []
+    assert list(runner._feed(tasks, durations, time.perf_counter() + 60, left)) == [tasks[1]]
+    assert left == [tasks[0]]
+    assert list(runner._feed(tasks, durations, None, [])) == tasks
+
+
 def test_runs_and_demos_of_another_scenario_version_are_made_again(tmp_path, short_scenario,
                                                                     capsys):
     """A resumed grid re-runs what an older version of a scenario made (another content hash),
