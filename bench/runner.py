@@ -509,9 +509,9 @@ def _durations(runs: Path) -> dict[tuple, float]:
 def _feed(tasks: list[dict], durations: dict[tuple, float], deadline: float | None,
           left: list[dict]) -> Iterator[dict]:
     """``tasks`` in order, each chosen when a worker is free for it: before ``deadline``
-    (``time.perf_counter``), the first expected to end by then (the longest time of its kind in
-    ``durations``, which the grid's own runs add to; a run of a kind never made yet is started),
-    the others put in ``left`` once none fits."""
+    (``time.perf_counter``), the first expected to end by then (``_expected``, from
+    ``durations``, which the grid's own runs add to), the others put in ``left`` once none
+    fits."""
     pending = list(tasks)
     while pending:
         pick = pending[0]
@@ -526,6 +526,8 @@ def _feed(tasks: list[dict], durations: dict[tuple, float], deadline: float | No
 
 
 def _expected(task: dict, durations: dict[tuple, float]) -> float:
+    """The longest time of the first of the task's keys that a finished run has (0 when none
+    has: with nothing like it finished, a run is started)."""
     spec = task["spec"]
     for key in _duration_keys(spec["scenario"], spec["method"], spec.get("tier")):
         if key in durations:
