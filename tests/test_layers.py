@@ -102,6 +102,7 @@ heavy = sorted(m for m in ("torch", "stable_baselines3", "roadmimic.agents.bc") 
 assert not heavy, heavy
 from roadmimic import agents
 assert agents.METHODS["bc"] is agents.BC and "torch" in sys.modules
+assert all(getattr(agents, name) is not None for name in agents.__all__)  # each name has a home
 """
     done = subprocess.run([sys.executable, "-c", script, str(ROOT / "envs/scenarios/ring.yaml")],
                           cwd=tmp_path, capture_output=True, text=True, timeout=300)
