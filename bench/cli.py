@@ -741,8 +741,10 @@ def cmd_run(args: argparse.Namespace) -> Output:
     text = _grid_text(summary)
     if summary["left"]:
         n = len(summary["left"])
+        pace = "" if summary["pace"] is None else \
+            f" (at {summary['pace']:.2f}x the times of the runs like them on record)"
         text.append(f"{n} run{'s' if n != 1 else ''} left, expected to end past --within "
-                    f"{args.within}: the same command makes them")
+                    f"{args.within}{pace}: the same command makes them")
     if summary["failed"]:
         for run_id, reason in summary["failed"].items():
             _write(f"failed: {run_id}: {reason}", sys.stderr)

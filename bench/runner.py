@@ -27,6 +27,7 @@ import json
 import multiprocessing
 import os
 import platform
+import statistics
 import subprocess
 import sys
 import time
@@ -450,9 +451,9 @@ def _run_grid(suite: Suite, specs: list[RunSpec], out: Path, executor: str, work
     done = 0
     failed: dict[str, str] = {}
     tasks = [{"spec": dataclasses.asdict(s), "limits": dataclasses.asdict(limits)} for s in todo]
-    durations = _durations(out / "runs") if within is not None else {}
+    estimates = _Estimates.of(out / "runs") if within is not None else _Estimates()
     left: list[dict] = []
-    feed = _feed(tasks, durations, None if within is None else start + within, left)
+    feed = _feed(tasks, estimates, None if within is None else start + within, left)
     for task, result, error in run(run_task, feed):
         spec = RunSpec.from_dict(task["spec"])
         if error is not None:
@@ -462,7 +463,7 @@ def _run_grid(suite: Suite, specs: list[RunSpec], out: Path, executor: str, work
             log(f"[failed] {spec.run_id}: {failed[spec.run_id]}")
             continue
         results.write_run(result_path(out, spec), result)
-        _record_duration(durations, result)
+        estimates.finished(result)
         done += 1
         train_metrics = result["splits"]["train"]["metrics"]
         log(f"[{skipped + done}/{len(specs)}] {spec.run_id}: error on own states "
@@ -472,6 +473,7 @@ def _run_grid(suite: Suite, specs: list[RunSpec], out: Path, executor: str, work
         sys.stdout.flush()
     return {"runs": len(specs), "ran": done, "skipped": skipped, "failed": failed,
             "left": [RunSpec.from_dict(t["spec"]).run_id for t in left],
+            "pace": estimates.pace if estimates.paces else None,
             "wall_seconds": time.perf_counter() - start,
             "runs_dir": str(out / "runs")}
 
@@ -485,51 +487,78 @@ def _duration_keys(scenario: str, method: str, tier: str | None) -> tuple[tuple,
     return ("run", scenario, method, tier), ("scenario", scenario, tier), ("method", method, tier)
 
 
-def _record_duration(durations: dict[tuple, float], result: dict[str, Any]) -> None:
-    """Keep the longest training + evaluation time under each of the run's keys."""
-    used = result["resources"]
-    seconds = used.get("train_seconds", 0.0) + used.get("eval_seconds", 0.0)
-    spec = result["spec"]
-    for key in _duration_keys(spec["scenario"], spec["method"], spec.get("tier")):
-        durations[key] = max(durations.get(key, 0.0), seconds)
+class _Estimates:
+    """How long a run is expected to take (training + evaluation), from the finished runs like
+    it (``_duration_keys``): the longest of them, for a margin. The runs on record were timed
+    on whichever machine made them; this grid's own runs tell this machine's pace against them
+    (the median over its runs of their time ÷ the median time on record of the same scenario,
+    method and tier), which scales the record's times. The grid's own times count unscaled."""
+
+    def __init__(self) -> None:
+        self.on_record: dict[tuple, list[float]] = {}
+        self.own: dict[tuple, list[float]] = {}
+        self.paces: list[float] = []
+
+    @staticmethod
+    def _timed(result: dict[str, Any]) -> tuple[tuple[tuple, ...], float]:
+        used, spec = result["resources"], result["spec"]
+        return (_duration_keys(spec["scenario"], spec["method"], spec.get("tier")),
+                used.get("train_seconds", 0.0) + used.get("eval_seconds", 0.0))
+
+    def record(self, result: dict[str, Any]) -> None:
+        """A run finished before this grid (its time as its own machine measured it)."""
+        keys, seconds = self._timed(result)
+        for key in keys:
+            self.on_record.setdefault(key, []).append(seconds)
+
+    def finished(self, result: dict[str, Any]) -> None:
+        """A run this grid made: its time, and this machine's pace against the record."""
+        keys, seconds = self._timed(result)
+        like = self.on_record.get(keys[0])
+        if like and statistics.median(like) > 0:
+            self.paces.append(seconds / statistics.median(like))
+        for key in keys:
+            self.own.setdefault(key, []).append(seconds)
+
+    @property
+    def pace(self) -> float:
+        return statistics.median(self.paces) if self.paces else 1.0
+
+    def seconds(self, task: dict) -> float:
+        """The first of the task's keys that a finished run has (0 when none has: with nothing
+        like it finished, a run is started)."""
+        spec = task["spec"]
+        for key in _duration_keys(spec["scenario"], spec["method"], spec.get("tier")):
+            if key in self.own or key in self.on_record:
+                return max(max(self.own.get(key, [0.0])),
+                           max(self.on_record.get(key, [0.0])) * self.pace)
+        return 0.0
+
+    @classmethod
+    def of(cls, runs: Path) -> _Estimates:
+        """From the finished runs in ``runs``."""
+        estimates = cls()
+        for path in sorted(runs.glob("*.json")):
+            try:
+                estimates.record(results.load_run(path))
+            except InputError:
+                continue  # not a run: nothing to learn from it (``finished`` makes it again)
+        return estimates
 
 
-def _durations(runs: Path) -> dict[tuple, float]:
-    """The longest time of the finished runs in ``runs`` under each key (``_duration_keys``),
-    as each run measured it, on the machine that made it."""
-    durations: dict[tuple, float] = {}
-    for path in sorted(runs.glob("*.json")):
-        try:
-            _record_duration(durations, results.load_run(path))
-        except InputError:
-            continue  # not a run: nothing to learn from it (``finished`` makes it again)
-    return durations
-
-
-def _feed(tasks: list[dict], durations: dict[tuple, float], deadline: float | None,
+def _feed(tasks: list[dict], estimates: _Estimates, deadline: float | None,
           left: list[dict]) -> Iterator[dict]:
     """``tasks`` in order, each chosen when a worker is free for it: before ``deadline``
-    (``time.perf_counter``), the first expected to end by then (``_expected``, from
-    ``durations``, which the grid's own runs add to), the others put in ``left`` once none
-    fits."""
+    (``time.perf_counter``), the first expected to end by then (``_Estimates``, which the
+    grid's own runs add to), the others put in ``left`` once none fits."""
     pending = list(tasks)
     while pending:
         pick = pending[0]
         if deadline is not None:
             remaining = deadline - time.perf_counter()
-            pick = next((t for t in pending if _expected(t, durations) <= remaining), None)
+            pick = next((t for t in pending if estimates.seconds(t) <= remaining), None)
             if pick is None:
                 break
         pending.remove(pick)
         yield pick
     left.extend(pending)
-
-
-def _expected(task: dict, durations: dict[tuple, float]) -> float:
-    """The longest time of the first of the task's keys that a finished run has (0 when none
-    has: with nothing like it finished, a run is started)."""
-    spec = task["spec"]
-    for key in _duration_keys(spec["scenario"], spec["method"], spec.get("tier")):
-        if key in durations:
-            return durations[key]
-    return 0.0

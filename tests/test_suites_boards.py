@@ -111,6 +111,7 @@ def test_a_grid_given_minutes_starts_only_the_runs_expected_to_end_in_them(smoke
     assert main([*argv, "--within", "30"]) == 0
     summary = json.loads(capsys.readouterr().out)
     assert summary["left"] == ["ring__bc__s1"] and summary["ran"] == 1
+    assert summary["pace"] > 0  # ring__dagger__s1 against ring__dagger__s0, on record
     assert (out / "runs" / "ring__dagger__s1.json").is_file()
     assert not (out / "runs" / "ring__bc__s1.json").exists()
     assert not (out / "policies" / "ring__bc__s1").exists()
@@ -120,31 +121,56 @@ def test_a_grid_given_minutes_starts_only_the_runs_expected_to_end_in_them(smoke
     assert (out / "runs" / "ring__bc__s1.json").is_file()
 
 
+def _timed(scenario, method, tier, seconds):
+    return {"resources": {"train_seconds": seconds, "eval_seconds": 1.0},
+            "spec": {"scenario": scenario, "method": method, "tier": tier}}
+
+
+def _task(scenario, method, tier):
+    return {"spec": {"scenario": scenario, "method": method, "tier": tier}}
+
+
 def test_a_run_of_a_kind_not_made_yet_is_expected_to_take_what_its_scenario_takes_at_its_tier():
     """The estimate behind `--within`: a run's own kind; else its scenario at its tier (the
     simulator's steps dominate, and scenarios differ most); else its method at its tier; else
     nothing is known and it is started. The feed takes a later run that fits before one that
     does not."""
-    durations: dict = {}
-    for scenario, method, tier, seconds in (("ring", "gail", "1e6", 100.0),
-                                            ("intersection", "airl", "1e6", 1800.0),
-                                            ("ring", "bc", None, 5.0)):
-        runner._record_duration(durations, {
-            "resources": {"train_seconds": seconds, "eval_seconds": 1.0},
-            "spec": {"scenario": scenario, "method": method, "tier": tier}})
+    estimates = runner._Estimates()
+    for run in (("ring", "gail", "1e6", 100.0), ("ring", "gail", "1e6", 60.0),
+                ("intersection", "airl", "1e6", 1800.0), ("ring", "bc", None, 5.0)):
+        estimates.record(_timed(*run))
 
-    def task(scenario, method, tier):
-        return {"spec": {"scenario": scenario, "method": method, "tier": tier}}
-
-    assert runner._expected(task("ring", "gail", "1e6"), durations) == 101.0
-    assert runner._expected(task("intersection", "gail", "1e6"), durations) == 1801.0
-    assert runner._expected(task("merge", "gail", "1e6"), durations) == 101.0
-    assert runner._expected(task("merge", "dagger", "1e5"), durations) == 0.0
-    tasks = [task("intersection", "gail", "1e6"), task("ring", "bc", None)]
+    assert estimates.seconds(_task("ring", "gail", "1e6")) == 101.0  # the longest: a margin
+    assert estimates.seconds(_task("intersection", "gail", "1e6")) == 1801.0
+    assert estimates.seconds(_task("merge", "gail", "1e6")) == 101.0
+    assert estimates.seconds(_task("merge", "dagger", "1e5")) == 0.0
+    tasks = [_task("intersection", "gail", "1e6"), _task("ring", "bc", None)]
     left: list = []
-    assert list(runner._feed(tasks, durations, time.perf_counter() + 60, left)) == [tasks[1]]
+    assert list(runner._feed(tasks, estimates, time.perf_counter() + 60, left)) == [tasks[1]]
     assert left == [tasks[0]]
-    assert list(runner._feed(tasks, durations, None, [])) == tasks
+    assert list(runner._feed(tasks, estimates, None, [])) == tasks
+
+
+def test_a_slower_machine_than_the_records_is_expected_to_take_longer_by_its_own_pace():
+    """Runs on record were timed on the machine that made them. Once this grid has made runs
+    of a kind on record, the median of its time ÷ the record's (its pace) scales every time on
+    record, so a grid on a machine twice as slow stops starting runs that would no longer
+    fit; its own times count as measured."""
+    estimates = runner._Estimates()
+    for run in (("highway", "gail", "1e6", 599.0), ("highway", "gail", "1e6", 799.0),
+                ("merge", "airl", "1e6", 899.0)):
+        estimates.record(_timed(*run))
+    assert estimates.pace == 1.0 and estimates.seconds(_task("merge", "airl", "1e6")) == 900.0
+    estimates.finished(_timed("highway", "gail", "1e6", 1399.0))  # 2x the record's median
+    estimates.finished(_timed("ring", "bc", None, 9.0))  # nothing like it on record: no pace
+    assert estimates.pace == 2.0
+    assert estimates.seconds(_task("merge", "airl", "1e6")) == 1800.0
+    assert estimates.seconds(_task("highway", "gail", "1e6")) == 1600.0  # 2 x the longest
+    assert estimates.seconds(_task("ring", "bc", None)) == 10.0  # its own time, unscaled
+    tasks = [_task("merge", "airl", "1e6"), _task("ring", "bc", None)]
+    left: list = []
+    assert list(runner._feed(tasks, estimates, time.perf_counter() + 1500, left)) == [tasks[1]]
+    assert left == [tasks[0]]
 
 
 def test_runs_and_demos_of_another_scenario_version_are_made_again(tmp_path, short_scenario,
