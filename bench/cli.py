@@ -950,7 +950,8 @@ def _add_benchmark(top: Any) -> None:
     p.add_argument("--within", type=_whole("--within", 1, 10**6), default=None,
                    metavar="MINUTES",
                    help="start only runs expected to end within MINUTES (by the longest "
-                        "finished run of their kind); the rest are left for a later run")
+                        "finished run of their kind, at this machine's pace against it); the "
+                        "rest are left for a later run")
     _json_option(p)
     p.set_defaults(func=cmd_run)
 
