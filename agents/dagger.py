@@ -15,7 +15,8 @@ Which pi_hat_i is returned (``select``):
   rollouts — the cost under its own state distribution, which the paper's guarantee is about
   ("the best policy on the sequence of its own distributions"). A disagreement is an action error
   past the tolerances of ``envs.actions.action_mistakes`` (|Δa| > 0.75 m/s², a lane mismatch, or
-  |Δδ| > 0.05 rad; exact agreement on tasks without physical units, e.g. Gymnasium envs), with
+  |Δδ| > 0.05 rad; a lane change toward no lane is the keep the simulator makes of it; exact
+  agreement on tasks without physical units, e.g. Gymnasium envs), with
   failure absorbing: a vehicle that crashed or left the road counts a mistake at every later age
   of the rollout. The mixture rollouts cannot measure it while beta_i > 0 (half the actions of
   round 2 are the expert's), so after training pi_hat_i the method rolls out pi_hat_i alone
@@ -93,6 +94,7 @@ class DAgger(BC):
     needs = frozenset({"demonstrations", "env_access", "expert_queries"})
     summary = "DAgger: roll out, expert labels visited states, aggregate, retrain (Ross 2011)"
     Config = DAggerConfig
+    version = 3  # 3: its cost compares lane changes as the road allows them (envs.actions)
 
     def beta(self, i: int) -> float:
         """beta_i for round i = 1, 2, ...; beta_1 = 1 (round 1 is the demonstrations)."""
@@ -279,7 +281,8 @@ class DAgger(BC):
     def _cost(self, roll: Rollouts, codec: Any) -> float:
         """Disagreement with the expert on a rollout, per agent-step, failure absorbing."""
         actions, labels = roll.transitions.actions, roll.labels
-        wrong = (codec.mistakes(actions, labels, roll.commands) if codec is not None
+        wrong = (codec.mistakes(actions, labels, roll.commands, roll.side_lanes)
+                 if codec is not None
                  else ~actions_agree(actions, labels, self.action_space))
         per = roll.absorbing(wrong)
         return float(np.concatenate(per).mean())

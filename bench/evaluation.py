@@ -41,16 +41,11 @@ ALPHA_MIN_SPAN = 10.0  # J(t) > 0 over at least a decade of ages for α to be fi
 DEFAULT_HORIZONS = (1.0, 2.0, 4.0, 8.0, 16.0)  # [s]; those a split does not reach are nan
 
 # The version of the figures computed here, recorded in every RunResult: a run whose figures an
-# older version computed otherwise is made again (``runner.finished``, ``still_current``).
+# older version computed is measured again (``runner.finished``).
 # 2: compounding pairs each car with itself (1 paired the n-th car to appear in each rollout).
-VERSION = 2
-
-
-def still_current(version: int, scenario: envs.Scenario) -> bool:
-    """Are figures of evaluation ``version`` on ``scenario`` what this version computes? Version
-    1's pairing by order of appearance was by identity wherever no controlled vehicle enters
-    after the reset (``Scenario.vehicles_enter_later``)."""
-    return version >= VERSION or (version == 1 and not scenario.vehicles_enter_later)
+# 3: a lane change toward a side with no lane is a keep (``envs.actions.possible_lane_changes``);
+#    2 counted it a mistake, though the simulators ignore it.
+VERSION = 3
 
 
 class EvaluationError(ValueError):
@@ -100,8 +95,10 @@ def _tracks(roll: Rollouts) -> dict[tuple[int, str], dict[str, np.ndarray]]:
 def mistakes_by_trajectory(roll: Rollouts, codec: ActionCodec) -> list[np.ndarray]:
     """Per trajectory, the learner's mistakes by age: an action error past the tolerances of
     ``envs.actions.action_mistakes`` (|Δa| > 0.75 m/s², a lane mismatch, |Δδ| > 0.05 rad)
-    against the expert's unquantised command, with failure absorbing (``Rollouts.absorbing``)."""
-    return roll.absorbing(codec.mistakes(roll.transitions.actions, roll.labels, roll.commands))
+    against the expert's unquantised command, lane changes as the road allows them, with failure
+    absorbing (``Rollouts.absorbing``)."""
+    return roll.absorbing(codec.mistakes(roll.transitions.actions, roll.labels, roll.commands,
+                                         roll.side_lanes))
 
 
 def occupancy_features(tracks: dict[Any, dict[str, np.ndarray]]) -> np.ndarray:
@@ -148,8 +145,9 @@ def _shift_family(learner: Rollouts, expert: Rollouts, predicted: np.ndarray,
     """Expert disagreement on the learner's own states vs on held-out expert states: the mistake
     rate past tolerance (the loss), each action component's mean error in physical units (both
     against the expert's unquantised commands), and exact agreement of the quantised actions."""
-    on = codec.errors(learner.transitions.actions, learner.labels, learner.commands)
-    off = codec.errors(predicted, expert.transitions.actions, expert.commands)
+    on = codec.errors(learner.transitions.actions, learner.labels, learner.commands,
+                      learner.side_lanes)
+    off = codec.errors(predicted, expert.transitions.actions, expert.commands, expert.side_lanes)
     error_on = float(action_mistakes(on).mean())
     error_off = float(action_mistakes(off).mean())
     m = {"error_on_policy": error_on, "error_expert_states": error_off,

@@ -94,9 +94,10 @@ def _bc_predict(x: Any, space: Any, query: np.ndarray, seed: int) -> np.ndarray:
 
 
 def score(predicted: np.ndarray, labels: np.ndarray, commands: np.ndarray | None,
-          codec: ActionCodec) -> dict[str, float]:
-    """Per action component, in physical units and exact agreement (see module docstring)."""
-    errors = codec.errors(predicted, labels, commands)
+          codec: ActionCodec, side_lanes: np.ndarray | None = None) -> dict[str, float]:
+    """Per action component, in physical units and exact agreement (see module docstring);
+    lane changes as the road allows them where ``side_lanes`` says (``envs.actions``)."""
+    errors = codec.errors(predicted, labels, commands, side_lanes)
     wrong = action_mistakes(errors)
     out = {"within_tolerance": float(1.0 - wrong.mean()),
            "exact": float(actions_agree(predicted, labels, codec.space).mean()),
@@ -116,13 +117,13 @@ def score(predicted: np.ndarray, labels: np.ndarray, commands: np.ndarray | None
 
 
 def attribute_misses(predicted: np.ndarray, labels: np.ndarray, commands: np.ndarray | None,
-                     rules: Sequence[tuple[str, str]], codec: ActionCodec
-                     ) -> dict[str, list[dict[str, Any]]]:
+                     rules: Sequence[tuple[str, str]], codec: ActionCodec,
+                     side_lanes: np.ndarray | None = None) -> dict[str, list[dict[str, Any]]]:
     """The misses past tolerance by the expert rule that made the command: acceleration misses
     by the acceleration rule, lane or steering misses by the lateral rule. Per rule: how many
     held-out states it decided, how many of those the learner missed, the miss rate and the
     rule's share of all misses of its kind, most misses first."""
-    errors = codec.errors(predicted, labels, commands)
+    errors = codec.errors(predicted, labels, commands, side_lanes)
     accel_miss = errors["accel"] > ACCEL_TOLERANCE + 1e-9
     lateral_miss = (errors["lane"] > 0 if "lane" in errors
                     else errors["steer"] > STEER_TOLERANCE + 1e-9)
@@ -163,7 +164,8 @@ def learnability(name: str, *, episodes: Sequence[int] = DEFAULT_EPISODES, held_
         held = _expert_rollouts(env, held_out, seeding.child_seed(seed, 1), rules)
     finally:
         env.close()
-    query, labels, commands = held.transitions.obs, held.labels, held.commands
+    query, labels, commands, sides = (held.transitions.obs, held.labels, held.commands,
+                                      held.side_lanes)
     discrete = codec.mode == "accel_lane"
     rows, predictions = [], {}
     for n in sizes:
@@ -177,13 +179,13 @@ def learnability(name: str, *, episodes: Sequence[int] = DEFAULT_EPISODES, held_
                 predicted = _knn_predict(data.obs, np.asarray(data.actions), query, discrete)
             predictions[(learner, n)] = predicted
             rows.append({"learner": learner, "episodes": n, "transitions": int(len(index)),
-                         **score(predicted, labels, commands, codec)})
+                         **score(predicted, labels, commands, codec, sides)})
     largest = [r for r in rows if r["episodes"] == sizes[-1]]
     best = max(largest, key=lambda r: (r["within_tolerance"], r["learner"]))
     before = [r for r in rows if len(sizes) > 1 and r["episodes"] == sizes[-2]]
     previous = max((r["within_tolerance"] for r in before), default=math.nan)
     attribution = (attribute_misses(predictions[(best["learner"], sizes[-1])], labels, commands,
-                                    rules, codec) if rules and "unknown" not in rules[0]
+                                    rules, codec, sides) if rules and "unknown" not in rules[0]
                    else None)
     return {
         "scenario": scenario.name, "hash": scenario.hash, "split": split, "seed": seed,

@@ -345,8 +345,7 @@ def finished(path: Path, spec: RunSpec, scenario: envs.Scenario,
             and data["scenario"]["hash"] == scenario.hash
             and all(data["splits"].get(split, {}).get("scenario_hash") == sc.hash
                     for split, sc in transfers.items())
-            and all(evaluation.still_current(data.get("evaluation_version", 1), sc)
-                    for sc in (scenario, *transfers.values()))
+            and data.get("evaluation_version", 1) == evaluation.VERSION
             and data["provenance"].get("numerics") == numerics.platform()
             and _same_method(data, spec))
 

@@ -9,8 +9,10 @@ expert demonstrates is exactly the action a learner can take.
 
 How far apart two actions are is measured on their commands, in physical units
 (``command_errors``: |Δa| in m/s², lane mismatch, |Δδ| in rad), and a *mistake* is an error past
-the tolerances of ``action_mistakes``. The benchmark's covariate-shift loss and J(t)
-(``bench.evaluation``) and DAgger's choice of round use these, so they live here, below both.
+the tolerances of ``action_mistakes``; a lane change toward a side where the road has no lane is
+compared as what the simulator makes of it, a keep (``possible_lane_changes``). The benchmark's
+covariate-shift loss and J(t) (``bench.evaluation``) and DAgger's choice of round use these, so
+they live here, below both.
 """
 
 from __future__ import annotations
@@ -97,13 +99,16 @@ class ActionCodec:
         return self.encode((0.0, 0.0))
 
     def errors(self, actions: np.ndarray, labels: np.ndarray,
-               expert_commands: np.ndarray | None = None) -> dict[str, np.ndarray]:
+               expert_commands: np.ndarray | None = None,
+               side_lanes: np.ndarray | None = None) -> dict[str, np.ndarray]:
         """``command_errors`` of ``actions`` against the expert's: its unquantised
         ``expert_commands`` (N, 2) where known (``envs.Expert.last_commands``), else its
         ``labels`` decoded. Against the unquantised command a learner in the bin next to the
-        expert's is not wrong when the expert's acceleration lies near the edge between them."""
+        expert's is not wrong when the expert's acceleration lies near the edge between them.
+        ``side_lanes`` (N, 2): whether each state has a lane to the left and to the right
+        (``possible_lane_changes``)."""
         expert = self.commands(labels) if expert_commands is None else self.clip(expert_commands)
-        return command_errors(self.commands(actions), expert, self.mode)
+        return command_errors(self.commands(actions), expert, self.mode, side_lanes)
 
     def clip(self, commands: np.ndarray) -> np.ndarray:
         """Commands (N, 2) held to what an action can express: acceleration within
@@ -116,12 +121,25 @@ class ActionCodec:
         return out
 
     def mistakes(self, actions: np.ndarray, labels: np.ndarray,
-                 expert_commands: np.ndarray | None = None) -> np.ndarray:
+                 expert_commands: np.ndarray | None = None,
+                 side_lanes: np.ndarray | None = None) -> np.ndarray:
         """Per row, is ``actions`` a mistake against the expert's (``action_mistakes``)?"""
-        return action_mistakes(self.errors(actions, labels, expert_commands))
+        return action_mistakes(self.errors(actions, labels, expert_commands, side_lanes))
 
 
-def command_errors(learner: np.ndarray, expert: np.ndarray, mode: str) -> dict[str, np.ndarray]:
+def possible_lane_changes(lateral: np.ndarray, side_lanes: np.ndarray) -> np.ndarray:
+    """``accel_lane``'s lane changes (+1 left, 0 keep, -1 right) as the road allows them: one
+    toward a side with no lane (``side_lanes`` (N, 2): a lane to the left, to the right; the
+    env's ``info["side_lanes"]``) is a keep, which is what the simulators make of it (highway-env
+    clips the target lane, the SUMO backend ignores it). So a learner that asks for a change on
+    a one-lane road drives as the expert's keep does, and is not wrong there."""
+    lane, room = np.rint(np.asarray(lateral, dtype=float)), np.asarray(side_lanes, dtype=bool)
+    allowed = ((lane > 0) & room[:, 0]) | ((lane < 0) & room[:, 1])
+    return np.where(allowed, lane, 0.0)
+
+
+def command_errors(learner: np.ndarray, expert: np.ndarray, mode: str,
+                   side_lanes: np.ndarray | None = None) -> dict[str, np.ndarray]:
     """Per-step error between two actions, in physical units.
 
     Exact agreement of quantised actions counts a 0.1 m/s² difference at a bin edge as a full
@@ -133,6 +151,9 @@ def command_errors(learner: np.ndarray, expert: np.ndarray, mode: str) -> dict[s
             right) in ``accel_lane`` mode and the steering angle [rad] in ``accel_steer``.
         expert: the expert's commands at the same states.
         mode: ``accel_lane`` or ``accel_steer``.
+        side_lanes: (N, 2) whether each state has a lane to the left and to the right, where
+            known: lane changes are compared as the road allows them
+            (``possible_lane_changes``); without it, as commanded.
 
     Returns:
         ``accel``: |Δa| [m/s²]; with ``accel_lane`` also ``lane``: 1.0 where the lane actions
@@ -145,7 +166,14 @@ def command_errors(learner: np.ndarray, expert: np.ndarray, mode: str) -> dict[s
         raise ValueError(f"learner has {len(a)} commands, expert has {len(e)}")
     out = {"accel": np.abs(a[:, 0] - e[:, 0])}
     if mode == "accel_lane":
-        out["lane"] = (np.rint(a[:, 1]) != np.rint(e[:, 1])).astype(float)
+        lane_a, lane_e = np.rint(a[:, 1]), np.rint(e[:, 1])
+        if side_lanes is not None:
+            room = np.asarray(side_lanes, dtype=bool).reshape(-1, 2)
+            if len(room) != len(a):
+                raise ValueError(f"{len(a)} commands, side lanes for {len(room)}")
+            lane_a, lane_e = possible_lane_changes(lane_a, room), possible_lane_changes(lane_e,
+                                                                                      room)
+        out["lane"] = (lane_a != lane_e).astype(float)
     else:
         out["steer"] = np.abs(a[:, 1] - e[:, 1])
     return out

@@ -169,8 +169,12 @@ class RoadmimicEnv(ParallelEnv):
         return {a: arr[i] for i, a in enumerate(agents)}
 
     def _info(self, snap: Snapshot, agent: str) -> dict[str, Any]:
+        """The vehicle's kinematic record, its simulator id and ``side_lanes``: whether the road
+        has a lane to its left and to its right now, where its next lane change would go (a
+        change toward no lane is a keep: the backends ignore it, ``envs.actions``)."""
         sid = self._sim_of[agent]
-        return {"record": dict(snap.records[sid]), "vehicle_id": sid}
+        return {"record": dict(snap.records[sid]), "vehicle_id": sid,
+                "side_lanes": snap.side_lanes[sid]}
 
     def _reward(self, record: dict[str, Any]) -> float:
         r = self.cfg["reward"]

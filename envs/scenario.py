@@ -229,15 +229,6 @@ class Scenario:
     def description(self) -> str:
         return self.splits["train"]["description"]
 
-    @property
-    def vehicles_enter_later(self) -> bool:
-        """Do controlled vehicles get onto the road during an episode, not only at the reset?
-        On SUMO's flows they do (every road but the closed ring, where all start at t = 0), so
-        the order they enter in, which names the agents, follows how the earlier ones drive;
-        highway-env's egos are all created at the reset."""
-        return self.backend == "sumo" and any(cfg["road"]["type"] != "ring"
-                                              for cfg in self.splits.values())
-
 
 def _defaults(schema: Mapping[str, Field], data: Mapping[str, Any],
               backend: str) -> dict[str, Any]:

@@ -10,7 +10,12 @@ import pytest
 from roadmimic.agents.data.rollout import Rollouts
 from roadmimic.agents.data.transitions import Transitions
 from roadmimic.bench import evaluation, metrics
-from roadmimic.envs.actions import ActionCodec, action_mistakes, command_errors
+from roadmimic.envs.actions import (
+    ActionCodec,
+    action_mistakes,
+    command_errors,
+    possible_lane_changes,
+)
 
 # 10 bins over [-6, 3]: bin i is i - 6 m/s²; lane action 0 left, 1 keep, 2 right
 LANE = ActionCodec({"mode": "accel_lane", "accel_bins": 10, "accel_range": [-6.0, 3.0]})
@@ -73,6 +78,53 @@ def test_action_errors_in_physical_units_and_the_tolerances():
     assert action_mistakes(e).tolist() == [False, True, False]
     with pytest.raises(ValueError, match="mode"):
         command_errors(learner, expert, "steer")
+
+
+def test_a_lane_change_toward_no_lane_is_the_keep_the_simulator_makes_of_it():
+    """Both simulators ignore a change toward a side without a lane, so there it is a keep:
+    a learner asking for one where the expert keeps its lane is not wrong, and one keeping its
+    lane where the expert changes is, as is a change the road allows but the expert does not
+    make. Without side lanes the commands compare as given."""
+    # (left, right) lanes: none; left only; right only; both
+    sides = np.array([[0, 0], [1, 0], [0, 1], [1, 1], [0, 0], [1, 1]], dtype=bool)
+    np.testing.assert_array_equal(
+        possible_lane_changes(np.array([1, 1, 1, -1, -1, 0]), sides), [0, 1, 0, -1, 0, 0])
+    learner = np.array([[0.0, 1], [0.0, -1], [0.0, 1], [0.0, 0], [0.0, -1], [0.0, 1]])
+    expert = np.array([[0.0, 0], [0.0, 0], [0.0, 0], [0.0, 1], [0.0, 0], [0.0, 0]])
+    e = command_errors(learner, expert, "accel_lane", sides)
+    np.testing.assert_array_equal(e["lane"], [0, 0, 0, 1, 0, 1])
+    np.testing.assert_array_equal(command_errors(learner, expert, "accel_lane")["lane"],
+                                  [1, 1, 1, 1, 1, 1])
+    actions = np.array([[6, 0], [6, 2], [6, 0], [6, 1], [6, 2], [6, 0]])  # 0 left, 2 right
+    labels = np.array([[6, 1]] * 6)
+    assert LANE.mistakes(actions, labels, side_lanes=sides).tolist() == [
+        False, False, False, False, False, True]
+    with pytest.raises(ValueError, match="side lanes"):
+        command_errors(learner, expert, "accel_lane", sides[:2])
+
+
+def test_on_a_one_lane_ring_asking_for_lane_changes_is_no_mistake(short_scenario):
+    """On SUMO's one-lane ring every lane change is ignored: a learner that drives the expert's
+    accelerations and asks to change lanes at every step drives as the expert does, and the
+    evaluation counts no mistake; its exact agreement still shows the other lane action."""
+    from roadmimic import envs
+    from roadmimic.agents.data.rollout import collect
+
+    env = envs.make(short_scenario("ring", 10), seed=0)
+    lefty = {}
+    try:
+        def drive(obs, labels):
+            lefty.update({a: np.array([labels[a][0], 0]) for a in obs})  # 0: change left
+            return {a: lefty[a] for a in obs}
+
+        roll = collect(env, drive, episodes=1, seed=1000, oracle=envs.expert_for(env))
+    finally:
+        env.close()
+    assert roll.side_lanes is not None and not roll.side_lanes.any()  # one lane, no side
+    actions = roll.transitions.actions
+    assert (actions[:, 1] == 0).all() and (roll.labels[:, 1] == 1).all()
+    assert not env.codec.mistakes(actions, roll.labels, roll.commands, roll.side_lanes).any()
+    assert env.codec.mistakes(actions, roll.labels, roll.commands).all()  # as commanded
 
 
 def test_a_crash_keeps_counting_as_mistakes_until_the_longest_trajectory():

@@ -235,26 +235,24 @@ def test_a_run_made_by_another_version_of_its_method_is_not_finished(smoke, tmp_
 
 
 def test_a_run_an_older_evaluation_measured_otherwise_is_not_finished(smoke, tmp_path):
-    """Evaluation version 1 paired cars by their order of appearance. On the closed ring and on
-    highway-env every controlled car is there from the reset, so its figures stand; where cars
-    enter later (SUMO's flows: onramp, grid) they are measured again."""
+    """A RunResult of an older evaluation (version 1 paired cars by their order of appearance,
+    2 counted a lane change toward no lane a mistake), or of one made before the version was
+    recorded, is measured again."""
     from roadmimic import envs
     from roadmimic.bench import evaluation
 
     path = smoke / "out" / "runs" / "ring__bc__s0.json"
     data = json.loads(path.read_text())
-    assert data["evaluation_version"] == evaluation.VERSION == 2
+    assert data["evaluation_version"] == evaluation.VERSION == 3
     spec = runner.RunSpec.from_dict(data["spec"])
-    del data["evaluation_version"]  # a run made before the version was recorded
-    older = tmp_path / path.name
-    older.write_text(json.dumps(data))
-    assert runner.finished(older, spec, envs.load_scenario("ring"))
-    entered = {name: envs.load_scenario(name).vehicles_enter_later
-               for name in ("ring", "onramp", "grid", "highway", "merge", "intersection")}
-    assert entered == {"ring": False, "onramp": True, "grid": True, "highway": False,
-                       "merge": False, "intersection": False}
-    assert not evaluation.still_current(1, envs.load_scenario("onramp"))
-    assert evaluation.still_current(2, envs.load_scenario("onramp"))
+    assert runner.finished(path, spec, envs.load_scenario("ring"))
+    for older in (2, 1, None):
+        if older is None:
+            del data["evaluation_version"]
+        else:
+            data["evaluation_version"] = older
+        (tmp_path / path.name).write_text(json.dumps(data))
+        assert not runner.finished(tmp_path / path.name, spec, envs.load_scenario("ring"))
 
 
 def test_a_run_made_on_another_numeric_platform_is_not_finished(smoke, tmp_path):

@@ -38,6 +38,9 @@ class Rollouts:
     records: list[dict[str, Any]] | None = None  # per row: the kinematic record after the step
     complete: bool = True  # False when max_agent_steps cut the last episode short
     commands: np.ndarray | None = None  # (N, 2) the expert's unquantised command per row, if kept
+    # (N, 2) per row: a lane to the left, to the right, where the action was taken (the env's
+    # info["side_lanes"], None where it gives none): lane changes compare as the road allows
+    side_lanes: np.ndarray | None = None
 
     @property
     def agent_steps(self) -> int:
@@ -52,12 +55,15 @@ class Rollouts:
                 for e, a in p.keys]
         labels = [p.labels for p in parts]
         commands = [p.commands for p in parts]
+        sides = [p.side_lanes for p in parts]
         return cls(Transitions.concatenate([p.transitions for p in parts]),
                    np.concatenate(labels) if all(x is not None for x in labels) else None,
                    [r for p in parts for r in p.returns], [e for p in parts for e in p.ends],
                    [d for p in parts for d in p.distance], int(first_episode[-1]), keys,
                    complete=all(p.complete for p in parts),
                    commands=np.concatenate(commands) if all(c is not None for c in commands)
+                   else None,
+                   side_lanes=np.concatenate(sides) if all(x is not None for x in sides)
                    else None)
 
     def absorbing(self, wrong: np.ndarray) -> list[np.ndarray]:
@@ -89,6 +95,7 @@ def collect(env: Any, act: ActFn, *, episodes: int, seed: int, oracle: Any = Non
     keys: list[tuple[int, str]] = []
     records: list[dict[str, Any]] = []
     commands: list[Any] = []
+    sides: list[Any] = []
     policy_step = float(getattr(env, "cfg", {}).get("timing", {}).get("policy_step", 0.0))
     vehicle = getattr(getattr(env, "unwrapped", env), "sim_id", None) or (lambda a: a)
     taken = done_episodes = 0
@@ -96,7 +103,8 @@ def collect(env: Any, act: ActFn, *, episodes: int, seed: int, oracle: Any = Non
     for episode, ep_seed in enumerate(seeding.rollout_episode_seeds(seed, episodes)):
         if not budget_left:
             break
-        obs, _ = env.reset(seed=ep_seed)
+        obs, infos = env.reset(seed=ep_seed)
+        side_of = {a: i.get("side_lanes") for a, i in infos.items()}  # at the state acted in
         done_episodes += 1
         if on_reset is not None:
             on_reset()
@@ -127,6 +135,7 @@ def collect(env: Any, act: ActFn, *, episodes: int, seed: int, oracle: Any = Non
                 rows["done"].append(bool(term.get(a)))
                 rows["traj"].append(k)
                 rows["step"].append(age.get(a, 0))
+                sides.append(side_of.get(a))
                 age[a] = age.get(a, 0) + 1
                 if lab is not None:
                     labels.append(np.asarray(lab[a]))
@@ -142,6 +151,7 @@ def collect(env: Any, act: ActFn, *, episodes: int, seed: int, oracle: Any = Non
                     ends[k] = info.get(a, {}).get("end", "horizon" if trunc.get(a) else "done")
             taken += len(live)
             obs = nxt
+            side_of = {a: i.get("side_lanes") for a, i in info.items()}
     stacked = {k: np.asarray(v) for k, v in rows.items()}
     if not rows["obs"]:
         if not budget_left:
@@ -156,4 +166,6 @@ def collect(env: Any, act: ActFn, *, episodes: int, seed: int, oracle: Any = Non
                     ends, distance, done_episodes, keys, records if keep_records else None,
                     complete=budget_left,
                     commands=np.asarray(commands, dtype=float).reshape(-1, 2)
-                    if commands and len(commands) == len(labels) else None)
+                    if commands and len(commands) == len(labels) else None,
+                    side_lanes=np.asarray(sides, dtype=bool).reshape(-1, 2)
+                    if all(x is not None for x in sides) else None)
