@@ -715,7 +715,9 @@ def cmd_evaluate(args: argparse.Namespace) -> Output:
 
 
 def _grid_text(summary: dict[str, Any]) -> list[str]:
-    return [f"{summary['ran']} runs done, {summary['skipped']} skipped (already finished), "
+    again = summary.get("measured_again")
+    again = f" ({again} measured again from kept policies)" if again else ""
+    return [f"{summary['ran']} runs done{again}, {summary['skipped']} skipped (already finished), "
             f"{len(summary['failed'])} failed, in {summary['wall_seconds']:.0f} s: "
             f"{summary['runs_dir']}"]
 

@@ -41,7 +41,7 @@ from roadmimic.bench import evaluation, results, sandbox, suites, training
 from roadmimic.bench.results import RESULT_SCHEMA
 from roadmimic.bench.suites import Suite
 from roadmimic.envs import numerics, outputs
-from roadmimic.envs.userinput import InputError, Problem, Validator
+from roadmimic.envs.userinput import InputError, Problem, Validator, read_json
 
 # beside the simulators datasets record: what training and scoring depend on
 TRAINING_PACKAGES = ("torch", "stable-baselines3", "scikit-learn", "scipy", "safetensors")
@@ -157,9 +157,11 @@ def provenance(demos: Path | None = None) -> dict[str, Any]:
     return out
 
 
-def run_one(spec_data: dict[str, Any]) -> dict[str, Any]:
+def run_one(spec_data: dict[str, Any], kept: dict[str, Any] | None = None) -> dict[str, Any]:
     """Train and evaluate one run; returns its RunResult (the driver writes it). A submitted
-    agent's actions are checked at every step (``agents.testing.CheckedAgent``)."""
+    agent's actions are checked at every step (``agents.testing.CheckedAgent``). With ``kept``,
+    the run's earlier RunResult (``kept_training``), its policy is loaded and measured again,
+    and the training's resources and commit are that RunResult's."""
     import torch
 
     from roadmimic.agents.api import Budget
@@ -168,9 +170,17 @@ def run_one(spec_data: dict[str, Any]) -> dict[str, Any]:
     torch.set_num_threads(1)  # one core per run: the executor parallelises across runs
     spec = RunSpec.from_dict(spec_data)
     scenario = envs.load_scenario(spec.scenario)
-    trained = training.train(spec.agent, spec.scenario, demos=Path(spec.demos),
-                             out=Path(spec.policy_dir), seed=spec.seed, settings=spec.settings,
-                             budget=Budget(**spec.budget), force=True)
+    trained = None
+    if kept is not None:
+        try:
+            trained = training.load_policy(Path(spec.policy_dir))
+        except InputError:  # not the policy kept_training read: train it again
+            kept = None
+    if trained is None:
+        trained = training.train(spec.agent, spec.scenario, demos=Path(spec.demos),
+                                 out=Path(spec.policy_dir), seed=spec.seed,
+                                 settings=spec.settings, budget=Budget(**spec.budget),
+                                 force=True)
     agent = CheckedAgent(trained, trained.action_space) if agents.is_entry_point(spec.agent) \
         else trained
     splits = {}
@@ -184,7 +194,14 @@ def run_one(spec_data: dict[str, Any]) -> dict[str, Any]:
         if split in spec.transfers:
             splits[split].update(scenario=target, scenario_hash=suites.transfer_scenario(
                 scenario, target).hash)
-    usage = dataclasses.asdict(trained.usage)
+    if kept is None:
+        usage = dataclasses.asdict(trained.usage)
+        usage["train_seconds"] = usage["wall_seconds"]
+        made = provenance(Path(spec.demos))
+    else:
+        usage = {k: v for k, v in kept["resources"].items() if k != "eval_seconds"}
+        made = {**provenance(Path(spec.demos)), "trained_by": {
+            k: kept["provenance"].get(k) for k in ("git_commit", "git_dirty")}}
     return {
         "schema_version": RESULT_SCHEMA, "run_id": spec.run_id, "suite": spec.suite,
         "scenario": {"name": scenario.name, "hash": scenario.hash}, "method": spec.method,
@@ -192,10 +209,9 @@ def run_one(spec_data: dict[str, Any]) -> dict[str, Any]:
         "method_version": type(trained).version, "evaluation_version": evaluation.VERSION,
         "seed": spec.seed,
         "budget": spec.budget, "submission": spec.submission,
-        "resources": {**usage, "train_seconds": usage["wall_seconds"],
+        "resources": {**usage,
                       "eval_seconds": sum(s["wall_seconds"] for s in splits.values())},
-        "splits": splits, "spec": dataclasses.asdict(spec),
-        "provenance": provenance(Path(spec.demos)),
+        "splits": splits, "spec": dataclasses.asdict(spec), "provenance": made,
     }
 
 
@@ -209,7 +225,7 @@ def run_task(task: dict[str, Any]) -> dict[str, Any]:
     submitted agent (``sandboxed``), whose answer is checked as a RunResult."""
     spec = RunSpec.from_dict(task["spec"])
     if not sandboxed(spec) or sandbox.inside():
-        return run_one(task["spec"])
+        return run_one(task["spec"], task.get("kept"))
     answer = sandbox.run("run", task["spec"], limits=sandbox.Limits(**task["limits"]))
     result = results.check_run(answer, f"the sandbox's answer for {spec.run_id}")
     if result["spec"] != json.loads(json.dumps(task["spec"])):
@@ -326,26 +342,60 @@ LOCATION_FIELDS = ("demos", "policy_dir")
 
 def finished(path: Path, spec: RunSpec, scenario: envs.Scenario,
              transfers: dict[str, envs.Scenario] | None = None) -> bool:
-    """A complete result for this run (atomic writes mean a file is whole or absent; a file
-    from another spec — other settings, seeds or budget, not ``LOCATION_FIELDS`` —, of another
-    version of the scenario or of a transfer split's scenario (``transfers``: split -> the
-    scenario it drives), whose figures an older evaluation computed otherwise, or of another
-    version or other defaults of a built-in method, or made on another numeric platform
-    (``envs.numerics``: its kernels round otherwise), is not this run's)."""
-    try:
-        data = results.load_run(path)
-    except InputError:
-        return False
+    """A complete result for this run (atomic writes mean a file is whole or absent), trained
+    as this run trains (``_trained_as``) and measured by this evaluation."""
+    data = _result(path)
+    return (data is not None and _trained_as(data, spec, scenario, transfers or {})
+            and data.get("evaluation_version", 1) == evaluation.VERSION)
 
+
+def kept_training(path: Path, spec: RunSpec, scenario: envs.Scenario,
+                  transfers: dict[str, envs.Scenario] | None = None) -> dict[str, Any] | None:
+    """The RunResult at ``path`` when only an older evaluation measured it and the policy its
+    training wrote is still in the run's policy directory: the run is then measured again from
+    that policy (``run_one``'s ``kept``) instead of trained again, since the same training
+    makes the same policy. The policy's ``config.json`` must name the RunResult's method, seed
+    and configuration, and be no newer than the RunResult (a later training of the run, cut off
+    before it wrote its RunResult, is not that run's). A submitted agent's runs are never kept
+    (its code runs only in the sandbox)."""
+    data = _result(path)
+    if (data is None or sandboxed(spec) or data.get("evaluation_version", 1) == evaluation.VERSION
+            or not _trained_as(data, spec, scenario, transfers or {})):
+        return None
+    config_file = Path(spec.policy_dir) / agents.CONFIG_FILE
+    try:
+        saved = read_json(config_file)
+        newest = max(f.stat().st_mtime for f in Path(spec.policy_dir).iterdir())
+        if newest > path.stat().st_mtime:
+            return None
+    except (InputError, OSError, ValueError):  # no policy there, or not one that reads
+        return None
+    same = (isinstance(saved, dict) and saved.get("method") == spec.agent
+            and saved.get("seed") == spec.seed and saved.get("config") == data.get("config"))
+    return data if same else None
+
+
+def _result(path: Path) -> dict[str, Any] | None:
+    try:
+        return results.load_run(path)
+    except InputError:
+        return None
+
+
+def _trained_as(data: dict[str, Any], spec: RunSpec, scenario: envs.Scenario,
+                transfers: dict[str, envs.Scenario]) -> bool:
+    """Was ``data`` made by this run's training? Not if from another spec (other settings, seeds
+    or budget, not ``LOCATION_FIELDS``), of another version of the scenario or of a transfer
+    split's scenario (``transfers``: split -> the scenario it drives), of another version or
+    other defaults of a built-in method, or made on another numeric platform
+    (``envs.numerics``: its kernels round otherwise)."""
     def what(spec_data: dict[str, Any]) -> dict[str, Any]:
         return {k: v for k, v in spec_data.items() if k not in LOCATION_FIELDS}
 
-    transfers = transfers or {}
     return (what(data["spec"]) == what(json.loads(json.dumps(dataclasses.asdict(spec))))
             and data["scenario"]["hash"] == scenario.hash
             and all(data["splits"].get(split, {}).get("scenario_hash") == sc.hash
                     for split, sc in transfers.items())
-            and data.get("evaluation_version", 1) == evaluation.VERSION
             and data["provenance"].get("numerics") == numerics.platform()
             and _same_method(data, spec))
 
@@ -424,11 +474,17 @@ def _run_grid(suite: Suite, specs: list[RunSpec], out: Path, executor: str, work
             if (s.scenario, target) not in moved:
                 moved[s.scenario, target] = suites.transfer_scenario(scenarios[s.scenario],
                                                                      target)
-    todo = [s for s in specs if not finished(
-        result_path(out, s), s, scenarios[s.scenario],
-        {split: moved[(s.scenario, target)] for split, (target, _) in s.transfers.items()})]
+    def transfers_of(s: RunSpec) -> dict[str, envs.Scenario]:
+        return {split: moved[(s.scenario, target)] for split, (target, _) in s.transfers.items()}
+
+    todo = [s for s in specs
+            if not finished(result_path(out, s), s, scenarios[s.scenario], transfers_of(s))]
+    kept = {s.run_id: k for s in todo if (k := kept_training(
+        result_path(out, s), s, scenarios[s.scenario], transfers_of(s))) is not None}
     skipped = len(specs) - len(todo)
-    log(f"{suite.name}: {len(specs)} runs, {skipped} already finished, {len(todo)} to run "
+    remeasure = f", {len(kept)} of them measured again from their kept policies" if kept else ""
+    log(f"{suite.name}: {len(specs)} runs, {skipped} already finished, {len(todo)} to run"
+        f"{remeasure} "
         f"({executor} executor, {workers} worker{'s' if workers != 1 else ''})")
 
     needed = sorted({s.scenario for s in todo})
@@ -447,9 +503,10 @@ def _run_grid(suite: Suite, specs: list[RunSpec], out: Path, executor: str, work
                 raise RuntimeError(f"demos {task['scenario']}: {error}") from error
             log(f"  demos {task['scenario']}: {task['out']}")
 
-    done = 0
+    done = again = 0
     failed: dict[str, str] = {}
-    tasks = [{"spec": dataclasses.asdict(s), "limits": dataclasses.asdict(limits)} for s in todo]
+    tasks = [{"spec": dataclasses.asdict(s), "limits": dataclasses.asdict(limits),
+              **({"kept": kept[s.run_id]} if s.run_id in kept else {})} for s in todo]
     estimates = _Estimates.of(out / "runs") if within is not None else _Estimates()
     left: list[dict] = []
     feed = _feed(tasks, estimates, None if within is None else start + within, left)
@@ -462,7 +519,10 @@ def _run_grid(suite: Suite, specs: list[RunSpec], out: Path, executor: str, work
             log(f"[failed] {spec.run_id}: {failed[spec.run_id]}")
             continue
         results.write_run(result_path(out, spec), result)
-        estimates.finished(result)
+        if "kept" in task:
+            again += 1
+        else:  # a measurement alone says nothing of training's time
+            estimates.finished(result)
         done += 1
         train_metrics = result["splits"]["train"]["metrics"]
         log(f"[{skipped + done}/{len(specs)}] {spec.run_id}: error on own states "
@@ -470,7 +530,8 @@ def _run_grid(suite: Suite, specs: list[RunSpec], out: Path, executor: str, work
             f"{train_metrics['collision_rate']:.3f}, "
             f"{result['resources']['train_seconds'] + result['resources']['eval_seconds']:.0f} s")
         sys.stdout.flush()
-    return {"runs": len(specs), "ran": done, "skipped": skipped, "failed": failed,
+    return {"runs": len(specs), "ran": done, "measured_again": again, "skipped": skipped,
+            "failed": failed,
             "left": [RunSpec.from_dict(t["spec"]).run_id for t in left],
             "pace": estimates.pace if estimates.paces else None,
             "wall_seconds": time.perf_counter() - start,
@@ -525,7 +586,10 @@ class _Estimates:
 
     def seconds(self, task: dict) -> float:
         """The first of the task's keys that a finished run has (0 when none has: with nothing
-        like it finished, a run is started)."""
+        like it finished, a run is started); a run measured again from its kept policy, its
+        earlier evaluation's time."""
+        if "kept" in task:
+            return task["kept"]["resources"].get("eval_seconds", 0.0) * self.pace
         spec = task["spec"]
         for key in _duration_keys(spec["scenario"], spec["method"], spec.get("tier")):
             if key in self.own or key in self.on_record:

@@ -255,6 +255,59 @@ def test_a_run_an_older_evaluation_measured_otherwise_is_not_finished(smoke, tmp
         assert not runner.finished(tmp_path / path.name, spec, envs.load_scenario("ring"))
 
 
+def test_a_run_an_older_evaluation_measured_is_measured_again_from_its_kept_policy(
+        smoke, tmp_path, capsys):
+    """A new evaluation version need not train again what the same training would make again:
+    a run whose policy is still where its training wrote it is measured again from it (figures
+    of this evaluation, training resources and commit kept), while a run whose policy is gone,
+    or newer than its RunResult (a later training cut off before it wrote one), or of another
+    configuration, is trained again."""
+    import os
+
+    out = tmp_path / "out"
+    for sub in ("runs", "demos", "policies"):
+        shutil.copytree(smoke / "out" / sub, out / sub)
+    ids = ("ring__bc__s0", "ring__bc__s1", "ring__dagger__s0", "ring__dagger__s1")
+    before = {}
+    for run in ids:
+        path = out / "runs" / f"{run}.json"
+        data = json.loads(path.read_text())
+        data["evaluation_version"] = 2
+        data["splits"]["train"]["metrics"]["error_on_policy"] = 0.999  # as version 2 measured
+        data["resources"]["train_seconds"] = 1234.5
+        data["provenance"]["git_commit"] = "0" * 40
+        path.write_text(json.dumps(data))
+        before[run] = data
+    shutil.rmtree(out / "policies" / "ring__bc__s1")  # gone
+    later = out / "policies" / "ring__dagger__s0" / "config.json"
+    stamp = (out / "runs" / "ring__dagger__s0.json").stat().st_mtime + 60
+    os.utime(later, (stamp, stamp))  # trained again after its RunResult was written
+    other = out / "policies" / "ring__dagger__s1" / "config.json"
+    saved = json.loads(other.read_text())
+    saved["config"]["epochs"] += 1  # not the configuration its RunResult names
+    other.write_text(json.dumps(saved))
+    os.utime(other, (stamp - 3600, stamp - 3600))
+    weights = (out / "policies" / "ring__bc__s0" / "weights.safetensors").read_bytes()
+
+    capsys.readouterr()
+    assert main(["run", "--suite", "smoke", "--out", str(out), "--no-board", "--json"]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["ran"] == 4 and summary["measured_again"] == 1
+    after = {run: json.loads((out / "runs" / f"{run}.json").read_text()) for run in ids}
+    kept = after["ring__bc__s0"]
+    assert kept["evaluation_version"] == 3 and kept["resources"]["train_seconds"] == 1234.5
+    assert kept["provenance"]["trained_by"]["git_commit"] == "0" * 40
+    fresh = json.loads((smoke / "out" / "runs" / "ring__bc__s0.json").read_text())
+    assert kept["splits"] == {**kept["splits"], **{
+        split: {**fresh["splits"][split], "wall_seconds": kept["splits"][split]["wall_seconds"]}
+        for split in fresh["splits"]}}  # the figures a full run makes
+    assert (out / "policies" / "ring__bc__s0" / "weights.safetensors").read_bytes() == weights
+    for run in ("ring__bc__s1", "ring__dagger__s0", "ring__dagger__s1"):  # trained again
+        assert after[run]["resources"]["train_seconds"] != 1234.5, run
+        assert "trained_by" not in after[run]["provenance"], run
+        assert after[run]["splits"]["train"]["metrics"]["error_on_policy"] != 0.999, run
+
+
 def test_a_run_made_on_another_numeric_platform_is_not_finished(smoke, tmp_path):
     """Kernels chosen for another CPU round otherwise (envs/numerics.py): such a run, or one made
     before the platform was recorded, is made again."""
