@@ -505,8 +505,11 @@ def _run_grid(suite: Suite, specs: list[RunSpec], out: Path, executor: str, work
 
     done = again = 0
     failed: dict[str, str] = {}
+    # the runs measured again from kept policies first: minutes each, and a policy may not
+    # outlive the machine it is on
     tasks = [{"spec": dataclasses.asdict(s), "limits": dataclasses.asdict(limits),
-              **({"kept": kept[s.run_id]} if s.run_id in kept else {})} for s in todo]
+              **({"kept": kept[s.run_id]} if s.run_id in kept else {})}
+             for s in sorted(todo, key=lambda s: s.run_id not in kept)]
     estimates = _Estimates.of(out / "runs") if within is not None else _Estimates()
     left: list[dict] = []
     feed = _feed(tasks, estimates, None if within is None else start + within, left)
