@@ -4,8 +4,8 @@ A backend (``envs/highway``, ``envs/sumo``) owns one simulation and speaks in si
 ids and *commands* (``envs.actions``). This class turns that into the PettingZoo API: controlled
 vehicles become agents ``agent_0, agent_1, ...`` in order of appearance, actions are decoded into
 commands, observations are built from the backend's ``Snapshot`` (``envs.observation``), each
-agent's ``info`` carries its kinematic record, and agents leave on collision, leaving the road,
-arriving, or at the horizon.
+agent's ``info`` carries its kinematic record and which side lanes there are, and agents leave on
+collision, leaving the road, arriving, or at the horizon.
 """
 
 from __future__ import annotations
