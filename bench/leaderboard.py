@@ -123,6 +123,20 @@ def _one_version_per_scenario(runs: list[dict[str, Any]]) -> None:
                 "between them; re-run the older runs", "scenario.hash"))
 
 
+def _one_evaluation(runs: list[dict[str, Any]]) -> None:
+    """A board's figures come from one evaluation: runs measured by two versions of it
+    (``bench.evaluation.VERSION``; 1 when absent) are refused."""
+    first: dict[str, Any] | None = None
+    for r in sorted(runs, key=lambda r: r["_file"]):
+        first = first or r
+        if r.get("evaluation_version", 1) != first.get("evaluation_version", 1):
+            raise LeaderboardError(Problem(
+                f"{r['_file']} was measured by evaluation version "
+                f"{r.get('evaluation_version', 1)}, {first['_file']} by "
+                f"{first.get('evaluation_version', 1)}: their figures are computed otherwise; "
+                "run the older ones again", "evaluation_version"))
+
+
 def _references(runs: list[dict[str, Any]]) -> dict[tuple[str, str], dict[str, dict]]:
     """(scenario, split) → {"expert": mean metrics, "random": mean metrics}."""
     acc: dict[tuple[str, str, str], list[dict[str, float]]] = defaultdict(list)
@@ -950,6 +964,7 @@ def build(suite: str, run_dirs: list[Path], out: Path, *, reps: int = 2000,
         raise LeaderboardError(Problem(f"results from another suite ({', '.join(other)}); "
                                        f"this board is {suite}", "runs"))
     _one_version_per_scenario(runs)
+    _one_evaluation(runs)
     references = score_runs(runs)
     board, shown = _by_tier(runs, reps)
     board["cost"] = _cost(runs)

@@ -308,6 +308,23 @@ def test_a_run_an_older_evaluation_measured_is_measured_again_from_its_kept_poli
         assert after[run]["splits"]["train"]["metrics"]["error_on_policy"] != 0.999, run
 
 
+def test_a_board_of_runs_two_evaluation_versions_measured_is_refused(smoke, tmp_path, capsys):
+    """Figures of two evaluations are not comparable (version 2 counted a lane change toward no
+    lane a mistake): a board mixing them is refused with one line naming the field, and the
+    board directory is not made."""
+    runs = tmp_path / "runs"
+    shutil.copytree(smoke / "out" / "runs", runs)
+    older = json.loads((runs / "ring__bc__s1.json").read_text())
+    older["evaluation_version"] = 2
+    (runs / "ring__bc__s1.json").write_text(json.dumps(older))
+    capsys.readouterr()
+    assert main(["leaderboard", "build", "--suite", "smoke", "--runs", str(runs), "--out",
+                 str(tmp_path / "board")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "evaluation_version" in err[0] and "version 2" in err[0], err
+    assert not (tmp_path / "board").exists()
+
+
 def test_a_run_made_on_another_numeric_platform_is_not_finished(smoke, tmp_path):
     """Kernels chosen for another CPU round otherwise (envs/numerics.py): such a run, or one made
     before the platform was recorded, is made again."""
