@@ -140,6 +140,24 @@ def _padded(learner: dict[str, np.ndarray], expert: dict[str, np.ndarray], faile
     return xy, speed
 
 
+def paired_tracks(pair: PairedRollouts
+                  ) -> list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]]:
+    """Per vehicle in both rollouts: (learner positions (T, 2), learner speeds, expert positions,
+    expert speeds) by age, the learner's padded where it failed (``_padded``): the pairs the
+    compounding family compares."""
+    return _paired(_tracks(pair.learner), _tracks(pair.expert), pair.learner)
+
+
+def _paired(lt: dict, et: dict, learner: Rollouts
+            ) -> list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]]:
+    ends = dict(zip(learner.keys, learner.ends))
+    out = []
+    for k in (k for k in lt if k in et):
+        xy, speed = _padded(lt[k], et[k], ends[k] in FAILURES)
+        out.append((xy, speed, np.stack([et[k]["x"], et[k]["y"]], 1), et[k]["speed"]))
+    return out
+
+
 def _shift_family(learner: Rollouts, expert: Rollouts, predicted: np.ndarray,
                   codec: ActionCodec) -> dict[str, float]:
     """Expert disagreement on the learner's own states vs on held-out expert states: the mistake
@@ -172,13 +190,10 @@ def split_metrics(pair: PairedRollouts, *, horizons: tuple[float, ...] = DEFAULT
 
     # Compounding error: paired trajectories from the same initial state, aligned by age.
     lt, et = _tracks(learner), _tracks(expert)
-    ends = dict(zip(learner.keys, learner.ends))
-    keys = [k for k in lt if k in et]
-    padded = [_padded(lt[k], et[k], ends[k] in FAILURES) for k in keys]
+    tracks = _paired(lt, et, learner)
     steps = [max(int(round(h / dt)) - 1, 0) for h in horizons]
-    pos = metrics.horizon_rmse([p for p, _ in padded],
-                               [np.stack([et[k]["x"], et[k]["y"]], 1) for k in keys], steps)
-    spd = metrics.horizon_rmse([s for _, s in padded], [et[k]["speed"] for k in keys], steps)
+    pos = metrics.horizon_rmse([t[0] for t in tracks], [t[2] for t in tracks], steps)
+    spd = metrics.horizon_rmse([t[1] for t in tracks], [t[3] for t in tracks], steps)
     for h, p, s in zip(horizons, pos, spd):
         m[f"position_rmse_{h:g}s"] = float(p)
         m[f"speed_rmse_{h:g}s"] = float(s)

@@ -571,11 +571,21 @@ def test_validity_probes_reproduce_a_runs_own_figures(smoke):
         assert f"error own {m['error_on_policy']:.3f}" in line
         assert f"error expert's {m['error_expert_states']:.3f}" in line
     assert "| ring | bc | 1 |" in done.stdout and "| ring | dagger | 1 |" in done.stdout
+    done = probe("divergence", str(runs), "ring__bc__s0", "--at", "1,4")
+    assert done.returncode == 0, done.stderr
+    m, line = stored["ring__bc__s0"], done.stdout.splitlines()[0]
+    figures = dict(f.rsplit(" ", 1) for f in line.split(": ", 1)[1].split(", "))
+    assert figures["rmse 1s"] == f"{m['position_rmse_1s']:.3f}"
+    assert figures["beta"] == ("nan" if m["rmse_beta"] is None else f"{m['rmse_beta']:.3f}")
+    # the control slips as often as the run erred, and each slip is a mistake
+    assert abs(float(figures["error control"]) - m["error_on_policy"]) <= max(
+        0.5 * m["error_on_policy"], 0.02), (figures, m["error_on_policy"])
     done = probe("failures", str(runs), "ring__bc__s0", "--edges", "100")
     assert done.returncode == 0, done.stderr
     assert done.stdout.startswith(f"ring__bc__s0: {stored['ring__bc__s0']['vehicles']} vehicles")
     for bad in (["growth", str(runs), "ring__nope__s0"],
-                ["failures", str(runs), "ring__bc__s0", "--edges", "1,x"]):
+                ["failures", str(runs), "ring__bc__s0", "--edges", "1,x"],
+                ["divergence", str(runs), "ring__bc__s0", "--at", "16"]):
         done = probe(*bad)
         assert done.returncode == 2 and len(done.stderr.strip().splitlines()) == 1, done.stderr
         assert "Traceback" not in done.stderr
