@@ -48,10 +48,11 @@ def test_fast_engine_is_bit_identical_to_stock(name, policy):
     assert result["identical"], result["mismatch"]
 
 
-@pytest.mark.parametrize("name", ["roundabout", "intersection"])
+@pytest.mark.parametrize("name", ["intersection"])
 def test_the_target_lane_block_is_identical_on_both_engines(name, tmp_path):
-    """An option off by default is outside the identity runs above: with ``target_lane`` on,
-    the observations (and all else) of the two engines still agree bit for bit."""
+    """An option off by default is outside the identity runs above (``roundabout`` has it on):
+    with ``target_lane`` on, the observations (and all else) of the two engines still agree bit
+    for bit."""
     text = resolve_path(name).read_text()
     file = tmp_path / f"{name}.yaml"
     file.write_text(text.replace("observation:\n", "observation:\n  target_lane: true\n", 1))

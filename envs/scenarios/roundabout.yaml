@@ -1,6 +1,6 @@
 # Two-lane roundabout with four entries; agents enter, circulate and exit.
 name: roundabout
-version: 1
+version: 2  # 2: observes the leader on the lane it drives for (target_lane)
 description: Two-lane roundabout with yielding at entries (highway-env)
 backend: highway
 road:
@@ -22,6 +22,7 @@ observation:
   route: true             # the next turn and the exit: which way the expert is going
   lane_neighbours: true   # leader and follower per lane: IDM's and MOBIL's inputs
   junction: true          # the junction ahead as the yielding and crossing rules see it (scenarios README)
+  target_lane: true       # the leader on the next road's lane, which the expert follows near a road's end
 action:
   mode: accel_lane
   accel_bins: 10
