@@ -1,14 +1,14 @@
 """Closed-loop evaluation of a policy on one scenario split: the paired rollouts every metric
 reads, and the metrics of one run (docs/architecture.md#metrics-and-the-theory-they-stand-on).
 
-For each seeded episode the learner drives with the expert labelling every state it visits, and
-the expert drives from the same initial state with the learner asked what it would do at each of
-its states. Vehicles are paired across the two rollouts by (episode, agent id), and trajectories
-are aligned by age (steps since the vehicle appeared), so a learner trajectory is compared with
-the expert's from the same start. Everything except the action errors is computed from the
-uniform kinematic records, so the numbers mean the same on highway-env and SUMO; the action errors
-are in physical units (``envs.actions`` decodes both sides' actions into m/s² and lane changes or
-radians), so they do too.
+For each seeded episode the learner drives with the expert labelling every state it visits, and the
+expert drives from the same initial state with the learner asked what it would do at each of its
+states. Vehicles are paired across the two rollouts by (episode, the simulator's vehicle id, else
+the agent id), and trajectories are aligned by age (steps since the vehicle appeared), so a learner
+trajectory is compared with the expert's from the same start. Everything except the action errors
+is computed from the uniform kinematic records, so the numbers mean the same on highway-env and
+SUMO; the action errors are in physical units (``envs.actions`` decodes both sides' actions into
+m/s² and lane changes or radians), so they do too.
 
 Failure is absorbing throughout: a learner vehicle that collided or left the road counts a mistake
 at every later age (J(t)) and stands where it failed, at speed 0, for the rest of its paired

@@ -4,7 +4,7 @@
 ``netconvert``; ``grid`` is ``netgenerate --grid`` with every interior junction signalised;
 ``net`` is the user's own ``.net.xml`` (``road.net_file``, checked and hashed by
 ``envs.scenario``), used as it is. The
-result lives in ``$ROADMIMIC_CACHE`` (default ``~/.cache/roadmimic/sumo/``) under
+result lives in ``$ROADMIMIC_CACHE/sumo`` (default ``~/.cache/roadmimic/sumo/``) under
 ``sha256(road config + SUMO version)``; it is built in a temporary directory and renamed into place
 atomically, so parallel test processes never see a half-written network.
 
