@@ -152,8 +152,10 @@ def check_output(target: Path, *, kind: str | None = None, force: bool = False,
         raise OutputError(Problem(f"{target}: exists and is not a directory; refusing to "
                                   "replace it", "out"))
     if not is_kind(target, kind):
-        raise OutputError(Problem(f"{target}: already exists and is not a {kind} directory (no "
-                                  f"{MARKERS[kind][0]} of one); refusing to replace it", "out"))
+        article = "an" if kind[0] in "aeiou" else "a"
+        raise OutputError(Problem(f"{target}: already exists and is not {article} {kind} "
+                                  f"directory (no {MARKERS[kind][0]} of one); refusing to "
+                                  "replace it", "out"))
     if not force:
         raise OutputError(Problem(f"{target}: already exists; {{}} replaces it", "out",
                                   mentions=("force",)))

@@ -234,9 +234,11 @@ def test_the_expert_makes_no_mistakes_against_its_own_commands(name, horizon, sh
 def test_compounding_pairs_each_vehicle_with_itself_where_vehicles_depart_in_another_order():
     """On onramp (SUMO flows) how the controlled cars drive changes when, and whether, later
     ones get onto the road, so the n-th vehicle to appear is not the same car in the learner's
-    and the expert's rollouts. Paired by the simulator's vehicle, each learner track starts where its
-    expert track does, on the ramp or on the main road (paired by order of appearance, ramp
-    cars were measured against main-road ones: 77 m of position error after 1 s)."""
+    and the expert's rollouts. Paired by the simulator's vehicle, each learner track starts on
+    the road part its expert track does, the ramp or the main road, and most at the same point
+    (paired by order of appearance, ramp cars were measured against main-road ones: 77 m of
+    position error after 1 s). The rest SUMO inserted otherwise, in the traffic each rollout
+    made (docs/metrics.md)."""
     from roadmimic import agents, envs
 
     env = envs.make("onramp", split="train", seed=0)
@@ -252,5 +254,8 @@ def test_compounding_pairs_each_vehicle_with_itself_where_vehicles_depart_in_ano
     assert len(both) >= 8
     on_ramp = {k: (learner[k]["y"][0] < -20, expert[k]["y"][0] < -20) for k in both}
     assert any(a for a, _ in on_ramp.values()) and all(a == b for a, b in on_ramp.values())
+    start_gap = [np.hypot(learner[k]["x"][0] - expert[k]["x"][0],
+                          learner[k]["y"][0] - expert[k]["y"][0]) for k in both]
+    assert sum(g < 0.5 for g in start_gap) >= 0.6 * len(both), start_gap
     m, _ = evaluation.split_metrics(pair, horizons=(1, 2))
     assert m["position_rmse_1s"] < 20

@@ -50,9 +50,18 @@ def test_minari_export_round_trips_every_agent_trajectory(ring_demos, tmp_path, 
     marker = json.loads((out / "roadmimic-export.json").read_text())
     assert marker["source"]["scenario"]["hash"] == demos.metadata["scenario"]["hash"]
     # replaced only with --force, and only an export; nothing written outside --out
+    capsys.readouterr()
     assert main(["demos", "export", str(ring_demos), "--out", str(out)]) == 2
+    assert "already exists; --force replaces it" in capsys.readouterr().err
     assert main(["demos", "export", str(ring_demos), "--out", str(out), "--force"]) == 0
     assert main(["demos", "export", str(ring_demos), "--out", str(ring_demos), "--force"]) == 2
+    assert "an input of this command" in capsys.readouterr().err
+    elsewhere = tmp_path / "notes"
+    elsewhere.mkdir()
+    (elsewhere / "keep.txt").write_text("mine")
+    assert main(["demos", "export", str(ring_demos), "--out", str(elsewhere), "--force"]) == 2
+    assert "is not an export directory" in capsys.readouterr().err
+    assert (elsewhere / "keep.txt").read_text() == "mine"
     assert not os.path.exists(os.path.expanduser("~/.minari"))
 
 

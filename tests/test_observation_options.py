@@ -46,11 +46,23 @@ def test_options_off_change_neither_the_hash_nor_the_observation(name, size):
         o: False for o in OBSERVATION_OPTIONS
         if not on.get(o) and scenario.backend in (fields[o].only or (scenario.backend,))})
     assert off.hash == scenario.hash
-    env = envs.make(off, seed=0)
-    try:
-        assert env.observation_space("agent_0").shape == (size,)
-    finally:
-        env.close()
+    seen = []
+    for each in (scenario, off):  # one after the other: libsumo runs one simulation per process
+        env = envs.make(each, seed=0)
+        try:
+            assert env.observation_space("agent_0").shape == (size,)
+            obs, _ = env.reset(seed=3)
+            expert, steps = envs.expert_for(env), [obs]
+            for _ in range(5):
+                obs, *_ = env.step(expert.label())
+                steps.append(obs)
+            seen.append(steps)
+        finally:
+            env.close()
+    for mine, theirs in zip(*seen, strict=True):
+        assert mine.keys() == theirs.keys()
+        for agent in mine:
+            np.testing.assert_array_equal(mine[agent], theirs[agent])
 
 
 @pytest.mark.parametrize("name, options", [

@@ -859,6 +859,7 @@ def test_cli_refuses_bad_arguments(tmp_path, capsys):
                  str(tmp_path / "o")]) == 2
     assert "--methods: 'wizard' is not a method of suite smoke" in capsys.readouterr().err
     assert main(["run", "--suite", "smoke", "--executor", "slurm"]) == 2
+    assert "--executor" in capsys.readouterr().err
     assert main(["run", "--suite", "quick", "--tiers", "1e9", "--out", str(tmp_path / "o")]) == 2
     assert "--tiers: '1e9' is not a tier of suite quick (has: 1e5)" in capsys.readouterr().err
     assert main(["run", "--suite", "quick", "--scenarios", "ring,moon", "--out",

@@ -135,17 +135,26 @@ def test_import_refuses_what_it_cannot_read(round_trip, tmp_path, capsys):
     lonely = tmp_path / "07_tracks.csv"
     shutil.copy(tracks[0], lonely)
     cases = [
-        [str(lonely), "--scenario", str(scenario)],  # no recordingMeta beside it
-        [str(tracks[0]), "--scenario", "ring"],  # not a straight highway-env road
-        [str(tracks[0]), "--scenario", str(scenario), "--split", "nope"],
+        ([str(lonely), "--scenario", str(scenario)], "no NN_recordingMeta.csv beside it"),
+        ([str(tracks[0]), "--scenario", "ring"], "needs a straight highway-env road"),
+        ([str(tracks[0]), "--scenario", str(scenario), "--split", "nope"], "no split 'nope'"),
     ]
-    for args in cases:
+    for args, needle in cases:
         capsys.readouterr()
         assert main(["demos", "import", *args, "--out", str(tmp_path / "out")]) == 2, args
-        assert len(capsys.readouterr().err.strip().splitlines()) == 1
-    # an output that is not a dataset is never replaced
+        lines = capsys.readouterr().err.strip().splitlines()
+        assert len(lines) == 1 and needle in lines[0], (args, lines)
+    # an output is never one of the command's inputs, nor a directory that is not a dataset
     assert main(["demos", "import", str(tracks[0]), "--scenario", str(scenario),
                  "--out", str(root / "highd"), "--force"]) == 2
+    assert "an input of this command" in capsys.readouterr().err
+    elsewhere = tmp_path / "notes"
+    elsewhere.mkdir()
+    (elsewhere / "keep.txt").write_text("mine")
+    assert main(["demos", "import", str(tracks[0]), "--scenario", str(scenario),
+                 "--out", str(elsewhere), "--force"]) == 2
+    assert "is not a dataset directory" in capsys.readouterr().err
+    assert (elsewhere / "keep.txt").read_text() == "mine"
     assert (root / "highd" / "01_tracks.csv").exists()
 
 
