@@ -78,11 +78,12 @@ def test_train_then_evaluate_bc_on_the_ring(ring, tmp_path, capsys):
     # our own strict reader takes it: an undefined figure is null, not NaN (which is not JSON)
     metrics = read_json(result_file)["metrics"]
     assert None in metrics.values()  # this policy makes no mistake for J(t)'s growth to fit
-    # and so does --json on stdout
+    # and so does --json on stdout; an earlier evaluation result is this command's to replace
     capsys.readouterr()
     assert main(["evaluate", str(out), str(path), "--episodes", "2", "--seed", "1000",
-                 "--out", str(tmp_path / "again.json"), "--json"]) == 0
+                 "--out", str(result_file), "--json"]) == 0
     assert parse_json(capsys.readouterr().out, "stdout")["metrics"] == metrics
+    assert read_json(result_file)["metrics"] == metrics
     for key in ("collision_rate", "off_road_rate", "progress", "agreement_on_policy",
                 "agreement_expert_states"):
         assert key in metrics

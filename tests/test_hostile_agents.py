@@ -312,7 +312,10 @@ def test_a_scratch_directory_is_made_while_another_process_drops_the_empty_base(
 def test_a_lock_holder_that_dies_releases_the_lock(tmp_path):
     script = ("import os, sys; from pathlib import Path; from roadmimic.envs import outputs\n"
               "with outputs.lock(Path(sys.argv[1])):\n    os.kill(os.getpid(), 9)\n")
-    subprocess.run([sys.executable, "-c", script, str(tmp_path)], check=False, timeout=120)
+    died = subprocess.run([sys.executable, "-c", script, str(tmp_path)], check=False,
+                          timeout=120, capture_output=True, text=True)
+    assert died.returncode == -9, died.stderr  # killed holding the lock, not failed before it
+    assert (tmp_path / outputs.LOCK_FILE).exists()
     with outputs.lock(tmp_path, "the next one"):
         info = json.loads((tmp_path / outputs.LOCK_FILE).read_text())
     assert info["pid"] == os.getpid() and info["command"] == "the next one"
@@ -323,5 +326,9 @@ AREAS = {"submitted agents": len(AGENT_CASES) + len(BAD_ACTIONS), "locks and swe
 
 
 def test_the_corpus_counts_its_cases():
-    assert all(n > 0 for n in AREAS.values())
+    """Each case is counted once: no two share a name, and each names the message it expects."""
+    for cases in (AGENT_CASES, BAD_ACTIONS):
+        names = [case[0] for case in cases]
+        assert len(set(names)) == len(names), sorted(n for n in names if names.count(n) > 1)
+        assert all(isinstance(case[-1], str) and case[-1] for case in cases)
     print(" ".join(f"{area}: {n}" for area, n in AREAS.items()))

@@ -736,5 +736,13 @@ AREAS = {  # cases per area, the single-case tests counted by hand
 
 
 def test_the_corpus_counts_its_cases():
-    assert all(n > 0 for n in AREAS.values())
+    """Each case is counted once: no two share a name (or, on the command line, arguments), and
+    each names the message it expects."""
+    for cases in (SUITE_CASES, SUBMISSION_CASES, SCENARIO_CASES, DATASET_CASES, RESULT_CASES,
+                  POLICY_CASES):
+        names = [case[0] for case in cases]
+        assert len(set(names)) == len(names), sorted(n for n in names if names.count(n) > 1)
+        assert all(isinstance(case[-1], str) and case[-1] for case in cases)
+    arguments = [tuple(args) for args, _ in CLI_CASES]
+    assert len(set(arguments)) == len(arguments) and all(message for _, message in CLI_CASES)
     print(" ".join(f"{area}: {n}" for area, n in AREAS.items()))
