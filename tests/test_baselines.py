@@ -39,7 +39,7 @@ def test_random_is_seeded_and_makes_less_progress_than_the_expert(short_scenario
     assert "collision" not in expert_ends and progress < expert_progress
 
 
-def test_constant_velocity_holds_speed_and_lane(short_scenario):
+def test_constant_velocity_commands_no_acceleration_and_its_own_lane(short_scenario):
     actions, _, _ = _rollout(short_scenario("ring", 5), "constant_velocity")
     env = envs.make("ring")
     assert actions and all(step for step in actions)

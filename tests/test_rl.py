@@ -226,9 +226,11 @@ def test_the_numpy_actor_samples_the_policy_distribution(space):
         probs = component.probs.detach().numpy()[0]
         freq = np.bincount(column, minlength=len(probs)) / len(column)
         assert np.allclose(freq, probs, atol=0.015)
-    # deterministic acting (torch) and the numpy forward agree on the mode
+    # deterministic acting takes each component's most probable action
     mode = ppo.sample_actions(policy, obs[:1], True)
     assert mode.shape == draws[:1].shape
+    assert mode.reshape(-1).tolist() == [int(np.argmax(c.probs.detach().numpy()[0]))
+                                         for c in parts]
 
 
 def test_max_margin_weights_known_answers():

@@ -6,6 +6,8 @@ tests in separate processes, never two simulations in one.
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 from pettingzoo.test import parallel_api_test
@@ -288,7 +290,11 @@ def test_an_env_nobody_closed_removes_its_working_files_at_exit(tmp_path):
 
     from roadmimic.envs.outputs import SCRATCH_ENV
 
-    script = "from roadmimic import envs\nenv = envs.make('ring')\nenv.reset(seed=0)\n"
-    subprocess.run([sys.executable, "-c", script], check=True, timeout=300,
-                   env={**os.environ, SCRATCH_ENV: str(tmp_path)})
+    script = ("from roadmimic import envs\nenv = envs.make('ring')\nenv.reset(seed=0)\n"
+              "print(env.backend._tmp, len(list(env.backend._tmp.iterdir())))\n")
+    ran = subprocess.run([sys.executable, "-c", script], check=True, timeout=300,
+                         env={**os.environ, SCRATCH_ENV: str(tmp_path)}, capture_output=True,
+                         text=True)
+    where, files = ran.stdout.split()
+    assert tmp_path in Path(where).parents and int(files) > 0  # it did write there
     assert list(tmp_path.iterdir()) == []
