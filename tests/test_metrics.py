@@ -112,12 +112,14 @@ def test_realism_known_answer():
                      config)
     assert scores["speed"] == pytest.approx(math.sqrt(2 / 3 * 1 / 3), rel=1e-12)
     assert scores["meta"] == scores["speed"]
+    # the ceiling scores the expert by its own smoothed histogram: counts [1, 2] -> [2/5, 3/5]
+    ceiling = realism_ceiling({"speed": np.array([0.5, 1.5, 1.5])}, config)
+    assert ceiling["speed"] == pytest.approx((2 / 5 * (3 / 5) ** 2) ** (1 / 3), rel=1e-12)
 
 
 def test_realism_ceiling_and_independent_sample():
     expert = _traffic(seed=0)
     ceiling = realism_ceiling(expert)
-    assert realism(expert, expert) == ceiling
     assert set(ceiling) == {*FEATURES, "meta"}
     assert all(0 < v <= 1 for v in ceiling.values())
     same = realism(_traffic(seed=1), expert)

@@ -120,6 +120,7 @@ def test_route_block_tells_the_turn_each_intersection_agent_then_makes():
         turned = {a: float(np.angle(np.exp(1j * (last[a] - first[a])))) for a in first}
         made = [a for a in first if abs(turned[a]) > 1.0 or abs(announced[a]) < 0.1]
         assert made, "no agent got through the crossing"
+        assert any(abs(turned[a]) > 1.0 for a in made), "no agent turned: the sign is unchecked"
         for a in made:
             expected = 0.0 if abs(turned[a]) < 0.5 else float(np.sign(turned[a]))
             assert announced[a] == pytest.approx(expected, abs=1e-3), (a, turned[a])
@@ -138,11 +139,14 @@ def test_junction_block_says_when_the_expert_stops_for_traffic():
             at = {n: names.index(n) for n in ("yield_conflict", "crossing_conflict",
                                               "path_leader_present")}
             expert = envs.expert_for(env)
-            decided = 0
+            decided, seen = 0, {flag: set() for flag in at}
             for seed in (1, 2):
                 obs, _ = env.reset(seed=seed)
                 while env.agents:
                     actions = expert.label()
+                    for o in obs.values():
+                        for flag, i in at.items():
+                            seen[flag].add(float(o[i]))
                     for agent, rule in expert.rules(list(env.agents)).items():
                         flag = {"yield": "yield_conflict", "crossing": "crossing_conflict",
                                 "in_crossing": "path_leader_present"}.get(rule[0])
@@ -151,6 +155,9 @@ def test_junction_block_says_when_the_expert_stops_for_traffic():
                             decided += 1
                     obs, *_ = env.step(actions)
             assert decided > 0, name
+            # a flag is not stuck: where it was raised, it was also clear elsewhere
+            assert all(values <= {0.0, 1.0} and (1.0 not in values or 0.0 in values)
+                       for values in seen.values()), (name, seen)
         finally:
             env.close()
     env = envs.make(envs.load_scenario("merge", observation={"junction": True}), seed=0)
