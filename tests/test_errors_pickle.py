@@ -8,6 +8,7 @@ import concurrent.futures
 import importlib
 import multiprocessing
 import pickle
+import pkgutil
 
 import pytest
 
@@ -16,7 +17,7 @@ from roadmimic.envs.userinput import InputError, Problem
 MODULES = ("roadmimic.envs.outputs", "roadmimic.envs.scenario", "roadmimic.agents.settings",
            "roadmimic.agents.api", "roadmimic.agents.data.datasets", "roadmimic.bench.cli",
            "roadmimic.bench.leaderboard", "roadmimic.bench.training", "roadmimic.bench.results",
-           "roadmimic.bench.suites", "roadmimic.bench.submissions")
+           "roadmimic.bench.suites", "roadmimic.bench.submissions", "roadmimic.agents.data.tracks")
 ENTRIES = [Problem("expected a number, got 'x'", "timing.sim_step", "my_ring.yaml:12"),
            Problem("already exists; {} replaces it", "", "out/d", ("force",))]
 
@@ -32,7 +33,18 @@ def _error_types() -> list[type]:
 
 
 def test_every_module_with_an_input_error_is_listed():
-    assert len(_error_types()) >= 12  # InputError and every subclass the modules define
+    """Every module of the package imported, each InputError subclass is one MODULES lists (so
+    the pickling test below sees it)."""
+    names = []
+    for top in ("roadmimic.envs", "roadmimic.agents", "roadmimic.bench"):
+        package = importlib.import_module(top)
+        names += [m.name for m in pkgutil.walk_packages(package.__path__, top + ".")]
+    assert len(names) > 50
+    for name in names:
+        importlib.import_module(name)
+    defined = {c.__module__ for c in _subclasses(InputError)}
+    assert defined <= set(MODULES), sorted(defined - set(MODULES))
+    assert len(_error_types()) >= 13  # InputError and the 12 subclasses there are
 
 
 @pytest.mark.parametrize("cls", _error_types(), ids=lambda c: c.__name__)

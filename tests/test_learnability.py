@@ -30,6 +30,8 @@ def test_learnability_report_on_a_short_ring(short_scenario, capsys):
         assert 0 <= r["exact"] <= r["accel_exact"] <= 1 and r["accel_error"] >= 0
         # within tolerance is never stricter than exact agreement of the bins
         assert r["within_tolerance"] >= r["exact"]
+        # both learn, even from one episode: a random command is within tolerance ~4% of the time
+        assert r["within_tolerance"] > 0.5, r
     # the ring's expert is a car-follower a learner can copy from its observation
     assert report["ceiling"]["within_tolerance"] > 0.9
     # SUMO can say which rule made each held-out command
