@@ -54,7 +54,8 @@ def test_perf_sample_reports_each_worker_count(short_scenario, capsys):
     rows = json.loads(capsys.readouterr().out)
     assert [r["workers"] for r in rows] == [1, 2]
     assert rows[0]["transitions"] == rows[1]["transitions"] > 0
-    assert all(r["agent_steps_per_s"] > 0 for r in rows)
+    assert all(r["agent_steps_per_s"] == pytest.approx(r["transitions"] / r["seconds"])
+               for r in rows)
 
 
 def test_perf_train_reports_sampling_against_training(short_scenario, capsys):

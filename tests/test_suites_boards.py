@@ -892,7 +892,8 @@ def test_perf_grid_reports_wall_time_per_worker_count(capsys):
     rows = json.loads(capsys.readouterr().out)
     assert [r["workers"] for r in rows] == [1, 2]
     assert all(r["runs"] == 2 and r["seconds"] > 0 for r in rows)
-    assert rows[0]["speedup"] == 1.0 and rows[1]["speedup"] > 0
+    assert rows[0]["speedup"] == 1.0
+    assert rows[1]["speedup"] == pytest.approx(rows[0]["seconds"] / rows[1]["seconds"])
 
 
 def test_board_files_are_the_same_whatever_the_hash_seed(smoke, tmp_path):
