@@ -103,7 +103,9 @@ def _given_as(field: str) -> Iterator[None]:
 
 class _Parser(argparse.ArgumentParser):
     def error(self, message: str) -> None:  # one line, exit 2 (argparse prints usage too)
-        raise UsageError(f"{self.prog}: {message}")
+        # main prints "roadmimic: error: ": a subcommand's parser names only the subcommand
+        command = self.prog.removeprefix("roadmimic").strip()
+        raise UsageError(f"{command}: {message}" if command else message)
 
 
 def _whole(name: str, lo: int, hi: int) -> Callable[[str], int]:

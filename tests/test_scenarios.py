@@ -188,7 +188,10 @@ def test_cli_show_prints_only_the_fields_its_road_reads(name, shown, hidden, cap
     (["demos", "generate", "ring", "--episodes", "0", "--seed", "1", "--out", "x"], "--episodes"),
     (["demos", "generate", "ring", "--episodes", "2", "--seed", "-1", "--out", "x"], "--seed"),
     (["scenarios", "preview", "ring", "--out", "x.png"], ".gif"),
-    (["frobnicate"], "invalid choice"),
+    (["frobnicate"], "roadmimic: error: argument command: invalid choice"),
+    (["scenarios", "list", "--colour"], "roadmimic: error: unrecognized arguments: --colour"),
+    (["scenarios", "show", "ring", "--split"],
+     "roadmimic: error: scenarios show: argument --split: expected one argument"),
 ])
 def test_cli_bad_arguments_exit_2_without_traceback(argv, needle, capsys):
     assert main(argv) == 2
