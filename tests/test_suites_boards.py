@@ -580,6 +580,7 @@ def test_validity_probes_reproduce_a_runs_own_figures(smoke):
     # the control slips as often as the run erred, and each slip is a mistake
     assert abs(float(figures["error control"]) - m["error_on_policy"]) <= max(
         0.5 * m["error_on_policy"], 0.02), (figures, m["error_on_policy"])
+    assert figures["started apart"] == "0"  # the ring's cars are all placed before the start
     done = probe("failures", str(runs), "ring__bc__s0", "--edges", "100")
     assert done.returncode == 0, done.stderr
     assert done.stdout.startswith(f"ring__bc__s0: {stored['ring__bc__s0']['vehicles']} vehicles")
