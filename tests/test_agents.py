@@ -106,10 +106,13 @@ def test_budgets_stop_methods():
     # ... and methods stop within it.
     dagger = make_agent("dagger", seed=0, **{**TINY["dagger"], "rounds": 10})
     dagger.train(cartpole_task(budget=Budget(expert_queries=300)))
-    assert dagger.usage.expert_queries <= 300
+    # (a budget is charged before it is spent, so usage never passes it: these say the method
+    # spent it and then stopped, not that it stopped at once)
+    assert dagger.usage.expert_queries == 300 and len(dagger.extra["round_agreement"]) < 10
     gail = make_agent("gail", seed=0, **TINY_RL)
     gail.train(cartpole_task(budget=Budget(env_steps=700)))
-    assert 0 < gail.usage.env_steps <= 700
+    # rounds of 256 env steps: two fit in 700, a third would not
+    assert gail.usage.env_steps == 512 and len(gail.curve) == 2
     bc = make_agent("bc", seed=0, **TINY["bc"]).train(cartpole_task(budget=Budget(
         demo_transitions=120)))
     assert bc.usage.demo_transitions == 120

@@ -60,14 +60,28 @@ def test_parallel_seed(name):
 
 @pytest.mark.parametrize("name", SCENARIOS)
 def test_same_seed_same_episode_bit_for_bit(name):
-    runs = [rollout(envs.make(name, **SHORT[name]), 7, expert_policy) for _ in range(2)]
-    assert len(runs[0]) == len(runs[1])
-    for (a1, _, i1, t1), (a2, _, i2, t2) in zip(*runs):
-        assert a1.keys() == a2.keys() and all(np.array_equal(a1[k], a2[k]) for k in a1)
-        assert t1 == t2
-        assert all(i1[a]["record"] == i2[a]["record"] for a in i1)
-    other = rollout(envs.make(name, **SHORT[name]), 8, expert_policy)
-    assert other[0][2]["agent_0"]["record"] != runs[0][0][2]["agent_0"]["record"]
+    def episode(seed):
+        env = envs.make(name, **SHORT[name])
+        expert = envs.expert_for(env)
+        obs, _ = env.reset(seed=seed)
+        steps = [(None, obs, None, None, None)]
+        while env.agents:
+            actions = expert.label()
+            obs, rewards, terms, truncs, infos = env.step(actions)
+            steps.append((actions, obs, rewards, (terms, truncs),
+                          {a: i["record"] for a, i in infos.items()}))
+        return steps
+
+    runs = [episode(7) for _ in range(2)]
+    assert len(runs[0]) == len(runs[1]) > 1
+    for one, two in zip(*runs):
+        for x, y in zip(one, two):  # actions, observations, rewards, ends, records
+            if isinstance(x, dict) and x and isinstance(next(iter(x.values())), np.ndarray):
+                assert x.keys() == y.keys() and all(np.array_equal(x[k], y[k]) for k in x)
+            else:
+                assert x == y
+    other = episode(8)
+    assert other[1][4]["agent_0"] != runs[0][1][4]["agent_0"]
 
 
 # --- observations, records, frames ------------------------------------------------------------

@@ -72,9 +72,13 @@ def test_the_layers_point_down():
 def test_own_code_is_imported_only_as_roadmimic(folder):
     bare = []
     for path in sorted((ROOT / folder).rglob("*.py")):
-        for line, module in _imports(ast.parse(path.read_text())):
+        tree = ast.parse(path.read_text())
+        for line, module in _imports(tree):
             if module.split(".")[0] in ("envs", "agents", "bench"):
                 bare.append(f"{path.relative_to(ROOT)}:{line} imports {module}")
+        # a relative import would pass the layer check unseen (_imports reads absolute ones)
+        bare += [f"{path.relative_to(ROOT)}:{node.lineno} imports relatively"
+                 for node in ast.walk(tree) if isinstance(node, ast.ImportFrom) and node.level]
     assert not bare, "\n".join(bare)
 
 

@@ -112,7 +112,7 @@ def test_bad_field_is_named_with_file_and_line(tmp_path, name, transform, path, 
     message = str(info.value)
     line = next(p for p in info.value.problems if f": {path}: " in p)
     assert line.startswith(f"{file}:"), line
-    assert text in message, message
+    assert text in line, message
     assert line.split(":")[1].isdigit(), f"no line number in {line!r}"
 
 

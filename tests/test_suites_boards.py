@@ -810,7 +810,7 @@ def test_sample_efficiency_says_which_methods_did_not_spend_the_smaller_budget()
     assert "gail 50,000" in note and "DAgger" not in note
 
 
-def test_tiers_run_env_methods_per_tier_and_rank_within_each(tmp_path):
+def test_tiers_run_env_methods_per_tier_and_rank_within_each(tmp_path, capsys):
     """DAgger (it uses the env) runs at each tier, BC and the baselines once; the board ranks
     each tier with the untiered runs counted in it, and shows DAgger's sample efficiency."""
     text = (Path(__file__).parent.parent / "bench" / "suites" / "smoke.yaml").read_text()
@@ -847,8 +847,12 @@ def test_tiers_run_env_methods_per_tier_and_rank_within_each(tmp_path):
             assert len(re.findall(r"(?<!\\)\|", head)) == rule.count("|"), head
     # resuming a tiered grid reruns nothing; --tiers picks tiers (the untiered always run)
     # (--no-board: without it the board of suite "smoke" would go to ./leaderboards/smoke)
+    made = {p: p.stat().st_mtime_ns for p in (tmp_path / "out" / "runs").glob("*.json")}
+    capsys.readouterr()
     assert main(["run", "--suite", str(suite), "--out", str(tmp_path / "out"),
                  "--no-board"]) == 0
+    assert f"0 runs done, {len(made)} skipped" in capsys.readouterr().out
+    assert {p: p.stat().st_mtime_ns for p in made} == made
     assert main(["run", "--suite", str(suite), "--tiers", "t300", "--out", str(tmp_path / "o2"),
                  "--no-board"]) == 0
     assert not list((tmp_path / "o2" / "runs").glob("*__t1k__*"))
