@@ -120,22 +120,40 @@ def test_budgets_stop_methods():
 
 def test_gaifo_never_uses_expert_actions():
     def train(scramble: bool):
-        task = cartpole_task(seed=2)
+        task = cartpole_task(seed=2, budget=Budget(env_steps=1024))
         if scramble:
             demos = task.demonstrations()
             task = task.with_demonstrations(dataclasses.replace(demos, actions=1 - demos.actions))
         return make_agent("gaifo", seed=0, **TINY_RL).train(task)
 
     a, b = train(False), train(True)
-    for key, value in a.discriminator.state_dict().items():
-        assert torch.equal(value, b.discriminator.state_dict()[key])
+    assert len(a.curve) >= 2  # more than one round: the policy trained on the learned reward
+    for name, module in a.modules().items():  # the policy's too, not only the discriminator's
+        theirs = b.modules()[name].state_dict()
+        for key, value in module.state_dict().items():
+            assert torch.equal(value, theirs[key]), (name, key)
 
 
-def test_learned_rewards_are_queryable_and_saved(tmp_path):
+@pytest.mark.parametrize("method", ["airl", "gail", "gaifo"])
+def test_learned_rewards_are_queryable_and_saved(method, tmp_path):
+    """The adversarial methods' rewards: higher on the expert's transitions than on states far
+    from them (a label or sign flipped in the discriminator reverses that), and the same after
+    the policy directory is loaded again."""
+    demos = cartpole_task().demonstrations()
+    agent = make_agent(method, seed=0, **TINY_RL).train(cartpole_task())
+    r = agent.reward(demos.obs, demos.actions, demos.next_obs)
+    assert r.shape == (len(demos.obs),) and np.isfinite(r).all()
+    rng = np.random.default_rng(0)
+    far = rng.uniform(-2, 2, demos.obs.shape).astype(np.float32)  # the expert stays upright
+    far_next = rng.uniform(-2, 2, demos.obs.shape).astype(np.float32)
+    assert r.mean() > agent.reward(far, demos.actions, far_next).mean()
+    agent.save(tmp_path / method)
+    again = load_agent(tmp_path / method)
+    assert np.array_equal(again.reward(demos.obs, demos.actions, demos.next_obs), r)
+
+
+def test_apprenticeship_reward_weights_are_saved(tmp_path):
     obs = np.zeros((3, 4), np.float32)
-    airl = make_agent("airl", seed=0, **TINY_RL).train(cartpole_task())
-    r = airl.reward(obs, np.array([0, 1, 0]), obs)
-    assert r.shape == (3,) and np.isfinite(r).all()
     appr = make_agent("apprenticeship", seed=0, **TINY_RL).train(cartpole_task())
     appr.save(tmp_path / "appr")
     again = load_agent(tmp_path / "appr")

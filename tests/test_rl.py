@@ -244,6 +244,22 @@ def test_max_margin_weights_known_answers():
     assert np.allclose(w, 0.0, atol=1e-6)
 
 
+def test_maxent_weight_step_known_answer():
+    """One ascent step on the log-likelihood: w + lr (mu_E - mu - l2 w) / ||mu_E||, margin
+    ||mu_E - mu||; its sign moves w toward the expert's features."""
+    import types
+
+    from roadmimic.agents import make_agent
+
+    agent = make_agent("maxent", seed=0, reward_learning_rate=0.5, reward_l2=0.1)
+    agent.mu_expert = np.array([3.0, 4.0])  # ||mu_E|| = 5
+    agent.linear = types.SimpleNamespace(w=torch.tensor([1.0, -1.0]))
+    w, margin = agent.choose_weights(np.array([1.0, 1.0]))
+    # gradient (3 - 1 - 0.1, 4 - 1 + 0.1) = (1.9, 3.1)
+    assert np.allclose(w, [1.0 + 0.5 * 1.9 / 5, -1.0 + 0.5 * 3.1 / 5])
+    assert margin == pytest.approx(13 ** 0.5)
+
+
 def test_a_crash_enters_the_absorbing_state_until_the_horizon():
     """Feature matching: a vehicle that crashes at age T spends ages T+1..H-1 in the absorbing
     state, in its feature expectations and in PPO's terminal value."""
