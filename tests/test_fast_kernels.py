@@ -4,11 +4,13 @@ back to. ``test_fast_engine`` checks whole trajectories."""
 
 from __future__ import annotations
 
+import contextlib
 import struct
 
 import numpy as np
 import pytest
 from highway_env.road.regulation import RegulatedRoad
+from highway_env.road.road import RoadNetwork
 from highway_env.vehicle.behavior import IDMVehicle
 from highway_env.vehicle.controller import ControlledVehicle
 
@@ -16,6 +18,7 @@ from roadmimic import envs
 from roadmimic.bench.perf import identity
 from roadmimic.envs.highway import kernels as K
 from roadmimic.envs.highway import traffic as traffic_module
+from roadmimic.envs.highway.fast import FastRoad
 from roadmimic.envs.highway.scenes import JoinedLanesRoad, PriorityRoad
 
 SCENARIOS = ("highway", "merge", "roundabout", "intersection")
@@ -51,51 +54,72 @@ def test_lane_coordinates_and_closest_lanes(name):
             for k, lane in enumerate(traffic.lane_objects):
                 s, r = lane.local_coordinates(v.position)
                 assert (_bits(traffic.cs[i, k]), _bits(traffic.cl[i, k])) == (_bits(s), _bits(r))
-            assert v.lane_index == network.get_closest_lane_index(v.position, v.heading)
+            # the stock search, not the network's own (which runs on the kernels' lane table)
+            assert v.lane_index == RoadNetwork.get_closest_lane_index(network, v.position,
+                                                                      v.heading)
+
+
+@contextlib.contextmanager
+def _stock(monkeypatch, road):
+    """highway-env's own code in the block: the kernels' arrays look stale to every vehicle
+    (``FastRoad.fresh_traffic``), and no value memoised from them is read."""
+    with monkeypatch.context() as patch:
+        patch.setattr(FastRoad, "fresh_traffic", lambda self: None)
+        for v in road.vehicles:
+            v._memo.clear()
+        yield
+    for v in road.vehicles:
+        v._memo.clear()
 
 
 @pytest.mark.parametrize("name", SCENARIOS)
-def test_neighbours_and_idm_accelerations(name):
+def test_neighbours_and_idm_accelerations(name, monkeypatch):
     for env, traffic in _states(name):
         road = env.backend.road
         powers = traffic.idm_powers()
         vehicles = traffic.vehicles
         for i, v in enumerate(vehicles):
             lanes = {v.lane_index, v.target_lane_index, *road.network.side_lanes(v.lane_index)}
-            for lane_index in lanes:
-                expected = JoinedLanesRoad.neighbour_vehicles(road, v, lane_index)
+            with _stock(monkeypatch, road):
+                neighbours = {lane: JoinedLanesRoad.neighbour_vehicles(road, v, lane)
+                              for lane in lanes}
+                front, rear = neighbours[v.lane_index]
+                pairs = [(ego, other) for ego, other in ((v, front), (rear, v), (v, None))
+                         if ego is not None]
+                accelerations = [IDMVehicle.acceleration(v, ego, other) for ego, other in pairs]
+                sides = (road.network.side_lanes(v.lane_index)
+                         if v.lane_index == v.target_lane_index else [])  # as MOBIL calls it
+                changes = {lane: bool(IDMVehicle.mobil(v, lane)) for lane in sides}
+            for lane_index, expected in neighbours.items():
                 assert traffic.neighbours(v, lane_index) == expected
-            front, rear = JoinedLanesRoad.neighbour_vehicles(road, v, v.lane_index)
             rows = traffic.rows
-            for ego, other in ((v, front), (rear, v), (v, None)):
-                if ego is None:
-                    continue
-                expected = IDMVehicle.acceleration(v, ego, other)
+            for (ego, other), expected in zip(pairs, accelerations):
                 got = K.acceleration(traffic.lanes, traffic.cars, traffic.cs, powers, i,
                                      rows[id(ego)], rows[id(other)] if other is not None else -1)
                 assert _bits(got) == _bits(expected)
-            if v.lane_index == v.target_lane_index:  # IDMVehicle.mobil as MOBIL calls it
-                for lane_index in road.network.side_lanes(v.lane_index):
-                    got = K.mobil(traffic.lanes, traffic.cars, traffic.cs, traffic.cl,
-                                  traffic.links, powers, i, traffic.row[lane_index])
-                    assert got == bool(IDMVehicle.mobil(v, lane_index))
+            for lane_index, expected in changes.items():
+                got = K.mobil(traffic.lanes, traffic.cars, traffic.cs, traffic.cl,
+                              traffic.links, powers, i, traffic.row[lane_index])
+                assert got == expected
 
 
 @pytest.mark.parametrize("name", ["roundabout", "intersection"])
-def test_conflict_predictions(name):
-    for _, traffic in _states(name):
+def test_conflict_predictions(name, monkeypatch):
+    for env, traffic in _states(name):
         conflicts = traffic.conflicts(PriorityRoad.CONFLICT_HORIZON, 0.25)
         times = np.arange(0.25, PriorityRoad.CONFLICT_HORIZON, 0.25)
         vehicles = traffic.vehicles
         for i, v in enumerate(vehicles):
-            positions, headings = ControlledVehicle.predict_trajectory_constant_speed(v, times)
+            with _stock(monkeypatch, env.backend.road):
+                positions, headings = ControlledVehicle.predict_trajectory_constant_speed(v,
+                                                                                         times)
+                possible = [bool(RegulatedRoad.is_conflict_possible(
+                    v, other, PriorityRoad.CONFLICT_HORIZON)) for other in vehicles[i + 1:]]
             assert np.array(positions)[:, 0].tobytes() == conflicts.px[i].tobytes()
             assert np.array(positions)[:, 1].tobytes() == conflicts.py[i].tobytes()
             assert np.array(headings, dtype=float).tobytes() == conflicts.ph[i].tobytes()
-            for other in vehicles[i + 1:]:
-                expected = RegulatedRoad.is_conflict_possible(v, other,
-                                                              PriorityRoad.CONFLICT_HORIZON)
-                assert bool(conflicts.possible(v, other)) == bool(expected)
+            for other, expected in zip(vehicles[i + 1:], possible):
+                assert bool(conflicts.possible(v, other)) == expected
 
 
 @pytest.mark.parametrize("name", ["highway", "roundabout", "intersection"])
