@@ -262,3 +262,18 @@ def test_accel_lane_scenarios_share_spaces_across_simulators(sensors):
     first = next(iter(spaces.values()))
     for name, value in spaces.items():
         assert value[0] == first[0] and value[1] == first[1] and value[2] == first[2], name
+    # and the envs of both simulators say so themselves (one at a time: one libsumo per process)
+    from roadmimic.envs.scenario import SCHEMA
+
+    fields = SCHEMA["observation"].schema
+    for name in ("highway", "ring"):
+        backend = envs.load_scenario(name).backend
+        options = {o: sensors.get(o, False) for o in OBSERVATION_OPTIONS  # the backend's own
+                   if backend in (fields[o].only or (backend,))}
+        env = envs.make(envs.load_scenario(name, observation=options))
+        try:
+            assert env.observation_space("agent_0") == first[0], name
+            assert env.action_space("agent_0") == first[1], name
+            assert env.observer.feature_names() == first[2], name
+        finally:
+            env.close()

@@ -20,6 +20,7 @@ import pytest
 from roadmimic.bench import leaderboard, runner
 from roadmimic.bench.cli import main
 from roadmimic.bench.suites import SuiteError, load_suite
+from roadmimic.envs import seeding
 
 CHROMIUM = "/usr/bin/chromium"
 SMOKE = load_suite("smoke")
@@ -715,6 +716,12 @@ def test_packaged_suites_load_with_disjoint_seeds(name):
     assert {"expert", "random"} <= set(suite.methods)
     seeds = {suite.eval_seed_for(sc.name, split) for sc in suite.scenarios for split in sc.splits}
     assert len(seeds) == sum(len(sc.splits) for sc in suite.scenarios)  # one per scenario/split
+    demo = set(seeding.dataset_episode_seeds(suite.demo_seed, suite.demo_episodes))
+    for sc in suite.scenarios:
+        for scenario, split in [(sc.name, split) for split in sc.splits] + list(sc.transfers):
+            episodes = seeding.rollout_episode_seeds(suite.eval_seed_for(scenario, split),
+                                                     suite.eval_episodes)
+            assert not demo & set(episodes), (scenario, split)
 
 
 def test_a_policy_keeps_its_sensors_on_the_transfer_target():

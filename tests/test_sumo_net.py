@@ -127,7 +127,7 @@ def test_datasets_of_an_own_network_work_from_anywhere(own, tmp_path, monkeypatc
     capsys.readouterr()
     assert main(["demos", "check", str(out)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and "scenario" in err[0]
+    assert len(err) == 1 and "my.net.xml" in err[0], err
 
 
 @pytest.mark.parametrize("edit, field", [
