@@ -161,7 +161,12 @@ def test_ended_agents_carry_their_last_record_and_reason():
     ended = ends(steps)
     assert "arrived" in ended.values()
     last = {a: infos[a] for _, _, infos, terms in steps for a in infos if terms.get(a)}
-    assert set(last) == set(ended)
+    # a vehicle that ended reports nothing after; the others drove to the horizon
+    seen = {a for _, _, infos, _ in steps for a in infos}
+    assert seen - set(last) <= set(steps[-1][2])
+    ended_at = {a: k for k, (_, _, _, terms) in enumerate(steps) for a in terms if terms[a]}
+    assert all(a not in infos for k, (_, _, infos, _) in enumerate(steps)
+               for a in ended_at if k > ended_at[a])
     for info in last.values():
         assert info["end"] == "arrived"
         assert info["record"]["x"] > 370.0  # MergeEnv: the access ramp has been passed
