@@ -263,12 +263,25 @@ def test_maxent_weight_step_known_answer():
 def test_a_crash_enters_the_absorbing_state_until_the_horizon():
     """Feature matching: a vehicle that crashes at age T spends ages T+1..H-1 in the absorbing
     state, in its feature expectations and in PPO's terminal value."""
-    from roadmimic.agents.feature_matching import absorbing_weight
+    from roadmimic.agents import make_agent
+    from roadmimic.agents.feature_matching import LinearReward, absorbing_weight
 
     g = 0.9
     assert absorbing_weight(2, 5, g) == pytest.approx(g**2 + g**3 + g**4)
     assert absorbing_weight(7, 5, g) == 0.0
     assert np.allclose(absorbing_weight(np.array([0, 4]), 5, 1.0), [5, 1])
+    # A (3 steps, truncated) and B (crashed at age 1), horizon 5: phi = [1, u, u^2, absorbing]
+    agent = make_agent("maxent", seed=0, gamma=g)
+    agent.linear, agent.horizon = LinearReward(1), 5
+    agent._partial, agent._finished = {}, []
+    roll = _two_vehicles()
+    agent._accumulate(roll)
+    b, a = agent._finished  # in the order they ended: B at row 3, A at row 4
+    assert np.allclose(a, [1 + g + g**2, 0, 0, 0])  # a time limit is not the absorbing state
+    assert np.allclose(b, [1 + g, 0, 0, g**2 + g**3 + g**4])  # ages 2..4 absorbed
+    # PPO's value after B's crash: the absorbing reward for ages 2..4, discounted from age 2
+    agent.linear.w[-1] = 2.0
+    assert agent.terminal_value(roll)[3] == pytest.approx(2.0 * (1 + g + g**2))
 
 
 def test_overlapped_training_is_deterministic_within_budget_and_weighs_stale_rows(
