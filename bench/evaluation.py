@@ -140,6 +140,12 @@ def _padded(learner: dict[str, np.ndarray], expert: dict[str, np.ndarray], faile
     return xy, speed
 
 
+def age_at(horizon: float, policy_step: float) -> int:
+    """The age index (steps since a vehicle appeared, its first record 0) ``horizon`` seconds
+    after it appeared."""
+    return max(int(round(horizon / policy_step)) - 1, 0)
+
+
 def paired_tracks(pair: PairedRollouts
                   ) -> list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]]:
     """Per vehicle in both rollouts: (learner positions (T, 2), learner speeds, expert positions,
@@ -191,7 +197,7 @@ def split_metrics(pair: PairedRollouts, *, horizons: tuple[float, ...] = DEFAULT
     # Compounding error: paired trajectories from the same initial state, aligned by age.
     lt, et = _tracks(learner), _tracks(expert)
     tracks = _paired(lt, et, learner)
-    steps = [max(int(round(h / dt)) - 1, 0) for h in horizons]
+    steps = [age_at(h, dt) for h in horizons]
     pos = metrics.horizon_rmse([t[0] for t in tracks], [t[2] for t in tracks], steps)
     spd = metrics.horizon_rmse([t[1] for t in tracks], [t[3] for t in tracks], steps)
     for h, p, s in zip(horizons, pos, spd):
