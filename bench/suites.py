@@ -12,7 +12,7 @@ Budget tiers: a score means something only at a stated budget, so a suite may li
 (``Tier``: a name, env agent-steps and expert queries, smallest first). A method that uses the env
 (``uses_tiers``: DAgger and the RL-based methods) is run once per tier with that tier's env steps
 and expert queries (``Suite.budget_at``); a method that does not (the baselines, BC) is run once
-and counted in every tier. The board ranks within a tier, never across (``bench.leaderboard``).
+and counted in every tier. The board ranks within a tier, never across (``bench.scores.by_tier``).
 
 Transfer (cross-simulator) shift: a scenario entry may name ``transfer`` targets, other scenarios
 (``name`` or ``name/split``, default split ``train``) with the same observation and action spaces
@@ -53,7 +53,7 @@ from roadmimic.envs.userinput import (
 )
 
 SUITES_DIR = Path(__file__).with_name("suites")
-# The normalisation references every board needs (bench/leaderboard.py): expert = 1, random = 0.
+# The normalisation references every board needs (bench/scores.py): expert = 1, random = 0.
 REFERENCE_METHODS = ("expert", "random")
 MAX_SEEDS = 100
 MAX_EPISODES = 10_000

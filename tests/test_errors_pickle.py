@@ -16,7 +16,7 @@ from roadmimic.envs.userinput import InputError, Problem
 
 MODULES = ("roadmimic.envs.outputs", "roadmimic.envs.scenario", "roadmimic.agents.settings",
            "roadmimic.agents.api", "roadmimic.agents.data.datasets", "roadmimic.bench.cli",
-           "roadmimic.bench.leaderboard", "roadmimic.bench.training", "roadmimic.bench.results",
+           "roadmimic.bench.scores", "roadmimic.bench.training", "roadmimic.bench.results",
            "roadmimic.bench.suites", "roadmimic.bench.submissions", "roadmimic.agents.data.tracks")
 ENTRIES = [Problem("expected a number, got 'x'", "timing.sim_step", "my_ring.yaml:12"),
            Problem("already exists; {} replaces it", "", "out/d", ("force",))]

@@ -2,7 +2,7 @@
 
 Marked ``learning`` (several minutes each): ``scripts/test -m learning``. The thresholds are the
 RL issue's targets, judged on the train split's evaluation seeds with the board's normalisation
-(expert = 1, random = 0, ``bench.leaderboard``).
+(expert = 1, random = 0, ``bench.scores``).
 """
 
 from __future__ import annotations
@@ -12,7 +12,7 @@ import pytest
 from roadmimic import agents, envs
 from roadmimic.agents.data import datasets
 from roadmimic.agents.tasks import scenario_task
-from roadmimic.bench import evaluation, leaderboard
+from roadmimic.bench import evaluation, scores
 
 pytestmark = pytest.mark.learning
 
@@ -40,15 +40,15 @@ def _train(method, ring, **settings):
     agent = agents.make_agent(method, seed=0, **settings).train(task)
     assert agent.usage.env_steps <= STEPS
     metrics = _evaluate(agent, ring["scenario"])
-    return metrics, leaderboard._family_scores(metrics, ring["refs"])
+    return metrics, scores._family_scores(metrics, ring["refs"])
 
 
 @pytest.mark.parametrize("method", ["gail", "airl", "gaifo"])
 def test_adversarial_methods_drive_the_ring_like_the_expert(method, ring):
-    metrics, scores = _train(method, ring)
+    metrics, family = _train(method, ring)
     assert metrics["collision_rate"] <= 0.05
     assert metrics["progress"] >= 0.9
-    assert scores["realism"] >= 0.8
+    assert family["realism"] >= 0.8
 
 
 @pytest.mark.parametrize("method", ["apprenticeship", "maxent"])

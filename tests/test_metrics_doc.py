@@ -8,8 +8,8 @@ from pathlib import Path
 
 from roadmimic.agents.baselines import BASELINE_AGENTS
 from roadmimic.bench.evaluation import DEFAULT_HORIZONS, evaluate_policy
-from roadmimic.bench.leaderboard import FAMILIES, family_metrics
 from roadmimic.bench.metrics import FEATURES
+from roadmimic.bench.scores import FAMILIES, family_metrics
 from roadmimic.envs import load_scenario
 
 DOC = Path(__file__).resolve().parent.parent / "docs" / "metrics.md"

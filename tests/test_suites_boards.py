@@ -17,7 +17,7 @@ from pathlib import Path
 
 import pytest
 
-from roadmimic.bench import leaderboard, runner
+from roadmimic.bench import leaderboard, pages, runner, scores
 from roadmimic.bench.cli import main
 from roadmimic.bench.suites import SuiteError, load_suite
 from roadmimic.envs import seeding
@@ -800,20 +800,20 @@ def test_sample_efficiency_says_which_methods_did_not_spend_the_smaller_budget()
     board = {"tiers": {"1e5": {"env_steps": 100_000}, "1e6": {"env_steps": 1_000_000}},
              "sample_efficiency": {"dagger": [point("1e5", 14_590.0), point("1e6", 14_590.0)],
                                    "gail": [point("1e5", 98_343.0), point("1e6", 998_254.0)]}}
-    note = leaderboard._unspent(board)
+    note = pages._unspent(board)
     assert "dagger 14,590" in note and "gail" not in note and "100,000" in note
     assert "DAgger's rounds" in note
     board["sample_efficiency"]["dagger"][1].update(env_steps_used=150_000.0,
                                                    env_steps_most=150_000.0)
-    assert leaderboard._unspent(board) == ""
+    assert pages._unspent(board) == ""
     # a mean within the smaller budget is not enough: the standard board's DAgger used 85,711
     # on average at 1e6, but its highway, merge and onramp runs up to 166,500: those differ
     board["sample_efficiency"]["dagger"][1].update(env_steps_used=85_711.0,
                                                    env_steps_most=166_500.0)
-    assert leaderboard._unspent(board) == ""
+    assert pages._unspent(board) == ""
     # another method that stops early is named without DAgger's reason
     board["sample_efficiency"]["gail"][1].update(env_steps_used=50_000.0, env_steps_most=50_000.0)
-    note = leaderboard._unspent(board)
+    note = pages._unspent(board)
     assert "gail 50,000" in note and "DAgger" not in note
 
 
@@ -894,7 +894,7 @@ def test_board_needs_reference_runs(smoke, tmp_path):
     runs.mkdir()
     for f in (smoke / "out" / "runs").glob("ring__bc__*.json"):
         shutil.copy(f, runs)
-    with pytest.raises(leaderboard.LeaderboardError, match="no expert and random runs"):
+    with pytest.raises(scores.LeaderboardError, match="no expert and random runs"):
         leaderboard.build("smoke", [runs], tmp_path / "board")
 
 
