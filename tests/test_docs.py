@@ -1,10 +1,13 @@
-"""docs/architecture.md is kept true by the code that cites it: every cited section exists, the
-file-format tables list exactly the fields of the schemas, and the documented limits are the
-code's."""
+"""docs/architecture.md is kept true by the code that cites it: every cited section exists, every
+cited code name exists, the file-format tables list exactly the fields of the schemas, and the
+documented limits are the code's."""
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
+import importlib
+import inspect
 import re
 from pathlib import Path
 
@@ -44,6 +47,55 @@ def test_every_cited_section_exists():
     missing = [f"{path.relative_to(ROOT)}: docs/{page}#{anchor}" for path, page, anchor in cited
                if not (DOCS / page).is_file() or (anchor and anchor not in _anchors(DOCS / page))]
     assert not missing, "citations of sections that do not exist:\n" + "\n".join(missing)
+
+
+# a code name in backticks: ``bench.scores.by_tier``, `agents.api.Task`, `roadmimic.envs.make`
+NAME = re.compile(r"`((?:roadmimic\.)?(?:envs|agents|bench)(?:\.[A-Za-z_]\w*)+)(?:\(\))?`")
+PATH = re.compile(r"`((?:envs|agents|bench|scripts|tests|docs)/[\w./-]+\.\w+)(?:#[\w-]+)?`")
+
+
+def _exists(name: str) -> bool:
+    """Whether ``name`` is a module, or an attribute of one: a class's own attribute, a
+    dataclass field or an attribute its methods set (``self.x = ...``)."""
+    parts = name.removeprefix("roadmimic.").split(".")
+    for i in range(len(parts), 0, -1):
+        try:
+            obj = importlib.import_module("roadmimic." + ".".join(parts[:i]))
+        except ImportError:
+            continue
+        for attr in parts[i:]:
+            if hasattr(obj, attr):
+                obj = getattr(obj, attr)
+            elif inspect.isclass(obj) and (
+                    attr in getattr(obj, "__dataclass_fields__", {}) if dataclasses.is_dataclass(obj)
+                    else re.search(rf"self\.{attr}\b", inspect.getsource(obj))):
+                return attr == parts[-1]
+            else:
+                return False
+        return True
+    return False
+
+
+def test_every_cited_code_name_and_file_exists():
+    """A module, function or file the docs and docstrings name is one the code has, so that a
+    rename or a split (e.g. bench/leaderboard.py into scores, pages and the build) cannot leave
+    the design pointing at nothing."""
+    sources = [*DOCS.glob("*.md"), ROOT / "README.md", *(ROOT / "leaderboards").rglob("README.md"),
+               *(ROOT / "envs").rglob("*.md"), *(ROOT / "scripts").iterdir(),
+               *(p for folder in ("envs", "agents", "bench") for p in (ROOT / folder).rglob("*.py"))]
+    leaderboards = ROOT / "leaderboards"
+    names, files = [], []
+    for path in sources:
+        if not path.is_file() or (path.is_relative_to(leaderboards) and path.parent != leaderboards
+                                  and path.parent.name != "in-progress"):
+            continue  # a board's own README is generated: it cites what built it
+        text = path.read_text(errors="replace")
+        names += [(path, n) for n in NAME.findall(text)]
+        files += [(path, f) for f in PATH.findall(text)]
+    assert len(names) >= 100 and len(files) >= 20
+    missing = [f"{p.relative_to(ROOT)}: {n}" for p, n in names if not _exists(n)]
+    missing += [f"{p.relative_to(ROOT)}: {f}" for p, f in files if not (ROOT / f).exists()]
+    assert not missing, "names and files cited that do not exist:\n" + "\n".join(missing)
 
 
 def test_no_docstring_cites_a_design_page_outside_the_repository():
