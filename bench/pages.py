@@ -1,7 +1,8 @@
 """A board's pages, rendered from its numbers (``bench.scores``): ``README.md`` and ``index.html``
 (the same tables, ``_Table``, in Markdown and HTML) and ``plots/`` (matplotlib, Agg): compounding-
 error curves, mistakes so far, per-family CIs, realism histograms, probability of improvement and
-sample efficiency. Nothing here computes a figure the board reports; it only formats them.
+sample efficiency. Every number in the tables comes from ``bench.scores``; only the plotted
+curves are averaged over seeds here.
 """
 
 from __future__ import annotations
