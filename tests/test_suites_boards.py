@@ -462,8 +462,11 @@ def test_board_page_renders_in_headless_chromium(smoke, tmp_path):
     from playwright.sync_api import sync_playwright
 
     errors: list[str] = []
+    # chromium's own files (dconf's settings, its caches) go to the test's folder, not ~/.cache
+    home = {k: str(tmp_path / "browser-home" / k.lower()) for k in
+            ("HOME", "XDG_CACHE_HOME", "XDG_CONFIG_HOME", "XDG_DATA_HOME", "XDG_RUNTIME_DIR")}
     with sync_playwright() as p:
-        browser = p.chromium.launch(executable_path=CHROMIUM, args=[
+        browser = p.chromium.launch(executable_path=CHROMIUM, env={**os.environ, **home}, args=[
             "--no-sandbox", "--disable-gpu", "--disable-background-networking",
             "--disable-component-update", "--disable-sync", "--no-first-run"])
         page = browser.new_page(viewport={"width": 1400, "height": 900})
@@ -494,6 +497,7 @@ def test_board_page_renders_in_headless_chromium(smoke, tmp_path):
                         "Validity checks (reported as measured)", "Figures"]
     assert len(captions) == 6 and all(len(c) > 80 for c in captions), captions
     assert shot.stat().st_size > 20_000
+    assert (tmp_path / "browser-home" / "xdg_config_home" / "chromium").is_dir()  # its files went here
 
 
 def test_bad_run_file_is_refused_and_the_board_is_kept(smoke, tmp_path, capsys):
