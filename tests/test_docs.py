@@ -54,6 +54,13 @@ NAME = re.compile(r"`((?:roadmimic\.)?(?:envs|agents|bench)(?:\.[A-Za-z_]\w*)+)(
 PATH = re.compile(r"`((?:envs|agents|bench|scripts|tests|docs)/[\w./-]+\.\w+)(?:#[\w-]+)?`")
 
 
+def _instance_attribute(cls: type, attr: str) -> bool:
+    """A dataclass field of ``cls``, or an attribute its methods assign (``self.attr = ...``)."""
+    if dataclasses.is_dataclass(cls):
+        return attr in cls.__dataclass_fields__
+    return re.search(rf"self\.{attr}\s*(:[^=\n]+)?=(?!=)", inspect.getsource(cls)) is not None
+
+
 def _exists(name: str) -> bool:
     """Whether ``name`` is a module, or an attribute of one: a class's own attribute, a
     dataclass field or an attribute its methods set (``self.x = ...``)."""
@@ -66,9 +73,7 @@ def _exists(name: str) -> bool:
         for attr in parts[i:]:
             if hasattr(obj, attr):
                 obj = getattr(obj, attr)
-            elif inspect.isclass(obj) and (
-                    attr in getattr(obj, "__dataclass_fields__", {}) if dataclasses.is_dataclass(obj)
-                    else re.search(rf"self\.{attr}\b", inspect.getsource(obj))):
+            elif inspect.isclass(obj) and _instance_attribute(obj, attr):
                 return attr == parts[-1]
             else:
                 return False
