@@ -5,16 +5,14 @@ learners (``bc``, ``dagger``, ``apprenticeship``, ``maxent``, ``airl``, ``gail``
 calibration baselines (``expert``, ``random``, ``constant_velocity``); ``agents.registry`` has it
 with ``make_agent``, ``resolve_method`` and ``load_agent``.
 
-The names below load their modules on first use (PEP 562): importing the demonstrations layer
-(``roadmimic.agents.data``, a subpackage, so this file runs first) or a command that never trains
-(``roadmimic scenarios``, ``roadmimic demos``) then loads neither torch nor the methods. Each
-process that makes demonstrations in parallel would otherwise spend seconds importing them.
+The names below load their modules on first use (PEP 562), so ``from roadmimic import agents``
+costs nothing until a method is used.
 """
 
 from __future__ import annotations
 
-# first: the numeric platform is pinned before numpy and torch load (envs/numerics.py)
-from roadmimic.envs import numerics  # noqa: F401  # isort: skip
+# first: the numeric platform is pinned before numpy and torch load (core/numerics.py)
+from roadmimic.core import numerics  # noqa: F401  # isort: skip
 
 import importlib
 import pkgutil
@@ -30,7 +28,7 @@ _HOMES = {
     "GAIL": "gail", "GAIfO": "gaifo", "MaxEntIRL": "maxent", "SettingsError": "settings",
 }
 
-_MODULES = {m.name for m in pkgutil.iter_modules(__path__)}  # agents.nets, agents.data...
+_MODULES = {m.name for m in pkgutil.iter_modules(__path__)}  # agents.nets, agents.spaces...
 
 __all__ = sorted(_HOMES)
 

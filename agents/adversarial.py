@@ -31,9 +31,9 @@ from torch.nn import functional as F
 
 from roadmimic.agents import nets
 from roadmimic.agents.api import Task
-from roadmimic.agents.data.transitions import Transitions
 from roadmimic.agents.ppo import Rollout
 from roadmimic.agents.rl import PPOConfig, PPOImitation
+from roadmimic.data.transitions import Transitions
 
 
 @dataclasses.dataclass

@@ -21,9 +21,9 @@ import torch
 from torch.nn import functional as F
 
 from roadmimic.agents.adversarial import AdversarialConfig, AdversarialImitation
-from roadmimic.agents.data.transitions import Transitions
 from roadmimic.agents.nets import Discriminator
 from roadmimic.agents.ppo import action_tensor
+from roadmimic.data.transitions import Transitions
 
 
 @dataclasses.dataclass

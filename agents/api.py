@@ -27,12 +27,12 @@ import torch
 from gymnasium import spaces
 from safetensors.torch import load_file, save_file
 
-from roadmimic.agents.data.sampler import Live, Outcome, Rows, Sampler, collect_in_parts
-from roadmimic.agents.data.spaces import SPACE, space_from_json, space_to_json
-from roadmimic.agents.data.transitions import Transitions
 from roadmimic.agents.settings import make_config
-from roadmimic.envs import outputs, seeding
-from roadmimic.envs.userinput import Field, InputError, to_json
+from roadmimic.core import outputs, seeding
+from roadmimic.core.userinput import Field, InputError, to_json
+from roadmimic.data.sampler import Live, Outcome, Rows, Sampler, collect_in_parts
+from roadmimic.data.space_schema import SPACE, space_from_json, space_to_json
+from roadmimic.data.transitions import Transitions
 
 NEEDS = ("demonstrations", "env_access", "expert_queries")
 CONFIG_FILE = "config.json"
@@ -170,7 +170,7 @@ class Task:
 
     def make_sampler(self, *, workers: int = 1, envs_per_worker: int = 1,
                      labels: bool = False, auto_reset: bool = True) -> CountedSampler:
-        """``workers x envs_per_worker`` fresh envs stepped in parallel (``agents.data.sampler``),
+        """``workers x envs_per_worker`` fresh envs stepped in parallel (``data.sampler``),
         seeded from the task seed; every live agent's step counts against ``env_steps`` and,
         with ``labels`` (the expert's action for every live agent), against ``expert_queries``.
         The env factory must be picklable for ``workers > 1`` (``scenario_task``'s and
@@ -337,7 +337,7 @@ class Agent(ABC):
     method's settings, ``--set key=value`` on the CLI), and implement ``fit``, ``act`` and
     ``_build`` (make the modules for given spaces, so ``load`` can fill them with weights).
     ``version`` goes up when a change to the method (its code or a default) changes what it
-    trains, so that a resumed grid makes its runs again (``bench.runner.finished``).
+    trains, so that a resumed grid makes its runs again (``bench.grid.runner.finished``).
     """
 
     name: ClassVar[str]
@@ -407,7 +407,7 @@ class Agent(ABC):
 
     def save(self, directory: str | Path) -> Path:
         """Write the policy directory: replaced whole and atomically, and only if it is absent or
-        a policy directory already (``envs.outputs``)."""
+        a policy directory already (``core.outputs``)."""
         directory = Path(directory)
         outputs.check_output(directory, kind="policy", force=True)
         tensors = {f"{m}.{k}": v.detach().contiguous().clone()

@@ -1,4 +1,4 @@
-"""The calibration drivers (``roadmimic.agents.data.drivers``) behind the agent API.
+"""The calibration drivers (``roadmimic.data.drivers``) behind the agent API.
 
 ``BASELINE_AGENTS`` exposes the expert, uniform random actions and constant velocity as
 ``Agent``s, like every learned method: they fix the two ends of every normalised score.
@@ -11,7 +11,7 @@ from typing import ClassVar
 
 from roadmimic import envs
 from roadmimic.agents.api import Agent, Task
-from roadmimic.agents.data.drivers import ConstantVelocityPolicy, ExpertPolicy, RandomPolicy
+from roadmimic.data.drivers import ConstantVelocityPolicy, ExpertPolicy, RandomPolicy
 
 
 @dataclasses.dataclass

@@ -22,9 +22,9 @@ import numpy as np
 import torch
 
 from roadmimic.agents.api import Agent, Task
-from roadmimic.agents.data.transitions import Transitions
 from roadmimic.agents.nets import HEADS, PolicyNet, adam
 from roadmimic.agents.spaces import actions_agree, is_discrete
+from roadmimic.data.transitions import Transitions
 
 
 @dataclasses.dataclass

@@ -55,10 +55,10 @@ import torch
 
 from roadmimic.agents.api import Task
 from roadmimic.agents.bc import BC, BCConfig
-from roadmimic.agents.data.rollout import NoStepsLeft, Rollouts, collect
-from roadmimic.agents.data.transitions import Transitions
 from roadmimic.agents.spaces import actions_agree
-from roadmimic.envs import seeding
+from roadmimic.core import seeding
+from roadmimic.data.rollout import NoStepsLeft, Rollouts, collect
+from roadmimic.data.transitions import Transitions
 
 SELECTIONS = ("on_policy", "validation")
 

@@ -15,8 +15,8 @@ import torch
 
 from roadmimic.agents.adversarial import AdversarialConfig, AdversarialImitation
 from roadmimic.agents.api import Task
-from roadmimic.agents.data.transitions import Transitions
 from roadmimic.agents.nets import Discriminator
+from roadmimic.data.transitions import Transitions
 
 
 @dataclasses.dataclass

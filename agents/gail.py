@@ -13,8 +13,8 @@ import numpy as np
 import torch
 
 from roadmimic.agents.adversarial import AdversarialImitation
-from roadmimic.agents.data.transitions import Transitions
 from roadmimic.agents.nets import Discriminator, encode_actions, encoded_action_size
+from roadmimic.data.transitions import Transitions
 
 
 class GAIL(AdversarialImitation):

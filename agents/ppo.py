@@ -6,7 +6,7 @@ demonstrations (``StandardisedFeatures``). Rollouts, advantages and the clipped-
 are written out here because the usual one-env-one-slot buffer does not fit traffic:
 
 - **Trajectories, not slots.** A rollout is every live vehicle's transitions, in step order, from
-  a ``Sampler`` (``agents.data.sampler``). Each row knows its vehicle's trajectory and the row of
+  a ``Sampler`` (``data.sampler``). Each row knows its vehicle's trajectory and the row of
   that vehicle's next step (``successor``), so nothing is stored for absent vehicles and a vehicle
   that appears mid-rollout starts a fresh trajectory.
 - **Bootstrapping where the data ends.** GAE (Schulman et al. 2016) runs backwards along each
@@ -39,8 +39,8 @@ from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 from torch.nn import functional as F
 
 from roadmimic.agents import nets
-from roadmimic.agents.data.sampler import Sampler
-from roadmimic.agents.data.transitions import Transitions
+from roadmimic.data.sampler import Sampler
+from roadmimic.data.transitions import Transitions
 
 
 class StandardisedFeatures(BaseFeaturesExtractor):

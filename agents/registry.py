@@ -28,7 +28,7 @@ from roadmimic.agents.gaifo import GAIfO
 from roadmimic.agents.gail import GAIL
 from roadmimic.agents.maxent import MaxEntIRL
 from roadmimic.agents.settings import SettingsError
-from roadmimic.envs.userinput import InputError, Problem, Validator, read_json
+from roadmimic.core.userinput import InputError, Problem, Validator, read_json
 
 METHODS: dict[str, type[Agent]] = {
     cls.name: cls for cls in (BC, DAgger, Apprenticeship, MaxEntIRL, AIRL, GAIL, GAIfO)}
@@ -54,7 +54,7 @@ def resolve_method(spec: str) -> type[Agent]:
     ``Agent`` subclass importable from the working directory or the installed packages).
 
     Importing an entry point runs its code: only ever call this with an entry point a user named
-    themselves, in the process that is meant to run it (bench/sandbox.py for submitted agents).
+    themselves, in the process that is meant to run it (bench/grid/sandbox.py for submitted agents).
     """
     if spec in METHODS:
         return METHODS[spec]

@@ -36,7 +36,7 @@ from stable_baselines3.common.policies import ActorCriticPolicy
 from roadmimic.agents import nets, ppo
 from roadmimic.agents.api import Agent, Task
 from roadmimic.agents.ppo import Rollout
-from roadmimic.envs import seeding
+from roadmimic.core import seeding
 
 # where training time goes (``timing``; ``roadmimic perf train`` prints the shares)
 TIMING_KEYS = ("startup", "sampling", "reward", "policy_update", "reward_update", "warm_start")

@@ -2,7 +2,7 @@
 
 Settings come from strangers — suite files, submissions, ``roadmimic train --set``, a policy's
 ``config.json`` — so every value is checked before any work starts, with the declarative
-``envs.userinput.Field``: its type is the default's (a float setting takes an integer, a tuple
+``core.userinput.Field``: its type is the default's (a float setting takes an integer, a tuple
 setting a list of integers), and its bounds come, in this order, from the dataclass field's own
 ``metadata["schema"]``, from ``SETTINGS`` (the vocabulary the built-in methods share: a
 ``batch_size`` means the same in BC and in PPO), or from generous limits by type (``GENERIC``)
@@ -18,7 +18,7 @@ import inspect
 import re
 from typing import Any
 
-from roadmimic.envs.userinput import Field, InputError, Problem, Validator, type_name
+from roadmimic.core.userinput import Field, InputError, Problem, Validator, type_name
 
 _LAYERS = Field((list, tuple), "hidden layer widths", items=Field(int, min=1, max=4096),
                 min_items=1, max_items=8)

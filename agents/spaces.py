@@ -1,6 +1,6 @@
 """What the methods need to know about action spaces: discrete or not, categories, agreement.
 
-(Spaces as JSON, for datasets and policies: ``agents.data.spaces``.)
+(Spaces as JSON, for datasets and policies: ``data.space_schema``.)
 """
 
 from __future__ import annotations

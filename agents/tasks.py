@@ -12,7 +12,7 @@ import gymnasium as gym
 
 from roadmimic.agents.adapters import GymParallelEnv, oracle_for
 from roadmimic.agents.api import Budget, Task
-from roadmimic.agents.data.rollout import collect
+from roadmimic.data.rollout import collect
 
 
 @dataclasses.dataclass(frozen=True)
@@ -44,7 +44,7 @@ def scenario_task(scenario: Any, *, split: str = "train", demonstrations: Any = 
     """A task on a roadmimic scenario (name, path or ``envs.Scenario``); ``demonstrations`` is a
     dataset directory or already-loaded ``datasets.load`` demonstrations."""
     from roadmimic import envs
-    from roadmimic.agents.data import datasets
+    from roadmimic.data import datasets
 
     scenario = scenario if isinstance(scenario, envs.Scenario) else envs.load_scenario(scenario)
     if isinstance(demonstrations, (str, Path)):

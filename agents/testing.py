@@ -14,7 +14,7 @@ that read the simulator (the expert baseline) are checked the same way as learne
 
 ``CheckedAgent`` keeps checking a submitted agent's actions after the conformance check, at every
 step of its runs: an answer for the wrong agents, a NaN or an action outside the space raises
-``AgentFault``, and the run fails with that one line (bench/sandbox.py).
+``AgentFault``, and the run fails with that one line (bench/grid/sandbox.py).
 """
 
 from __future__ import annotations
@@ -28,7 +28,7 @@ import numpy as np
 import torch
 
 from roadmimic.agents.api import Agent, Task
-from roadmimic.envs import seeding
+from roadmimic.core import seeding
 
 
 class AgentFault(AssertionError):

@@ -1,2 +1,2 @@
-# first: the numeric platform is pinned before numpy and torch load (envs/numerics.py)
-from roadmimic.envs import numerics  # noqa: F401
+# first: the numeric platform is pinned before numpy and torch load (core/numerics.py)
+from roadmimic.core import numerics  # noqa: F401

@@ -5,7 +5,7 @@ replaced), one line per problem on stderr naming the option, or the file and fie
 traceback; 1 a check that did not pass (``run`` with failed runs, ``verify``, ``perf identity``)
 or a bug (with its traceback).
 
-Library code raises ``envs.userinput.InputError`` naming fields and parameters (``out``,
+Library code raises ``core.userinput.InputError`` naming fields and parameters (``out``,
 ``settings.hidden``); this module alone words them as options (``OPTIONS``: ``--out``, ``--set
 hidden``). Every command returns an ``Output`` and ``emit`` prints it, as JSON with ``--json`` or
 as text; progress lines go through ``_progress`` (to stderr with ``--json``). Options shared by
@@ -26,11 +26,11 @@ from pathlib import Path
 from typing import Any
 
 from roadmimic import envs
-from roadmimic.agents.data import datasets
-from roadmimic.agents.data.drivers import DRIVERS
-from roadmimic.envs.outputs import OutputError
+from roadmimic.core.outputs import OutputError
+from roadmimic.core.userinput import InputError, Problem, to_json
+from roadmimic.data import datasets
+from roadmimic.data.drivers import DRIVERS
 from roadmimic.envs.scenario import OBSERVATION_OPTIONS, SCHEMA, ScenarioError
-from roadmimic.envs.userinput import InputError, Problem, to_json
 
 # library parameter -> the option (or argument) that gives it on the command line
 OPTIONS = {
@@ -208,7 +208,7 @@ def _executor_options(p: argparse.ArgumentParser, workers: bool = True) -> None:
 
 
 def _limits_options(p: argparse.ArgumentParser) -> None:
-    from roadmimic.bench.sandbox import DEFAULT_LIMITS
+    from roadmimic.bench.grid.sandbox import DEFAULT_LIMITS
 
     p.add_argument("--time-limit", type=_number("--time-limit", 0, 7 * 24 * 3600),
                    default=DEFAULT_LIMITS.seconds, metavar="SECONDS",
@@ -220,7 +220,7 @@ def _limits_options(p: argparse.ArgumentParser) -> None:
 
 
 def _limits(args: argparse.Namespace) -> Any:
-    from roadmimic.bench.sandbox import Limits
+    from roadmimic.bench.grid.sandbox import Limits
 
     return Limits(seconds=args.time_limit, memory=int(args.memory_limit * 2**30))
 
@@ -295,8 +295,8 @@ def cmd_scenarios_show(args: argparse.Namespace) -> Output:
 
 
 def cmd_scenarios_preview(args: argparse.Namespace) -> Output:
-    from roadmimic.bench import training
-    from roadmimic.bench.preview import PreviewError, preview
+    from roadmimic.bench.harness.preview import PreviewError, preview
+    from roadmimic.bench.runs import training
 
     scenario = envs.load_scenario(args.name)
     if Path(args.out).suffix.lower() != ".gif":
@@ -322,7 +322,7 @@ def cmd_scenarios_learnability(args: argparse.Namespace) -> Output:
     """Ceilings of BC and k-nearest neighbours on held-out expert states (bench/learnability)."""
     import torch
 
-    from roadmimic.bench import learnability
+    from roadmimic.bench.harness import learnability
 
     torch.set_num_threads(1)  # small networks: more threads only oversubscribe the cores
     scenario = envs.load_scenario(args.name)
@@ -394,7 +394,7 @@ def cmd_demos_check(args: argparse.Namespace) -> Output:
 
 
 def cmd_demos_export(args: argparse.Namespace) -> Output:
-    from roadmimic.agents.data import export
+    from roadmimic.data import export
 
     done = export.export(Path(args.dir), Path(args.out), format=args.format, force=args.force)
     if args.format == "highd":
@@ -412,7 +412,7 @@ def cmd_demos_export(args: argparse.Namespace) -> Output:
 
 
 def cmd_demos_import(args: argparse.Namespace) -> Output:
-    from roadmimic.agents.data import tracks
+    from roadmimic.data import tracks
 
     done = tracks.read([Path(f) for f in args.tracks], args.scenario, split=args.split,
                        out=Path(args.out), force=args.force)
@@ -442,7 +442,7 @@ def _highway_only(scenario: envs.Scenario, option: str) -> None:
 
 
 def cmd_perf_env(args: argparse.Namespace) -> Output:
-    from roadmimic.bench.perf import measure_env
+    from roadmimic.bench.harness.perf import measure_env
 
     scenario = envs.load_scenario(args.name)
     split = _split(scenario, args.split)
@@ -472,7 +472,7 @@ def cmd_perf_env(args: argparse.Namespace) -> Output:
 
 
 def cmd_perf_identity(args: argparse.Namespace) -> Output:
-    from roadmimic.bench.perf import HIGHWAY_POLICIES, identity
+    from roadmimic.bench.harness.perf import HIGHWAY_POLICIES, identity
 
     names = args.names or [s.name for s in envs.iter_scenarios() if s.backend == "highway"]
     policies = args.policy.split(",")
@@ -506,7 +506,7 @@ def cmd_perf_identity(args: argparse.Namespace) -> Output:
 
 
 def cmd_perf_sample(args: argparse.Namespace) -> Output:
-    from roadmimic.bench.perf import measure_sampling
+    from roadmimic.bench.harness.perf import measure_sampling
 
     scenario = envs.load_scenario(args.name)
     results = measure_sampling(args.name, split=_split(scenario, args.split),
@@ -519,8 +519,8 @@ def cmd_perf_sample(args: argparse.Namespace) -> Output:
 
 
 def cmd_perf_grid(args: argparse.Namespace) -> Output:
-    from roadmimic.bench.perf import measure_grid
-    from roadmimic.bench.suites import load_suite
+    from roadmimic.bench.harness.perf import measure_grid
+    from roadmimic.bench.runs.suites import load_suite
 
     suite = load_suite(args.suite)
     results = measure_grid(args.suite, executor=args.executor, workers=args.workers,
@@ -533,8 +533,8 @@ def cmd_perf_grid(args: argparse.Namespace) -> Output:
 
 def cmd_perf_train(args: argparse.Namespace) -> Output:
     from roadmimic import agents
-    from roadmimic.bench import training
-    from roadmimic.bench.perf import measure_train, parallel_settings
+    from roadmimic.bench.harness.perf import measure_train, parallel_settings
+    from roadmimic.bench.runs import training
 
     sampling = [m for m, cls in agents.METHODS.items() if hasattr(cls, "sampling_only")]
     if args.method not in sampling:
@@ -568,7 +568,7 @@ PEER_METHODS = ("bc", "dagger", "gail")
 
 
 def cmd_perf_peer(args: argparse.Namespace) -> Output:
-    from roadmimic.bench.perf import measure_peer
+    from roadmimic.bench.harness.perf import measure_peer
 
     methods = tuple(m.strip() for m in args.methods.split(","))
     bad = [m for m in methods if m not in PEER_METHODS]
@@ -643,7 +643,7 @@ def _method(spec: str) -> Any:
 def cmd_train(args: argparse.Namespace) -> Output:
     from tqdm import tqdm
 
-    from roadmimic.bench import training
+    from roadmimic.bench.runs import training
 
     method = _method(args.method)
     scenario = envs.load_scenario(args.name)
@@ -699,7 +699,7 @@ def _agent_option(spec: str | None) -> Any:
 
 
 def cmd_evaluate(args: argparse.Namespace) -> Output:
-    from roadmimic.bench import training
+    from roadmimic.bench.runs import training
 
     scenario = envs.load_scenario(args.name)
     result = training.evaluate(Path(args.policy_dir), args.name, split=_split(scenario, args.split),
@@ -725,8 +725,9 @@ def _grid_text(summary: dict[str, Any]) -> list[str]:
 
 
 def cmd_run(args: argparse.Namespace) -> Output:
-    from roadmimic.bench import leaderboard, runner
-    from roadmimic.bench.suites import load_suite
+    from roadmimic.bench.boards import leaderboard
+    from roadmimic.bench.grid import runner
+    from roadmimic.bench.runs.suites import load_suite
 
     suite = load_suite(args.suite)
     out = Path(args.out or Path("out") / "suites" / suite.name)
@@ -762,8 +763,8 @@ def cmd_run(args: argparse.Namespace) -> Output:
 
 
 def cmd_leaderboard_build(args: argparse.Namespace) -> Output:
-    from roadmimic.bench import leaderboard
-    from roadmimic.bench.suites import load_suite
+    from roadmimic.bench.boards import leaderboard
+    from roadmimic.bench.runs.suites import load_suite
 
     suite = load_suite(args.suite)
     board = Path(args.out or Path("leaderboards") / suite.name)
@@ -790,7 +791,7 @@ def cmd_leaderboard_build(args: argparse.Namespace) -> Output:
 
 
 def cmd_submit(args: argparse.Namespace) -> Output:
-    from roadmimic.bench import submissions
+    from roadmimic.bench.grid import submissions
 
     report = submissions.submit(Path(args.file), out=Path(args.out) if args.out else None,
                                 executor=args.executor, workers=args.workers,
@@ -801,7 +802,7 @@ def cmd_submit(args: argparse.Namespace) -> Output:
 
 
 def cmd_verify(args: argparse.Namespace) -> Output:
-    from roadmimic.bench import submissions
+    from roadmimic.bench.grid import submissions
 
     report = submissions.verify(Path(args.directory), sample=args.sample, seed=args.seed,
                                 agent=args.agent, limits=_limits(args), log=_progress(args))

@@ -5,8 +5,8 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-# first: the numeric platform is pinned before numpy loads (envs/numerics.py)
-from roadmimic.envs import numerics  # noqa: F401  # isort: skip
+# first: the numeric platform is pinned before numpy loads (core/numerics.py)
+from roadmimic.core import numerics  # noqa: F401  # isort: skip
 from roadmimic.envs.base import Expert, RoadmimicEnv
 from roadmimic.envs.records import KINEMATIC_FIELDS, KinematicRecord
 from roadmimic.envs.scenario import (

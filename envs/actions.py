@@ -11,8 +11,8 @@ How far apart two actions are is measured on their commands, in physical units
 (``command_errors``: |Δa| in m/s², lane mismatch, |Δδ| in rad), and a *mistake* is an error past
 the tolerances of ``action_mistakes``; a lane change toward a side where the road has no lane is
 compared as what the simulator makes of it, a keep (``possible_lane_changes``). The benchmark's
-covariate-shift loss and J(t) (``bench.evaluation``) and DAgger's choice of round use these, so
-they live here, below both.
+covariate-shift loss and J(t) (``bench.scoring.evaluation``) and DAgger's choice of round use
+these, so they live here, below both.
 """
 
 from __future__ import annotations

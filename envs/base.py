@@ -18,7 +18,7 @@ import numpy as np
 from gymnasium import spaces
 from pettingzoo import ParallelEnv
 
-from roadmimic.envs import seeding
+from roadmimic.core import seeding
 from roadmimic.envs.actions import ActionCodec, Command
 from roadmimic.envs.observation import ObservationBuilder, Snapshot
 from roadmimic.envs.scenario import Scenario

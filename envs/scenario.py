@@ -1,7 +1,7 @@
 """Scenario files: a strict schema, splits, content hash.
 
 A scenario is one YAML document under ``envs/scenarios/``, read by the strict reader of
-``envs.userinput``. ``load_scenario`` validates it against ``SCHEMA`` and resolves every split
+``core.userinput``. ``load_scenario`` validates it against ``SCHEMA`` and resolves every split
 (``train`` plus shift splits that override parts of the base) into a plain nested ``dict``; the
 backends read only those resolved dicts. Every problem is reported as a ``ScenarioError`` naming
 the file, the field path (``traffic.density``) and the line. The format:
@@ -21,7 +21,7 @@ from typing import Any
 
 import yaml
 
-from roadmimic.envs.userinput import (
+from roadmimic.core.userinput import (
     Field,
     InputError,
     Problem,
@@ -496,7 +496,7 @@ class _PlainDumper(yaml.SafeDumper):
 def scenario_from_text(text: str, file: str | Path, base: Path | None = None,
                        **overrides: Any) -> Scenario:
     """``load_scenario`` of a scenario file's ``text`` (a dataset keeps its scenario so:
-    ``agents.data.datasets``); ``file`` is where problems are reported, ``base`` the directory
+    ``data.datasets``); ``file`` is where problems are reported, ``base`` the directory
     a relative ``road.net_file`` is found in (default: ``file``'s). ``Scenario.text`` is the
     text, or with ``overrides`` the merged document, so that it loads to the same hash."""
     base = Path(file).parent if base is None else Path(base)

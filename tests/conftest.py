@@ -2,8 +2,8 @@
 
 from __future__ import annotations
 
-# first: the tests run on the pinned numeric platform, as runs do (envs/numerics.py)
-from roadmimic.envs import numerics  # noqa: F401  # isort: skip
+# first: the tests run on the pinned numeric platform, as runs do (core/numerics.py)
+from roadmimic.core import numerics  # noqa: F401  # isort: skip
 
 import os
 

@@ -10,8 +10,8 @@ import numpy as np
 
 from roadmimic.agents import Budget
 from roadmimic.agents.adapters import GymParallelEnv, cartpole_expert
-from roadmimic.agents.data.rollout import collect
 from roadmimic.agents.tasks import gym_task
+from roadmimic.data.rollout import collect
 from roadmimic.envs.scenario import SCENARIO_DIR
 
 

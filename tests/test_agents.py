@@ -20,9 +20,9 @@ from roadmimic.agents import (
     make_agent,
 )
 from roadmimic.agents.adapters import GymParallelEnv, cartpole_expert
-from roadmimic.agents.data.rollout import collect
 from roadmimic.agents.tasks import gym_task, scenario_task
 from roadmimic.agents.testing import check_agent
+from roadmimic.data.rollout import collect
 from tests.helpers import TINY_BUDGET, cartpole_task, mean_return
 
 TINY_RL = {"rollout_steps": 256, "batch_size": 64, "n_epochs": 2}
@@ -62,7 +62,7 @@ def test_every_method_passes_the_conformance_check(method):
 @pytest.mark.parametrize("method", ["expert", "constant_velocity", "bc"])
 def test_conformance_on_the_sumo_ring(method, short_scenario):
     path = short_scenario("ring", horizon=8)
-    from roadmimic.agents.data import datasets
+    from roadmimic.data import datasets
 
     def task():
         return scenario_task(path, demonstrations=demos, seed=0)
@@ -196,7 +196,7 @@ def test_categorical_bc_does_not_average_two_modes():
     n = 2000
     obs = rng.normal(size=(n, 3)).astype(np.float32)
     acts = np.where(rng.random(n) < 0.5, -1.8, 1.8).astype(np.float32)[:, None]
-    from roadmimic.agents.data.transitions import Transitions
+    from roadmimic.data.transitions import Transitions
 
     demos = Transitions(obs=obs, actions=acts, next_obs=obs, done=np.zeros(n, bool),
                         traj=np.arange(n) // 100, step=np.arange(n) % 100)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from roadmimic import envs
-from roadmimic.agents.data.drivers import DRIVERS
+from roadmimic.data.drivers import DRIVERS
 
 
 def _rollout(scenario, policy_name, seed=0):

@@ -9,7 +9,7 @@ import pickle
 import pytest
 
 from roadmimic.bench.cli import main
-from roadmimic.envs.userinput import parse_json, read_json
+from roadmimic.core.userinput import parse_json, read_json
 
 
 @pytest.fixture(scope="module")

@@ -1,4 +1,4 @@
-"""Runs made on this machine reproduce on CPUs of another maker (envs/numerics.py).
+"""Runs made on this machine reproduce on CPUs of another maker (core/numerics.py).
 
 qemu-user runs the same Python under an emulated CPU whose CPUID names another maker and model:
 MKL, OpenBLAS and torch choose their kernels by it as they would on that CPU, so the libraries'
@@ -25,7 +25,7 @@ from pathlib import Path
 
 import pytest
 
-from roadmimic.envs import numerics
+from roadmimic.core import numerics
 
 pytestmark = pytest.mark.emulated
 
@@ -60,7 +60,7 @@ def _run(cmd: list[str], cpu: str | None, qemu: str, codes=(0,), **env: str) -> 
 TRAIN_STEP = """
 import hashlib, json, numpy as np, torch
 from roadmimic.agents import nets
-from roadmimic.envs import numerics
+from roadmimic.core import numerics
 torch.set_num_threads(1)  # as every roadmimic command
 torch.manual_seed(0)
 net = torch.nn.Sequential(torch.nn.Linear(66, 256), torch.nn.Tanh(), torch.nn.Linear(256, 256),
@@ -96,7 +96,7 @@ import hashlib, json, sys, tempfile
 from pathlib import Path
 import torch
 from roadmimic import agents
-from roadmimic.agents.data import datasets
+from roadmimic.data import datasets
 from roadmimic.agents.tasks import scenario_task
 torch.set_num_threads(1)
 demos = datasets.load(Path(sys.argv[1]))
@@ -115,7 +115,7 @@ TRAINED = "bc,dagger,apprenticeship,maxent,airl,gail,gaifo"
 
 
 def test_every_method_trains_the_same_weights_on_an_emulated_intel_cpu(qemu, tmp_path):
-    from roadmimic.agents.data import datasets
+    from roadmimic.data import datasets
 
     demos = tmp_path / "demos"
     datasets.generate("highway", split="train", episodes=1, seed=0, out=demos)

@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 
 from roadmimic import envs
-from roadmimic.agents.data import datasets
 from roadmimic.bench.cli import main
+from roadmimic.data import datasets
 
 
 @pytest.fixture(scope="module")

@@ -14,13 +14,13 @@ from pathlib import Path
 import pytest
 
 from roadmimic.agents.api import POLICY_FILE
-from roadmimic.agents.data.datasets import METADATA
 from roadmimic.bench import cli
-from roadmimic.bench.results import RUN_RESULT
-from roadmimic.bench.sandbox import DEFAULT_LIMITS
-from roadmimic.bench.submissions import SUBMISSION
-from roadmimic.bench.suites import SUITE
-from roadmimic.envs import userinput
+from roadmimic.bench.grid.sandbox import DEFAULT_LIMITS
+from roadmimic.bench.grid.submissions import SUBMISSION
+from roadmimic.bench.runs.results import RUN_RESULT
+from roadmimic.bench.runs.suites import SUITE
+from roadmimic.core import userinput
+from roadmimic.data.datasets import METADATA
 
 ROOT = Path(__file__).resolve().parent.parent
 DOCS = ROOT / "docs"
@@ -49,7 +49,7 @@ def test_every_cited_section_exists():
     assert not missing, "citations of sections that do not exist:\n" + "\n".join(missing)
 
 
-# a code name in backticks: ``bench.scores.by_tier``, `agents.api.Task`, `roadmimic.envs.make`
+# a code name in backticks: ``bench.boards.scores.by_tier``, `agents.api.Task`, `roadmimic.envs.make`
 NAME = re.compile(r"`((?:roadmimic\.)?(?:envs|agents|bench)(?:\.[A-Za-z_]\w*)+)(?:\(\))?`")
 PATH = re.compile(r"`((?:envs|agents|bench|scripts|tests|docs)/[\w./-]+\.\w+)(?:#[\w-]+)?`")
 
@@ -83,7 +83,7 @@ def _exists(name: str) -> bool:
 
 def test_every_cited_code_name_and_file_exists():
     """A module, function or file the docs and docstrings name is one the code has, so that a
-    rename or a split (e.g. bench/leaderboard.py into scores, pages and the build) cannot leave
+    rename or a split (e.g. bench/boards/leaderboard.py into scores, pages and the build) cannot leave
     the design pointing at nothing."""
     sources = [*DOCS.glob("*.md"), ROOT / "README.md", *(ROOT / "leaderboards").rglob("README.md"),
                *(ROOT / "envs").rglob("*.md"), *(ROOT / "scripts").iterdir(),

@@ -12,12 +12,12 @@ import pkgutil
 
 import pytest
 
-from roadmimic.envs.userinput import InputError, Problem
+from roadmimic.core.userinput import InputError, Problem
 
-MODULES = ("roadmimic.envs.outputs", "roadmimic.envs.scenario", "roadmimic.agents.settings",
-           "roadmimic.agents.api", "roadmimic.agents.data.datasets", "roadmimic.bench.cli",
-           "roadmimic.bench.scores", "roadmimic.bench.training", "roadmimic.bench.results",
-           "roadmimic.bench.suites", "roadmimic.bench.submissions", "roadmimic.agents.data.tracks")
+MODULES = ("roadmimic.core.outputs", "roadmimic.envs.scenario", "roadmimic.agents.settings",
+           "roadmimic.agents.api", "roadmimic.data.datasets", "roadmimic.bench.cli",
+           "roadmimic.bench.boards.scores", "roadmimic.bench.runs.training", "roadmimic.bench.runs.results",
+           "roadmimic.bench.runs.suites", "roadmimic.bench.grid.submissions", "roadmimic.data.tracks")
 ENTRIES = [Problem("expected a number, got 'x'", "timing.sim_step", "my_ring.yaml:12"),
            Problem("already exists; {} replaces it", "", "out/d", ("force",))]
 

@@ -1,4 +1,4 @@
-"""bench.evaluation on hand-built rollouts: what the run metrics read off paired trajectories."""
+"""bench.scoring.evaluation on hand-built rollouts: what the run metrics read off paired trajectories."""
 
 from __future__ import annotations
 
@@ -7,9 +7,9 @@ import math
 import numpy as np
 import pytest
 
-from roadmimic.agents.data.rollout import Rollouts
-from roadmimic.agents.data.transitions import Transitions
-from roadmimic.bench import evaluation, metrics
+from roadmimic.bench.scoring import evaluation, metrics
+from roadmimic.data.rollout import Rollouts
+from roadmimic.data.transitions import Transitions
 from roadmimic.envs.actions import (
     ActionCodec,
     action_mistakes,
@@ -108,7 +108,7 @@ def test_on_a_one_lane_ring_asking_for_lane_changes_is_no_mistake(short_scenario
     accelerations and asks to change lanes at every step drives as the expert does, and the
     evaluation counts no mistake; its exact agreement still shows the other lane action."""
     from roadmimic import envs
-    from roadmimic.agents.data.rollout import collect
+    from roadmimic.data.rollout import collect
 
     env = envs.make(short_scenario("ring", 10), seed=0)
     lefty = {}
@@ -219,7 +219,7 @@ def test_the_expert_makes_no_mistakes_against_its_own_commands(name, horizon, sh
     (accel_steer: on the merge the expert asks for up to 1.05 rad, steer_max is 0.3), never a
     mistake."""
     from roadmimic import envs
-    from roadmimic.agents.data.rollout import collect
+    from roadmimic.data.rollout import collect
 
     env = envs.make(short_scenario(name, horizon), seed=0)
     try:

@@ -11,9 +11,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from roadmimic.agents.data import datasets
-from roadmimic.agents.data.transitions import Transitions
 from roadmimic.bench.cli import main
+from roadmimic.data import datasets
+from roadmimic.data.transitions import Transitions
 
 
 @pytest.fixture(scope="module")

@@ -15,7 +15,7 @@ import pytest
 
 from roadmimic import envs
 from roadmimic.bench.cli import main
-from roadmimic.bench.perf import identity
+from roadmimic.bench.harness.perf import identity
 from roadmimic.envs.highway import HighwayBackend, kernels
 from roadmimic.envs.highway import fast as fast_engine
 from roadmimic.envs.highway.scenes import JoinedLanesRoad

@@ -18,7 +18,7 @@ from pathlib import Path
 import pytest
 
 from roadmimic.bench.cli import main
-from roadmimic.envs import outputs
+from roadmimic.core import outputs
 
 AGENT = '''
 import sys
@@ -214,7 +214,7 @@ def test_a_killed_demos_generate_is_cleaned_up_by_the_next_run(tmp_path, short_s
 
 CHILD = """
 import multiprocessing, os, sys, time
-from roadmimic.envs import outputs
+from roadmimic.core import outputs
 
 def child(parent):
     outputs.die_with_parent(parent)
@@ -310,7 +310,7 @@ def test_a_scratch_directory_is_made_while_another_process_drops_the_empty_base(
 
 
 def test_a_lock_holder_that_dies_releases_the_lock(tmp_path):
-    script = ("import os, sys; from pathlib import Path; from roadmimic.envs import outputs\n"
+    script = ("import os, sys; from pathlib import Path; from roadmimic.core import outputs\n"
               "with outputs.lock(Path(sys.argv[1])):\n    os.kill(os.getpid(), 9)\n")
     died = subprocess.run([sys.executable, "-c", script, str(tmp_path)], check=False,
                           timeout=120, capture_output=True, text=True)

@@ -16,13 +16,13 @@ import pytest
 from gymnasium import spaces
 
 from roadmimic import agents
-from roadmimic.agents.data import datasets
 from roadmimic.bench.cli import main
-from roadmimic.bench.submissions import SubmissionError, load_submission
-from roadmimic.bench.suites import SuiteError, load_suite
+from roadmimic.bench.grid.submissions import SubmissionError, load_submission
+from roadmimic.bench.runs.suites import SuiteError, load_suite
+from roadmimic.core.userinput import InputError
+from roadmimic.data import datasets
 from roadmimic.envs import ScenarioError, load_scenario
 from roadmimic.envs.scenario import SCENARIO_DIR
-from roadmimic.envs.userinput import InputError
 
 ROOT = Path(__file__).resolve().parent.parent
 SMOKE = (ROOT / "bench" / "suites" / "smoke.yaml").read_text()
@@ -631,7 +631,7 @@ def test_demos_and_preview_refuse_what_they_did_not_make(policy, tmp_path, capsy
 
 
 def test_an_output_that_cannot_be_written_is_one_line(tmp_path, capsys, monkeypatch):
-    from roadmimic.envs import outputs
+    from roadmimic.core import outputs
 
     with pytest.raises(outputs.OutputError, match="cannot write there"):
         outputs.write_text(Path("/proc/no-such-dir/r.json"), "{}")
@@ -656,7 +656,7 @@ def test_a_full_disk_on_stdout_is_one_line_exit_2():
 
 @pytest.mark.parametrize("parts", [("..",), ("a", ".."), ("../../etc",), ("x/../../y",), ("",)])
 def test_names_never_climb_out_of_their_output_directory(tmp_path, parts):
-    from roadmimic.envs import outputs
+    from roadmimic.core import outputs
 
     with pytest.raises(outputs.OutputError, match="leaves its output directory"):
         outputs.inside(tmp_path, *parts)
@@ -669,7 +669,7 @@ hypothesis = pytest.importorskip("hypothesis")
 from hypothesis import given, settings  # noqa: E402
 from hypothesis import strategies as st  # noqa: E402
 
-from roadmimic.envs.userinput import Field, Validator, parse_json, parse_yaml  # noqa: E402
+from roadmimic.core.userinput import Field, Validator, parse_json, parse_yaml  # noqa: E402
 
 JSON_VALUES = st.recursive(
     st.none() | st.booleans() | st.integers() | st.floats() | st.text(max_size=20),

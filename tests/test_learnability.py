@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from roadmimic import envs
-from roadmimic.bench import learnability
 from roadmimic.bench.cli import main
+from roadmimic.bench.harness import learnability
 from roadmimic.envs.actions import ActionCodec
 from roadmimic.envs.highway import expert as highway_expert
 from roadmimic.envs.sumo import expert as sumo_expert

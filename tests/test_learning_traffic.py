@@ -2,7 +2,7 @@
 
 Marked ``learning`` (several minutes each): ``scripts/test -m learning``. The thresholds are the
 RL issue's targets, judged on the train split's evaluation seeds with the board's normalisation
-(expert = 1, random = 0, ``bench.scores``).
+(expert = 1, random = 0, ``bench.boards.scores``).
 """
 
 from __future__ import annotations
@@ -10,9 +10,10 @@ from __future__ import annotations
 import pytest
 
 from roadmimic import agents, envs
-from roadmimic.agents.data import datasets
 from roadmimic.agents.tasks import scenario_task
-from roadmimic.bench import evaluation, scores
+from roadmimic.bench.boards import scores
+from roadmimic.bench.scoring import evaluation
+from roadmimic.data import datasets
 
 pytestmark = pytest.mark.learning
 

@@ -1,4 +1,4 @@
-"""bench.metrics: known answers for every metric, seeded determinism, refusal of bad configs."""
+"""bench.scoring.metrics: known answers for every metric, seeded determinism, refusal of bad configs."""
 
 from __future__ import annotations
 
@@ -9,8 +9,8 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from roadmimic.bench import metrics
-from roadmimic.bench.metrics import (
+from roadmimic.bench.scoring import metrics
+from roadmimic.bench.scoring.metrics import (
     FEATURES,
     FeatureBins,
     c2st_auc,

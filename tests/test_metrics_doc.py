@@ -7,9 +7,9 @@ import re
 from pathlib import Path
 
 from roadmimic.agents.baselines import BASELINE_AGENTS
-from roadmimic.bench.evaluation import DEFAULT_HORIZONS, evaluate_policy
-from roadmimic.bench.metrics import FEATURES
-from roadmimic.bench.scores import FAMILIES, family_metrics
+from roadmimic.bench.boards.scores import FAMILIES, family_metrics
+from roadmimic.bench.scoring.evaluation import DEFAULT_HORIZONS, evaluate_policy
+from roadmimic.bench.scoring.metrics import FEATURES
 from roadmimic.envs import load_scenario
 
 DOC = Path(__file__).resolve().parent.parent / "docs" / "metrics.md"

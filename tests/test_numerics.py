@@ -1,4 +1,4 @@
-"""The numeric platform is the same on every x86-64 machine (envs/numerics.py): every package of
+"""The numeric platform is the same on every x86-64 machine (core/numerics.py): every package of
 roadmimic pins the libraries' kernel choice before numpy and torch load."""
 
 from __future__ import annotations
@@ -11,9 +11,9 @@ import sys
 
 import pytest
 
-from roadmimic.envs import numerics
+from roadmimic.core import numerics
 
-READ = "import json, {module}; from roadmimic.envs import numerics; " \
+READ = "import json, {module}; from roadmimic.core import numerics; " \
        "print(json.dumps(numerics.platform()))"
 
 
@@ -39,8 +39,9 @@ class Record:
         asked.append(name)
 sys.meta_path.insert(0, Record())
 import {module}
-first = {{name: asked.index(name) for name in ("numpy", "torch") if name in asked}}
-print(bool(first) and asked.index("roadmimic.envs.numerics") < min(first.values()))
+import numpy, torch  # a package may load them lazily: then the pin is already done
+first = {{name: asked.index(name) for name in ("numpy", "torch")}}
+print(asked.index("roadmimic.core.numerics") < min(first.values()))
 """
 
 

@@ -6,9 +6,9 @@ import json
 
 import pytest
 
-from roadmimic.agents.data import datasets
 from roadmimic.bench.cli import main
-from roadmimic.envs.outputs import OutputError
+from roadmimic.core.outputs import OutputError
+from roadmimic.data import datasets
 
 
 @pytest.mark.parametrize("name,horizon,policy", [("ring", 10, "expert"),

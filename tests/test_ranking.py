@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import scipy.stats
 
-from roadmimic.bench.ranking import (
+from roadmimic.bench.boards.ranking import (
     iqm,
     normalise,
     probability_of_improvement,
@@ -127,7 +127,7 @@ def test_bootstrap_replicates_are_computed_in_one_pass_not_one_call_each(monkeyp
     (the speed itself is measured, not asserted in a timed test)."""
     import scipy.stats
 
-    from roadmimic.bench import ranking
+    from roadmimic.bench.boards import ranking
 
     calls = {"trim_mean": 0, "wins": 0}
     trim_mean, wins = scipy.stats.trim_mean, ranking._wins
@@ -263,8 +263,8 @@ def test_ranks_refuse_an_inverted_interval():
 
 def test_a_validity_ordering_says_whether_the_seed_cis_separate_it():
     """The board claims an ordering of theory only as far as its seeds do."""
-    from roadmimic.bench.pages import _verdict
-    from roadmimic.bench.scores import _ordered
+    from roadmimic.bench.boards.pages import _verdict
+    from roadmimic.bench.boards.scores import _ordered
 
     def method(mean, lo, hi):
         return {"per_scenario": {"s": {"error_on_policy": mean}},
@@ -293,8 +293,8 @@ def test_a_validity_ordering_says_whether_the_seed_cis_separate_it():
 def test_gails_safety_check_reads_departures_from_the_road_beside_collisions():
     """A BC car that leaves the road collides no more (merge: BC off the road on 0.81 of its
     vehicles, colliding on 0.12): the check against PS-GAIL's finding reads both rates."""
-    from roadmimic.bench.pages import _validity_lines
-    from roadmimic.bench.scores import _validity
+    from roadmimic.bench.boards.pages import _validity_lines
+    from roadmimic.bench.boards.scores import _validity
 
     def method(collisions, off_road):
         rates = {"collision_rate": collisions, "off_road_rate": off_road}

@@ -21,7 +21,7 @@ from pathlib import Path
 import pytest
 
 from roadmimic.bench.cli import build_parser
-from roadmimic.bench.submissions import load_submission
+from roadmimic.bench.grid.submissions import load_submission
 from roadmimic.envs import load_scenario
 
 ROOT = Path(__file__).resolve().parent.parent

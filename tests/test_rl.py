@@ -17,8 +17,8 @@ from gymnasium import spaces
 
 from roadmimic.agents import ppo
 from roadmimic.agents.apprenticeship import max_margin_weights
-from roadmimic.agents.data.sampler import Sampler, SamplerError
 from roadmimic.agents.tasks import ScenarioEnvs
+from roadmimic.data.sampler import Sampler, SamplerError
 from roadmimic.envs import load_scenario
 
 
@@ -57,7 +57,7 @@ def test_sumo_sampling_is_deterministic_across_runs(short_scenario):
 
 def test_a_dead_worker_is_an_error_not_a_hang(short_scenario, tmp_path, monkeypatch):
     """... and the learner sweeps the working files the killed worker left behind."""
-    from roadmimic.envs import outputs
+    from roadmimic.core import outputs
 
     scratch = tmp_path / "scratch"
     scratch.mkdir()
@@ -83,7 +83,7 @@ def test_workers_die_with_the_learner(tmp_path):
     pids = tmp_path / "pids"
     script = textwrap.dedent(f"""
         import os, time
-        from roadmimic.agents.data.sampler import Sampler
+        from roadmimic.data.sampler import Sampler
         from roadmimic.agents.tasks import ScenarioEnvs
         from roadmimic.envs import load_scenario
         if __name__ == "__main__":
@@ -290,8 +290,8 @@ def test_overlapped_training_is_deterministic_within_budget_and_weighs_stale_row
     it drew with the previous policy are marked stale and PPO takes its ratio against that
     policy; two runs with one seed train the same weights, and the budget holds."""
     from roadmimic import agents
-    from roadmimic.agents.data import datasets
     from roadmimic.agents.tasks import scenario_task
+    from roadmimic.data import datasets
 
     path = short_scenario("highway", horizon=8)
     datasets.generate(path, split="train", episodes=2, seed=0, out=tmp_path / "demos")

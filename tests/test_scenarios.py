@@ -243,7 +243,7 @@ def test_scenario_readme_field_reference_is_current():
 @pytest.mark.parametrize("sensors", [{}, {"lane_neighbours": True}])
 def test_accel_lane_scenarios_share_spaces_across_simulators(sensors):
     """A policy trained on one simulator can be run on the other: with the same observation
-    options (a transfer keeps the policy's: bench.suites.transfer_scenario), the same
+    options (a transfer keeps the policy's: bench.runs.suites.transfer_scenario), the same
     observation and action spaces for every accel_lane scenario of the suite."""
     from roadmimic.envs.actions import ActionCodec
     from roadmimic.envs.observation import ObservationBuilder

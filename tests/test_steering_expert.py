@@ -8,8 +8,8 @@ import json
 import pytest
 
 from roadmimic import envs
-from roadmimic.agents.data import datasets
 from roadmimic.bench.cli import main
+from roadmimic.data import datasets
 from roadmimic.envs.actions import STEER_TOLERANCE
 from roadmimic.envs.scenario import MAX_STEER_HOLD, ScenarioError
 
@@ -135,8 +135,8 @@ def test_generate_refuses_an_expert_that_leaves_the_road(tmp_path, capsys):
 
 def test_the_grid_refuses_an_expert_that_leaves_the_road_too(tmp_path):
     """The grid makes its demonstrations under the same limit as ``demos generate``."""
-    from roadmimic.agents.data.datasets import DatasetError
-    from roadmimic.bench import runner
+    from roadmimic.bench.grid import runner
+    from roadmimic.data.datasets import DatasetError
 
     file = _wide_roundabout(tmp_path)
     with pytest.raises(DatasetError, match=r"action\.steer_max: the expert crashed with"):
@@ -149,7 +149,7 @@ def test_a_submissions_conformance_demos_refuse_a_failing_expert_too(tmp_path):
     """``submit``'s two-episode conformance demonstrations are made under the same limit."""
     import dataclasses
 
-    from roadmimic.bench import submissions
+    from roadmimic.bench.grid import submissions
 
     file = _wide_roundabout(tmp_path)
     (tmp_path / "sub.yaml").write_text("name: bc-small\nauthors: [A]\nagent: {method: bc}\n"

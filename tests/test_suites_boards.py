@@ -17,10 +17,11 @@ from pathlib import Path
 
 import pytest
 
-from roadmimic.bench import leaderboard, pages, runner, scores
+from roadmimic.bench.boards import leaderboard, pages, scores
 from roadmimic.bench.cli import main
-from roadmimic.bench.suites import SuiteError, load_suite
-from roadmimic.envs import seeding
+from roadmimic.bench.grid import runner
+from roadmimic.bench.runs.suites import SuiteError, load_suite
+from roadmimic.core import seeding
 
 CHROMIUM = "/usr/bin/chromium"
 SMOKE = load_suite("smoke")
@@ -179,7 +180,7 @@ def test_runs_and_demos_of_another_scenario_version_are_made_again(tmp_path, sho
     """A resumed grid re-runs what an older version of a scenario made (another content hash),
     demonstrations included, and a board of runs from two versions is refused, naming the
     field."""
-    from roadmimic.agents.data import datasets
+    from roadmimic.data import datasets
 
     text = (Path(__file__).parent.parent / "bench" / "suites" / "smoke.yaml").read_text()
     text = (text.replace("splits: [train, crowded]", "splits: [train]")
@@ -240,7 +241,7 @@ def test_a_run_an_older_evaluation_measured_otherwise_is_not_finished(smoke, tmp
     2 counted a lane change toward no lane a mistake), or of one made before the version was
     recorded, is measured again."""
     from roadmimic import envs
-    from roadmimic.bench import evaluation
+    from roadmimic.bench.scoring import evaluation
 
     path = smoke / "out" / "runs" / "ring__bc__s0.json"
     data = json.loads(path.read_text())
@@ -327,10 +328,10 @@ def test_a_board_of_runs_two_evaluation_versions_measured_is_refused(smoke, tmp_
 
 
 def test_a_run_made_on_another_numeric_platform_is_not_finished(smoke, tmp_path):
-    """Kernels chosen for another CPU round otherwise (envs/numerics.py): such a run, or one made
+    """Kernels chosen for another CPU round otherwise (core/numerics.py): such a run, or one made
     before the platform was recorded, is made again."""
     from roadmimic import envs
-    from roadmimic.envs import numerics
+    from roadmimic.core import numerics
 
     path = smoke / "out" / "runs" / "ring__bc__s0.json"
     data = json.loads(path.read_text())
@@ -350,8 +351,8 @@ KILL_AFTER = 3
 KILLED_GRID = """
 import os, signal, sys
 from pathlib import Path
-from roadmimic.bench import runner
-from roadmimic.bench.suites import load_suite
+from roadmimic.bench.grid import runner
+from roadmimic.bench.runs.suites import load_suite
 
 out, pids = Path(sys.argv[1]), Path(sys.argv[2])
 suite = load_suite("smoke")
@@ -532,7 +533,7 @@ def test_verify_reproduces_and_catches_a_tampered_result(smoke, tmp_path, capsys
 def test_verify_compares_figures_not_what_a_result_records_of_its_scenario():
     """A transfer split made before its scenario's hash was recorded (the quick board's) still
     reproduces on its figures; a figure that differs is still caught."""
-    from roadmimic.bench.submissions import _close
+    from roadmimic.bench.grid.submissions import _close
 
     before = {"transfer:ring": {"scenario": "ring", "metrics": {"collision_rate": 0.1},
                                 "wall_seconds": 3.0}}
@@ -637,7 +638,7 @@ class TinyClone(BC):
 
 
 def test_entry_point_submission_passes_conformance(tmp_path, monkeypatch):
-    from roadmimic.bench import submissions
+    from roadmimic.bench.grid import submissions
 
     _write(tmp_path / "my_agent.py", AGENT_MODULE)
     monkeypatch.chdir(tmp_path)
@@ -732,7 +733,7 @@ def test_a_policy_keeps_its_sensors_on_the_transfer_target():
     """highway's policies see lane-structured neighbours; on the SUMO target they still do, and
     a SUMO policy without them drives highway without them: only the simulator changes."""
     from roadmimic import envs
-    from roadmimic.bench.suites import transfer_scenario
+    from roadmimic.bench.runs.suites import transfer_scenario
 
     highway, ring = envs.load_scenario("highway"), envs.load_scenario("ring")
     assert highway.config()["observation"]["lane_neighbours"]
@@ -753,7 +754,7 @@ def test_a_transfer_split_drives_the_other_simulator_and_shows_on_the_board(tmp_
     are the highway's (the expert there is the highway expert, so it scores 1). A run whose
     transfer target has changed since is made again, as one whose own scenario has."""
     from roadmimic import envs
-    from roadmimic.bench.suites import transfer_scenario
+    from roadmimic.bench.runs.suites import transfer_scenario
 
     text = (Path(__file__).parent.parent / "bench" / "suites" / "smoke.yaml").read_text()
     text = (text.replace("splits: [train, crowded]", "splits: [train], transfer: [highway]")

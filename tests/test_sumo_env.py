@@ -288,7 +288,7 @@ def test_an_env_nobody_closed_removes_its_working_files_at_exit(tmp_path):
     import subprocess
     import sys
 
-    from roadmimic.envs.outputs import SCRATCH_ENV
+    from roadmimic.core.outputs import SCRATCH_ENV
 
     script = ("from roadmimic import envs\nenv = envs.make('ring')\nenv.reset(seed=0)\n"
               "print(env.backend._tmp, len(list(env.backend._tmp.iterdir())))\n")

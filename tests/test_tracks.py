@@ -12,8 +12,8 @@ import numpy as np
 import pyarrow.parquet as pq
 import pytest
 
-from roadmimic.agents.data import datasets
 from roadmimic.bench.cli import main
+from roadmimic.data import datasets
 
 
 @pytest.fixture(scope="module")

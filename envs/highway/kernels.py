@@ -6,7 +6,7 @@ floating-point operations in the same order. Numba compiles without ``fastmath``
 and ``sqrt`` are IEEE-exact and nothing is contracted or reassociated; ``math.cos``/``math.sin``
 call the C library, as numpy's float64 ``cos``/``sin`` do; ``np.dot`` of two 2-vectors and ``@`` are
 numpy's BLAS kernels, whose rounding depends on the kernel OpenBLAS picks for the CPU: on the one
-``envs.numerics`` pins, ``ddot`` is unfused (``dot2``) and ``dgemm`` fused (``gemm2``). Which of
+``core.numerics`` pins, ``ddot`` is unfused (``dot2``) and ``dgemm`` fused (``gemm2``). Which of
 these hold on the running machine is checked once (``traffic.calibrated``) before the kernels are
 used.
 
@@ -79,7 +79,7 @@ def _fma(typingctx, a, b, c):
 @njit(cache=True)
 def dot2(a0, a1, b0, b1):
     """``np.dot`` of ``(a0, a1)`` and ``(b0, b1)``: numpy adds 0 to BLAS ``ddot``, whose loop on
-    the pinned OpenBLAS kernel (``envs.numerics``) is ``dot += a[i] * b[i]`` from 0, unfused."""
+    the pinned OpenBLAS kernel (``core.numerics``) is ``dot += a[i] * b[i]`` from 0, unfused."""
     return ((0.0 + a0 * b0) + a1 * b1) + 0.0
 
 

@@ -28,7 +28,7 @@ from typing import Any
 import libsumo
 import numpy as np
 
-from roadmimic.envs import outputs
+from roadmimic.core import outputs
 from roadmimic.envs.actions import Command
 from roadmimic.envs.base import Backend
 from roadmimic.envs.observation import Snapshot

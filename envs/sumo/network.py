@@ -27,7 +27,7 @@ from xml.etree import ElementTree
 
 import sumo
 
-from roadmimic.envs import outputs
+from roadmimic.core import outputs
 from roadmimic.envs.records import LANE_WIDTH
 
 SUMO_HOME = Path(sumo.SUMO_HOME)

@@ -11,9 +11,9 @@ so the two executors give the same files.
 Layout under ``--out`` (default ``out/suites/<suite>``): ``demos/<scenario>/`` (one expert
 dataset per scenario), ``policies/<run id>/`` (safetensors + JSON), ``runs/<run id>.json``, and
 ``.scratch/`` (simulator and sandbox working files). One grid at a time writes into an output
-directory (``envs.outputs.lock``); at start it removes the temporaries of killed runs, never those
+directory (``core.outputs.lock``); at start it removes the temporaries of killed runs, never those
 of a live one. Worker processes die with the driver. A submitted agent's runs go through the
-sandbox (bench/sandbox.py), with its time and memory limits; a run that fails there is a failed
+sandbox (bench/grid/sandbox.py), with its time and memory limits; a run that fails there is a failed
 run with its one-line reason.
 """
 
@@ -36,16 +36,18 @@ from pathlib import Path
 from typing import Any
 
 from roadmimic import agents, envs
-from roadmimic.agents.data import datasets
-from roadmimic.bench import evaluation, results, sandbox, suites, training
-from roadmimic.bench.results import RESULT_SCHEMA
-from roadmimic.bench.suites import Suite
-from roadmimic.envs import numerics, outputs
-from roadmimic.envs.userinput import InputError, Problem, Validator, read_json
+from roadmimic.bench.grid import sandbox
+from roadmimic.bench.runs import results, suites, training
+from roadmimic.bench.runs.results import RESULT_SCHEMA
+from roadmimic.bench.runs.suites import Suite
+from roadmimic.bench.scoring import evaluation
+from roadmimic.core import numerics, outputs
+from roadmimic.core.userinput import InputError, Problem, Validator, read_json
+from roadmimic.data import datasets
 
 # beside the simulators datasets record: what training and scoring depend on
 TRAINING_PACKAGES = ("torch", "stable-baselines3", "scikit-learn", "scipy", "safetensors")
-REPO = Path(__file__).resolve().parent.parent
+REPO = Path(__file__).resolve().parents[2]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -68,9 +70,9 @@ class RunSpec:
     demo_seed: int
     policy_dir: str
     submission: str | None = None
-    # transfer split key -> (target scenario, target split), see bench.suites
+    # transfer split key -> (target scenario, target split), see bench.runs.suites
     transfers: dict[str, tuple[str, str]] = dataclasses.field(default_factory=dict)
-    tier: str | None = None  # the budget tier (bench.suites.Tier) a tiered method runs at
+    tier: str | None = None  # the budget tier (bench.runs.suites.Tier) a tiered method runs at
 
     @property
     def run_id(self) -> str:
@@ -388,7 +390,7 @@ def _trained_as(data: dict[str, Any], spec: RunSpec, scenario: envs.Scenario,
     or budget, not ``LOCATION_FIELDS``), of another version of the scenario or of a transfer
     split's scenario (``transfers``: split -> the scenario it drives), of another version or
     other defaults of a built-in method, or made on another numeric platform
-    (``envs.numerics``: its kernels round otherwise)."""
+    (``core.numerics``: its kernels round otherwise)."""
     def what(spec_data: dict[str, Any]) -> dict[str, Any]:
         return {k: v for k, v in spec_data.items() if k not in LOCATION_FIELDS}
 

@@ -39,7 +39,7 @@ import time
 from collections.abc import Iterable, Iterator
 from pathlib import Path
 
-from roadmimic.envs.userinput import InputError, Problem
+from roadmimic.core.userinput import InputError, Problem
 
 TEMPORARY = re.compile(r"^\.(?P<name>.+)\.(?:tmp|old)-(?P<pid>\d+)(?:\.\w+)?$")
 LOCK_FILE = ".roadmimic.lock"
@@ -49,7 +49,7 @@ MARKERS: dict[str, tuple[str, dict[str, object]]] = {
     "dataset": ("metadata.json", {"kind": "roadmimic.demonstrations"}),
     "policy": ("config.json", {"method": None, "observation_space": None, "action_space": None}),
     "board": ("results.json", {"suite": None, "ranks": None, "methods": None}),
-    "export": ("roadmimic-export.json", {"kind": None}),  # any format of agents/data/export.py
+    "export": ("roadmimic-export.json", {"kind": None}),  # any format of data/export.py
 }
 
 
@@ -108,7 +108,7 @@ def _write_error(target: Path, exc: OSError) -> OutputError:
 
 def is_kind(path: Path, kind: str) -> bool:
     """Is ``path`` a directory of ``kind`` (its marker file, ``MARKERS``)?"""
-    from roadmimic.envs.userinput import read_json
+    from roadmimic.core.userinput import read_json
 
     marker, wanted = MARKERS[kind]
     if not path.is_dir() or path.is_symlink():

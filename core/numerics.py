@@ -9,7 +9,7 @@ Each library has a switch that fixes its kernel choice, read when the library lo
 them, unless the user's environment already has, on import of this module, which every
 ``roadmimic`` package imports first; processes it spawns inherit them. ``platform`` reads back
 what is in effect: a RunResult's provenance records it, and a run made on another platform is
-made again (``bench.runner.finished``).
+made again (``bench.grid.runner.finished``).
 
 The kernels: AVX2's everywhere (every x86-64 server CPU since 2013 has it), MKL's
 "compatible" path (the one MKL keeps bitwise alike on non-Intel CPUs), numpy's dispatch without

@@ -38,9 +38,9 @@ import numpy as np
 from roadmimic import envs
 from roadmimic.agents.api import Task
 from roadmimic.agents.bc import BC
-from roadmimic.agents.data.rollout import Rollouts, collect
 from roadmimic.agents.spaces import actions_agree
-from roadmimic.envs import seeding
+from roadmimic.core import seeding
+from roadmimic.data.rollout import Rollouts, collect
 from roadmimic.envs.actions import ACCEL_TOLERANCE, STEER_TOLERANCE, ActionCodec, action_mistakes
 
 DEFAULT_EPISODES = (10, 40, 160)

@@ -14,7 +14,7 @@ from typing import Any
 import numpy as np
 from gymnasium import spaces
 
-from roadmimic.envs.userinput import Field, InputError, Problem
+from roadmimic.core.userinput import Field, InputError, Problem
 
 MAX_CATEGORIES = 10_000  # per discrete component
 MAX_ELEMENTS = 100_000  # elements of a Box

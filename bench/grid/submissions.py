@@ -12,10 +12,10 @@ the suite and seeds to run::
     suite: quick
     seeds: 2                      # optional, default: the suite's
 
-The file is read by the strict reader of ``envs.userinput`` and only ever as data: nothing in it
+The file is read by the strict reader of ``core.userinput`` and only ever as data: nothing in it
 is evaluated, and no pickle is ever loaded (policies are safetensors + JSON). Submitting validates
 the file (``SUBMISSION``), runs the public conformance check (``agents.testing.check_agent``) on the
-agent and then the suite's grid for it — both in the sandbox (bench/sandbox.py), with a
+agent and then the suite's grid for it — both in the sandbox (bench/grid/sandbox.py), with a
 wall-clock and a memory limit, since the agent's code is a stranger's — and, only when every run
 succeeded, rebuilds the board with the submission file in it (``leaderboard.update``): the board
 changes whole or not at all.
@@ -38,11 +38,11 @@ import numpy as np
 
 from roadmimic import agents
 from roadmimic.agents import settings as method_settings
-from roadmimic.agents.data import datasets
-from roadmimic.bench import results, runner, sandbox
-from roadmimic.bench.suites import MAX_SEEDS, REFERENCE_METHODS, Suite, SuiteError, load_suite
-from roadmimic.envs import numerics, outputs
-from roadmimic.envs.userinput import (
+from roadmimic.bench.grid import runner, sandbox
+from roadmimic.bench.runs import results
+from roadmimic.bench.runs.suites import MAX_SEEDS, REFERENCE_METHODS, Suite, SuiteError, load_suite
+from roadmimic.core import numerics, outputs
+from roadmimic.core.userinput import (
     Field,
     InputError,
     Problem,
@@ -50,6 +50,7 @@ from roadmimic.envs.userinput import (
     name_field,
     read_yaml,
 )
+from roadmimic.data import datasets
 
 # Metrics that measure the machine, not the method, and what a result records of the scenario
 # it was made on (a transfer split's hash, which results made before it lack; runner.finished
@@ -148,7 +149,7 @@ def submit(path: Path, *, out: Path | None = None, boards: Path = Path("leaderbo
            executor: str = "local", workers: int = 1, address: str | None = None,
            limits: sandbox.Limits = sandbox.DEFAULT_LIMITS, log=print) -> dict[str, Any]:
     """Check, run and add a submission to its suite's board (module docstring)."""
-    from roadmimic.bench import leaderboard
+    from roadmimic.bench.boards import leaderboard
 
     sub = load_submission(path)
     out = Path(out or Path("out") / "suites" / sub.suite.name)
@@ -263,7 +264,7 @@ def verify(directory: Path, *, sample: int = 2, seed: int = 0, agent: str | None
                 made_on = result["provenance"].get("numerics")
                 if diff and made_on != numerics.platform():  # its kernels round otherwise
                     diff += (" (made on another numeric platform: "
-                             f"{made_on or 'not recorded'}; envs/numerics.py)")
+                             f"{made_on or 'not recorded'}; core/numerics.py)")
             rows.append({"run_id": spec.run_id, "reproduced": diff is None,
                          "first_difference": diff})
             log(f"{spec.run_id}: " + ("reproduced" if diff is None else f"DIFFERS at {diff}"))

@@ -2,12 +2,13 @@
 (docs/architecture.md#metrics-and-the-theory-they-stand-on).
 
 Every function is pure: numpy arrays in, floats or arrays out, no simulator and no files (except
-the realism configuration). Inputs are built by ``bench.evaluation`` from the uniform kinematic
-record (``envs.records``), so the numbers mean the same on highway-env and SUMO.
+the realism configuration). Inputs are built by ``bench.scoring.evaluation`` from the uniform
+kinematic record (``envs.records``), so the numbers mean the same on highway-env and SUMO.
 
 - Kinematic features of one vehicle's trajectory (``kinematic_features``, WOSAC's feature set).
 - Realism: likelihood of expert feature values under smoothed histograms of the learner's
-  (``realism``, ``realism_ceiling``; Montali et al. 2023), configured by ``bench/realism.yaml``.
+  (``realism``, ``realism_ceiling``; Montali et al. 2023), configured by
+  ``bench/scoring/realism.yaml``.
 - Occupancy divergence between sample matrices: ``mmd2_rbf``, ``energy_distance``, ``c2st_auc``.
 - Action error in physical units lives with the action codec that defines the units
   (``envs.actions.command_errors`` and ``action_mistakes``, their tolerances documented there):
@@ -30,7 +31,7 @@ from typing import Any, NamedTuple
 import numpy as np
 from scipy.spatial.distance import cdist
 
-from roadmimic.envs.userinput import Field, Validator, read_yaml
+from roadmimic.core.userinput import Field, Validator, read_yaml
 
 FEATURES: tuple[str, ...] = (
     "speed",
@@ -135,7 +136,7 @@ class FeatureBins(NamedTuple):
 
 @dataclass(frozen=True)
 class RealismConfig:
-    """A versioned realism configuration (``bench/realism.yaml``).
+    """A versioned realism configuration (``bench/scoring/realism.yaml``).
 
     Attributes:
         version: bumps whenever a range, bin count, the smoothing or a weight changes; realism
@@ -155,7 +156,7 @@ _FEATURE_BINS = Field(dict, "histogram of one feature", required=True, schema={
                    items=Field((int, float), required=True)),
     "bins": Field(int, "equal-width bins", required=True, min=1, max=10_000),
     "weight": Field((int, float), "weight in the meta-metric", required=True, min=0, max=1e6)})
-# bench/realism.yaml (docs/architecture.md#realism)
+# bench/scoring/realism.yaml (docs/architecture.md#realism)
 REALISM_SCHEMA: dict[str, Field] = {
     "version": Field(int, "configuration version", required=True, min=1),
     "smoothing": Field((int, float), "pseudo-count per bin", required=True, above=0, max=1e6),

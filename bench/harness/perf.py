@@ -130,7 +130,7 @@ def measure_sampling(name: str, *, split: str = "train", episodes: int = 4, seed
     import tempfile
     from pathlib import Path
 
-    from roadmimic.agents.data import datasets
+    from roadmimic.data import datasets
 
     results = []
     with tempfile.TemporaryDirectory(prefix="roadmimic-sample-") as tmp:
@@ -196,7 +196,7 @@ def identity(name: str, *, policy: str = "expert", seeds: int = 20, steps: int =
     both engines get the same seeded random actions). Returns coverage counts and ``mismatch``:
     ``None``, or the first differing field, vehicle or agent, seed and step.
     """
-    from roadmimic.agents.data.drivers import RandomPolicy
+    from roadmimic.data.drivers import RandomPolicy
 
     engines = {e: envs.make(name, split=split, engine=e) for e in ("fast", "stock")}
     fast, stock = engines["fast"], engines["stock"]
@@ -257,8 +257,8 @@ def measure_grid(suite_name: str, *, executor: str = "local", workers: list[int]
     import tempfile
     from pathlib import Path
 
-    from roadmimic.bench import runner
-    from roadmimic.bench.suites import load_suite
+    from roadmimic.bench.grid import runner
+    from roadmimic.bench.runs.suites import load_suite
 
     suite = load_suite(suite_name)
     results: list[dict] = []
@@ -309,9 +309,9 @@ def measure_train(method: str, name: str, *, workers: list[int] = (1,), envs_per
 
     from roadmimic import agents
     from roadmimic.agents.api import Budget
-    from roadmimic.agents.data import datasets
     from roadmimic.agents.tasks import scenario_task
-    from roadmimic.bench.training import method_settings
+    from roadmimic.bench.runs.training import method_settings
+    from roadmimic.data import datasets
 
     scenario = envs.load_scenario(name)
     results: list[dict[str, Any]] = []
@@ -383,8 +383,8 @@ def measure_peer(python: str, *, seed: int = 0, demo_episodes: int = 10,
     from roadmimic import agents
     from roadmimic.agents.adapters import GymParallelEnv, cartpole_expert
     from roadmimic.agents.api import Budget
-    from roadmimic.agents.data.rollout import collect
     from roadmimic.agents.tasks import gym_task
+    from roadmimic.data.rollout import collect
 
     def mean_return(agent: Any, episodes: int = 10) -> float:
         env = GymParallelEnv(gym.make("CartPole-v1"))

@@ -1,13 +1,14 @@
 """``roadmimic leaderboard build``: RunResults → a board directory.
 
-The numbers are ``bench.scores``' (the definitions of every score), the pages ``bench.pages``'.
-Here: reading the RunResults (each checked, bench/results.py), refusing runs that cannot share a
-board (two versions of a scenario, two evaluations, another suite), and writing the board.
+The numbers are ``bench.boards.scores``' (the definitions of every score), the pages
+``bench.boards.pages``'. Here: reading the RunResults (each checked, bench/runs/results.py),
+refusing runs that cannot share a board (two versions of a scenario, two evaluations, another
+suite), and writing the board.
 
 Output: ``README.md`` (ranked table), ``results.json`` (everything machine-readable), ``index.html``
 and ``plots/``, ``runs/`` (the raw RunResults the board was built from) and ``submissions/`` (the
 files of the submissions on it). The board directory is written under a temporary name and
-swapped in whole (``envs.outputs.replacing``), so it changes whole or not at all; ``update`` is the
+swapped in whole (``core.outputs.replacing``), so it changes whole or not at all; ``update`` is the
 one board update of ``roadmimic run`` and ``roadmimic submit``.
 """
 
@@ -17,11 +18,18 @@ import shutil
 from pathlib import Path
 from typing import Any
 
-from roadmimic.bench import results
-from roadmimic.bench.pages import render_html, render_plots, render_readme
-from roadmimic.bench.scores import FAMILIES, LeaderboardError, by_tier, commits, cost, score_runs
-from roadmimic.envs import outputs
-from roadmimic.envs.userinput import InputError, Problem, read_yaml, to_json
+from roadmimic.bench.boards.pages import render_html, render_plots, render_readme
+from roadmimic.bench.boards.scores import (
+    FAMILIES,
+    LeaderboardError,
+    by_tier,
+    commits,
+    cost,
+    score_runs,
+)
+from roadmimic.bench.runs import results
+from roadmimic.core import outputs
+from roadmimic.core.userinput import InputError, Problem, read_yaml, to_json
 
 BOARD_SCHEMA = 1
 
@@ -58,7 +66,7 @@ def _one_version_per_scenario(runs: list[dict[str, Any]]) -> None:
 
 def _one_evaluation(runs: list[dict[str, Any]]) -> None:
     """A board's figures come from one evaluation: runs measured by two versions of it
-    (``bench.evaluation.VERSION``; 1 when absent) are refused."""
+    (``bench.scoring.evaluation.VERSION``; 1 when absent) are refused."""
     first: dict[str, Any] | None = None
     for r in sorted(runs, key=lambda r: r["_file"]):
         first = first or r

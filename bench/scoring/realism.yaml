@@ -1,5 +1,5 @@
 # Realism meta-metric configuration (WOSAC-style, Montali et al. 2023), read by
-# bench.metrics.load_realism_config. Bump `version` whenever a range, bin count, the smoothing or a
+# bench.scoring.metrics.load_realism_config. Bump `version` whenever a range, bin count, the smoothing or a
 # weight changes: realism numbers are only comparable between runs scored with the same version.
 version: 1
 

@@ -1,10 +1,10 @@
-"""A board's numbers: RunResults (already checked, ``bench.results``) → normalised scores,
-rankings and the validity checks; no files (``bench.leaderboard`` reads and writes those,
-``bench.pages`` renders them).
+"""A board's numbers: RunResults (already checked, ``bench.runs.results``) → normalised scores,
+rankings and the validity checks; no files (``bench.boards.leaderboard`` reads and writes those,
+``bench.boards.pages`` renders them).
 
 Scores. Each metric of a run is normalised against fixed per-scenario references — the suite's
 ``expert`` runs score 1 and its ``random`` runs 0 on the same scenario and split (mean over their
-seeds) — never against the range of whatever was submitted (``bench.ranking.normalise``). A
+seeds) — never against the range of whatever was submitted (``bench.boards.ranking.normalise``). A
 family score is the mean of its normalised metrics, each floored at -1 (``SCORE_FLOOR``; those
 the references cannot separate, e.g. off-road when neither leaves the road, are left out); the
 **headline** is the mean of the five
@@ -20,7 +20,7 @@ family scores on the ``train`` split:
 - ``safety``: collision, off-road and hard-brake rates, and progress relative to the expert.
 
 ``shift`` is the headline on the scenario's shift splits (mean over them); ``transfer`` the
-headline on the suite's cross-simulator transfer splits (``bench.suites``: trained on one
+headline on the suite's cross-simulator transfer splits (``bench.runs.suites``: trained on one
 scenario, driven on another with the same spaces), kept apart from ``shift``. Aggregation follows
 rliable: the interquartile mean over (scenario × seed) with stratified-bootstrap 95% CIs, and the
 pairwise probability of improvement; methods whose headline CIs overlap share a rank.
@@ -38,9 +38,9 @@ from typing import Any
 
 import numpy as np
 
-from roadmimic.bench import ranking
-from roadmimic.bench.suites import REFERENCE_METHODS, TRANSFER_PREFIX
-from roadmimic.envs.userinput import InputError, Problem
+from roadmimic.bench.boards import ranking
+from roadmimic.bench.runs.suites import REFERENCE_METHODS, TRANSFER_PREFIX
+from roadmimic.core.userinput import InputError, Problem
 
 # A normalised metric is floored here: where the references nearly coincide (random on merge
 # collides in 4% of vehicles, the expert never) one bad rate would otherwise score -14 and swamp
@@ -234,7 +234,7 @@ def tier_of(run: dict[str, Any]) -> str | None:
 def by_tier(runs: list[dict[str, Any]], reps: int
              ) -> tuple[dict[str, Any], list[dict[str, Any]]]:
     """The board and the runs it shows. Without tiers, ``aggregate`` of every run. With tiers
-    (``bench.suites.Tier``), one ranking per tier — its runs and the untiered ones, which count
+    (``bench.runs.suites.Tier``), one ranking per tier — its runs and the untiered ones, which count
     in every tier — under ``tiers``; the largest tier's is the board's own, and
     ``sample_efficiency`` has each tiered method's headline per tier."""
     budgets: dict[str, dict[str, int]] = {}

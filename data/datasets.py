@@ -9,7 +9,7 @@ A dataset is a directory (docs/architecture.md#file-formats)::
 Rows hold the observation, action, next observation, terminated, truncated, reward, the kinematic
 record of the state the action was taken in, and ``end`` (why the agent left, on its last row).
 Generation writes into a temporary sibling directory and renames it into place
-(``envs.outputs.replacing``), so an interrupted run never leaves a dataset that looks complete, and
+(``core.outputs.replacing``), so an interrupted run never leaves a dataset that looks complete, and
 ``force`` replaces only another dataset. The same command and seed give byte-identical Parquet
 data; the stored episode seeds replay to the same data (``relabel``).
 
@@ -40,13 +40,8 @@ import pyarrow.parquet as pq
 from gymnasium import spaces as gym_spaces
 
 from roadmimic import envs
-from roadmimic.agents.data.drivers import DRIVERS
-from roadmimic.agents.data.spaces import SPACE, space_from_json, space_to_json
-from roadmimic.envs import outputs, seeding
-from roadmimic.envs.actions import ActionCodec
-from roadmimic.envs.observation import ObservationBuilder
-from roadmimic.envs.records import KINEMATIC_FIELDS
-from roadmimic.envs.userinput import (
+from roadmimic.core import outputs, seeding
+from roadmimic.core.userinput import (
     MAX_FILE_BYTES,
     Field,
     InputError,
@@ -55,6 +50,11 @@ from roadmimic.envs.userinput import (
     name_field,
     read_json,
 )
+from roadmimic.data.drivers import DRIVERS
+from roadmimic.data.space_schema import SPACE, space_from_json, space_to_json
+from roadmimic.envs.actions import ActionCodec
+from roadmimic.envs.observation import ObservationBuilder
+from roadmimic.envs.records import KINEMATIC_FIELDS
 
 SCHEMA_VERSION = 1
 DATA_FILE = "transitions.parquet"
@@ -90,7 +90,7 @@ METADATA: dict[str, Field] = {
                              choices=envs.scenario.ACTION_MODES),
     }),
     "split": name_field("split", required=True),
-    "policy": Field(str, "who drove (tracks: imported, agents/data/tracks.py)", required=True,
+    "policy": Field(str, "who drove (tracks: imported, data/tracks.py)", required=True,
                     choices=(*DRIVERS, "tracks")),
     "seed": Field(int, "dataset seed", required=True, min=0, max=seeding.SEED_LIMIT),
     "episode_seeds": Field(list, "env seed per episode", required=True,

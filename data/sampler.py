@@ -40,8 +40,8 @@ from typing import Any
 
 import numpy as np
 
-from roadmimic.agents.data.rollout import NoStepsLeft, Rollouts, collect
-from roadmimic.envs import outputs, seeding
+from roadmimic.core import outputs, seeding
+from roadmimic.data.rollout import NoStepsLeft, Rollouts, collect
 
 # why a vehicle left, as small integers in the step result
 ENDS = ("", "collision", "off_road", "arrived", "horizon", "done")

@@ -1,8 +1,8 @@
-"""A board's pages, rendered from its numbers (``bench.scores``): ``README.md`` and ``index.html``
-(the same tables, ``_Table``, in Markdown and HTML) and ``plots/`` (matplotlib, Agg): compounding-
-error curves, mistakes so far, per-family CIs, realism histograms, probability of improvement and
-sample efficiency. Every number in the tables comes from ``bench.scores``; only the plotted
-curves are averaged over seeds here.
+"""A board's pages, rendered from its numbers (``bench.boards.scores``): ``README.md`` and
+``index.html`` (the same tables, ``_Table``, in Markdown and HTML) and ``plots/`` (matplotlib,
+Agg): compounding-error curves, mistakes so far, per-family CIs, realism histograms,
+probability of improvement and sample efficiency. Every number in the tables comes from
+``bench.boards.scores``; only the plotted curves are averaged over seeds here.
 """
 
 from __future__ import annotations
@@ -17,8 +17,8 @@ from typing import Any
 
 import numpy as np
 
-from roadmimic.bench.scores import FAMILIES, commits, finite_mean
-from roadmimic.bench.suites import TRANSFER_PREFIX
+from roadmimic.bench.boards.scores import FAMILIES, commits, finite_mean
+from roadmimic.bench.runs.suites import TRANSFER_PREFIX
 
 PANELS_PER_ROW = 6  # interval plots: panels per row, so that each stays readable
 
@@ -198,7 +198,7 @@ def render_readme(suite: str, board: dict[str, Any], runs: list[dict[str, Any]],
     lines = [f"# Leaderboard: `{suite}` suite", "",
              f"Built from {len(runs)} runs on {', '.join(board['scenarios'])} by commit(s) "
              f"{', '.join(commits(runs, short=True))}. {_cost_line(board)} The page with plots: "
-             "[index.html](index.html); definitions: `bench/scores.py`.", "",
+             "[index.html](index.html); definitions: `bench/boards/scores.py`.", "",
              tables[0].intro, "", *_md_table(tables[0])]
     for note in _coverage_notes(board):
         lines += ["", note]
@@ -368,8 +368,8 @@ def render_plots(board: dict[str, Any], runs: list[dict[str, Any]], plots: Path)
                     shares[m] = counts / max(counts.sum(), 1)
             lo, hi = first[0]["splits"]["train"]["curves"]["realism_histograms"][f]["range"]
             edges = np.linspace(lo, hi, len(next(iter(shares.values()))) + 1)
-            # the axis spans the bins any method reached (bench/realism.yaml's ranges are wide
-            # enough for every scenario, e.g. 0-40 m/s for speeds of 0-8 on the ring)
+            # the axis spans the bins any method reached (bench/scoring/realism.yaml's ranges are
+            # wide enough for every scenario, e.g. 0-40 m/s for speeds of 0-8 on the ring)
             used = np.flatnonzero(np.any([v > 0 for v in shares.values()], axis=0))
             a, b = (used[0], used[-1] + 1) if len(used) else (0, len(edges) - 1)
             for m, share in shares.items():

@@ -9,7 +9,7 @@ import imageio.v3 as iio
 
 from roadmimic import envs
 from roadmimic.agents.api import Agent
-from roadmimic.envs import outputs
+from roadmimic.core import outputs
 
 
 class PreviewError(ValueError):

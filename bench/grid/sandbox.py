@@ -3,9 +3,9 @@
 A submission names its agent by entry point (``module:Class``), and importing it runs its code;
 a built-in method can be given settings that take hours. So nothing of a submission runs in the
 process that builds the board: ``run(job, payload, limits)`` starts a fresh Python
-(``python -m roadmimic.bench.sandbox``) that
+(``python -m roadmimic.bench.grid.sandbox``) that
 
-- dies with its parent (``envs.outputs.die_with_parent``) and runs in its own process group, all
+- dies with its parent (``core.outputs.die_with_parent``) and runs in its own process group, all
   of which is killed when the job ends or its time is up;
 - caps its address space at ``Limits.memory`` bytes (``RLIMIT_AS``: an allocation past it fails
   with ``MemoryError``);
@@ -17,7 +17,7 @@ The parent waits at most ``Limits.seconds``. A job that runs out of time or memo
 exits (``sys.exit`` at import included) or answers with something that is not a valid answer
 fails with ``AgentFailure``, one line saying why, and nothing of it is used. What the job answers
 is data from a stranger and is checked like any other file (a run's answer is a RunResult,
-bench/results.py). The limits are not a security boundary against code written to attack the
+bench/runs/results.py). The limits are not a security boundary against code written to attack the
 machine (it runs as the same user); they stop the faults a board must survive: hangs, crashes,
 exits, runaway memory, invalid actions. Defaults: ``DEFAULT_LIMITS`` (docs/architecture.md#limits).
 """
@@ -34,8 +34,8 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from roadmimic.envs import outputs
-from roadmimic.envs.userinput import Field, InputError, Validator, read_json, to_json
+from roadmimic.core import outputs
+from roadmimic.core.userinput import Field, InputError, Validator, read_json, to_json
 
 _INSIDE = "ROADMIMIC_SANDBOX"  # set in the sandbox's environment
 
@@ -81,7 +81,7 @@ def run(job: str, payload: dict[str, Any], *, limits: Limits = DEFAULT_LIMITS) -
     try:
         request, answer, log = scratch / "request.json", scratch / "answer.json", scratch / "log"
         request.write_text(to_json({"payload": payload, "memory": limits.memory}))
-        cmd = [sys.executable, "-m", "roadmimic.bench.sandbox", job, str(request), str(answer),
+        cmd = [sys.executable, "-m", "roadmimic.bench.grid.sandbox", job, str(request), str(answer),
                str(os.getpid())]
         env = {**os.environ, _INSIDE: "1", outputs.SCRATCH_ENV: str(scratch)}
         with open(log, "wb") as out:
@@ -144,10 +144,10 @@ def conformance(payload: dict[str, Any]) -> dict[str, Any]:
 
     from roadmimic import agents
     from roadmimic.agents.api import Budget
-    from roadmimic.agents.data import datasets
     from roadmimic.agents.tasks import scenario_task
     from roadmimic.agents.testing import check_agent
-    from roadmimic.bench.training import method_settings
+    from roadmimic.bench.runs.training import method_settings
+    from roadmimic.data import datasets
 
     agent_cls = agents.resolve_method(payload["agent"])
     try:
@@ -155,8 +155,8 @@ def conformance(payload: dict[str, Any]) -> dict[str, Any]:
     except InputError as err:
         raise InputError.of(err, "agent.settings") from None
     data = datasets.load(Path(payload["demos"]))
-    # one thread, as every run has (bench.runner): the check compares two trainings' weights bit
-    # for bit, and on a busy machine work split over threads need not add up the same way twice
+    # one thread, as every run has (bench.grid.runner): the check compares two trainings' weights
+    # bit for bit, and on a busy machine work split over threads need not add up the same way twice
     torch.set_num_threads(1)
 
     def make_task():
@@ -168,8 +168,8 @@ def conformance(payload: dict[str, Any]) -> dict[str, Any]:
 
 
 def grid_run(payload: dict[str, Any]) -> dict[str, Any]:
-    """One run of the grid (``bench.runner.run_one``) for a submitted agent."""
-    from roadmimic.bench import runner
+    """One run of the grid (``bench.grid.runner.run_one``) for a submitted agent."""
+    from roadmimic.bench.grid import runner
 
     return runner.run_one(payload)
 

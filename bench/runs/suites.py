@@ -12,7 +12,8 @@ Budget tiers: a score means something only at a stated budget, so a suite may li
 (``Tier``: a name, env agent-steps and expert queries, smallest first). A method that uses the env
 (``uses_tiers``: DAgger and the RL-based methods) is run once per tier with that tier's env steps
 and expert queries (``Suite.budget_at``); a method that does not (the baselines, BC) is run once
-and counted in every tier. The board ranks within a tier, never across (``bench.scores.by_tier``).
+and counted in every tier. The board ranks within a tier, never across
+(``bench.boards.scores.by_tier``).
 
 Transfer (cross-simulator) shift: a scenario entry may name ``transfer`` targets, other scenarios
 (``name`` or ``name/split``, default split ``train``) with the same observation and action spaces
@@ -38,10 +39,9 @@ from typing import Any
 from roadmimic import agents, envs
 from roadmimic.agents import settings as method_settings
 from roadmimic.agents.api import Budget
-from roadmimic.bench.training import BUDGET, DEFAULT_BUDGET
-from roadmimic.envs import seeding
-from roadmimic.envs.scenario import OBSERVATION_OPTIONS
-from roadmimic.envs.userinput import (
+from roadmimic.bench.runs.training import BUDGET, DEFAULT_BUDGET
+from roadmimic.core import seeding
+from roadmimic.core.userinput import (
     NAME,
     NAME_RULE,
     Field,
@@ -51,13 +51,14 @@ from roadmimic.envs.userinput import (
     name_field,
     read_yaml,
 )
+from roadmimic.envs.scenario import OBSERVATION_OPTIONS
 
-SUITES_DIR = Path(__file__).with_name("suites")
-# The normalisation references every board needs (bench/scores.py): expert = 1, random = 0.
+SUITES_DIR = Path(__file__).resolve().parent.parent / "suites"
+# The normalisation references every board needs (bench/boards/scores.py): expert = 1, random = 0.
 REFERENCE_METHODS = ("expert", "random")
 MAX_SEEDS = 100
 MAX_EPISODES = 10_000
-# evaluation seeds are offset per scenario split by up to this (envs.seeding.evaluation_seed)
+# evaluation seeds are offset per scenario split by up to this (core.seeding.evaluation_seed)
 EVAL_SEED_SPREAD = 100_000
 
 # a transfer target: a scenario name, optionally /split

@@ -17,10 +17,10 @@ from pathlib import Path
 from typing import Any
 
 from roadmimic import agents
-from roadmimic.bench.suites import TRANSFER_PREFIX
-from roadmimic.bench.training import BUDGET
-from roadmimic.envs import outputs, seeding
-from roadmimic.envs.userinput import (
+from roadmimic.bench.runs.suites import TRANSFER_PREFIX
+from roadmimic.bench.runs.training import BUDGET
+from roadmimic.core import outputs, seeding
+from roadmimic.core.userinput import (
     ANY,
     NAME,
     Field,
@@ -40,14 +40,15 @@ _COUNT = Field(int, min=0, max=2**62)
 _SEED = Field(int, "a seed", min=0, max=seeding.SEED_LIMIT)
 _HORIZONS = Field(list, "horizons [s]", min_items=1, max_items=32,
                   items=Field((int, float), required=True, above=0, max=3600))
-# a split of the run's scenario, or another scenario's split a policy is moved to (bench.suites)
+# a split of the run's scenario, or another scenario's split a policy is moved to
+# (bench.runs.suites)
 _SPLIT_KEY = Field(str, "split", required=True, pattern=re.compile(
     rf"({re.escape(TRANSFER_PREFIX)})?{NAME.pattern}(/{NAME.pattern})?"),
     rule="a split name, or transfer:scenario[/split]")
 _HEX16 = Field(str, pattern=re.compile(r"[0-9a-f]{16}"), rule="16 hexadecimal digits")
 _HEX64 = Field(str, pattern=re.compile(r"[0-9a-f]{64}"), rule="64 hexadecimal digits")
 
-# the spec a run was made from (bench.runner.RunSpec)
+# the spec a run was made from (bench.grid.runner.RunSpec)
 RUN_SPEC: dict[str, Field] = {
     "suite": name_field("suite", required=True),
     "scenario": name_field("scenario", required=True),

@@ -27,9 +27,9 @@ import numpy as np
 
 from roadmimic import envs
 from roadmimic.agents.api import Agent
-from roadmimic.agents.data.rollout import FAILURES, Rollouts, collect
 from roadmimic.agents.spaces import actions_agree
-from roadmimic.bench import metrics
+from roadmimic.bench.scoring import metrics
+from roadmimic.data.rollout import FAILURES, Rollouts, collect
 from roadmimic.envs.actions import ActionCodec, action_mistakes
 
 # [m/s²] the hard-brake threshold (docs/architecture.md#metrics-and-the-theory-they-stand-on)

@@ -40,12 +40,12 @@ from typing import Any
 import numpy as np
 
 from roadmimic import envs
-from roadmimic.agents.data import datasets
-from roadmimic.envs import outputs, seeding
+from roadmimic.core import outputs, seeding
+from roadmimic.core.userinput import MAX_FILE_BYTES, Problem
+from roadmimic.data import datasets
 from roadmimic.envs.actions import ActionCodec
 from roadmimic.envs.observation import ObservationBuilder, Snapshot
 from roadmimic.envs.records import KINEMATIC_FIELDS, KinematicRecord
-from roadmimic.envs.userinput import MAX_FILE_BYTES, Problem
 
 TRACK_COLUMNS = ("frame", "id", "x", "y", "width", "height", "xVelocity", "yVelocity",
                  "xAcceleration", "yAcceleration", "laneId")

@@ -1,6 +1,6 @@
 """``roadmimic train`` and ``roadmimic evaluate``: fit a method on a scenario's demonstrations
 (atomically saved policy directory), and measure a saved policy on one split with every metric of
-``bench/evaluation.py``.
+``bench/scoring/evaluation.py``.
 """
 
 from __future__ import annotations
@@ -11,12 +11,11 @@ from typing import Any
 
 from roadmimic import agents, envs
 from roadmimic.agents.api import Agent, Budget
-from roadmimic.agents.data import datasets
 from roadmimic.agents.settings import make_config
 from roadmimic.agents.tasks import scenario_task
-from roadmimic.bench import evaluation
-from roadmimic.envs import outputs
-from roadmimic.envs.userinput import (
+from roadmimic.bench.scoring import evaluation
+from roadmimic.core import outputs
+from roadmimic.core.userinput import (
     Field,
     InputError,
     Problem,
@@ -25,6 +24,7 @@ from roadmimic.envs.userinput import (
     read_json,
     to_json,
 )
+from roadmimic.data import datasets
 
 SCHEMA_VERSION = 1
 EVALUATION_KIND = "roadmimic.evaluation"
@@ -101,7 +101,7 @@ def train(method: str | type[Agent], scenario_name: str, *, demos: Path, out: Pa
 
 def evaluate(policy_dir: Path, scenario_name: str, *, split: str, episodes: int, seed: int,
              out: Path | None = None, agent_cls: type[Agent] | None = None) -> dict[str, Any]:
-    """``roadmimic evaluate``: every metric of one split (bench/evaluation.py), written to
+    """``roadmimic evaluate``: every metric of one split (bench/scoring/evaluation.py), written to
     ``out`` when given (which may replace only an earlier evaluation result). A policy of an
     agent that is not built in is rebuilt with ``agent_cls``, the caller's (``--agent``): the code
     to run is never looked up from what the policy directory says."""

@@ -12,8 +12,8 @@ from typing import Any
 
 import numpy as np
 
-from roadmimic.agents.data.transitions import Transitions
-from roadmimic.envs import seeding
+from roadmimic.core import seeding
+from roadmimic.data.transitions import Transitions
 
 ActFn = Callable[[dict[str, np.ndarray], dict[str, np.ndarray] | None], dict[str, Any]]
 FAILURES = ("collision", "off_road")  # the ends that are absorbing failures

@@ -16,7 +16,7 @@ limit); the last step's info says which (``terminated``, ``truncated``). Read it
 which imitation brings (``pip install roadmimic[imitation]`` without it).
 
 ``highd``: every vehicle of the dataset's episodes, background traffic too, re-simulated from
-their seeds, as highD recordings (``agents/data/tracks.py``, which also reads them back).
+their seeds, as highD recordings (``data/tracks.py``, which also reads them back).
 
 Each keeps the whole source ``metadata.json`` beside the data in ``roadmimic-export.json``, the
 directory's marker, so ``force`` replaces only an earlier export.
@@ -33,11 +33,11 @@ from typing import Any, NamedTuple
 import numpy as np
 from gymnasium import spaces as gym_spaces
 
-from roadmimic.agents.data import datasets, tracks
-from roadmimic.agents.data.spaces import space_from_json
-from roadmimic.agents.data.transitions import Transitions
-from roadmimic.envs import outputs
-from roadmimic.envs.userinput import Problem
+from roadmimic.core import outputs
+from roadmimic.core.userinput import Problem
+from roadmimic.data import datasets, tracks
+from roadmimic.data.space_schema import space_from_json
+from roadmimic.data.transitions import Transitions
 
 FORMATS = ("minari", "imitation", "highd")
 MARKER = "roadmimic-export.json"
