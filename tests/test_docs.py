@@ -39,7 +39,7 @@ def _anchors(page: Path) -> set[str]:
 
 def test_every_cited_section_exists():
     cited = []
-    for folder in ("envs", "agents", "bench"):
+    for folder in ("core", "envs", "data", "agents", "bench"):
         for path in sorted((ROOT / folder).rglob("*.py")):
             for page, anchor in CITATION.findall(path.read_text()):
                 cited.append((path, page, anchor))
@@ -50,8 +50,9 @@ def test_every_cited_section_exists():
 
 
 # a code name in backticks: ``bench.boards.scores.by_tier``, `agents.api.Task`, `roadmimic.envs.make`
-NAME = re.compile(r"`((?:roadmimic\.)?(?:envs|agents|bench)(?:\.[A-Za-z_]\w*)+)(?:\(\))?`")
-PATH = re.compile(r"`((?:envs|agents|bench|scripts|tests|docs)/[\w./-]+\.\w+)(?:#[\w-]+)?`")
+NAME = re.compile(r"`((?:roadmimic\.)?(?:core|envs|data|agents|bench)(?:\.[A-Za-z_]\w*)+)(?:\(\))?`")
+PATH = re.compile(
+    r"`((?:core|envs|data|agents|bench|scripts|tests|docs)/[\w./-]+\.\w+)(?:#[\w-]+)?`")
 
 
 def _instance_attribute(cls: type, attr: str) -> bool:
