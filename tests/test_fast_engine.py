@@ -15,9 +15,9 @@ import pytest
 
 from roadmimic import envs
 from roadmimic.bench.cli import main
-from roadmimic.bench.harness.perf import identity
 from roadmimic.envs.highway import HighwayBackend, kernels
 from roadmimic.envs.highway import fast as fast_engine
+from roadmimic.envs.highway.identity import identity
 from roadmimic.envs.highway.scenes import JoinedLanesRoad
 from roadmimic.envs.scenario import resolve_path
 

@@ -15,10 +15,10 @@ from highway_env.vehicle.behavior import IDMVehicle
 from highway_env.vehicle.controller import ControlledVehicle
 
 from roadmimic import envs
-from roadmimic.bench.harness.perf import identity
 from roadmimic.envs.highway import kernels as K
 from roadmimic.envs.highway import traffic as traffic_module
 from roadmimic.envs.highway.fast import FastRoad
+from roadmimic.envs.highway.identity import identity
 from roadmimic.envs.highway.scenes import JoinedLanesRoad, PriorityRoad
 
 SCENARIOS = ("highway", "merge", "roundabout", "intersection")
