@@ -5,7 +5,13 @@ back to. ``test_fast_engine`` checks whole trajectories."""
 from __future__ import annotations
 
 import contextlib
+import re
 import struct
+import subprocess
+import sys
+import textwrap
+import tomllib
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -22,6 +28,7 @@ from roadmimic.envs.highway.identity import identity
 from roadmimic.envs.highway.scenes import JoinedLanesRoad, PriorityRoad
 
 SCENARIOS = ("highway", "merge", "roundabout", "intersection")
+ROOT = Path(__file__).resolve().parent.parent
 
 
 def _bits(x) -> bytes:
@@ -177,3 +184,84 @@ def test_without_the_kernels_the_python_engine_is_identical_too(name, monkeypatc
     assert env.backend.road._traffic() is None
     result = identity(name, policy="expert", seeds=1, steps=30)
     assert result["identical"], result["mismatch"]
+
+
+@pytest.fixture
+def fresh_refusal():
+    """``traffic.refusal`` computed anew in the test, and again after it."""
+    traffic_module.refusal.cache_clear()
+    yield
+    traffic_module.refusal.cache_clear()
+
+
+def test_the_kernels_run_on_the_highway_env_that_pyproject_pins(fresh_refusal):
+    deps = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]["dependencies"]
+    assert [d for d in deps if d.startswith("highway-env")] == [
+        "highway-env" + traffic_module.HIGHWAY_ENV_CHECKED]
+    assert traffic_module.checked_version(traffic_module.highway_env_version())
+    assert traffic_module.refusal() is None and traffic_module.calibrated()
+
+
+@pytest.mark.parametrize("version,checked", [
+    ("1.12.2", True), ("1.12.3", True), ("1.12.10", True), ("1.12.1", False), ("1.11", False),
+    ("1.13", False), ("1.13.0", False), ("2.0", False), ("1.12.3rc1", False),
+    ("1.12.2+local", False), ("1.12.2.dev0", False), ("unknown", False), ("", False)])
+def test_the_checked_range_of_highway_env_versions(version, checked):
+    assert traffic_module.checked_version(version) is checked
+
+
+@pytest.mark.parametrize("version", ["1.13.0", "1.11", "1.12.3rc1"])
+def test_an_unchecked_highway_env_runs_the_identical_python_engine(version, monkeypatch,
+                                                                   fresh_refusal):
+    import highway_env
+
+    monkeypatch.setattr(highway_env, "__version__", version)
+    reason = f"highway-env {version} is not a version the kernels were checked against"
+    with pytest.warns(RuntimeWarning, match=f"runs in Python, not on its kernels: {re.escape(reason)}"):
+        env = envs.make("merge")
+        env.reset(seed=0)
+    assert traffic_module.refusal().startswith(reason) and not traffic_module.calibrated()
+    assert env.backend.road._traffic() is None  # no kernels: the Python engine steps the road
+    env.step(envs.expert_for(env).label())
+    assert env.backend.road.fresh_traffic() is None
+    env.close()
+    if version == "1.13.0":
+        result = identity("merge", policy="expert", seeds=1, steps=20)
+        assert result["identical"], result["mismatch"]
+
+
+def test_every_kernel_is_cached_against_all_the_kernel_files():
+    dispatchers = [v for m in K.MODULES for v in vars(m).values() if hasattr(v, "py_func")
+                   and v.py_func.__module__ == m.__name__]
+    assert len(dispatchers) > 40 and K.share_cache_stamp() == len(dispatchers)
+    digest = K.sources_digest()
+    assert all(d._cache._cache_file._source_stamp[-1] == digest for d in dispatchers)
+
+
+STALE_PROBE = textwrap.dedent("""
+    import sys
+    sys.path.insert(0, sys.argv[1])
+    import callee, caller
+    from roadmimic.envs.highway import kernels
+    assert kernels.share_cache_stamp((callee, caller)) == 2
+    print(caller.g())
+""")
+
+
+def test_an_edited_kernel_file_recompiles_the_kernels_that_call_it(tmp_path):
+    # numba checks a kernel's own file only; the caller's compiled code holds the callee
+    def callee(value: int) -> None:
+        (tmp_path / "callee.py").write_text(
+            f"from numba import njit\n\n@njit(cache=True)\ndef f():\n    return {value}\n")
+
+    def run() -> str:
+        return subprocess.run([sys.executable, "-c", STALE_PROBE, str(tmp_path)],
+                              capture_output=True, text=True, check=True).stdout.split()[-1]
+
+    callee(1)
+    (tmp_path / "caller.py").write_text("from callee import f\nfrom numba import njit\n\n"
+                                        "@njit(cache=True)\ndef g():\n    return f()\n")
+    assert run() == "1"
+    assert list((tmp_path / "__pycache__").glob("caller.g-*.nbi"))  # g is cached
+    callee(2)  # caller.py untouched
+    assert run() == "2"

@@ -115,8 +115,9 @@ def share_cache_stamp(modules: tuple[ModuleType, ...] = MODULES) -> int:
     for module in modules:
         for value in vars(module).values():
             cache_file = getattr(getattr(value, "_cache", None), "_cache_file", None)
-            if not isinstance(value, Dispatcher) or not hasattr(cache_file, "_source_stamp"):
-                continue
+            if (not isinstance(value, Dispatcher) or value.py_func.__module__ != module.__name__
+                    or not hasattr(cache_file, "_source_stamp")):
+                continue  # not a cached kernel, or one of another module's
             stamp = cache_file._source_stamp
             if not (isinstance(stamp, tuple) and stamp[-1:] == (digest,)):
                 cache_file._source_stamp = (stamp, digest)

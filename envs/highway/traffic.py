@@ -21,6 +21,8 @@ from __future__ import annotations
 
 import functools
 import operator
+import re
+import warnings
 from typing import Any
 
 import numpy as np
@@ -74,13 +76,64 @@ def _route_lane(route: list | None) -> int:
     return int(route[0][2]) if route and route[0][2] is not None else -1
 
 
+# The highway-env releases the kernels were checked against (their line-by-line copies of its
+# arithmetic, `roadmimic perf identity` and tests/test_fast_*.py all passing); pyproject.toml pins
+# the same range. Patch releases of the checked one are taken as fixes that keep its arithmetic;
+# a new minor release moves the bound only once those checks pass on it.
+HIGHWAY_ENV_CHECKED = ">=1.12.2,<1.13"
+_CHECKED_FROM, _CHECKED_BEFORE = (tuple(int(part) for part in bound.lstrip("<>=").split("."))
+                                  for bound in HIGHWAY_ENV_CHECKED.split(","))
+
+
+def highway_env_version() -> str:
+    """The version of the highway-env this process imports."""
+    import highway_env
+
+    return str(getattr(highway_env, "__version__", "unknown"))
+
+
+def checked_version(version: str) -> bool:
+    """Whether ``version`` is in ``HIGHWAY_ENV_CHECKED``; a pre-release or local build (anything
+    but plain release numbers) never is."""
+    if not re.fullmatch(r"[0-9]+(\.[0-9]+)*", version):
+        return False
+    release = tuple(int(part) for part in version.split("."))
+    return _CHECKED_FROM <= release < _CHECKED_BEFORE
+
+
 @functools.cache
+def refusal() -> str | None:
+    """Why this process runs the Python engine instead of the kernels, or ``None`` where the
+    kernels may run: a highway-env outside ``HIGHWAY_ENV_CHECKED``, or a machine on which the
+    kernels do not reproduce numpy (``_reproduces_numpy``) or highway-env's collisions
+    (``_collisions_agree``). Checked once per process; a refusal is also a warning, since the
+    Python engine gives the same results much more slowly."""
+    version = highway_env_version()
+    rng = np.random.default_rng(0)  # one stream: the collision pairs follow the numbers
+    reason = None
+    if not checked_version(version):
+        reason = (f"highway-env {version} is not a version the kernels were checked against "
+                  f"(highway-env{HIGHWAY_ENV_CHECKED})")
+    elif not _reproduces_numpy(rng):
+        reason = "the kernels' arithmetic does not reproduce numpy's on this machine"
+    elif not _collisions_agree(rng):
+        reason = "the kernels' collisions do not reproduce highway-env's on this machine"
+    if reason is not None:
+        warnings.warn(f"the fast highway-env engine runs in Python, not on its kernels: {reason}",
+                      RuntimeWarning, stacklevel=2)
+    return reason
+
+
 def calibrated() -> bool:
+    """Whether the kernels may run in this process (``refusal``)."""
+    return refusal() is None
+
+
+def _reproduces_numpy(rng: np.random.Generator) -> bool:
     """Whether the kernels' arithmetic gives numpy's doubles on this machine: ``dot2`` against
     ``np.dot`` (numpy's BLAS may not fuse), the C library's ``cos``/``sin`` against numpy's,
     ``wrap_to_pi``'s ``%`` against numpy's ``remainder``, ``np.power(x, 2)`` against ``x * x``, and
     each numpy function the stages call on arrays against its scalar call."""
-    rng = np.random.default_rng(0)
     a = np.concatenate([rng.uniform(-1e3, 1e3, (400, 2)), np.round(rng.uniform(-50, 50, (50, 2))),
                         [[0.0, -0.0], [-0.0, 0.0], [1e-300, 3.0]]])
     b = np.concatenate([rng.uniform(-1, 1, (400, 2)), [[1.0, 0.0]] * 25, [[-0.0, 1.0]] * 25,
@@ -103,7 +156,7 @@ def calibrated() -> bool:
                    for i in range(len(batch))]
         if np.asarray(scalars).tobytes() != batch.tobytes():
             return False
-    return bool(np.array_equal(np.power(u, 2), u * u)) and _collisions_agree(rng)
+    return bool(np.array_equal(np.power(u, 2), u * u))
 
 
 def _collisions_agree(rng: np.random.Generator) -> bool:
