@@ -249,10 +249,9 @@ def _worker_episode(task: tuple[int, int, int]) -> _Episode:
 def _start_method(scenario: envs.Scenario) -> str:
     """How worker processes start: forked from this one on Linux for highway-env, which then
     starts in milliseconds with everything imported and compiled; spawned for SUMO, as libsumo
-    runs one simulation per process (and elsewhere)."""
-    if scenario.backend == "highway" and sys.platform.startswith("linux"):
-        return "fork"
-    return "spawn"
+    runs one simulation per process (and elsewhere); each backend says which
+    (``envs.backends.Backend.start_method``)."""
+    return envs.backends.start_method(scenario.backend, sys.platform)
 
 
 def generate(scenario_name: str | Path, *, split: str, episodes: int, seed: int, out: Path,

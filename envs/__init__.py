@@ -1,4 +1,8 @@
-"""Scenarios as per-vehicle PettingZoo envs on highway-env and SUMO, with queryable experts."""
+"""Scenarios as per-vehicle PettingZoo envs on highway-env and SUMO, with queryable experts.
+
+Each simulator is a ``envs.backends.Backend`` registered by its own package (``envs/highway``,
+``envs/sumo``); none is imported until a scenario of it is made.
+"""
 
 from __future__ import annotations
 
@@ -7,6 +11,7 @@ from typing import Any
 
 # first: the numeric platform is pinned before numpy loads (core/numerics.py)
 from roadmimic.core import numerics  # noqa: F401  # isort: skip
+from roadmimic.envs import backends
 from roadmimic.envs.base import Expert, RoadmimicEnv
 from roadmimic.envs.records import KINEMATIC_FIELDS, KinematicRecord
 from roadmimic.envs.scenario import (
@@ -19,7 +24,7 @@ from roadmimic.envs.scenario import (
 )
 
 __all__ = ["KINEMATIC_FIELDS", "Expert", "KinematicRecord", "RoadmimicEnv", "Scenario",
-           "ScenarioError", "expert_for", "iter_scenarios", "load_scenario", "make",
+           "ScenarioError", "backends", "expert_for", "iter_scenarios", "load_scenario", "make",
            "scenario_files", "scenario_from_text"]
 
 
@@ -37,13 +42,7 @@ def make(name_or_path: str | Path | Scenario, split: str = "train", seed: int | 
     else:
         scenario = load_scenario(name_or_path, **overrides)
     cfg = scenario.config(split)
-    if cfg["backend"] == "highway":
-        from roadmimic.envs.highway import backend_class
-
-        backend_cls = backend_class(cfg)  # the configured engine
-    else:
-        from roadmimic.envs.sumo import SumoBackend as backend_cls
-    backend = backend_cls(cfg, scenario, render_mode=render_mode)
+    backend = backends.env_class(cfg)(cfg, scenario, render_mode=render_mode)
     return RoadmimicEnv(scenario, split, backend, seed=seed, render_mode=render_mode)
 
 

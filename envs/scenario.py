@@ -1,7 +1,8 @@
 """Scenario files: a strict schema, splits, content hash.
 
 A scenario is one YAML document under ``envs/scenarios/``, read by the strict reader of
-``core.userinput``. ``load_scenario`` validates it against ``SCHEMA`` and resolves every split
+``core.userinput``. ``load_scenario`` validates it against ``schema()`` (the common fields plus
+each registered backend's own: ``envs.backends``) and resolves every split
 (``train`` plus shift splits that override parts of the base) into a plain nested ``dict``; the
 backends read only those resolved dicts. Every problem is reported as a ``ScenarioError`` naming
 the file, the field path (``traffic.density``) and the line. The format:
@@ -14,8 +15,9 @@ import copy
 import difflib
 import hashlib
 import json
+import re
 from collections.abc import Iterator, Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -31,35 +33,28 @@ from roadmimic.core.userinput import (
     read_text,
     type_name,
 )
+from roadmimic.envs import backends
+from roadmimic.envs.backends import integer, number
 
 SCENARIO_DIR = Path(__file__).parent / "scenarios"
-BACKENDS = ("highway", "sumo")
-ACTION_MODES = ("accel_lane", "accel_steer")
+ACTION_MODES = ("accel_lane", "accel_steer")  # what envs.actions codes; a backend offers some
 MAX_STEER_HOLD = 0.5  # [s] longest accel_steer policy step: envs.highway.expert.held_steering
-ENGINES = ("fast", "stock")  # highway-env engines (envs.highway.fast), identical results
+# No control characters (NUL, newline, escapes) in strings that name files or go into simulator
+# files: they cannot name a file, and a terminal or an XML writer would act on them.
+PLAIN_TEXT = re.compile(r"[^\x00-\x1f\x7f-\x9f]*")
+PLAIN_RULE = "text without control characters"
 
 
 class ScenarioError(InputError):
     """Problems in a scenario file, each one line ``file:line: path: what``."""
 
 
-def _num(doc: str, default: float | None = None, lo: float | None = None,
-         hi: float | None = None, **kw: Any) -> Field:
-    return Field((int, float), doc, default=default, min=lo, max=hi, **kw)
+_num, _int = number, integer
 
 
-def _int(doc: str, default: int | None = None, lo: int | None = None,
-         hi: int | None = None, **kw: Any) -> Field:
-    return Field(int, doc, default=default, min=lo, max=hi, **kw)
-
-
-def _backends(spec: Field) -> tuple[str, ...]:
-    """The backends that accept a field (``Field.only``; ``None`` = all)."""
-    return spec.only or BACKENDS
-
-
-# Driver parameters shared by the expert and the background driver types. highway-env maps them onto
-# IDMVehicle's class constants (per vehicle); SUMO onto vType attributes.
+# Driver parameters shared by the expert and the background driver types (every backend; a
+# backend adds its own in its "driver" piece). highway-env maps them onto IDMVehicle's class
+# constants (per vehicle); SUMO onto vType attributes.
 DRIVER = {
     "target_speed": _num("desired speed [m/s] (SUMO: vType maxSpeed)", 25.0, 1, 60),
     "time_gap": _num("desired time headway [s] (IDM T; SUMO tau)", 1.5, 0.1, 5),
@@ -69,19 +64,11 @@ DRIVER = {
     "delta": _num("IDM acceleration exponent", 4.0, 1, 8),
     "politeness": _num("MOBIL politeness p", 0.1, 0, 1),
     "lane_change_threshold": _num("MOBIL threshold a_th [m/s^2]", 0.2, 0, 3),
-    "sigma": _num("SUMO driver imperfection (dawdling); 0 = deterministic", 0.0, 0, 1,
-                  only=("sumo",)),
-    "model": Field(str, "SUMO car-following model", "IDM", choices=("IDM", "Krauss"),
-                   only=("sumo",)),
-    "length": _num("vehicle length [m] (SUMO vType length; default SUMO's 5 m car)", None, 2,
-                   25, only=("sumo",)),
-    "width": _num("vehicle width [m] (SUMO vType width; default 1.8 m)", None, 1, 3.5,
-                  only=("sumo",)),
 }
-VEHICLE_SIZE = ("length", "width")  # left out of the hash when unset (see _hashed)
 
 DRIVER_TYPE = {
-    "name": Field(str, "driver type name", required=True),
+    "name": Field(str, "driver type name", required=True, max_length=200, pattern=PLAIN_TEXT,
+                  rule=PLAIN_RULE),
     "share": _num("fraction of background vehicles of this type", required=True, lo=0, hi=1),
     "params": Field(dict, "driver parameters (as for expert)", schema=DRIVER, default={}),
 }
@@ -89,54 +76,31 @@ DRIVER_TYPE = {
 EGO_FEATURES = ("speed", "accel", "heading", "lane_offset", "left_lane", "right_lane")
 NEIGHBOUR_FEATURES = ("present", "dx", "dy", "dvx", "dvy", "heading")
 # Opt-in observation blocks (envs.observation), appended after the neighbours when switched on;
-# off, the observation and the scenario hash are what they were without them.
+# off, the observation and the scenario hash are what they were without them. The first three
+# are common fields; a backend offers the others in its "observation" piece.
 OBSERVATION_OPTIONS = ("lane_neighbours", "lane_end", "route", "signals", "junction",
                        "target_lane")
 
-SCHEMA: dict[str, Field] = {
+# The fields every backend has; schema() adds each registered backend's own.
+COMMON: dict[str, Field] = {
     "name": name_field("scenario id", required=True),
     "version": _int("behaviour version; bump when the simulation changes", 1, 1),
-    "description": Field(str, "one-line summary", ""),
-    "backend": Field(str, "simulator", required=True, choices=BACKENDS),
-    "engine": Field(str, "highway-env engine: fast (identical trajectories, faster) or stock "
-                         "(plain highway-env code paths); not part of the content hash",
-                    "fast", choices=ENGINES, only=("highway",)),
+    "description": Field(str, "one-line summary", "", pattern=PLAIN_TEXT, rule=PLAIN_RULE),
+    "backend": Field(str, "simulator", required=True),  # choices: the registered backends
     "road": Field(dict, "road or network", required=True, schema={
-        "type": Field(str, "highway: highway, merge, roundabout, intersection; "
-                           "sumo: ring, onramp, grid, net (your own network)", required=True),
+        "type": Field(str, "", required=True),  # doc: each backend's road types
         "lanes": _int("lanes per direction", 2, 1, 6),
         "length": _num("road length / ring circumference [m]", None, 50, 20_000),
         "speed_limit": _num("speed limit [m/s]", 30.0, 5, 60),
-        "ramp_length": _num("on-ramp length [m]", 200.0, 50, 2000, only=("sumo",)),
-        "grid_size": _int("intersections per side", 3, 2, 6, only=("sumo",)),
-        "block_length": _num("distance between intersections [m]", 150.0, 50, 1000,
-                             only=("sumo",)),
-        "signal_cycle": _num("traffic-light cycle [s]", 60.0, 10, 240, only=("sumo",)),
-        "net_file": Field(str, "type net: your own SUMO network (.net.xml), relative to the "
-                               "scenario file; its content is part of the hash", None,
-                          max_length=500, only=("sumo",)),
-        "routes": Field(dict, "type net: the routes vehicles drive, by name: {edges: [edge "
-                              "ids, each connected to the next], flow: veh/h}", None,
-                        max_items=100, only=("sumo",), values=Field(dict, "route", schema={
-                            "edges": Field(list, "edge ids in driving order", required=True,
-                                           items=Field(str, "edge id", max_length=200),
-                                           max_items=1000),
-                            "flow": _num("demand on this route [veh/h]", required=True, lo=0,
-                                         hi=10_000)})),
     }),
     "traffic": Field(dict, "background traffic", required=True, schema={
         "vehicles": _int("background vehicles at reset (highway) / on the ring (sumo)", 20, 0, 400),
-        "density": _num("highway-env vehicles_density", 1.0, 0.1, 5, only=("highway",)),
-        "flow": _num("main-road demand [veh/h]", 1800.0, 0, 10_000, only=("sumo",)),
-        "ramp_flow": _num("on-ramp demand [veh/h]", 600.0, 0, 5000, only=("sumo",)),
         "drivers": Field(list, "mix of background driver types (shares sum to 1)", required=True,
                          items=Field(dict, "driver type", schema=DRIVER_TYPE)),
     }),
     "controlled": Field(dict, "which vehicles are agents", required=True, schema={
         "count": _int("controlled vehicles (highway: at reset; sumo: first to depart)", None, 1,
                       200),
-        "fraction": _num("probability a departing vehicle is controlled (sumo)", None, 0, 1,
-                         only=("sumo",)),
         "max_agents": _int("cap on controlled vehicles per episode", None, 1, 500),
     }),
     "expert": Field(dict, "the rule-based expert's parameters", schema=DRIVER, default={}),
@@ -156,16 +120,6 @@ SCHEMA: dict[str, Field] = {
                                 "the distance to its end and the side to leave it by", False),
         "route": Field(bool, "opt-in: the route's next and final turn (sine and cosine of the "
                              "heading change) and the distance to the end of the lane", False),
-        "signals": Field(bool, "opt-in: the next traffic light, red or yellow, and its distance",
-                         False, only=("sumo",)),
-        "junction": Field(bool, "opt-in: the junction ahead as the expert's yielding and crossing "
-                                "rules see it: distance to the node or line, whether traffic "
-                                "there makes them stop; inside a crossing, the vehicle whose path "
-                                "meets ours", False, only=("highway",)),
-        "target_lane": Field(bool, "opt-in: the leader on the lane the vehicle drives for when "
-                                   "that is not its own (the next road's lane near a road's "
-                                   "end, the side lane during a change): present, gap, speed "
-                                   "difference", False, only=("highway",)),
     }),
     "action": Field(dict, "action space", required=True, schema={
         "mode": Field(str, "accel_lane (both simulators) or accel_steer (highway only)",
@@ -174,8 +128,6 @@ SCHEMA: dict[str, Field] = {
                            2, 41),
         "accel_range": Field(list, "[min, max] acceleration [m/s^2]", [-6.0, 3.0],
                              items=_num("bound", lo=-10, hi=10), length=2),
-        "steer_max": _num("largest absolute steering angle [rad] (accel_steer)", 0.3, 0.01, 1.0,
-                          only=("highway",)),
     }),
     "timing": Field(dict, "clocks", required=True, schema={
         "sim_step": _num("simulation step [s]", 0.1, 0.01, 1),
@@ -190,12 +142,74 @@ SCHEMA: dict[str, Field] = {
     }),
     "splits": Field(dict, "train plus shift splits: overrides of the fields above", required=True),
 }
-
-ROAD_TYPES = {"highway": ("highway", "merge", "roundabout", "intersection"),
-              "sumo": ("ring", "onramp", "grid", "net")}
-NET_FIELDS = ("net_file", "routes")  # road fields of type net, left out of the hash when unset
-MAX_NET_BYTES = 50_000_000
+# A backend's own fields of a section go just before this common field (else at its end), so a
+# resolved configuration keeps the order `scenarios show` has always printed.
+SLOTS = {"": "road", "traffic": "drivers", "controlled": "max_agents"}
 SPLIT_FIXED = ("name", "backend", "splits", "version")  # a split may not change these
+
+_SCHEMAS: dict[tuple[int, str | None], dict[str, Field]] = {}
+
+
+def schema(backend: str | None = None) -> dict[str, Field]:
+    """The scenario schema: ``COMMON`` plus every registered backend's own fields, each marked
+    with the backends that have it (``Field.only``). With ``backend``, a field both it and
+    another backend have is its own definition."""
+    key = (backends.generation(), backend)
+    if key not in _SCHEMAS:
+        _SCHEMAS[key] = _build_schema(backend)
+    return _SCHEMAS[key]
+
+
+def _build_schema(variant: str | None) -> dict[str, Field]:
+    regs = backends.registered()
+    ordered = sorted(regs, key=lambda b: b.name != variant)  # its own definitions first
+
+    def section(name: str, common: Mapping[str, Field]) -> dict[str, Field]:
+        own: dict[str, Field] = {}
+        for b in regs:  # registration order
+            for key in b.fields.get(name, {}):
+                if key in common or key in own:
+                    continue
+                owners = tuple(o.name for o in regs if key in o.fields.get(name, {}))
+                spec = next(o.fields[name][key] for o in ordered if key in o.fields.get(name, {}))
+                own[key] = replace(spec, only=owners)
+        out: dict[str, Field] = {}
+        for key, spec in common.items():
+            if key == SLOTS.get(name):
+                out.update(own)
+            out[key] = spec
+        out.update(own)  # a no-op when placed at the slot
+        return out
+
+    driver = section("driver", DRIVER)
+    driver_type = {**DRIVER_TYPE, "params": replace(DRIVER_TYPE["params"], schema=driver)}
+    traffic = COMMON["traffic"].schema
+    drivers = traffic["drivers"]
+    road = COMMON["road"].schema
+    road_doc = "; ".join(f"{b.name}: {b.road_doc or ', '.join(b.road_types)}" for b in regs)
+    sections = {
+        "backend": replace(COMMON["backend"], choices=tuple(b.name for b in regs)),
+        "road": replace(COMMON["road"], schema=section("road", {
+            **road, "type": replace(road["type"], doc=road_doc)})),
+        "traffic": replace(COMMON["traffic"], schema=section("traffic", {
+            **traffic, "drivers": replace(drivers, items=replace(drivers.items,
+                                                                 schema=driver_type))})),
+        "expert": replace(COMMON["expert"], schema=driver),
+        **{name: replace(COMMON[name], schema=section(name, COMMON[name].schema))
+           for name in ("controlled", "observation", "action")},
+    }
+    return section("", {key: sections.get(key, spec) for key, spec in COMMON.items()})
+
+
+def __getattr__(name: str) -> Any:
+    # computed from the registry, so a backend registered later is part of them
+    if name == "SCHEMA":
+        return schema()
+    if name == "BACKENDS":
+        return backends.names()
+    if name == "ROAD_TYPES":
+        return {b.name: b.road_types for b in backends.registered()}
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 @dataclass(frozen=True)
@@ -235,7 +249,7 @@ def _defaults(schema: Mapping[str, Field], data: Mapping[str, Any],
     """``data`` with every missing optional field of ``backend`` filled from the schema."""
     out: dict[str, Any] = {}
     for key, spec in schema.items():
-        if backend not in _backends(spec):
+        if spec.only is not None and backend not in spec.only:
             continue
         if key in data and data[key] is not None:
             value = copy.deepcopy(data[key])
@@ -277,13 +291,17 @@ def _check_resolved(cfg: dict[str, Any], v: Validator, prefix: str) -> None:
     def at(path: str) -> str:
         return f"{prefix}.{path}" if prefix else path
 
-    backend = cfg["backend"]
+    backend = backends.get(cfg["backend"])
     road = cfg["road"]["type"]
-    if road not in ROAD_TYPES[backend]:
-        v.problem(at("road.type"), f"{road!r} is not a {backend} road; use one of "
-                                   f"{', '.join(ROAD_TYPES[backend])}")
-    if backend == "sumo" and cfg["action"]["mode"] == "accel_steer":
-        v.problem(at("action.mode"), "accel_steer needs highway-env; SUMO scenarios use accel_lane")
+    if road not in backend.road_types:
+        v.problem(at("road.type"), f"{road!r} is not a {backend.name} road; use one of "
+                                   f"{', '.join(backend.road_types)}")
+    mode = cfg["action"]["mode"]
+    if mode not in backend.action_modes:
+        offer = [b.title for b in backends.registered() if mode in b.action_modes]
+        v.problem(at("action.mode"), f"{mode} needs {' or '.join(offer) or 'another backend'}; "
+                                     f"{backend.title} scenarios use "
+                                     f"{', '.join(backend.action_modes)}")
     if cfg["action"]["mode"] == "accel_steer" and cfg["timing"]["policy_step"] > MAX_STEER_HOLD:
         v.problem(at("timing.policy_step"), f"accel_steer holds each steering angle for a policy "
                                             f"step: at most {MAX_STEER_HOLD:g} s, got "
@@ -317,85 +335,18 @@ def _check_resolved(cfg: dict[str, Any], v: Validator, prefix: str) -> None:
             ctl["max_agents"] = ctl["count"]
     elif ctl["count"] is not None and ctl["max_agents"] < ctl["count"]:
         v.problem(at("controlled.max_agents"), f"must be >= controlled.count ({ctl['count']})")
-    if backend == "highway" and road != "highway" and cfg["road"]["length"] is not None:
-        v.problem(at("road.length"), f"the highway-env {road} road has a fixed layout")
-    if backend == "sumo":
-        for key in NET_FIELDS:
-            if (road == "net") != (cfg["road"][key] is not None):
-                v.problem(at(f"road.{key}"), "required with road.type net" if road == "net"
-                          else "only for road.type net (your own network)")
-
-
-def _check_net(cfg: dict[str, Any], v: Validator, prefix: str, root: Path,
-               checked: dict[str, Any]) -> None:
-    """A type-net road's file (a SUMO network: its edges and connections) and routes that drive
-    on it; records the file's absolute path and sha256 in the resolved road. ``checked`` keeps
-    what earlier splits found, so a problem a split inherits is reported once."""
-    road = cfg["road"]
-    at = f"{prefix}.road" if prefix else "road"
-    key = json.dumps([road["net_file"], road["routes"]], sort_keys=True)
-    if key in checked:
-        if checked[key] is not None:
-            road["net_path"], road["net_sha256"] = checked[key]
-        return
-    checked[key] = None
-    path = (root / road["net_file"]).resolve()
-    file_key = f"file:{path}"
-    seen = file_key in checked
-    problem = checked[file_key] = checked[file_key] if seen else _net_problem(path)
-    if isinstance(problem, str):
-        if not seen:
-            v.problem(f"{at}.net_file", f"{road['net_file']}: {problem}")
-        return
-    edges, connections, digest = problem
-    ok = True
-    for name, route in road["routes"].items():
-        where = f"{at}.routes.{name}.edges"
-        unknown = [e for e in route["edges"] if e not in edges]
-        if not route["edges"] or unknown:
-            v.problem(where, f"edge {unknown[0]!r} is not in {road['net_file']}" if unknown
-                      else "needs at least one edge")
-            ok = False
-            continue
-        for a, b in zip(route["edges"], route["edges"][1:]):
-            if (a, b) not in connections:
-                v.problem(where, f"edge {a!r} does not connect to {b!r} in {road['net_file']}")
-                ok = False
-                break
-    if ok:
-        checked[key] = road["net_path"], road["net_sha256"] = str(path), digest
-
-
-def _net_problem(path: Path) -> str | tuple[set[str], set[tuple[str, str]], str]:
-    """What is wrong with SUMO network file ``path``, or its normal edges, connections and
-    sha256. Read with ElementTree (expat: no external entities, bounded entity expansion)."""
-    from xml.etree import ElementTree
-
-    if not path.is_file():
-        return "no such file"
-    if path.stat().st_size > MAX_NET_BYTES:
-        return f"larger than {MAX_NET_BYTES // 1_000_000} MB"
-    data = path.read_bytes()
-    try:
-        root = ElementTree.fromstring(data)
-    except ElementTree.ParseError as exc:
-        return f"not readable XML ({exc})"
-    if root.tag != "net":
-        return f"not a SUMO network (its root is <{root.tag}>, expected <net>)"
-    edges = {e.get("id") for e in root.iter("edge") if e.get("function") in (None, "normal")}
-    if not edges:
-        return "has no edges"
-    connections = {(c.get("from"), c.get("to")) for c in root.iter("connection")}
-    return edges, connections, hashlib.sha256(data).hexdigest()
+    if backend.check is not None:
+        backend.check(cfg, v, prefix)
 
 
 def _validate(data: dict[str, Any], file: Path, lines: Mapping[str, int],
               root: Path) -> dict[str, dict]:
     """The resolved configuration of every split; ``root``: where relative paths start."""
-    backend = data.get("backend") if data.get("backend") in BACKENDS else None
+    backend = data.get("backend") if data.get("backend") in backends.names() else None
+    full = schema(backend)
     v = Validator(str(file), lines, backend)
     base = {k: val for k, val in data.items() if k != "splits"}
-    v.mapping(data, SCHEMA, "", partial=False)
+    v.mapping(data, full, "", partial=False)
     splits = data.get("splits")
     base_ok = not v.problems  # else the splits are still checked, but not resolved on it
     if not isinstance(splits, dict) or "train" not in splits:
@@ -404,9 +355,9 @@ def _validate(data: dict[str, Any], file: Path, lines: Mapping[str, int],
         v.raise_problems(ScenarioError)
     if len(splits) < 2:
         v.problem("splits", "needs at least one shift split besides 'train'")
-    split_schema = {k: f for k, f in SCHEMA.items() if k not in SPLIT_FIXED}
+    split_schema = {k: f for k, f in full.items() if k not in SPLIT_FIXED}
     resolved: dict[str, dict] = {}
-    nets: dict[str, Any] = {}  # own networks checked, for the splits that inherit them
+    files: dict[str, Any] = {}  # the backend's files checked, for the splits that inherit them
     base_found: set[tuple[str, str]] = set()  # train's cross-field problems
     # train first: a split's problem that only repeats the base's is reported once, there
     for split, override in sorted(splits.items(), key=lambda item: item[0] != "train"):
@@ -416,21 +367,22 @@ def _validate(data: dict[str, Any], file: Path, lines: Mapping[str, int],
         if not isinstance(override, dict):
             v.problem(path, f"expected a mapping of overrides, got {type_name(override)}")
             continue
+        before = len(v.problems)  # a fixed field changed: the split is not resolved either
         for key in SPLIT_FIXED:
             if key in override:
                 v.problem(f"{path}.{key}", "a split cannot change this field")
-        before = len(v.problems)
         v.mapping({k: o for k, o in override.items() if k not in SPLIT_FIXED}, split_schema,
                   path, partial=True)
         if len(v.problems) > before or not base_ok:
             continue
-        cfg = _defaults(SCHEMA, _deep_merge(base, override), data["backend"])
+        cfg = _defaults(full, _deep_merge(base, override), data["backend"])
         cfg["splits"] = None
         before = len(v.problems)
         prefix = path if split != "train" else ""
         _check_resolved(cfg, v, prefix)
-        if cfg["road"]["type"] == "net" and len(v.problems) == before:
-            _check_net(cfg, v, prefix, root, nets)
+        resolve = backends.get(data["backend"]).resolve
+        if resolve is not None and len(v.problems) == before:
+            resolve(cfg, v, prefix, root, files)
         if prefix:  # a problem the split only inherits from the base was reported there
             found = v.problems[before:]
             del v.problems[before:]
@@ -508,9 +460,6 @@ def scenario_from_text(text: str, file: str | Path, base: Path | None = None,
         data = _deep_merge(data, overrides)
         text = yaml.dump(data, Dumper=_PlainDumper, sort_keys=False)
     splits = _validate(data, Path(file), lines, base)
-    # The engine changes speed, not results (envs.highway.fast), so it does not change the hash;
-    # nor do observation options left off, so scenarios (and datasets) from before they existed
-    # keep their hashes.
     hashed = {name: _hashed(cfg) for name, cfg in splits.items()}
     canonical = json.dumps(hashed, sort_keys=True, separators=(",", ":"))
     digest = hashlib.sha256(canonical.encode()).hexdigest()[:16]
@@ -518,52 +467,54 @@ def scenario_from_text(text: str, file: str | Path, base: Path | None = None,
                     splits=splits, text=text, base=base)
 
 
+def _places(cfg: dict[str, Any], path: str) -> list[tuple[dict[str, Any], str]]:
+    """The mappings and key a backend's field path (``road.net_path``, ``engine``) names in a
+    resolved split; ``driver.KEY`` is in the expert's and every driver type's parameters."""
+    section, _, key = path.rpartition(".")
+    if section == "driver":
+        found = [cfg["expert"], *(d["params"] for d in cfg["traffic"]["drivers"])]
+    else:
+        found = [cfg if not section else cfg.get(section)]
+    return [(d, key) for d in found if isinstance(d, dict) and key in d]
+
+
 def _hashed(cfg: dict[str, Any]) -> dict[str, Any]:
-    """What a split's content hash is taken over: no ``engine``, no observation option that is
-    off, no vehicle size or own-network field that is unset (so the scenarios from before they
-    existed keep their hashes), and an own network by its content, not where it lies."""
-    out = {k: v for k, v in cfg.items() if k != "engine"}
+    """What a split's content hash is taken over: not what the backend leaves out of it (the
+    highway-env ``engine``: speed, not results), no observation option that is off and no field
+    the backend keeps out while unset (so the scenarios from before they existed keep their
+    hashes), and a file by its content, not where it lies."""
+    backend = backends.get(cfg["backend"])
+    out = copy.deepcopy(cfg)
     out["observation"] = {k: v for k, v in cfg["observation"].items()
                           if not (k in OBSERVATION_OPTIONS and not v)}
-    if cfg["backend"] == "sumo":
-        out["road"] = {k: v for k, v in cfg["road"].items()
-                       if k != "net_path" and not (k in NET_FIELDS and v is None)}
-
-        def sized(params: dict[str, Any]) -> dict[str, Any]:
-            return {k: v for k, v in params.items() if not (k in VEHICLE_SIZE and v is None)}
-
-        out["expert"] = sized(cfg["expert"])
-        out["traffic"] = {**cfg["traffic"], "drivers": [
-            {**d, "params": sized(d["params"])} for d in cfg["traffic"]["drivers"]]}
+    for path in (*backend.unhashed, *backend.located):
+        for d, key in _places(out, path):
+            del d[key]
+    for path in backend.unset_unhashed:
+        for d, key in _places(out, path):
+            if d[key] is None:
+                del d[key]
     return out
-
-
-# Fields that only some road types read (the rest apply to every road of their backend).
-ROAD_TYPE_FIELDS: dict[str, dict[str, tuple[str, ...]]] = {
-    "road": {"lanes": ("highway", "ring", "onramp", "grid"),
-             "length": ("highway", "ring", "onramp"), "ramp_length": ("onramp",),
-             "grid_size": ("grid",), "block_length": ("grid",), "signal_cycle": ("grid",),
-             "net_file": ("net",), "routes": ("net",)},
-    "traffic": {"vehicles": ("highway", "merge", "roundabout", "intersection", "ring"),
-                "flow": ("onramp", "grid"), "ramp_flow": ("onramp",)},
-}
 
 
 def applicable(cfg: dict[str, Any]) -> dict[str, Any]:
     """A resolved configuration with only the fields its road type reads (``scenarios show``);
-    an unset vehicle size (the simulator's default) and where an own network lies are left
-    out too."""
+    fields the backend keeps out of the hash while unset (a vehicle size: the simulator's
+    default) and where a file lies are left out too."""
     out = copy.deepcopy(cfg)
+    backend = backends.get(cfg["backend"])
     road = cfg["road"]["type"]
-    for section, fields in ROAD_TYPE_FIELDS.items():
-        for key, types in fields.items():
-            if road not in types:
-                out[section].pop(key, None)
-    out["road"].pop("net_path", None)
-    for params in [out["expert"], *(d["params"] for d in out["traffic"]["drivers"])]:
-        for key in VEHICLE_SIZE:
-            if params.get(key, 0) is None:
-                del params[key]
+    for path, types in backend.road_fields.items():
+        if road not in types:
+            for d, key in _places(out, path):
+                del d[key]
+    for path in backend.located:
+        for d, key in _places(out, path):
+            del d[key]
+    for path in backend.unset_unhashed:
+        for d, key in _places(out, path):
+            if d[key] is None:
+                del d[key]
     return out
 
 
@@ -573,7 +524,8 @@ def iter_scenarios() -> Iterator[Scenario]:
 
 
 def schema_markdown() -> str:
-    """The field reference table of ``envs/scenarios/README.md``, generated from ``SCHEMA``."""
+    """The field reference table of ``envs/scenarios/README.md``, generated from ``schema()``:
+    the common fields and every backend's own, marked with the backends that have them."""
 
     def kind(spec: Field) -> str:
         kinds = spec.kind if isinstance(spec.kind, tuple) else (spec.kind,)
@@ -597,7 +549,7 @@ def schema_markdown() -> str:
         for key, spec in schema.items():
             default = "required" if spec.required else (
                 "" if spec.default is None else f"`{json.dumps(spec.default)}`")
-            only = "" if set(_backends(spec)) == set(BACKENDS) else f" ({spec.only[0]} only)"
+            only = "" if spec.only is None else f" ({', '.join(spec.only)} only)"
             cells = [f"`{prefix}{key}`", kind(spec), default, allowed(spec), spec.doc + only]
             yield "| " + " | ".join(cells) + " |"
             if spec.schema:
@@ -606,4 +558,4 @@ def schema_markdown() -> str:
                 yield from rows(spec.items.schema, f"{prefix}{key}[].")
 
     head = ["| field | type | default | allowed | meaning |", "|---|---|---|---|---|"]
-    return "\n".join(head + list(rows(SCHEMA))) + "\n"
+    return "\n".join(head + list(rows(schema()))) + "\n"

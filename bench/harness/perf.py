@@ -21,11 +21,7 @@ from roadmimic import envs
 
 
 def _raw_benchmark(backend: str):
-    if backend == "highway":
-        from roadmimic.envs.highway import raw_benchmark
-    else:
-        from roadmimic.envs.sumo import raw_benchmark
-    return raw_benchmark
+    return envs.backends.raw_benchmark(backend)
 
 
 def _env_rate(scenario: envs.Scenario, split: str, steps: int, seed: int,
