@@ -266,7 +266,7 @@ def cmd_scenarios_validate(args: argparse.Namespace) -> Output:
     rows = []
     for file in args.files:
         try:
-            scenario = envs.load_scenario(Path(file))
+            scenario = envs.load_scenario(file)  # as typed: ./ring is a path
         except ScenarioError as exc:
             problems.extend(exc.entries)
         else:

@@ -14,6 +14,7 @@ A scenario file's ``backend:`` is looked up here, never imported: only the packa
 from __future__ import annotations
 
 import importlib
+import re
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import Any
@@ -23,6 +24,13 @@ from roadmimic.core.userinput import Field, Validator
 # The packages that register the built-in backends (each calls ``register`` on import).
 BUILTIN = ("roadmimic.envs.highway", "roadmimic.envs.sumo")
 START_METHODS = ("fork", "spawn")
+# Strings of a scenario that name a file or go into a simulator's files: no control characters (a
+# NUL cannot name a file, XML cannot hold most of them, a terminal acts on escapes); a path is not
+# empty either.
+PLAIN_TEXT = re.compile(r"[^\x00-\x1f\x7f-\x9f]*")
+PLAIN_RULE = "text without control characters"
+PLAIN_PATH = re.compile(r"[^\x00-\x1f\x7f-\x9f]+")
+PATH_RULE = "a file path without control characters"
 
 # (resolved split, validator, prefix of the split's fields: "" for train, "splits.NAME" else)
 Check = Callable[[dict[str, Any], Validator, str], None]

@@ -15,7 +15,6 @@ import copy
 import difflib
 import hashlib
 import json
-import re
 from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -24,6 +23,7 @@ from typing import Any
 import yaml
 
 from roadmimic.core.userinput import (
+    NAME,
     Field,
     InputError,
     Problem,
@@ -34,15 +34,11 @@ from roadmimic.core.userinput import (
     type_name,
 )
 from roadmimic.envs import backends
-from roadmimic.envs.backends import integer, number
+from roadmimic.envs.backends import PLAIN_RULE, PLAIN_TEXT, integer, number
 
 SCENARIO_DIR = Path(__file__).parent / "scenarios"
 ACTION_MODES = ("accel_lane", "accel_steer")  # what envs.actions codes; a backend offers some
 MAX_STEER_HOLD = 0.5  # [s] longest accel_steer policy step: envs.highway.expert.held_steering
-# No control characters (NUL, newline, escapes) in strings that name files or go into simulator
-# files: they cannot name a file, and a terminal or an XML writer would act on them.
-PLAIN_TEXT = re.compile(r"[^\x00-\x1f\x7f-\x9f]*")
-PLAIN_RULE = "text without control characters"
 
 
 class ScenarioError(InputError):
@@ -147,17 +143,21 @@ COMMON: dict[str, Field] = {
 SLOTS = {"": "road", "traffic": "drivers", "controlled": "max_agents"}
 SPLIT_FIXED = ("name", "backend", "splits", "version")  # a split may not change these
 
-_SCHEMAS: dict[tuple[int, str | None], dict[str, Field]] = {}
+_SCHEMAS: dict[str | None, dict[str, Field]] = {}  # of the registry's generation below
+_SCHEMAS_OF = {"generation": -1}
 
 
 def schema(backend: str | None = None) -> dict[str, Field]:
     """The scenario schema: ``COMMON`` plus every registered backend's own fields, each marked
     with the backends that have it (``Field.only``). With ``backend``, a field both it and
     another backend have is its own definition."""
-    key = (backends.generation(), backend)
-    if key not in _SCHEMAS:
-        _SCHEMAS[key] = _build_schema(backend)
-    return _SCHEMAS[key]
+    generation = backends.generation()
+    if _SCHEMAS_OF["generation"] != generation:
+        _SCHEMAS.clear()
+        _SCHEMAS_OF["generation"] = generation
+    if backend not in _SCHEMAS:
+        _SCHEMAS[backend] = _build_schema(backend)
+    return _SCHEMAS[backend]
 
 
 def _build_schema(variant: str | None) -> dict[str, Field]:
@@ -406,22 +406,35 @@ def scenario_files() -> list[Path]:
 
 
 def resolve_path(name_or_path: str | Path) -> Path:
+    """The file a scenario argument names. A bare name (no ``/``, no ``.yaml`` or ``.yml``) is
+    always the suite's scenario: a file of that name in the working directory must not stand in
+    for it unseen. A file of one's own is named by a path: ``./ring``, ``ring.yaml``, ``dir/ring``.
+    Pass a user's argument as the ``str`` it was: ``Path("./ring")`` is the bare ``ring``."""
     text = str(name_or_path)
     path = Path(text)
-    if path.suffix in (".yaml", ".yml") or path.exists() or "/" in text:
-        return path
+    if path.suffix in (".yaml", ".yml") or "/" in text:
+        # "./ring" is a path; as a Path it would print, and be passed on, as the bare name
+        return path if path.suffix in (".yaml", ".yml") or "/" in str(path) else path.absolute()
     candidate = SCENARIO_DIR / f"{text}.yaml"
-    if candidate.exists():
+    if NAME.fullmatch(text) and candidate.is_file():
         return candidate
     known = [p.stem for p in scenario_files()]
     close = difflib.get_close_matches(text, known, n=1)
     hint = f"; did you mean {close[0]!r}?" if close else ""
-    own = next((f for f in (Path(f"{text}.yaml"), Path(f"{text}.yml")) if f.is_file()), None)
+    own = next((str(f) for f in (Path(f"{text}.yaml"), Path(f"{text}.yml")) if _is_file(f)),
+               f"./{text}" if _is_file(path) else None)
     if own is not None:
         hint = f"; did you mean your file {own}?"
     raise ScenarioError(Problem(f"unknown scenario{hint} (the suite's: {', '.join(known)}; "
                                 "a scenario file of your own works by its path, e.g. "
                                 f"{own or 'my_scenario.yaml'})", where=text))
+
+
+def _is_file(path: Path) -> bool:
+    try:
+        return path.is_file()
+    except (OSError, ValueError):  # a name too long, or with a NUL
+        return False
 
 
 def load_scenario(name_or_path: str | Path, **overrides: Any) -> Scenario:

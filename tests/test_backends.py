@@ -10,7 +10,10 @@ from __future__ import annotations
 import hashlib
 import json
 
+import pytest
+
 from roadmimic import envs
+from roadmimic.bench.cli import main
 
 # Computed on main before the schema was split by backend: Scenario.hash; per split, the resolved
 # configuration (key order included) and what `scenarios show` prints; the hash with each of the
@@ -124,3 +127,248 @@ def test_an_own_network_scenario_hashes_as_before(tmp_path):
     (tmp_path / "mini.net.xml").write_text(NET)
     (tmp_path / "own.yaml").write_text(OWN)
     assert envs.load_scenario(tmp_path / "own.yaml").hash == "d23f730fde91471d"
+
+
+# The field reference as main listed it: every field path, with the backend(s) that alone have it.
+FIELDS = (
+    "name version description backend engine:highway road road.type road.lanes road.length "
+    "road.speed_limit road.ramp_length:sumo road.grid_size:sumo road.block_length:sumo "
+    "road.signal_cycle:sumo road.net_file:sumo road.routes:sumo traffic traffic.vehicles "
+    "traffic.density:highway traffic.flow:sumo traffic.ramp_flow:sumo traffic.drivers "
+    "traffic.drivers[].name traffic.drivers[].share traffic.drivers[].params "
+    "traffic.drivers[].params.target_speed traffic.drivers[].params.time_gap "
+    "traffic.drivers[].params.min_gap traffic.drivers[].params.accel_max "
+    "traffic.drivers[].params.decel_comfort traffic.drivers[].params.delta "
+    "traffic.drivers[].params.politeness traffic.drivers[].params.lane_change_threshold "
+    "traffic.drivers[].params.sigma:sumo traffic.drivers[].params.model:sumo "
+    "traffic.drivers[].params.length:sumo traffic.drivers[].params.width:sumo controlled "
+    "controlled.count controlled.fraction:sumo controlled.max_agents expert expert.target_speed "
+    "expert.time_gap expert.min_gap expert.accel_max expert.decel_comfort expert.delta "
+    "expert.politeness expert.lane_change_threshold expert.sigma:sumo expert.model:sumo "
+    "expert.length:sumo expert.width:sumo observation observation.neighbours observation.radius "
+    "observation.ego_features observation.neighbour_features observation.distance_scale "
+    "observation.speed_scale observation.lane_neighbours observation.lane_end observation.route "
+    "observation.signals:sumo observation.junction:highway observation.target_lane:highway "
+    "action action.mode action.accel_bins action.accel_range action.steer_max:highway timing "
+    "timing.sim_step timing.policy_step timing.horizon reward reward.speed_weight "
+    "reward.collision_penalty reward.off_road_penalty splits").split()
+
+
+def _paths(schema, prefix=""):
+    for key, spec in schema.items():
+        yield f"{prefix}{key}" + (f":{','.join(spec.only)}" if spec.only else "")
+        if spec.schema:
+            yield from _paths(spec.schema, f"{prefix}{key}.")
+        if spec.items is not None and spec.items.schema:
+            yield from _paths(spec.items.schema, f"{prefix}{key}[].")
+
+
+def test_the_schema_has_main_s_fields_each_of_the_same_backend():
+    from roadmimic.envs.scenario import schema, schema_markdown
+
+    assert sorted(_paths(schema())) == sorted(FIELDS)
+    table = schema_markdown()
+    for path in FIELDS:
+        name, _, only = path.partition(":")
+        row = next(line for line in table.splitlines() if line.startswith(f"| `{name}` |"))
+        assert row.endswith(f"({only} only) |") == bool(only) or name == "action.mode", path
+
+
+def test_each_backend_owns_its_piece_and_offers_its_roads_and_start_method():
+    from roadmimic.envs import backends
+
+    assert backends.names() == ("highway", "sumo")
+    highway, sumo = backends.get("highway"), backends.get("sumo")
+    assert highway.road_types == ("highway", "merge", "roundabout", "intersection")
+    assert sumo.road_types == ("ring", "onramp", "grid", "net")
+    assert backends.start_method("highway", "linux") == "fork"
+    assert backends.start_method("sumo", "linux") == "spawn"
+    assert backends.start_method("highway", "darwin") == "spawn"
+    assert "engine" in highway.fields[""] and "net_file" in sumo.fields["road"]
+    assert not set(highway.fields.get("road", {})) & set(sumo.fields.get("road", {}))
+
+
+def test_the_cli_option_list_reads_the_registry():
+    from roadmimic.bench import cli
+    from roadmimic.envs import backends
+
+    assert backends.option_backends() == cli._option_backends() == {
+        "lane_neighbours": None, "lane_end": None, "route": None, "signals": ("sumo",),
+        "junction": ("highway",), "target_lane": ("highway",)}
+
+
+def test_importing_envs_and_loading_every_scenario_imports_no_simulator():
+    import subprocess
+    import sys
+
+    code = ("import sys; from roadmimic import envs; from roadmimic.envs import highway, sumo\n"
+            "[s.hash for s in envs.iter_scenarios()]; envs.scenario.schema_markdown()\n"
+            "print(sorted(m for m in ('highway_env', 'libsumo', 'traci', 'sumolib') "
+            "if m in sys.modules))")
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          timeout=120)
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert done.stdout.strip() == "[]"
+
+
+def test_a_backend_registered_by_its_package_is_part_of_the_schema(monkeypatch):
+    """Adding a simulator is one package that registers itself: its fields, roads and factories
+    reach validation, envs.make's class lookup, perf and the start method; the other backends'
+    scenarios refuse its fields by name, and theirs are unchanged."""
+    from roadmimic.core.userinput import Field
+    from roadmimic.envs import backends
+
+    monkeypatch.setattr(backends, "_REGISTRY", dict(backends._REGISTRY))
+    monkeypatch.setitem(backends._STATE, "generation", backends.generation())
+
+    class ToyBackend:
+        pass
+
+    def raw(cfg, scenario, steps, seed):
+        return {"agent_steps": steps, "seconds": 1.0}
+
+    backends.register(backends.Backend(
+        name="toy", title="Toy", road_types=("loop",), env_class=lambda cfg: ToyBackend,
+        raw_benchmark=raw, start_method="spawn",
+        fields={"road": {"radius": backends.number("loop radius [m]", 40.0, 10, 500)}}))
+    toy = envs.scenario_from_text(
+        "name: toy\nbackend: toy\nroad: {type: loop}\ntraffic: {drivers: [{name: a, share: 1}]}\n"
+        "controlled: {count: 1}\naction: {mode: accel_lane}\ntiming: {}\n"
+        "splits: {train: {}, big: {road: {radius: 400}}}\n", "toy.yaml")
+    assert toy.config("train")["road"]["radius"] == 40.0
+    assert toy.config("big")["road"]["radius"] == 400.0
+    assert backends.env_class(toy.config()) is ToyBackend
+    assert backends.raw_benchmark("toy") is raw and backends.start_method("toy", "linux") == "spawn"
+    assert envs.scenario.schema()["backend"].choices == ("highway", "sumo", "toy")
+    assert isinstance(envs.scenario.schema()["road"].schema["radius"], Field)
+    assert envs.load_scenario("ring").hash == PINNED["ring"][0]
+    text = (envs.scenario.SCENARIO_DIR / "ring.yaml").read_text()
+    try:
+        envs.scenario_from_text(text.replace("  length: 260\n", "  length: 260\n  radius: 50\n"),
+                                "ring.yaml")
+    except envs.ScenarioError as err:
+        assert err.problems == ["ring.yaml:11: road.radius: not used by the sumo backend "
+                                "(only toy)"]
+    else:
+        raise AssertionError("a toy field was accepted on SUMO")
+
+
+# --- hostile scenario files: exit 2, one line naming the file and the field ----------------------
+
+HIGHWAY = (envs.scenario.SCENARIO_DIR / "highway.yaml").read_text()
+RING = (envs.scenario.SCENARIO_DIR / "ring.yaml").read_text()
+LONG = "  long:                   # shift: twice the horizon\n"
+CROWDED = "  crowded:\n"
+NET_RING = RING.replace("  type: ring\n", "  type: net\n  routes: {main: {edges: [ab, bc], "
+                        "flow: 100}}\n").replace("  length: 260\n", "  net_file: mini.net.xml\n")
+
+HOSTILE = [
+    ("split changes the backend", HIGHWAY.replace(LONG, LONG + "    backend: sumo\n"),
+     "splits.long.backend", "a split cannot change this field"),
+    ("split changes the backend to a bad one", HIGHWAY.replace(LONG, LONG + "    backend: x\n"),
+     "splits.long.backend", "a split cannot change this field"),
+    ("split sets engine on sumo", RING.replace(CROWDED, CROWDED + "    engine: stock\n"),
+     "splits.crowded.engine", "not used by the sumo backend (only highway)"),
+    ("split adds a sumo field to highway",
+     HIGHWAY.replace(LONG, LONG + "    road: {grid_size: 3}\n"),
+     "splits.long.road.grid_size", "not used by the highway backend (only sumo)"),
+    ("split adds a highway option to sumo",
+     RING.replace(CROWDED, CROWDED + "    observation: {junction: true}\n"),
+     "splits.crowded.observation.junction", "not used by the sumo backend (only highway)"),
+    ("split adds a sumo driver parameter to highway",
+     HIGHWAY.replace(LONG, LONG + "    expert: {sigma: 0.5}\n"),
+     "splits.long.expert.sigma", "not used by the highway backend (only sumo)"),
+    ("NUL in net_file", NET_RING.replace("net_file: mini.net.xml", 'net_file: "my\\0.net.xml"'),
+     "road.net_file", "without control characters"),
+    ("NUL in net_file of a ring", RING.replace("  length: 260\n", '  net_file: "a\\0b"\n'),
+     "road.net_file", "without control characters"),
+    ("newline in net_file", NET_RING.replace("net_file: mini.net.xml", 'net_file: "my\\n.xml"'),
+     "road.net_file", "without control characters"),
+    ("escape in net_file", NET_RING.replace("net_file: mini.net.xml", 'net_file: "\\e[2J.xml"'),
+     "road.net_file", "without control characters"),
+    ("empty net_file", NET_RING.replace("net_file: mini.net.xml", 'net_file: ""'),
+     "road.net_file", "without control characters"),
+    ("NUL in a split's net_file",
+     NET_RING.replace(CROWDED, CROWDED + '    road: {net_file: "x\\0.xml"}\n'),
+     "splits.crowded.road.net_file", "without control characters"),
+    ("NUL in a route name", NET_RING.replace("{main: {edges", '{"ma\\0in": {edges'),
+     "road.routes.ma\x00in", "without control characters"),
+    ("control character in an edge id", NET_RING.replace("[ab, bc]", '[ab, "b\\x07c"]'),
+     "road.routes.main.edges[1]", "without control characters"),
+    ("NUL in a driver type name", RING.replace("{name: dawdler,", '{name: "daw\\0dler",', 1),
+     "traffic.drivers[0].name", "without control characters"),
+    ("escape in the description",
+     RING.replace("description: Single-lane", 'description: "\\e[31mred"\n# Single-lane'),
+     "description", "without control characters"),
+]
+
+
+@pytest.mark.parametrize("text, field, what", [c[1:] for c in HOSTILE],
+                         ids=[c[0] for c in HOSTILE])
+def test_a_hostile_scenario_is_one_line_naming_file_and_field(tmp_path, capsys, text, field,
+                                                               what):
+    (tmp_path / "mini.net.xml").write_text(NET)
+    file = tmp_path / "bad.yaml"
+    file.write_text(text)
+    assert main(["scenarios", "validate", str(file)]) == 2
+    out, err = capsys.readouterr()
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and "Traceback" not in err, err
+    assert lines[0].startswith(f"roadmimic: error: {file}:"), lines[0]
+    assert f": {field}: " in lines[0] and what in lines[0], lines[0]
+
+
+def test_a_symlink_loop_as_net_file_is_one_line(tmp_path, capsys):
+    (tmp_path / "loop.net.xml").symlink_to(tmp_path / "loop.net.xml")
+    file = tmp_path / "bad.yaml"
+    file.write_text(NET_RING.replace("mini.net.xml", "loop.net.xml"))
+    assert main(["scenarios", "validate", str(file)]) == 2
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert len(lines) == 1 and ": road.net_file: loop.net.xml: " in lines[0], lines
+
+
+# --- a bare name is the suite's scenario, never a file of that name ------------------------------
+
+
+def test_a_file_named_like_a_builtin_does_not_shadow_it(tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)
+    mine = RING.replace("vehicles: 18", "vehicles: 3")
+    for name in ("ring", "highway"):
+        (tmp_path / name).write_text(mine)
+    assert envs.load_scenario("ring").hash == PINNED["ring"][0]
+    assert envs.load_scenario("highway").hash == PINNED["highway"][0]
+    assert main(["scenarios", "show", "ring", "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["traffic"]["vehicles"] == 18
+    # a path form names the file: ./ring, dir/ring, an absolute path
+    for form in ("./ring", f"../{tmp_path.name}/ring", str(tmp_path / "ring")):
+        assert main(["scenarios", "show", form, "--json"]) == 0, form
+        assert json.loads(capsys.readouterr().out)["traffic"]["vehicles"] == 3, form
+    assert main(["scenarios", "validate", "./ring", "ring", "--json"]) == 0
+    rows = json.loads(capsys.readouterr().out)
+    assert rows[0]["hash"] != PINNED["ring"][0] and rows[1]["hash"] == PINNED["ring"][0]
+    # and a scenario loaded by ./ring stays that file when its path is passed on
+    scenario = envs.load_scenario("./ring")
+    assert envs.load_scenario(scenario.file).hash == scenario.hash != PINNED["ring"][0]
+    assert envs.load_scenario(str(scenario.file)).hash == scenario.hash
+
+
+def test_a_suite_naming_a_builtin_ignores_a_file_of_that_name(tmp_path, monkeypatch):
+    from roadmimic.bench.runs import suites
+
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "ring").write_text("name: ring\nbackend: sumo\n")  # would be refused
+    suite = suites.load_suite("smoke")
+    assert "ring" in [s.name for s in suite.scenarios]
+
+
+@pytest.mark.parametrize("file, hint", [("my_ring", "./my_ring"), ("my_ring.yaml", "my_ring.yaml"),
+                                        ("my_ring.yml", "my_ring.yml")])
+def test_a_bare_name_of_ones_own_file_says_which_path_to_use(tmp_path, monkeypatch, capsys,
+                                                             file, hint):
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / file).write_text(RING.replace("name: ring", "name: my_ring"))
+    assert main(["scenarios", "show", "my_ring"]) == 2
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert len(lines) == 1 and f"did you mean your file {hint}?" in lines[0], lines
+    assert main(["scenarios", "show", f"./{file}"]) == 0
+    assert "name: my_ring" in capsys.readouterr().out

@@ -13,7 +13,7 @@ from pathlib import Path
 from typing import Any
 
 from roadmimic.core.userinput import Field, Validator
-from roadmimic.envs.backends import integer, number
+from roadmimic.envs.backends import PATH_RULE, PLAIN_PATH, PLAIN_RULE, PLAIN_TEXT, integer, number
 
 NET_FIELDS = ("net_file", "routes")  # road fields of type net, left out of the hash when unset
 MAX_NET_BYTES = 50_000_000
@@ -33,12 +33,15 @@ FIELDS: dict[str, dict[str, Field]] = {
         "signal_cycle": number("traffic-light cycle [s]", 60.0, 10, 240),
         "net_file": Field(str, "type net: your own SUMO network (.net.xml), relative to the "
                                "scenario file; its content is part of the hash", None,
-                          max_length=500),
+                          max_length=500, pattern=PLAIN_PATH, rule=PATH_RULE),
         "routes": Field(dict, "type net: the routes vehicles drive, by name: {edges: [edge ids, "
                               "each connected to the next], flow: veh/h}", None,
-                        max_items=100, values=Field(dict, "route", schema={
+                        max_items=100, keys=Field(str, "route name", max_length=200,
+                                                  pattern=PLAIN_TEXT, rule=PLAIN_RULE),
+                        values=Field(dict, "route", schema={
                             "edges": Field(list, "edge ids in driving order", required=True,
-                                           items=Field(str, "edge id", max_length=200),
+                                           items=Field(str, "edge id", max_length=200,
+                                                       pattern=PLAIN_TEXT, rule=PLAIN_RULE),
                                            max_items=1000),
                             "flow": number("demand on this route [veh/h]", required=True, lo=0,
                                            hi=10_000)})),
@@ -89,7 +92,11 @@ def resolve(cfg: dict[str, Any], v: Validator, prefix: str, root: Path,
             road["net_path"], road["net_sha256"] = checked[key]
         return
     checked[key] = None
-    path = (Path(root) / road["net_file"]).resolve()
+    try:
+        path = (Path(root) / road["net_file"]).resolve()
+    except (OSError, RuntimeError) as exc:  # a symlink loop, a name too long
+        v.problem(f"{at}.net_file", f"{road['net_file']}: cannot be resolved ({exc})")
+        return
     file_key = f"file:{path}"
     seen = file_key in checked
     problem = checked[file_key] = checked[file_key] if seen else _net_problem(path)
