@@ -3,15 +3,13 @@
 from __future__ import annotations
 
 import multiprocessing
-import shutil
-import tempfile
 import time
 from concurrent.futures import ProcessPoolExecutor
-from pathlib import Path
 from typing import Any
 
 import libsumo
 
+from roadmimic.core import outputs
 from roadmimic.envs.scenario import Scenario
 from roadmimic.envs.sumo.backend import claim_libsumo, libsumo_busy, release_libsumo, sumo_args
 from roadmimic.envs.sumo.demand import generate
@@ -37,7 +35,7 @@ def raw_benchmark(cfg: dict[str, Any], scenario: Scenario, steps: int, seed: int
 def _raw_benchmark(cfg: dict[str, Any], scenario: Scenario, steps: int, seed: int) -> dict:
     owner = object()
     claim_libsumo(owner)
-    tmp = Path(tempfile.mkdtemp(prefix="roadmimic-raw-"))
+    tmp = outputs.scratch_dir("sumo-raw")  # a killed run's is swept, like the env's
     try:
         net = build_network(cfg["road"])
         demand = generate(net, cfg, seed, tmp / "episode.rou.xml")
@@ -58,6 +56,6 @@ def _raw_benchmark(cfg: dict[str, Any], scenario: Scenario, steps: int, seed: in
         libsumo.close()
     finally:
         release_libsumo(owner)
-        shutil.rmtree(tmp, ignore_errors=True)
+        outputs.release_scratch(tmp)
     return {"agent_steps": agent_steps, "seconds": seconds, "policy_steps": steps,
             "vehicles_at_end": vehicle_steps}
