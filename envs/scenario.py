@@ -160,8 +160,21 @@ def schema(backend: str | None = None) -> dict[str, Field]:
     return _SCHEMAS[backend]
 
 
+SECTIONS = ("", "road", "traffic", "controlled", "observation", "action", "driver")
+
+
 def _build_schema(variant: str | None) -> dict[str, Field]:
     regs = backends.registered()
+    for b in regs:  # a backend's mistake, loud: else its fields would be left out unseen
+        commons = {"": COMMON, "driver": DRIVER}
+        for name, fields in b.fields.items():
+            if name not in SECTIONS:
+                raise ValueError(f"backend {b.name}: no scenario section {name!r}; its fields "
+                                 f"go in {', '.join(map(repr, SECTIONS))}")
+            common = commons.get(name) or COMMON[name].schema or {}
+            if set(fields) & set(common):
+                raise ValueError(f"backend {b.name}: {sorted(set(fields) & set(common))} of "
+                                 f"{name!r} are common fields")
     ordered = sorted(regs, key=lambda b: b.name != variant)  # its own definitions first
 
     def section(name: str, common: Mapping[str, Field]) -> dict[str, Field]:

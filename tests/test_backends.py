@@ -9,11 +9,13 @@ from __future__ import annotations
 
 import hashlib
 import json
+import re
 
 import pytest
 
 from roadmimic import envs
 from roadmimic.bench.cli import main
+from roadmimic.core.userinput import Field
 
 # Computed on main before the schema was split by backend: Scenario.hash; per split, the resolved
 # configuration (key order included) and what `scenarios show` prints; the hash with each of the
@@ -215,7 +217,6 @@ def test_a_backend_registered_by_its_package_is_part_of_the_schema(monkeypatch):
     """Adding a simulator is one package that registers itself: its fields, roads and factories
     reach validation, envs.make's class lookup, perf and the start method; the other backends'
     scenarios refuse its fields by name, and theirs are unchanged."""
-    from roadmimic.core.userinput import Field
     from roadmimic.envs import backends
 
     monkeypatch.setattr(backends, "_REGISTRY", dict(backends._REGISTRY))
@@ -372,3 +373,20 @@ def test_a_bare_name_of_ones_own_file_says_which_path_to_use(tmp_path, monkeypat
     assert len(lines) == 1 and f"did you mean your file {hint}?" in lines[0], lines
     assert main(["scenarios", "show", f"./{file}"]) == 0
     assert "name: my_ring" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("fields, needle", [
+    ({"roads": {"radius": Field(int, "r")}}, "no scenario section 'roads'"),
+    ({"road": {"lanes": Field(int, "lanes")}}, "['lanes'] of 'road' are common fields"),
+    ({"driver": {"delta": Field(int, "delta")}}, "['delta'] of 'driver' are common fields"),
+])
+def test_a_backend_piece_that_would_be_left_out_is_an_error(monkeypatch, fields, needle):
+    from roadmimic.envs import backends
+
+    monkeypatch.setattr(backends, "_REGISTRY", dict(backends._REGISTRY))
+    monkeypatch.setitem(backends._STATE, "generation", backends.generation())
+    backends.register(backends.Backend(
+        name="toy", title="Toy", road_types=("loop",), env_class=lambda cfg: object,
+        raw_benchmark=lambda *a: {}, start_method="spawn", fields=fields))
+    with pytest.raises(ValueError, match=re.escape(needle)):
+        envs.scenario.schema()
