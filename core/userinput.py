@@ -21,6 +21,7 @@ submissions, the realism weights, dataset metadata, policy configs and RunResult
 from __future__ import annotations
 
 import difflib
+import errno
 import json
 import math
 import os
@@ -37,6 +38,12 @@ MAX_FILE_BYTES = 1_000_000  # a user's YAML file (scenario, suite, submission, r
 MAX_JSON_BYTES = 50_000_000  # a JSON file we wrote (RunResult, metadata, policy config)
 MAX_NODES = 20_000  # values a YAML document may expand to, aliases included
 MAX_DEPTH = 40  # nesting of mappings and lists
+# XML (a user's SUMO network): its tools nest 4 levels (net > edge > lane > param), and SUMO's
+# recursive parser crashes the process (SIGSEGV, nothing printed) at some 10^5 levels
+MAX_XML_DEPTH = 40
+# a 50 MB city network has a few hundred thousand elements; ElementTree keeps each in about half
+# a kilobyte, so this bounds the tree near 0.5 GB
+MAX_XML_ELEMENTS = 1_000_000
 NAME = re.compile(r"[a-z0-9][a-z0-9_-]{0,63}")  # suite, scenario and submission names
 NAME_RULE = "a plain name: lower-case letters, digits, - and _, at most 64"
 ANY = (dict, list, str, int, float, bool)  # any JSON value
@@ -120,8 +127,8 @@ class Field:
     values: Field | None = None  # ... and what each value is
     items: Field | None = None  # a list of these
     length: int | None = None  # exact list length
-    min_items: int = 0
-    max_items: int | None = None
+    min_items: int = 0  # lists: items; mappings: entries
+    max_items: int | None = None  # ... the same
     unique: bool = False  # list items distinct
     max_length: int = 10_000  # strings
     only: tuple[str, ...] | None = None  # the document variants that accept it (e.g. backends)
@@ -236,6 +243,7 @@ class Validator:
             if spec.above is not None and value <= spec.above:
                 self.problem(path, f"must be > {spec.above}, got {value}")
         if isinstance(value, dict):
+            self.size(len(value), spec, path, "entries")
             if spec.schema is not None:
                 self.mapping(value, spec.schema, path, partial, spec.others)
             for key, item in value.items():
@@ -248,14 +256,18 @@ class Validator:
             self.sequence(list(value), spec, path, partial)
         return len(self.problems) == before
 
+    def size(self, n: int, spec: Field, path: str, noun: str = "items") -> None:
+        """``min_items`` / ``max_items`` of a list (items) or a mapping (entries)."""
+        if n < spec.min_items:
+            self.problem(path, f"needs at least {spec.min_items} {noun.removesuffix('s')}"
+                               f"{'s' if spec.min_items > 1 else ''}")
+        if spec.max_items is not None and n > spec.max_items:
+            self.problem(path, f"at most {spec.max_items} {noun}, got {n}")
+
     def sequence(self, value: list, spec: Field, path: str, partial: bool) -> None:
         if spec.length is not None and len(value) != spec.length:
             self.problem(path, f"expected {spec.length} items, got {len(value)}")
-        if len(value) < spec.min_items:
-            self.problem(path, f"needs at least {spec.min_items} item"
-                               f"{'s' if spec.min_items > 1 else ''}")
-        if spec.max_items is not None and len(value) > spec.max_items:
-            self.problem(path, f"at most {spec.max_items} items, got {len(value)}")
+        self.size(len(value), spec, path)
         if spec.unique:
             seen: list[Any] = []
             for item in value:
@@ -271,32 +283,101 @@ class Validator:
 # --- reading files -----------------------------------------------------------------------------
 
 
+def open_regular(path: str | Path, *, follow: bool = True,
+                 error: type[InputError] = InputError) -> int:
+    """A file descriptor of regular file ``path``, open for reading; a directory, device, FIFO
+    or socket (and, unless ``follow``, a symlink) is refused with one line. The open is
+    non-blocking, so a FIFO with no writer cannot hang it, and the type is taken from the open
+    file itself (``fstat``), so the file cannot be swapped between a check and the read."""
+    flags = os.O_RDONLY | os.O_NONBLOCK | os.O_CLOEXEC | (0 if follow else os.O_NOFOLLOW)
+    try:
+        fd = os.open(path, flags)
+    except OSError as exc:
+        if exc.errno == errno.ELOOP and not follow:
+            raise error(Problem("is a symbolic link, not a file", where=str(path))) from None
+        if exc.errno == errno.EISDIR:
+            raise error(Problem("is a directory, not a file", where=str(path))) from None
+        raise error(Problem(f"cannot read: {exc.strerror}", where=str(path))) from None
+    info = os.fstat(fd)
+    if not stat.S_ISREG(info.st_mode):
+        os.close(fd)
+        kind = ("is a directory, not a file" if stat.S_ISDIR(info.st_mode)
+                else "is not a regular file")
+        raise error(Problem(kind, where=str(path)))
+    os.set_blocking(fd, True)
+    return fd
+
+
+def read_bytes(path: str | Path, *, max_bytes: int, follow: bool = True,
+               error: type[InputError] = InputError) -> bytes:
+    """The bytes of regular file ``path`` (``open_regular``), at most ``max_bytes``."""
+    fd = open_regular(path, follow=follow, error=error)
+    try:
+        with os.fdopen(fd, "rb") as fh:
+            size = os.fstat(fh.fileno()).st_size
+            if size > max_bytes:
+                raise error(Problem(f"file is {size} bytes, more than {max_bytes}",
+                                    where=str(path)))
+            raw = fh.read(max_bytes + 1)  # the file may have grown since
+    except OSError as exc:
+        raise error(Problem(f"cannot read: {exc.strerror}", where=str(path))) from None
+    if len(raw) > max_bytes:
+        raise error(Problem(f"file is more than {max_bytes} bytes", where=str(path)))
+    return raw
+
+
 def read_text(path: str | Path, *, max_bytes: int = MAX_FILE_BYTES,
               error: type[InputError] = InputError) -> str:
     """A regular file's UTF-8 text, at most ``max_bytes`` (no directories, devices or FIFOs)."""
-    path = Path(path)
+    raw = read_bytes(path, max_bytes=max_bytes, error=error)
     try:
-        info = os.stat(path)
-    except OSError as exc:
-        raise error(Problem(f"cannot read: {exc.strerror}", where=str(path))) from None
-    if stat.S_ISDIR(info.st_mode):
-        raise error(Problem("is a directory, not a file", where=str(path)))
-    if not stat.S_ISREG(info.st_mode):
-        raise error(Problem("is not a regular file", where=str(path)))
-    if info.st_size > max_bytes:
-        raise error(Problem(f"file is {info.st_size} bytes, more than {max_bytes}",
-                            where=str(path)))
-    try:
-        with open(path, "rb") as fh:
-            raw = fh.read(max_bytes + 1)
-        if len(raw) > max_bytes:
-            raise error(Problem(f"file is more than {max_bytes} bytes", where=str(path)))
         return raw.decode("utf-8")
-    except OSError as exc:
-        raise error(Problem(f"cannot read: {exc.strerror}", where=str(path))) from None
     except UnicodeDecodeError as exc:
         raise error(Problem(f"cannot read as UTF-8 text: {exc.reason} at byte {exc.start}",
                             where=str(path))) from None
+
+
+class _XMLLimit(Exception):
+    pass
+
+
+def xml_problem(data: bytes, *, max_depth: int = MAX_XML_DEPTH,
+                max_elements: int = MAX_XML_ELEMENTS) -> str | None:
+    """What makes XML ``data`` unsafe to hand to a parser we do not control (libsumo's), or
+    ``None``: nesting deeper than ``max_depth``, more than ``max_elements`` elements, a DTD
+    (entities), or XML that does not parse. Streams through expat, building nothing."""
+    from xml.parsers import expat
+
+    parser = expat.ParserCreate()
+    depth, count = 0, 0
+
+    def start(name: str, attrs: dict[str, str]) -> None:
+        nonlocal depth, count
+        depth, count = depth + 1, count + 1
+        if depth > max_depth:
+            raise _XMLLimit(f"nested more than {max_depth} levels deep (line "
+                            f"{parser.CurrentLineNumber})")
+        if count > max_elements:
+            raise _XMLLimit(f"more than {max_elements} elements")
+
+    def end(name: str) -> None:
+        nonlocal depth
+        depth -= 1
+
+    def doctype(*args: Any) -> None:
+        raise _XMLLimit(f"has a DTD (<!DOCTYPE>, line {parser.CurrentLineNumber}); "
+                        "entities are not allowed")
+
+    parser.StartElementHandler, parser.EndElementHandler = start, end
+    parser.StartDoctypeDeclHandler = doctype
+    try:
+        parser.Parse(data, True)
+    except _XMLLimit as exc:
+        return str(exc)
+    except expat.ExpatError as exc:
+        return (f"not readable XML ({expat.errors.messages[exc.code]}: line {exc.lineno}, "
+                f"column {exc.offset})")
+    return None
 
 
 class _Builder:
