@@ -18,6 +18,7 @@ import hashlib
 import json
 import math
 import os
+import re
 import shutil
 import subprocess
 from dataclasses import dataclass
@@ -27,12 +28,26 @@ from xml.etree import ElementTree
 
 import sumo
 
-from roadmimic.core import outputs
+from roadmimic.core import outputs, userinput
+from roadmimic.core.userinput import InputError, Problem
 from roadmimic.envs.records import LANE_WIDTH
 
 SUMO_HOME = Path(sumo.SUMO_HOME)
 NETWORK_FORMAT = 2  # bump when the generated network changes for the same road config
 YELLOW, ALL_RED, MIN_GREEN = 3, 2, 5  # [s] grid signal timing
+MAX_NET_BYTES = 50_000_000  # a user's network: what envs.scenario accepts
+# Attributes that name things (ids, lane lists, vehicle classes, free text): every other
+# attribute holds numbers, flags or signal states, and none may be a non-finite number.
+NAME_ATTRIBUTES = frozenset({
+    "id", "from", "to", "via", "edges", "incLanes", "intLanes", "tl", "programID", "name",
+    "type", "allow", "disallow", "bidi", "lanes", "origId", "key", "value", "fringe",
+    "projParameter",
+})
+_NOT_FINITE = re.compile(r"(?i)(?:^|[\s,])[+-]?(?:nan|inf(?:inity)?)(?=$|[\s,])")
+
+
+class NetworkError(InputError):
+    """A user's network that SUMO must not be given; names the file and ``road.net_file``."""
 
 
 def sumo_version() -> str:
@@ -99,11 +114,53 @@ def build_network(road: dict[str, Any]) -> Network:
 
 def _edge_lengths(net_file: Path) -> dict[str, float]:
     """Length of lane 0 of every normal edge (what ``departPos`` is measured along)."""
+    return edge_lengths(ElementTree.parse(net_file).getroot(), net_file)
+
+
+def edge_lengths(root: ElementTree.Element, where: str | Path) -> dict[str, float]:
+    """``_edge_lengths`` of a parsed network; a normal edge without a lane or a finite,
+    non-negative length is refused (``NetworkError``)."""
     lengths = {}
-    for edge in ElementTree.parse(net_file).getroot().iter("edge"):
-        if edge.get("function") is None:
-            lengths[edge.get("id")] = float(edge.find("lane").get("length"))
+    for edge in root.iter("edge"):
+        if edge.get("function") in (None, "normal"):
+            lane = edge.find("lane")
+            text = lane.get("length") if lane is not None else None
+            try:
+                length = float(text)  # type: ignore[arg-type]
+            except (TypeError, ValueError):
+                length = math.nan
+            if not (math.isfinite(length) and length >= 0):
+                raise NetworkError(Problem(
+                    f"edge {edge.get('id')!r}: its first lane's length {text!r} is not a "
+                    "finite number >= 0", "road.net_file", str(where)))
+            lengths[edge.get("id")] = length
     return lengths
+
+
+def check_net(data: bytes, where: str | Path) -> ElementTree.Element:
+    """A user's network (``data``) parsed, once it is known safe to hand to SUMO: at most
+    ``userinput.MAX_XML_DEPTH`` levels and ``MAX_XML_ELEMENTS`` elements (SUMO's parser dies
+    of a deep file without a word), no DTD, a ``<net>`` root, and finite numbers in every
+    numeric attribute (a ``nan`` length reaches the demand's arithmetic). Else one
+    ``NetworkError`` line naming the file."""
+    def refuse(what: str) -> NetworkError:
+        return NetworkError(Problem(what, "road.net_file", str(where)))
+
+    problem = userinput.xml_problem(data)
+    if problem:
+        raise refuse(problem)
+    root = ElementTree.fromstring(data)
+    if root.tag != "net":
+        raise refuse(f"not a SUMO network (its root is <{root.tag}>, expected <net>)")
+    for element in root.iter():
+        if element.tag == "param":  # free key and value
+            continue
+        for attribute, value in element.attrib.items():
+            if attribute not in NAME_ATTRIBUTES and _NOT_FINITE.search(value):
+                raise refuse(f"<{element.tag} id={element.get('id')!r}> {attribute}="
+                             f"{value[:40]!r}: not a finite number")
+    edge_lengths(root, where)
+    return root
 
 
 def _run(args: list[str], cwd: Path) -> None:
@@ -220,9 +277,11 @@ def _grid(road: dict[str, Any], out: Path) -> dict[str, Any]:
 def _net(road: dict[str, Any], out: Path) -> dict[str, Any]:
     """The user's network, copied as it is (its frame is its own), refused if it changed since
     the scenario was loaded; its routes are the scenario's ``road.routes``."""
-    data = Path(road["net_path"]).read_bytes()
+    data = userinput.read_bytes(road["net_path"], max_bytes=MAX_NET_BYTES, error=NetworkError)
     if hashlib.sha256(data).hexdigest() != road["net_sha256"]:
-        raise RuntimeError(f"{road['net_path']} changed since the scenario was loaded")
+        raise NetworkError(Problem("changed since the scenario was loaded", "road.net_file",
+                                   road["net_path"]))
+    check_net(data, road["net_path"])
     (out / "net.net.xml").write_bytes(data)
     return {"routes": {name: list(r["edges"]) for name, r in road["routes"].items()}}
 
