@@ -243,7 +243,7 @@ class Validator:
             if spec.above is not None and value <= spec.above:
                 self.problem(path, f"must be > {spec.above}, got {value}")
         if isinstance(value, dict):
-            self.size(len(value), spec, path, "entries")
+            self.size(len(value), spec, path, ("entry", "entries"))
             if spec.schema is not None:
                 self.mapping(value, spec.schema, path, partial, spec.others)
             for key, item in value.items():
@@ -256,13 +256,14 @@ class Validator:
             self.sequence(list(value), spec, path, partial)
         return len(self.problems) == before
 
-    def size(self, n: int, spec: Field, path: str, noun: str = "items") -> None:
+    def size(self, n: int, spec: Field, path: str, nouns: tuple[str, str] = ("item", "items")
+             ) -> None:
         """``min_items`` / ``max_items`` of a list (items) or a mapping (entries)."""
         if n < spec.min_items:
-            self.problem(path, f"needs at least {spec.min_items} {noun.removesuffix('s')}"
-                               f"{'s' if spec.min_items > 1 else ''}")
+            self.problem(path, f"needs at least {spec.min_items} "
+                               f"{nouns[spec.min_items > 1]}")
         if spec.max_items is not None and n > spec.max_items:
-            self.problem(path, f"at most {spec.max_items} {noun}, got {n}")
+            self.problem(path, f"at most {spec.max_items} {nouns[1]}, got {n}")
 
     def sequence(self, value: list, spec: Field, path: str, partial: bool) -> None:
         if spec.length is not None and len(value) != spec.length:

@@ -219,7 +219,7 @@ def read(files: list[Path], scenario_name: str | Path, *, split: str, out: Path,
 
 def _read_meta(tracks: Path) -> tuple[float, np.ndarray]:
     file = tracks.with_name(tracks.name.replace("_tracks.csv", "_recordingMeta.csv"))
-    if file == tracks or not (file.is_file() or file.is_symlink()):
+    if file == tracks or not os.path.lexists(file):
         raise TracksError(Problem("no NN_recordingMeta.csv beside it (frameRate, "
                                   "lowerLaneMarkings)", where=str(tracks)))
     rows = _csv_rows(file, ("frameRate", "lowerLaneMarkings"))
@@ -325,8 +325,9 @@ def _columns(file: Path) -> dict[str, np.ndarray]:
         v = out[column]
         bad = np.flatnonzero((v < lo) | (v > hi))
         if len(bad):
-            raise TracksError(Problem(f"row {bad[0] + 2}: {v[bad[0]]!r} is not in [{lo}, {hi}] "
-                                      f"{UNITS.get(column, '')}".rstrip(), column, str(file)))
+            raise TracksError(Problem(f"row {bad[0] + 2}: {float(v[bad[0]])!r} is not in "
+                                      f"[{lo}, {hi}] {UNITS.get(column, '')}".rstrip(), column,
+                                      str(file)))
         if whole:
             bad = np.flatnonzero(v != np.round(v))
             if len(bad):
