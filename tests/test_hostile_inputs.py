@@ -302,6 +302,19 @@ def test_thousands_of_routes_are_refused(tmp_path, capsys):
     assert "my_net.yaml:8" in line  # the line the routes start on
 
 
+def test_a_network_flooded_by_its_routes_is_refused_before_sumo_runs(tmp_path, capsys,
+                                                                     monkeypatch):
+    """100 routes (the most a scenario may have) of 10,000 veh/h each: SUMO queued insertions
+    for 176 s, then the episode failed with a traceback (no controlled vehicle departed)."""
+    monkeypatch.setenv("ROADMIMIC_CACHE", str(tmp_path / "cache"))
+    scenario = _own_net(tmp_path, routes=100, flow=10_000)
+    _refused(_generate(scenario, tmp_path / "out"), capsys, "scenario my_net", "road.routes",
+             "1e+06 veh/h on all routes together, more than 20000")
+    scenario = _own_net(tmp_path, routes=3, flow=7000)
+    _refused(_generate(scenario, tmp_path / "out"), capsys, "road.routes", "21000 veh/h")
+    assert not (tmp_path / "out").exists()
+
+
 # --- SUMO networks -------------------------------------------------------------------------------
 
 NET = """<net version="1.16">
@@ -322,11 +335,12 @@ NET = """<net version="1.16">
 
 def _own_net(directory: Path, *, length: str = "400.00",
              shape: str = "400.00,-1.60 800.00,-1.60", extra: str = "",
-             head: str = "") -> Path:
+             head: str = "", routes: int = 1, flow: float = 1200) -> Path:
     (directory / "my.net.xml").write_text(head + NET.format(length=length, shape=shape,
                                                             extra=extra))
     scenario = directory / "my_net.yaml"
-    scenario.write_text(NET_SCENARIO.format(routes="    main: {edges: [ab, bc], flow: 1200}"))
+    scenario.write_text(NET_SCENARIO.format(routes="\n".join(
+        f"    r{i}: {{edges: [ab, bc], flow: {flow}}}" for i in range(routes))))
     return scenario
 
 

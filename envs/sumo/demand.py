@@ -17,12 +17,18 @@ from xml.sax.saxutils import quoteattr
 
 import numpy as np
 
+from roadmimic.core.userinput import InputError, Problem
 from roadmimic.envs.sumo.network import Network
 
 CONTROLLED_PREFIX = "c."
 EXPERT_TYPE = "expert"
 VEHICLE_LENGTH = 5.0  # [m] SUMO's passenger default, stated explicitly so records can use it
 VEHICLE_WIDTH = 1.8
+# [veh/h] all of a network's routes together: twice the most one road is given
+# (traffic.flow <= 10,000). Past it SUMO spends the episode queueing insertions: 10^5 veh/h on
+# a two-lane test network let no controlled vehicle depart, and 10^6 (100 routes of 10,000)
+# ran 176 s before failing so.
+MAX_TOTAL_FLOW = 20_000.0
 
 
 @dataclass
@@ -80,6 +86,12 @@ def generate(net: Network, cfg: dict[str, Any], seed: int, out: Path) -> Demand:
     """Write ``out`` (a route file) for one episode of ``cfg`` and describe it."""
     rng = np.random.default_rng(seed)
     road, traffic, ctl = cfg["road"], cfg["traffic"], cfg["controlled"]
+    if road["type"] == "net":
+        total = sum(float(r["flow"]) for r in road["routes"].values())
+        if not total <= MAX_TOTAL_FLOW:
+            raise InputError(Problem(f"{total:g} veh/h on all routes together, more than "
+                                     f"{MAX_TOTAL_FLOW:g}", "road.routes",
+                                     f"scenario {cfg['name']}"))
     drivers = traffic["drivers"]
     shares = np.array([d["share"] for d in drivers], dtype=float)
     shares /= shares.sum()
