@@ -10,6 +10,16 @@ length [m]), ``height`` (across: its width), ``xVelocity``, ``yVelocity`` [m/s],
 ``NN_recordingMeta.csv``: ``frameRate`` [Hz] and ``lowerLaneMarkings`` (the lane markings' y
 [m], ``;``-separated, top to bottom).
 
+Every value is checked before it is used, and a bad one is one line naming the file, the row
+and the column (``TRACK_RANGES``): ``frame`` and ``id`` whole numbers in [0, 10^9], ``laneId``
+a whole number in [-1, 100], ``x`` and ``y`` within 100 km, the velocities within 100 m/s,
+the accelerations within 50 m/s², ``width`` in (0, 50) m and ``height`` in (0, 10) m; a kept
+vehicle's centre at most ``ROAD_MARGIN`` (5 m) outside the outer lane markings; a recording at
+most ``MAX_RECORDING_SECONDS`` (an hour) from its first frame to its last; at most
+``MAX_ROWS`` rows, ``MAX_LINE_CHARS`` characters a line, 4 GB a file; 2 to 33 lane markings.
+The files must be regular files (a FIFO or a device is refused, never waited on), and the meta
+file, found by its name, is not followed as a symbolic link.
+
 Only the lower carriageway is read, driving in +x, as highD's lower half drives: its lanes lie
 between the markings (which, not ``laneId``, place a vehicle in its lane); vehicles driving in -x
 are left out and counted. highway-env's frame is the same (x along the road,
