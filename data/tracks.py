@@ -469,8 +469,9 @@ def _observe(observer: ObservationBuilder, snap: Snapshot, file: Path) -> np.nda
         near = np.sort(order[lo:hi])
         if hi - lo > MAX_NEARBY + len(group):
             raise TracksError(Problem(
-                f"{hi - lo} vehicles within {observer.radius} m of vehicle {snap.ids[group[0]]} "
-                f"at once, more than a road holds ({MAX_NEARBY})", "x", str(file)))
+                f"{hi - lo} vehicles at once within {observer.radius} m (the perception radius) "
+                f"of vehicles {snap.ids[group[0]]} to {snap.ids[group[-1]]}: more than "
+                f"{MAX_NEARBY + len(group)}, more than a road holds", "x", str(file)))
         ids = [snap.ids[j] for j in near]
         part = Snapshot(ids=ids, xy=snap.xy[near], heading=snap.heading[near],
                         speed=snap.speed[near], visible=snap.visible[near],

@@ -142,6 +142,16 @@ def test_import_time_grows_about_linearly_with_the_vehicles_at_once(highway, tmp
     assert seconds[1600] < 120, seconds
 
 
+def test_a_crowd_no_road_holds_is_refused_at_once(highway, tmp_path, capsys):
+    """2,400 vehicles within a few metres: every one is in every other's perception radius, so
+    observing them would be quadratic again."""
+    file = _recording(tmp_path / "rec", [
+        _row(f, v, x=0.01 * v + 12.5 * f, y=4.0 * (v % 3) - 1.0, lane=v % 3 + 1)
+        for v in range(1, 2401) for f in (1, 2)])
+    _refused(_import(file, highway, tmp_path / "out"), capsys, str(file), ": x: ",
+             "more than a road holds")
+
+
 def _fifo(path: Path) -> Path:
     os.mkfifo(path)
     return path
