@@ -292,6 +292,9 @@ def open_regular(path: str | Path, *, follow: bool = True,
     file itself (``fstat``), so the file cannot be swapped between a check and the read."""
     flags = os.O_RDONLY | os.O_NONBLOCK | os.O_CLOEXEC | (0 if follow else os.O_NOFOLLOW)
     try:
+        # a device is not even opened (opening some has effects); fstat below closes the race
+        if follow and os.path.exists(path) and not stat.S_ISREG(os.stat(path).st_mode):
+            _refuse_kind(os.stat(path).st_mode, path, error)
         fd = os.open(path, flags)
     except OSError as exc:
         if exc.errno == errno.ELOOP and not follow:
@@ -302,11 +305,14 @@ def open_regular(path: str | Path, *, follow: bool = True,
     info = os.fstat(fd)
     if not stat.S_ISREG(info.st_mode):
         os.close(fd)
-        kind = ("is a directory, not a file" if stat.S_ISDIR(info.st_mode)
-                else "is not a regular file")
-        raise error(Problem(kind, where=str(path)))
+        _refuse_kind(info.st_mode, path, error)
     os.set_blocking(fd, True)
     return fd
+
+
+def _refuse_kind(mode: int, path: str | Path, error: type[InputError]) -> None:
+    raise error(Problem("is a directory, not a file" if stat.S_ISDIR(mode)
+                        else "is not a regular file", where=str(path)))
 
 
 def read_bytes(path: str | Path, *, max_bytes: int, follow: bool = True,
