@@ -136,7 +136,9 @@ COMMON: dict[str, Field] = {
         "collision_penalty": _num("penalty on collision", 10.0, 0, 1000),
         "off_road_penalty": _num("penalty on leaving the road", 10.0, 0, 1000),
     }),
-    "splits": Field(dict, "train plus shift splits: overrides of the fields above", required=True),
+    # at most as many splits as a RunResult holds (bench.runs.results)
+    "splits": Field(dict, "train plus shift splits: overrides of the fields above", required=True,
+                    max_items=32),
 }
 # A backend's own fields of a section go just before this common field (else at its end), so a
 # resolved configuration keeps the order `scenarios show` has always printed.

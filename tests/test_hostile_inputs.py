@@ -315,11 +315,13 @@ def test_thousands_of_routes_are_refused(tmp_path, capsys):
 def test_a_network_flooded_by_its_routes_is_refused_before_sumo_runs(tmp_path, capsys,
                                                                      monkeypatch):
     """100 routes (the most a scenario may have) of 10,000 veh/h each: SUMO queued insertions
-    for 176 s, then the episode failed with a traceback (no controlled vehicle departed)."""
+    for 176 s, then the episode failed with a traceback (no controlled vehicle departed). It is
+    refused when the scenario is read, naming the file, line and field."""
     monkeypatch.setenv("ROADMIMIC_CACHE", str(tmp_path / "cache"))
     scenario = _own_net(tmp_path, routes=100, flow=10_000)
-    _refused(_generate(scenario, tmp_path / "out"), capsys, "scenario my_net", "road.routes",
-             "1e+06 veh/h on all routes together, more than 20000")
+    for argv in (["scenarios", "validate", str(scenario)], _generate(scenario, tmp_path / "out")):
+        _refused(argv, capsys, "my_net.yaml:", "road.routes",
+                 "1e+06 veh/h on all routes together, more than 20000")
     scenario = _own_net(tmp_path, routes=3, flow=7000)
     _refused(_generate(scenario, tmp_path / "out"), capsys, "road.routes", "21000 veh/h")
     assert not (tmp_path / "out").exists()
@@ -365,15 +367,15 @@ def test_a_deep_network_is_refused_before_sumo_sees_it(tmp_path):
     deep = 200_000
     scenario = _own_net(tmp_path, extra="  " + "<x>" * deep + "</x>" * deep + "\n")
     env = {**os.environ, "ROADMIMIC_CACHE": str(tmp_path / "cache")}
-    done = subprocess.run([sys.executable, "-c", "import sys; from roadmimic.bench.cli import "
-                           "main; sys.exit(main(sys.argv[1:]))",
-                           *_generate(scenario, tmp_path / "out")],
-                          capture_output=True, text=True, timeout=300, env=env, cwd=ROOT)
-    lines = done.stderr.strip().splitlines()
-    assert done.returncode == 2, done.stderr[-2000:]
-    assert len(lines) == 1 and "Traceback" not in done.stderr, lines
-    assert "my.net.xml" in lines[0] and "road.net_file" in lines[0], lines
-    assert "nested more than 40 levels deep" in lines[0], lines
+    for argv in (["scenarios", "validate", str(scenario)], _generate(scenario, tmp_path / "out")):
+        done = subprocess.run([sys.executable, "-c", "import sys; from roadmimic.bench.cli "
+                               "import main; sys.exit(main(sys.argv[1:]))", *argv],
+                              capture_output=True, text=True, timeout=300, env=env, cwd=ROOT)
+        lines = done.stderr.strip().splitlines()
+        assert done.returncode == 2, done.stderr[-2000:]
+        assert len(lines) == 1 and "Traceback" not in done.stderr, lines
+        assert "my.net.xml" in lines[0] and "road.net_file" in lines[0], lines
+        assert "nested more than 40 levels deep" in lines[0], lines
     assert not (tmp_path / "out").exists()
 
 

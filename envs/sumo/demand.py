@@ -19,16 +19,12 @@ import numpy as np
 
 from roadmimic.core.userinput import InputError, Problem
 from roadmimic.envs.sumo.network import Network
+from roadmimic.envs.sumo.schema import MAX_TOTAL_FLOW
 
 CONTROLLED_PREFIX = "c."
 EXPERT_TYPE = "expert"
 VEHICLE_LENGTH = 5.0  # [m] SUMO's passenger default, stated explicitly so records can use it
 VEHICLE_WIDTH = 1.8
-# [veh/h] all of a network's routes together: twice the most one road is given
-# (traffic.flow <= 10,000). Past it SUMO spends the episode queueing insertions: 10^5 veh/h on
-# a two-lane test network let no controlled vehicle depart, and 10^6 (100 routes of 10,000)
-# ran 176 s before failing so.
-MAX_TOTAL_FLOW = 20_000.0
 
 
 @dataclass

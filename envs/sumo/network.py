@@ -31,11 +31,11 @@ import sumo
 from roadmimic.core import outputs, userinput
 from roadmimic.core.userinput import InputError, Problem
 from roadmimic.envs.records import LANE_WIDTH
+from roadmimic.envs.sumo.schema import MAX_NET_BYTES
 
 SUMO_HOME = Path(sumo.SUMO_HOME)
 NETWORK_FORMAT = 2  # bump when the generated network changes for the same road config
 YELLOW, ALL_RED, MIN_GREEN = 3, 2, 5  # [s] grid signal timing
-MAX_NET_BYTES = 50_000_000  # a user's network: what envs.scenario accepts
 # Attributes that name things (ids, lane lists, vehicle classes, free text): every other
 # attribute holds numbers, flags or signal states, and none may be a non-finite number.
 NAME_ATTRIBUTES = frozenset({

@@ -12,11 +12,17 @@ import json
 from pathlib import Path
 from typing import Any
 
-from roadmimic.core.userinput import Field, Validator
+from roadmimic.core import userinput
+from roadmimic.core.userinput import Field, InputError, Validator
 from roadmimic.envs.backends import PATH_RULE, PLAIN_PATH, PLAIN_RULE, PLAIN_TEXT, integer, number
 
 NET_FIELDS = ("net_file", "routes")  # road fields of type net, left out of the hash when unset
 MAX_NET_BYTES = 50_000_000
+# [veh/h] all of a network's routes together: twice the most one road is given
+# (traffic.flow <= 10,000). Past it SUMO spends the episode queueing insertions: 10^5 veh/h on
+# a two-lane test network let no controlled vehicle depart, and 10^6 (100 routes of 10,000)
+# ran 176 s before failing so.
+MAX_TOTAL_FLOW = 20_000.0
 
 FIELDS: dict[str, dict[str, Field]] = {
     "driver": {
@@ -75,6 +81,11 @@ def check(cfg: dict[str, Any], v: Validator, prefix: str) -> None:
         if net != (cfg["road"][key] is not None):
             v.problem(f"{at}.{key}", "required with road.type net" if net
                       else "only for road.type net (your own network)")
+    if net and cfg["road"]["routes"]:
+        total = sum(float(r["flow"]) for r in cfg["road"]["routes"].values())
+        if not total <= MAX_TOTAL_FLOW:
+            v.problem(f"{at}.routes", f"{total:g} veh/h on all routes together, more than "
+                                      f"{MAX_TOTAL_FLOW:g}")
 
 
 def resolve(cfg: dict[str, Any], v: Validator, prefix: str, root: Path,
@@ -126,19 +137,16 @@ def resolve(cfg: dict[str, Any], v: Validator, prefix: str, root: Path,
 def _net_problem(path: Path) -> str | tuple[set[str], set[tuple[str, str]], str]:
     """What is wrong with SUMO network file ``path``, or its normal edges, connections and
     sha256."""
-    from xml.etree import ElementTree
+    # what SUMO will be handed is checked as SUMO will get it: depth, size, DTD, numbers
+    from roadmimic.envs.sumo.network import check_net
 
-    if not path.is_file():
+    if not path.exists():
         return "no such file"
-    if path.stat().st_size > MAX_NET_BYTES:
-        return f"larger than {MAX_NET_BYTES // 1_000_000} MB"
-    data = path.read_bytes()
     try:
-        root = ElementTree.fromstring(data)
-    except ElementTree.ParseError as exc:
-        return f"not readable XML ({exc})"
-    if root.tag != "net":
-        return f"not a SUMO network (its root is <{root.tag}>, expected <net>)"
+        data = userinput.read_bytes(path, max_bytes=MAX_NET_BYTES)
+        root = check_net(data, path)
+    except InputError as exc:
+        return exc.entries[0].what
     edges = {e.get("id") for e in root.iter("edge") if e.get("function") in (None, "normal")}
     if not edges:
         return "has no edges"
