@@ -135,13 +135,13 @@ def test_generate_refuses_an_expert_that_leaves_the_road(tmp_path, capsys):
 
 def test_the_grid_refuses_an_expert_that_leaves_the_road_too(tmp_path):
     """The grid makes its demonstrations under the same limit as ``demos generate``."""
-    from roadmimic.bench.grid import runner
+    from roadmimic.bench.grid import run
     from roadmimic.data.datasets import DatasetError
 
     file = _wide_roundabout(tmp_path)
     with pytest.raises(DatasetError, match=r"action\.steer_max: the expert crashed with"):
-        runner.make_demos({"scenario": str(file), "episodes": 2, "seed": 0,
-                           "out": str(tmp_path / "demos")})
+        run.make_demos({"scenario": str(file), "episodes": 2, "seed": 0,
+                      "out": str(tmp_path / "demos")})
     assert not (tmp_path / "demos").exists()
 
 

@@ -19,7 +19,7 @@ import pytest
 
 from roadmimic.bench.boards import leaderboard, pages, scores
 from roadmimic.bench.cli import main
-from roadmimic.bench.grid import runner
+from roadmimic.bench.grid import provenance, resume, runner, specs, time_budget
 from roadmimic.bench.runs.suites import SuiteError, load_suite
 from roadmimic.core import seeding
 
@@ -55,7 +55,7 @@ def test_grid_writes_one_result_per_run_with_provenance(smoke):
     assert r["seed"] == 1 and r["budget"]["env_steps"] == 2000
     prov = r["provenance"]
     # the commit when run from a git checkout, "unknown" from a source archive
-    in_git = (runner.REPO / ".git").exists()
+    in_git = (provenance.REPO / ".git").exists()
     assert (len(prov["git_commit"]) == 40) if in_git else prov["git_commit"] == "unknown"
     assert "torch" in prov["packages"]
     assert prov["dataset_sha256"] and all(len(v) == 64 for v in prov["dataset_sha256"].values())
@@ -137,7 +137,7 @@ def test_a_run_of_a_kind_not_made_yet_is_expected_to_take_what_its_scenario_take
     simulator's steps dominate, and scenarios differ most); else its method at its tier; else
     nothing is known and it is started. The feed takes a later run that fits before one that
     does not."""
-    estimates = runner._Estimates()
+    estimates = time_budget.Estimates()
     for run in (("ring", "gail", "1e6", 100.0), ("ring", "gail", "1e6", 60.0),
                 ("intersection", "airl", "1e6", 1800.0), ("ring", "bc", None, 5.0)):
         estimates.record(_timed(*run))
@@ -148,9 +148,9 @@ def test_a_run_of_a_kind_not_made_yet_is_expected_to_take_what_its_scenario_take
     assert estimates.seconds(_task("merge", "dagger", "1e5")) == 0.0
     tasks = [_task("intersection", "gail", "1e6"), _task("ring", "bc", None)]
     left: list = []
-    assert list(runner._feed(tasks, estimates, time.perf_counter() + 60, left)) == [tasks[1]]
+    assert list(time_budget.feed(tasks, estimates, time.perf_counter() + 60, left)) == [tasks[1]]
     assert left == [tasks[0]]
-    assert list(runner._feed(tasks, estimates, None, [])) == tasks
+    assert list(time_budget.feed(tasks, estimates, None, [])) == tasks
 
 
 def test_a_slower_machine_than_the_records_is_expected_to_take_longer_by_its_own_pace():
@@ -158,7 +158,7 @@ def test_a_slower_machine_than_the_records_is_expected_to_take_longer_by_its_own
     of a kind on record, the median of its time ÷ the record's (its pace) scales every time on
     record, so a grid on a machine twice as slow stops starting runs that would no longer
     fit; its own times count as measured."""
-    estimates = runner._Estimates()
+    estimates = time_budget.Estimates()
     for run in (("highway", "gail", "1e6", 599.0), ("highway", "gail", "1e6", 799.0),
                 ("merge", "airl", "1e6", 899.0)):
         estimates.record(_timed(*run))
@@ -171,7 +171,7 @@ def test_a_slower_machine_than_the_records_is_expected_to_take_longer_by_its_own
     assert estimates.seconds(_task("ring", "bc", None)) == 10.0  # its own time, unscaled
     tasks = [_task("merge", "airl", "1e6"), _task("ring", "bc", None)]
     left: list = []
-    assert list(runner._feed(tasks, estimates, time.perf_counter() + 1500, left)) == [tasks[1]]
+    assert list(time_budget.feed(tasks, estimates, time.perf_counter() + 1500, left)) == [tasks[1]]
     assert left == [tasks[0]]
 
 
@@ -220,20 +220,20 @@ def test_a_run_made_by_another_version_of_its_method_is_not_finished(smoke, tmp_
 
     path = smoke / "out" / "runs" / "ring__bc__s0.json"
     data = json.loads(path.read_text())
-    spec = runner.RunSpec.from_dict(data["spec"])
+    spec = specs.RunSpec.from_dict(data["spec"])
     ring = envs.load_scenario("ring")
     version = agents.METHODS["bc"].version
-    assert runner.finished(path, spec, ring) and data["method_version"] == version
+    assert resume.finished(path, spec, ring) and data["method_version"] == version
     changed = tmp_path / path.name
     changed.write_text(json.dumps({**data, "method_version": version - 1}))
-    assert not runner.finished(changed, spec, ring)
+    assert not resume.finished(changed, spec, ring)
     changed = tmp_path / path.name
     data["config"]["learning_rate"] *= 2  # as if the default had been another
     changed.write_text(json.dumps(data))
-    assert not runner.finished(changed, spec, ring)
+    assert not resume.finished(changed, spec, ring)
     del data["config"]["learning_rate"]  # a run from before the setting existed
     changed.write_text(json.dumps(data))
-    assert runner.finished(changed, spec, ring)
+    assert resume.finished(changed, spec, ring)
 
 
 def test_a_run_an_older_evaluation_measured_otherwise_is_not_finished(smoke, tmp_path):
@@ -246,15 +246,15 @@ def test_a_run_an_older_evaluation_measured_otherwise_is_not_finished(smoke, tmp
     path = smoke / "out" / "runs" / "ring__bc__s0.json"
     data = json.loads(path.read_text())
     assert data["evaluation_version"] == evaluation.VERSION == 3
-    spec = runner.RunSpec.from_dict(data["spec"])
-    assert runner.finished(path, spec, envs.load_scenario("ring"))
+    spec = specs.RunSpec.from_dict(data["spec"])
+    assert resume.finished(path, spec, envs.load_scenario("ring"))
     for older in (2, 1, None):
         if older is None:
             del data["evaluation_version"]
         else:
             data["evaluation_version"] = older
         (tmp_path / path.name).write_text(json.dumps(data))
-        assert not runner.finished(tmp_path / path.name, spec, envs.load_scenario("ring"))
+        assert not resume.finished(tmp_path / path.name, spec, envs.load_scenario("ring"))
 
 
 def test_a_run_an_older_evaluation_measured_is_measured_again_from_its_kept_policy(
@@ -335,14 +335,14 @@ def test_a_run_made_on_another_numeric_platform_is_not_finished(smoke, tmp_path)
 
     path = smoke / "out" / "runs" / "ring__bc__s0.json"
     data = json.loads(path.read_text())
-    spec = runner.RunSpec.from_dict(data["spec"])
+    spec = specs.RunSpec.from_dict(data["spec"])
     assert data["provenance"]["numerics"] == numerics.platform()
-    assert runner.finished(path, spec, envs.load_scenario("ring"))
+    assert resume.finished(path, spec, envs.load_scenario("ring"))
     for made_on in ({**numerics.platform(), "openblas_core": "SkylakeX"}, None):
         data["provenance"]["numerics"] = made_on
         other = tmp_path / path.name
         other.write_text(json.dumps(data))
-        assert not runner.finished(other, spec, envs.load_scenario("ring"))
+        assert not resume.finished(other, spec, envs.load_scenario("ring"))
 
 
 KILL_AFTER = 3

@@ -34,6 +34,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from roadmimic.bench.grid.run import run_one
 from roadmimic.core import outputs
 from roadmimic.core.userinput import Field, InputError, Validator, read_json, to_json
 
@@ -168,10 +169,8 @@ def conformance(payload: dict[str, Any]) -> dict[str, Any]:
 
 
 def grid_run(payload: dict[str, Any]) -> dict[str, Any]:
-    """One run of the grid (``bench.grid.runner.run_one``) for a submitted agent."""
-    from roadmimic.bench.grid import runner
-
-    return runner.run_one(payload)
+    """One run of the grid (``bench.grid.run.run_one``) for a submitted agent."""
+    return run_one(payload)
 
 
 JOBS = {"conformance": conformance, "run": grid_run}

@@ -39,6 +39,7 @@ import numpy as np
 from roadmimic import agents
 from roadmimic.agents import settings as method_settings
 from roadmimic.bench.grid import runner, sandbox
+from roadmimic.bench.grid.specs import RunSpec, plan
 from roadmimic.bench.runs import results
 from roadmimic.bench.runs.suites import MAX_SEEDS, REFERENCE_METHODS, Suite, SuiteError, load_suite
 from roadmimic.core import numerics, outputs
@@ -53,7 +54,7 @@ from roadmimic.core.userinput import (
 from roadmimic.data import datasets
 
 # Metrics that measure the machine, not the method, and what a result records of the scenario
-# it was made on (a transfer split's hash, which results made before it lack; runner.finished
+# it was made on (a transfer split's hash, which results made before it lack; resume.finished
 # reads it): left out of reproduction checks, which compare figures.
 NOT_FIGURES = ("wall_seconds", "train_seconds", "eval_seconds", "scenario_hash")
 
@@ -156,13 +157,13 @@ def submit(path: Path, *, out: Path | None = None, boards: Path = Path("leaderbo
     board = outputs.inside(boards, sub.suite.name)
     report = conformance(sub, limits=limits)
     log(f"{sub.name}: conformance check passed ({report['steps_checked']} steps checked)")
-    specs = runner.plan(sub.suite, out, methods=[sub.name], seeds=sub.seeds,
-                        agent_for={sub.name: sub.agent}, settings_for={sub.name: sub.settings},
-                        submission=sub.name)
+    specs = plan(sub.suite, out, methods=[sub.name], seeds=sub.seeds,
+                 agent_for={sub.name: sub.agent}, settings_for={sub.name: sub.settings},
+                 submission=sub.name)
     if not ((board / "runs").is_dir() and any((board / "runs").glob("*__expert__*.json"))):
         # no board yet: the normalisation references run with the submission, and a learner
         # of the suite's (COMPARE_WITH) so that the submitter sees one to compare against
-        specs += runner.plan(sub.suite, out, methods=[*REFERENCE_METHODS, *(
+        specs += plan(sub.suite, out, methods=[*REFERENCE_METHODS, *(
             m for m in COMPARE_WITH if m in sub.suite.methods and m != sub.name)])
     summary = runner.run_grid(sub.suite, specs, out, executor=executor, workers=workers,
                               address=address, limits=limits, log=log)
@@ -227,7 +228,7 @@ def verify(directory: Path, *, sample: int = 2, seed: int = 0, agent: str | None
     checked = []
     for path in chosen:  # every chosen file is checked before anything runs
         result = results.load_run(path)
-        spec = runner.RunSpec.from_dict(result["spec"], f"{path}: spec")
+        spec = RunSpec.from_dict(result["spec"], f"{path}: spec")
         if agents.is_entry_point(spec.agent):
             if agent is None:
                 raise SubmissionError(Problem(

@@ -258,6 +258,8 @@ def measure_grid(suite_name: str, *, executor: str = "local", workers: list[int]
     from pathlib import Path
 
     from roadmimic.bench.grid import runner
+    from roadmimic.bench.grid.run import make_demos
+    from roadmimic.bench.grid.specs import plan
     from roadmimic.bench.runs.suites import load_suite
 
     suite = load_suite(suite_name)
@@ -266,12 +268,12 @@ def measure_grid(suite_name: str, *, executor: str = "local", workers: list[int]
         shared = Path(tmp) / "shared"
         (shared / "demos").mkdir(parents=True)
         for sc in suite.scenarios:
-            runner.make_demos({"scenario": sc.name, "episodes": suite.demo_episodes,
-                               "seed": suite.demo_seed, "out": str(shared / "demos" / sc.name)})
+            make_demos({"scenario": sc.name, "episodes": suite.demo_episodes,
+                        "seed": suite.demo_seed, "out": str(shared / "demos" / sc.name)})
         for count in workers:
             out = Path(tmp) / f"w{count}"
             shutil.copytree(shared / "demos", out / "demos")
-            specs = runner.plan(suite, out, methods=methods, seeds=seeds)
+            specs = plan(suite, out, methods=methods, seeds=seeds)
             summary = runner.run_grid(suite, specs, out, executor=executor, workers=count,
                                       log=lambda _: None)
             if summary["failed"]:
