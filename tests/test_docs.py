@@ -141,7 +141,7 @@ def _subcommands(parser: argparse.ArgumentParser) -> dict[str, argparse.Argument
 def test_the_cli_line_lists_every_command():
     # the "Interfaces" section's CLI sentence names each command as `cmd` or `cmd a|b|c`
     text = (DOCS / "architecture.md").read_text()
-    body = text.split("\nCLI (`roadmimic`, `bench/cli.py`):", 1)[1].split("Every command", 1)[0]
+    body = text.split("\nCLI (`roadmimic`, `bench/cli/`):", 1)[1].split("Every command", 1)[0]
     listed = {}
     for item in re.findall(r"`([^`]+)`", " ".join(body.split())):
         command, _, actions = item.partition(" ")

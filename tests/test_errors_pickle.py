@@ -15,7 +15,7 @@ import pytest
 from roadmimic.core.userinput import InputError, Problem
 
 MODULES = ("roadmimic.core.outputs", "roadmimic.envs.scenario", "roadmimic.agents.settings",
-           "roadmimic.agents.api", "roadmimic.data.datasets", "roadmimic.bench.cli",
+           "roadmimic.agents.api", "roadmimic.data.datasets", "roadmimic.bench.cli.common",
            "roadmimic.bench.boards.scores", "roadmimic.bench.runs.training", "roadmimic.bench.runs.results",
            "roadmimic.bench.runs.suites", "roadmimic.bench.grid.submissions", "roadmimic.data.tracks")
 ENTRIES = [Problem("expected a number, got 'x'", "timing.sim_step", "my_ring.yaml:12"),
