@@ -337,7 +337,7 @@ class Agent(ABC):
     method's settings, ``--set key=value`` on the CLI), and implement ``fit``, ``act`` and
     ``_build`` (make the modules for given spaces, so ``load`` can fill them with weights).
     ``version`` goes up when a change to the method (its code or a default) changes what it
-    trains, so that a resumed grid makes its runs again (``bench.grid.runner.finished``).
+    trains, so that a resumed grid makes its runs again (``bench.grid.resume.finished``).
     """
 
     name: ClassVar[str]

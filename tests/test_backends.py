@@ -194,9 +194,13 @@ def test_the_cli_option_list_reads_the_registry():
     from roadmimic.bench import cli
     from roadmimic.envs import backends
 
-    assert backends.option_backends() == cli._option_backends() == {
+    assert backends.option_backends() == {
         "lane_neighbours": None, "lane_end": None, "route": None, "signals": ("sumo",),
         "junction": ("highway",), "target_lane": ("highway",)}
+    learnability = next(a for a in cli.build_parser()._subparsers._group_actions[0].choices[
+        "scenarios"]._subparsers._group_actions[0].choices["learnability"]._actions
+        if "--options" in a.option_strings)
+    assert "signals (sumo)" in learnability.help and "junction (highway)" in learnability.help
 
 
 def test_importing_envs_and_loading_every_scenario_imports_no_simulator():
