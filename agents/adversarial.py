@@ -47,13 +47,6 @@ class AdversarialConfig(PPOConfig):
     disc_replay: int = 0  # earlier rounds of generated rows D keeps training on
     ent_coef: float = 0.01  # the causal-entropy bonus of Ho & Ermon (2016)
 
-    def __post_init__(self):
-        super().__post_init__()
-        if not 0 <= self.disc_label_smoothing < 0.5:
-            raise ValueError("disc_label_smoothing must be in [0, 0.5)")
-        if self.disc_grad_penalty < 0 or self.disc_replay < 0 or self.disc_epochs < 1:
-            raise ValueError("disc_grad_penalty and disc_replay must be >= 0, disc_epochs >= 1")
-
 
 class AdversarialImitation(PPOImitation):
     """Base class: subclasses define ``disc_inputs`` and ``logits`` / ``transition_reward``."""

@@ -31,11 +31,6 @@ class AIRLConfig(AdversarialConfig):
     ent_coef: float = 0.0  # the -log pi term in the reward already is the entropy bonus
     reward_form: str = "softplus"  # softplus: -log(1 - D); logit: log D - log(1 - D)
 
-    def __post_init__(self):
-        super().__post_init__()
-        if self.reward_form not in ("softplus", "logit"):
-            raise ValueError(f"reward_form must be softplus or logit, not {self.reward_form!r}")
-
 
 class AIRL(AdversarialImitation):
     name = "airl"

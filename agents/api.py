@@ -29,7 +29,7 @@ from safetensors.torch import load_file, save_file
 
 from roadmimic.agents.settings import make_config
 from roadmimic.core import outputs, seeding
-from roadmimic.core.userinput import Field, InputError, to_json
+from roadmimic.core.userinput import Field, InputError, Problem, to_json
 from roadmimic.data.sampler import Live, Outcome, Rows, Sampler, collect_in_parts
 from roadmimic.data.space_schema import SPACE, space_from_json, space_to_json
 from roadmimic.data.transitions import Transitions
@@ -344,6 +344,8 @@ class Agent(ABC):
     needs: ClassVar[frozenset[str]]
     summary: ClassVar[str]
     version: ClassVar[int] = 1
+    # budget resources the method trains until they are spent: a budget must limit them
+    spends: ClassVar[tuple[str, ...]] = ()
     action_modes: ClassVar[tuple[str, ...]] = ("accel_lane", "accel_steer")
     Config: ClassVar[type]
 
@@ -438,7 +440,20 @@ class Agent(ABC):
         return agent
 
     def load_weights(self, directory: Path) -> None:
-        tensors = load_file(str(directory / WEIGHTS_FILE))
+        """Fill the modules from ``weights.safetensors``, refusing (``AgentFileError``, naming
+        the tensor) a weight that is not finite or a standardiser's ``std`` that is not positive:
+        either would make every action NaN or the same, silently."""
+        file = directory / WEIGHTS_FILE
+        tensors = load_file(str(file))
+        for key, tensor in tensors.items():
+            if not tensor.is_floating_point():
+                continue
+            if not bool(torch.isfinite(tensor).all()):
+                raise AgentFileError(Problem("has values that are not finite numbers", key,
+                                             str(file)))
+            if key.rpartition(".")[2] == "std" and not bool((tensor > 0).all()):
+                raise AgentFileError(Problem("a standard deviation must be > 0", key,
+                                             str(file)))
         for m, module in self.modules().items():
             prefix = f"{m}."
             state = {k[len(prefix):]: v for k, v in tensors.items() if k.startswith(prefix)}

@@ -25,8 +25,6 @@ from scipy.optimize import minimize
 from roadmimic.agents.feature_matching import FeatureMatchingIRL
 from roadmimic.agents.rl import PPOConfig
 
-ALGORITHMS = ("projection", "max_margin")
-
 
 @dataclasses.dataclass
 class ApprenticeshipConfig(PPOConfig):
@@ -34,14 +32,6 @@ class ApprenticeshipConfig(PPOConfig):
     epsilon: float = 0.05  # stop when the margin ||mu_E - mu|| is this small
     rounds_per_iteration: int = 5  # PPO rollouts with one w before the next step
     reward_scale: bool = True  # ||w|| = ||mu_E - mu_bar|| changes as it is learned (agents.rl)
-
-    def __post_init__(self):
-        super().__post_init__()
-        if self.algorithm not in ALGORITHMS:
-            raise ValueError(f"algorithm must be one of {', '.join(ALGORITHMS)}, "
-                             f"not {self.algorithm!r}")
-        if self.rounds_per_iteration < 1:
-            raise ValueError("rounds_per_iteration must be >= 1")
 
 
 class Apprenticeship(FeatureMatchingIRL):

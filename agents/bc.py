@@ -21,8 +21,9 @@ from collections import deque
 import numpy as np
 import torch
 
+from roadmimic.agents import settings
 from roadmimic.agents.api import Agent, Task
-from roadmimic.agents.nets import HEADS, PolicyNet, adam
+from roadmimic.agents.nets import PolicyNet, adam
 from roadmimic.agents.spaces import actions_agree, is_discrete
 from roadmimic.data.transitions import Transitions
 
@@ -41,14 +42,8 @@ class BCConfig:
     validation: float = 0.15  # fraction of demonstration trajectories held out
     patience: int = 8  # epochs without a better validation loss before stopping
 
-    def __post_init__(self):
-        if self.head not in ("auto", *HEADS):
-            raise ValueError(f"head must be one of auto, {', '.join(HEADS)}, not {self.head!r}")
-        for name in ("history", "bins", "components", "epochs", "batch_size"):
-            if getattr(self, name) < 1:
-                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
-        if not 0 <= self.validation < 1:
-            raise ValueError(f"validation must be in [0, 1), got {self.validation}")
+    def __post_init__(self):  # every bound is in agents/settings.py
+        settings.check_config(self)
 
 
 class BC(Agent):

@@ -60,8 +60,6 @@ from roadmimic.core import seeding
 from roadmimic.data.rollout import NoStepsLeft, Rollouts, collect
 from roadmimic.data.transitions import Transitions
 
-SELECTIONS = ("on_policy", "validation")
-
 
 @dataclasses.dataclass
 class DAggerConfig(BCConfig):
@@ -74,19 +72,6 @@ class DAggerConfig(BCConfig):
     selection_episodes: int = 1  # on_policy: episodes of pi_hat_i alone that score it
     workers: int = 1  # processes rolling out episodes (this one included; one env each)
 
-    def __post_init__(self):
-        super().__post_init__()
-        if self.beta_schedule not in ("exponential", "indicator"):
-            raise ValueError(f"beta_schedule must be exponential or indicator, "
-                             f"not {self.beta_schedule!r}")
-        if not 0 <= self.beta <= 1:
-            raise ValueError(f"beta must be in [0, 1], got {self.beta}")
-        if self.select not in SELECTIONS:
-            raise ValueError(f"select must be one of {', '.join(SELECTIONS)}, "
-                             f"not {self.select!r}")
-        for name in ("rounds", "selection_episodes", "workers"):
-            if getattr(self, name) < 1:
-                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
 
 
 class DAgger(BC):

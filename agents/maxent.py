@@ -37,13 +37,6 @@ class MaxEntConfig(PPOConfig):
     rounds_per_iteration: int = 3  # PPO rollouts with one w before the next gradient step
     reward_scale: bool = True  # w grows as it is learned (agents.rl)
 
-    def __post_init__(self):
-        super().__post_init__()
-        if self.rounds_per_iteration < 1 or self.reward_learning_rate <= 0:
-            raise ValueError("rounds_per_iteration must be >= 1, reward_learning_rate > 0")
-        if self.reward_l2 < 0:
-            raise ValueError("reward_l2 must be >= 0")
-
 
 class MaxEntIRL(FeatureMatchingIRL):
     name = "maxent"

@@ -20,9 +20,15 @@ from gymnasium import spaces
 from torch import nn
 from torch.nn import functional as F
 
+from roadmimic.agents.settings import HEADS, SettingsError
 from roadmimic.agents.spaces import action_dims, is_discrete
+from roadmimic.core.userinput import Problem
 
-HEADS = ("categorical", "gaussian", "mixture")
+# The most parameters one network may have: 400 MB of float32 weights, which training holds four
+# times over (weights, gradients, Adam's two moments) in 1.6 GB, inside the sandbox's default
+# 8 GiB. Checked before anything is allocated, since the sizes come from strangers' files: an
+# observation of 100,000 stacked 64 times into a 4096-wide layer would be 10^10 (100 GB).
+MAX_PARAMETERS = 10**8
 
 
 def adam(params, **settings) -> torch.optim.Adam:
@@ -33,6 +39,22 @@ def adam(params, **settings) -> torch.optim.Adam:
     The fused kernel's square root is the exact one
     (docs/architecture.md#determinism-across-machines)."""
     return torch.optim.Adam(params, fused=True, **settings)
+
+
+def mlp_parameters(sizes: list[int]) -> int:
+    """The weights and biases of ``mlp(sizes)``."""
+    return sum((a + 1) * b for a, b in zip(sizes[:-1], sizes[1:]))
+
+
+def check_parameters(sizes: list[int], field: str, extra: int = 0) -> None:
+    """Refuse, naming the setting ``field``, an MLP of ``sizes`` (plus ``extra`` parameters of
+    its heads) past ``MAX_PARAMETERS``, before it is allocated."""
+    count = mlp_parameters([int(n) for n in sizes]) + int(extra)
+    if count > MAX_PARAMETERS:
+        shape = " -> ".join(str(int(n)) for n in sizes)
+        raise SettingsError(Problem(f"the network ({shape}) would have {count:.3g} parameters, "
+                                    f"more than {MAX_PARAMETERS:.0e} (nets.MAX_PARAMETERS)",
+                                    field))
 
 
 def mlp(sizes: list[int], activation: type[nn.Module] = nn.Tanh) -> nn.Sequential:
@@ -68,6 +90,15 @@ class PolicyNet(nn.Module):
                  hidden: tuple[int, ...] = (256, 256), history: int = 1, bins: int = 21,
                  components: int = 5):
         super().__init__()
+        if head == "categorical":
+            outputs = (sum(action_dims(action_space)) if is_discrete(action_space)
+                       else bins * int(np.prod(action_space.shape)))
+            log_std = 0
+        else:
+            k, act = (1 if head == "gaussian" else components), int(np.prod(action_space.shape))
+            outputs, log_std = k * act + (k if k > 1 else 0), k * act
+        check_parameters([obs_dim * history, *hidden], "hidden",
+                         (hidden[-1] + 1) * outputs + log_std)
         if head not in HEADS:
             raise ValueError(f"head must be one of {', '.join(HEADS)}, not {head!r}")
         if head != "categorical" and is_discrete(action_space):
@@ -185,6 +216,7 @@ class Discriminator(nn.Module):
 
     def __init__(self, in_dim: int, hidden: tuple[int, ...] = (128, 128)):
         super().__init__()
+        check_parameters([in_dim, *hidden, 1], "disc_hidden")
         self.norm = Standardiser(in_dim)
         self.net = mlp([in_dim, *hidden, 1], nn.Tanh)
 

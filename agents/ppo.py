@@ -65,6 +65,7 @@ def make_policy(observation_space: spaces.Space, action_space: spaces.Space,
                 net_arch: tuple[int, ...]) -> ActorCriticPolicy:
     """SB3's actor-critic MLP (separate actor and critic of ``net_arch``, tanh, orthogonal init),
     behind ``StandardisedFeatures``."""
+    nets.check_parameters([int(np.prod(observation_space.shape)), *net_arch], "net_arch")
     policy = ActorCriticPolicy(observation_space, action_space, lr_schedule=lambda _: 0.0,
                                net_arch=list(net_arch), activation_fn=torch.nn.Tanh,
                                features_extractor_class=StandardisedFeatures)

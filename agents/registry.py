@@ -108,6 +108,8 @@ def load_agent(directory: str | Path, agent_cls: type[Agent] | None = None) -> A
             raise AgentFileError(Problem(f"no {WEIGHTS_FILE}", where=str(directory)))
         try:
             agent.load_weights(directory)
+        except AgentFileError:
+            raise
         except Exception as err:  # safetensors and torch raise their own error types
             raise AgentFileError(Problem(str(err).splitlines()[0],
                                          where=str(directory / WEIGHTS_FILE))) from None

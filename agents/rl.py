@@ -33,7 +33,7 @@ import numpy as np
 import torch
 from stable_baselines3.common.policies import ActorCriticPolicy
 
-from roadmimic.agents import nets, ppo
+from roadmimic.agents import nets, ppo, settings
 from roadmimic.agents.api import Agent, Task
 from roadmimic.agents.ppo import Rollout
 from roadmimic.core import seeding
@@ -64,18 +64,8 @@ class PPOConfig:
     value_warmup_rounds: int = 0  # rounds that fit only the critic (after a warm start)
     reward_scale: bool = False  # divide the learned reward by the running RMS of its returns
 
-    def __post_init__(self):
-        for name in ("rollout_steps", "workers", "envs_per_worker", "batch_size",
-                     "n_epochs"):
-            if getattr(self, name) < 1:
-                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
-        for name in ("bc_epochs", "value_warmup_rounds"):
-            if getattr(self, name) < 0:
-                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
-        if not 0 < self.learner_share < 1:
-            raise ValueError(f"learner_share must be in (0, 1), got {self.learner_share}")
-        if not 0 < self.gamma <= 1 or not 0 <= self.gae_lambda <= 1:
-            raise ValueError("gamma must be in (0, 1] and gae_lambda in [0, 1]")
+    def __post_init__(self):  # every bound is in agents/settings.py
+        settings.check_config(self)
 
 
 class RunningScale:
@@ -96,6 +86,7 @@ class PPOImitation(Agent):
     """Base of the methods whose policy is trained by PPO on a learned reward."""
 
     version = 2  # Adam's fused kernel (nets.adam)
+    spends = ("env_steps",)  # PPO rounds go on while the env-step budget covers one
 
     def __init__(self, config=None, *, seed: int = 0, **settings):
         super().__init__(config, seed=seed, **settings)

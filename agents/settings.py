@@ -6,8 +6,12 @@ Settings come from strangers — suite files, submissions, ``roadmimic train --s
 setting a list of integers), and its bounds come, in this order, from the dataclass field's own
 ``metadata["schema"]``, from ``SETTINGS`` (the vocabulary the built-in methods share: a
 ``batch_size`` means the same in BC and in PPO), or from generous limits by type (``GENERIC``)
-that still stop a 10^12-wide layer or a 10^18-sample batch. The config's ``__post_init__``
-checks what needs more than one field.
+that still stop a 10^12-wide layer or a 10^18-sample batch.
+
+This module is the one home of every bound: a built-in ``Config`` declares fields and defaults
+only, and its ``__post_init__`` calls ``check_config`` (the same schema ``make_config`` and
+``--set`` use), adding only what needs more than one field. So a value is accepted or refused
+alike from Python, the command line and a file.
 """
 
 from __future__ import annotations
@@ -18,7 +22,14 @@ import inspect
 import re
 from typing import Any
 
-from roadmimic.core.userinput import Field, InputError, Problem, Validator, type_name
+from roadmimic.core.userinput import (
+    Field,
+    InputError,
+    Problem,
+    Validator,
+    join_field,
+    type_name,
+)
 
 _LAYERS = Field((list, tuple), "hidden layer widths", items=Field(int, min=1, max=4096),
                 min_items=1, max_items=8)
@@ -37,8 +48,22 @@ def _rate(doc: str = "") -> Field:
     return Field((int, float), doc, above=0, max=10)
 
 
+# the string settings' vocabularies (the methods' code reads them from here)
+HEADS = ("categorical", "gaussian", "mixture")  # agents.nets.PolicyNet's action heads
+ALGORITHMS = ("projection", "max_margin")  # apprenticeship learning's two (Abbeel & Ng 2004)
+SELECTIONS = ("on_policy", "validation")  # which DAgger round is returned
+BETA_SCHEDULES = ("exponential", "indicator")
+REWARD_FORMS = ("softplus", "logit")  # AIRL's reward from the discriminator
+
+
+def _choice(choices: tuple[str, ...], doc: str) -> Field:
+    return Field(str, doc, choices=choices, max_length=200)
+
+
 SETTINGS: dict[str, Field] = {
     # supervised (agents/bc.py, agents/dagger.py)
+    "head": _choice(("auto", *HEADS), "action head (auto: categorical on a discrete space, "
+                                      "gaussian on a Box)"),
     "hidden": dataclasses.replace(_LAYERS, doc="hidden layer widths of the policy network"),
     "history": _count(1, 64, "observations stacked per vehicle (1 = Markov policy)"),
     "bins": _count(1, 1001, "categorical head on a Box space: bins per action dimension"),
@@ -47,11 +72,17 @@ SETTINGS: dict[str, Field] = {
     "batch_size": _count(1, 65_536, "rows per gradient step"),
     "learning_rate": _rate("Adam step size"),
     "weight_decay": Field((int, float), "Adam weight decay (L2)", min=0, max=10),
-    "validation": _fraction("fraction of demonstration trajectories held out for early stopping"),
+    # all of them held out would leave nothing to train on
+    "validation": Field((int, float), "fraction of demonstration trajectories held out for "
+                                      "early stopping", min=0, below=1),
     "patience": _count(0, 100_000, "epochs without a better validation loss before stopping"),
     "rounds": _count(1, 10_000, "DAgger rounds: roll out, label, aggregate, retrain"),
     "episodes_per_round": _count(1, 10_000, "episodes rolled out per round"),
     "beta": _fraction("exponential schedule base: beta_i = beta ** (i - 1)"),
+    "beta_schedule": _choice(BETA_SCHEDULES, "how the expert's share beta_i falls per round"),
+    "select": _choice(SELECTIONS, "which round is returned"),
+    "selection_episodes": _count(1, 10_000, "episodes each candidate round is rolled out on "
+                                            "to select one"),
     # PPO and the learned rewards (agents/rl.py, agents/ppo.py, agents/adversarial.py,
     # agents/feature_matching.py and the methods on them)
     "rollout_steps": _count(1, 10**7, "agent-steps per PPO rollout, over every env and vehicle"),
@@ -60,10 +91,11 @@ SETTINGS: dict[str, Field] = {
     "overlap": Field(bool, "with workers > 1, the workers sample the next rollout while the "
                            "policy updates (their rows one update old, weighed by the policy "
                            "that drew them)"),
+    # 1 would leave the workers nothing to sample, 0 the learner
     "learner_share": Field((int, float), "with overlap, the share of each rollout the learner "
-                                         "samples itself", above=0, max=1),
+                                         "samples itself", above=0, below=1),
     "n_epochs": _count(1, 10_000, "PPO passes over each rollout"),
-    "gamma": _fraction("discount factor"),
+    "gamma": Field((int, float), "discount factor", above=0, max=1),
     "gae_lambda": _fraction("GAE lambda (Schulman et al. 2016)"),
     "clip_range": Field((int, float), "PPO ratio clip epsilon", above=0, max=10),
     "ent_coef": Field((int, float), "entropy bonus weight", min=0, max=10),
@@ -79,7 +111,11 @@ SETTINGS: dict[str, Field] = {
     "disc_batch_size": _count(1, 65_536, "discriminator rows per gradient step"),
     "disc_grad_penalty": Field((int, float), "gradient penalty weight on the discriminator",
                                min=0, max=1e6),
-    "disc_label_smoothing": Field((int, float), "discriminator label smoothing", min=0, max=0.5),
+    # at 0.5 both labels are 0.5: the discriminator would learn nothing
+    "disc_label_smoothing": Field((int, float), "discriminator label smoothing", min=0,
+                                  below=0.5),
+    "reward_form": _choice(REWARD_FORMS, "AIRL's reward from its discriminator"),
+    "algorithm": _choice(ALGORITHMS, "apprenticeship learning's weight update"),
     "disc_replay": _count(0, 1000, "earlier rounds of generated rows the discriminator keeps "
                                    "training on"),
     "epsilon": Field((int, float), "stop when the margin ||mu_E - mu|| is this small", min=0,
@@ -135,7 +171,27 @@ def schema(config_cls: type) -> dict[str, Field]:
 
 def check(config_cls: type, values: Any, v: Validator, path: str = "") -> None:
     """Add the problems of ``values`` (a mapping of settings) to ``v``, under ``path``."""
-    v.mapping(values, schema(config_cls), path, partial=True)
+    fields = schema(config_cls)
+    if isinstance(values, dict):  # a vocabulary is worded by its setting's name
+        for key, value in values.items():
+            spec = fields.get(key)
+            if (spec is not None and spec.choices is not None and isinstance(value, str)
+                    and value not in spec.choices):
+                v.problem(join_field(path, key), f"{key} must be one of "
+                                                 f"{', '.join(spec.choices)}, not {value!r}")
+        fields = {k: dataclasses.replace(f, choices=None) if f.choices is not None
+                  and isinstance(values.get(k), str) else f for k, f in fields.items()}
+    v.mapping(values, fields, path, partial=True)
+
+
+def check_config(config: Any) -> None:
+    """Refuse (``SettingsError``, naming the setting) a config whose fields are not all inside
+    the schema: every ``Config.__post_init__`` calls it, so a config built in Python obeys the
+    same bounds as one read from a file or ``--set``."""
+    v = Validator()
+    check(type(config), {f.name: getattr(config, f.name)
+                         for f in dataclasses.fields(config)}, v)
+    v.raise_problems(SettingsError)
 
 
 def make_config(config_cls: type, values: dict[str, Any], *, where: str = "") -> Any:
@@ -155,6 +211,8 @@ def make_config(config_cls: type, values: dict[str, Any], *, where: str = "") ->
         converted[key] = value
     try:
         return config_cls(**converted)
+    except SettingsError as err:
+        raise SettingsError.of(err, where=where) from None
     except (TypeError, ValueError) as err:
         raise SettingsError(Problem(str(err), where=where)) from None
 

@@ -111,6 +111,7 @@ class Field:
     min: float | None = None
     max: float | None = None
     above: float | None = None  # strictly greater than
+    below: float | None = None  # strictly less than
     choices: tuple[Any, ...] | None = None
     pattern: re.Pattern | None = None  # strings: the whole string must match
     rule: str = ""  # what ``pattern`` allows, in words
@@ -235,6 +236,8 @@ class Validator:
                 self.problem(path, f"must be <= {spec.max}, got {value}")
             if spec.above is not None and value <= spec.above:
                 self.problem(path, f"must be > {spec.above}, got {value}")
+            if spec.below is not None and value >= spec.below:
+                self.problem(path, f"must be < {spec.below}, got {value}")
         if isinstance(value, dict):
             if spec.schema is not None:
                 self.mapping(value, spec.schema, path, partial, spec.others)

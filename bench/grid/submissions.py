@@ -29,6 +29,7 @@ RunResult names: a run of a submitted agent is re-run only with the code the use
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 import re
 from pathlib import Path
@@ -104,11 +105,12 @@ def load_submission(path: str | Path) -> Submission:
     if data["name"] in agents.METHODS:
         v.problem("name", f"{data['name']!r} is a built-in method; pick a new name")
     agent = data["agent"]
-    if ("method" in agent) == ("entry_point" in agent):
+    given = [key for key in ("method", "entry_point") if agent.get(key) is not None]
+    if len(given) != 1:  # null counts as not given
         v.problem("agent", "give exactly one of method or entry_point")
     v.raise_problems(SubmissionError)
     settings = agent.get("settings") or {}
-    if "method" in agent:
+    if agent.get("method") is not None:
         method_settings.check(agents.METHODS[agent["method"]].Config, settings, v,
                               "agent.settings")
     try:
@@ -207,13 +209,26 @@ def _close(a: Any, b: Any, path: str = "") -> str | None:
     return None if a == b else path.rstrip(".")
 
 
+def _rerun(spec: runner.RunSpec, limits: sandbox.Limits) -> dict[str, Any]:
+    """One run made again in the sandbox, with ``limits``, whoever's code it runs: the spec is
+    a stranger's, and a built-in method's settings inside their bounds can still take days.
+    The answer is checked as a RunResult, and must be of this spec."""
+    data = dataclasses.asdict(spec)
+    answer = sandbox.run("run", data, limits=limits)
+    result = results.check_run(answer, f"the sandbox's answer for {spec.run_id}")
+    if result["spec"] != json.loads(json.dumps(data)):
+        raise sandbox.AgentFailure(f"{spec.run_id}: the answer is for another run")
+    return result
+
+
 def verify(directory: Path, *, sample: int = 2, seed: int = 0, agent: str | None = None,
            limits: sandbox.Limits = sandbox.DEFAULT_LIMITS, log=print) -> dict[str, Any]:
     """Re-run ``sample`` runs (seeded choice) of a runs directory or board; compare metrics.
 
-    Demonstrations are regenerated from each spec's episodes and seed (the dataset's sha256 must
-    match the recorded one); a run of a submitted agent is re-run with ``agent``, the entry point
-    the user names, and is refused without it."""
+    Every run is made again in the sandbox with ``limits`` (a built-in method's too: its
+    settings and budget are the RunResult's). Demonstrations are regenerated from each spec's
+    episodes and seed (the dataset's sha256 must match the recorded one); a run of a submitted
+    agent is re-run with ``agent``, the entry point the user names, and is refused without it."""
     directory = Path(directory)
     if agent is not None and not agents.is_entry_point(agent):
         raise SubmissionError(Problem(f"expected module:Class, got {agent!r}", "agent"))
@@ -251,8 +266,7 @@ def verify(directory: Path, *, sample: int = 2, seed: int = 0, agent: str | None
                                        policy_dir=str(outputs.inside(scratch, "policies",
                                                                      spec.run_id)))
             try:
-                again = runner.run_task({"spec": dataclasses.asdict(spec),
-                                         "limits": dataclasses.asdict(limits)})
+                again = _rerun(spec, limits)
             except sandbox.AgentFailure as err:
                 diff = f"failed: {err}"
             else:

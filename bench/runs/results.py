@@ -11,14 +11,17 @@ Fields it does not know are kept but not read.
 
 from __future__ import annotations
 
+import functools
 import math
 import re
 from pathlib import Path
 from typing import Any
 
 from roadmimic import agents
+from roadmimic.agents import settings as method_settings
 from roadmimic.bench.runs.suites import TRANSFER_PREFIX
-from roadmimic.bench.runs.training import BUDGET
+from roadmimic.bench.runs.training import BUDGET, MAX_BUDGET, check_spent
+from roadmimic.bench.scoring import metrics as realism_metrics
 from roadmimic.core import outputs, seeding
 from roadmimic.core.userinput import (
     ANY,
@@ -26,6 +29,7 @@ from roadmimic.core.userinput import (
     Field,
     InputError,
     Validator,
+    join_field,
     name_field,
     read_json,
     to_json,
@@ -34,9 +38,62 @@ from roadmimic.core.userinput import (
 RESULT_SCHEMA = 1
 RUN_ID = re.compile(rf"{NAME.pattern}__{NAME.pattern}(__{NAME.pattern})?__s\d{{1,6}}")
 MAX_RESULT_BYTES = 20_000_000
+# The longest a run's training or evaluation can take: 30 days, four times the sandbox's longest
+# wall-clock limit (7 days), and past any run MAX_BUDGET's env steps allow on one core.
+MAX_SECONDS = 30 * 24 * 3600
+# Physical limits the metrics' ranges are derived from (not from the figures boards show).
+MAX_SPEED = 1000.0  # m/s: past any road vehicle; a speed error cannot exceed it
+MAX_DISTANCE = MAX_SPEED * 3600  # m: at MAX_SPEED for the longest horizon (3600 s)
+MAX_ACCEL = 1000.0  # m/s^2: two orders past any car's
+MAX_STEPS = 10**9  # agent-steps or vehicles in one evaluation: MAX_BUDGET's order
+# (bench.scoring.evaluation.split_metrics, docs/metrics.md): every metric a RunResult may hold,
+# with the range its definition allows; a metric outside it is refused, since the board would
+# rank by it. Rates and shares are fractions; an R^2 of a least-squares fit with intercept lies
+# in [0, 1] (a margin for rounding); shift_ratio = (on + 0.01) / (off + 0.01) of two fractions;
+# an RBF kernel is in [0, 1], so MMD^2 in [0, 2]; features standardised by an expert spread
+# floored at 1e-6 keep an energy distance below 1e10; a realism likelihood is a probability, and
+# its meta-metric a likelihood over the expert's own (1 = as likely; smoothing lets it pass 1
+# a little, never tenfold); progress is a distance ratio to the expert's, 100x being past any
+# top speed over the same steps unless the expert stood still; a power-law exponent past +-100
+# would mean growth by 10^100 over a decade of ages.
+_RATE = (0.0, 1.0)
+_R2 = (-1e-6, 1.0 + 1e-6)
+_EXPONENT = (-100.0, 100.0)
+METRIC_RANGES: dict[str, tuple[float, float]] = {
+    "error_on_policy": _RATE, "error_expert_states": _RATE, "shift_ratio": (0.0, 101.0 + 1e-6),
+    "accel_error_on_policy": (0.0, MAX_ACCEL), "accel_error_expert_states": (0.0, MAX_ACCEL),
+    "lane_error_on_policy": _RATE, "lane_error_expert_states": _RATE,
+    "steer_error_on_policy": (0.0, 2 * math.pi), "steer_error_expert_states": (0.0, 2 * math.pi),
+    "agreement_on_policy": _RATE, "agreement_expert_states": _RATE,
+    "rmse_beta": _EXPONENT, "rmse_beta_r2": _R2, "mistakes_alpha": _EXPONENT,
+    "mistakes_alpha_r2": _R2, "mistakes_per_vehicle": (0.0, MAX_STEPS),
+    "c2st_auc": _RATE, "mmd2": (0.0, 2.0), "energy_distance": (0.0, 1e10),
+    "realism_meta": (0.0, 10.0), "realism_meta_raw": _RATE,
+    "collision_rate": _RATE, "off_road_rate": _RATE, "hard_brake_rate": _RATE,
+    "lane_change_rate": _RATE, "progress": (-100.0, 100.0), "mean_return": (-1e9, 1e9),
+    "expert_collision_rate": _RATE, "expert_hard_brake_rate": _RATE,
+    "expert_lane_change_rate": _RATE, "agent_steps": (0, MAX_STEPS),
+    "expert_agent_steps": (0, MAX_STEPS), "vehicles": (0, MAX_STEPS),
+}
+# metrics named by a horizon or a feature: position_rmse_8s, realism_speed
+METRIC_PATTERNS: tuple[tuple[re.Pattern, tuple[float, float]], ...] = (
+    (re.compile(r"position_rmse_\d+(\.\d+)?s"), (0.0, MAX_DISTANCE)),
+    (re.compile(r"speed_rmse_\d+(\.\d+)?s"), (0.0, MAX_SPEED)),
+    (re.compile(r"realism_[a-z_]+"), _RATE),
+)
+
+
+def metric_range(name: str) -> tuple[float, float] | None:
+    """The range metric ``name`` may take (``METRIC_RANGES``), or None for no such metric."""
+    if name in METRIC_RANGES:
+        return METRIC_RANGES[name]
+    return next((r for pattern, r in METRIC_PATTERNS if pattern.fullmatch(name)), None)
+
 
 _NUMBER = Field((int, float), "a finite number, or null when undefined")
 _COUNT = Field(int, min=0, max=2**62)
+_SECONDS = Field((int, float), "seconds", min=0, max=MAX_SECONDS)
+_USED = Field(int, "resource used", min=0, max=MAX_BUDGET)
 _SEED = Field(int, "a seed", min=0, max=seeding.SEED_LIMIT)
 _HORIZONS = Field(list, "horizons [s]", min_items=1, max_items=32,
                   items=Field((int, float), required=True, above=0, max=3600))
@@ -98,7 +155,7 @@ _SPLIT_RESULT: dict[str, Field] = {
                                                                        items=_NUMBER),
                                                         "counts": Field(list, items=_COUNT,
                                                                         max_items=10_000)}))}),
-    "wall_seconds": Field((int, float), min=0),
+    "wall_seconds": _SECONDS,
 }
 
 RUN_RESULT: dict[str, Field] = {
@@ -118,8 +175,9 @@ RUN_RESULT: dict[str, Field] = {
     "seed": Field(int, "run seed", required=True, min=0, max=10**6),
     "budget": Field(dict, "budget", schema=BUDGET),
     "submission": name_field("submission name"),
-    "resources": Field(dict, "resources used", required=True, keys=Field(str, max_length=100),
-                       values=Field((int, float), min=0)),
+    "resources": Field(dict, "resources used", required=True, schema={
+        "demo_transitions": _USED, "env_steps": _USED, "expert_queries": _USED,
+        "wall_seconds": _SECONDS, "train_seconds": _SECONDS, "eval_seconds": _SECONDS}),
     "splits": Field(dict, "results per split", required=True, keys=_SPLIT_KEY,
                     values=Field(dict, required=True, schema=_SPLIT_RESULT, others=Field(ANY))),
     "spec": Field(dict, "the run's spec", required=True, schema=RUN_SPEC),
@@ -164,6 +222,15 @@ def check_run(data: Any, where: str) -> dict[str, Any]:
             v.problem(f"spec.{key}", f"{spec[key]!r} differs from {key} {recorded!r}")
     if sorted(spec["eval_seeds"]) != sorted(spec["splits"]):
         v.problem("spec.eval_seeds", "needs one seed per split of spec.splits")
+    for key, split in data["splits"].items():
+        _check_split(split, spec, join_field("splits", key), v)
+    if agent in agents.METHODS:  # what verify trains with: checked before any run starts
+        method = agents.METHODS[agent]
+        method_settings.check(method.Config, spec["settings"], v, "spec.settings")
+        try:
+            check_spent(method, spec["budget"], "spec.budget")
+        except InputError as err:
+            v.problems += InputError.of(err, where=where).entries
     v.raise_problems(ResultError)
     for split in data["splits"].values():
         metrics = split["metrics"]
@@ -171,6 +238,50 @@ def check_run(data: Any, where: str) -> dict[str, Any]:
             if value is None:
                 metrics[key] = math.nan
     return data
+
+
+@functools.cache
+def _realism_features() -> dict[str, realism_metrics.FeatureBins]:
+    return dict(realism_metrics.load_realism_config().features)
+
+
+def _check_split(split: dict[str, Any], spec: dict[str, Any], at: str, v: Validator) -> None:
+    """A split's metrics inside their ranges (``metric_range``) and curves of the shapes the
+    board's plots read: one RMSE per horizon of the spec, J(t) at every t, and every realism
+    histogram of the bins ``bench/scoring/realism.yaml`` gives its feature."""
+    for name, value in split["metrics"].items():
+        where = join_field(at, f"metrics.{name}")
+        bounds = metric_range(name)
+        if bounds is None:
+            v.problem(where, "not a metric (docs/metrics.md)")
+        elif value is not None and not bounds[0] <= value <= bounds[1]:
+            v.problem(where, f"must be in [{bounds[0]:g}, {bounds[1]:g}], got {value:g}")
+    curves = split["curves"]
+    horizons = curves.get("horizons_s")
+    if horizons is not None and [float(h) for h in horizons] != [float(h) for h in
+                                                                  spec["horizons"]]:
+        v.problem(join_field(at, "curves.horizons_s"), "differs from spec.horizons")
+    for name in ("position_rmse", "speed_rmse"):
+        values = curves.get(name)
+        if values is not None and len(values) != len(spec["horizons"]):
+            v.problem(join_field(at, f"curves.{name}"), f"has {len(values)} values for "
+                                                         f"{len(spec['horizons'])} horizons")
+    mistakes = curves.get("mistakes_so_far") or {}
+    if len(mistakes.get("t") or []) != len(mistakes.get("j") or []):
+        v.problem(join_field(at, "curves.mistakes_so_far"), "needs one j per t")
+    features = _realism_features()
+    for name, hist in (curves.get("realism_histograms") or {}).items():
+        where = join_field(at, f"curves.realism_histograms.{name}")
+        if name not in features:
+            v.problem(where, f"not a realism feature ({', '.join(features)})")
+            continue
+        if hist.get("range") is not None and list(hist["range"]) != [features[name].lo,
+                                                                      features[name].hi]:
+            v.problem(join_field(where, "range"), "differs from bench/scoring/realism.yaml's")
+        counts = hist.get("counts")
+        if counts is not None and len(counts) != features[name].bins:
+            v.problem(join_field(where, "counts"), f"has {len(counts)} bins, "
+                                                   f"not {features[name].bins}")
 
 
 def load_run(path: Path) -> dict[str, Any]:

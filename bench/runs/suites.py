@@ -39,7 +39,7 @@ from typing import Any
 from roadmimic import agents, envs
 from roadmimic.agents import settings as method_settings
 from roadmimic.agents.api import Budget
-from roadmimic.bench.runs.training import BUDGET, DEFAULT_BUDGET
+from roadmimic.bench.runs.training import BUDGET, DEFAULT_BUDGET, MAX_BUDGET
 from roadmimic.core import seeding
 from roadmimic.core.userinput import (
     NAME,
@@ -100,9 +100,9 @@ SUITE: dict[str, Field] = {
                    max_items=8, items=Field(dict, "a tier", required=True, schema={
                        "name": name_field("tier name", required=True),
                        "env_steps": Field(int, "env agent-steps", required=True, min=1,
-                                          max=10**12),
+                                          max=MAX_BUDGET),
                        "expert_queries": Field(int, "expert queries", required=True, min=0,
-                                               max=10**12)})),
+                                               max=MAX_BUDGET)})),
     "settings": Field(dict, "per-method settings", values=Field(dict, "settings")),
 }
 
@@ -227,6 +227,7 @@ def load_suite(name_or_path: str | Path) -> Suite:
             v.problem(f"tiers[{i}].name", f"{tier.name!r} appears twice")
         elif i and tier.env_steps <= tiers[i - 1].env_steps:
             v.problem(f"tiers[{i}].env_steps", "tiers are listed from the smallest budget up")
+    _check_spent_budgets(methods, data.get("budget") or {}, bool(tiers), v)
     v.raise_problems(SuiteError)
 
     ev = data["evaluation"]
@@ -242,6 +243,21 @@ def load_suite(name_or_path: str | Path) -> Suite:
                   tiers=tiers)
     _check_seeds_disjoint(suite, v)
     return suite
+
+
+def _check_spent_budgets(methods: tuple[str, ...], budget: dict[str, Any], tiered: bool,
+                         v: Validator) -> None:
+    """A method that trains until a resource is spent (``Agent.spends``) needs a limit on it:
+    refused here, before demonstrations and reference runs are made. A tier sets env steps and
+    expert queries for the methods that use the env (``uses_tiers``)."""
+    limits = {**dataclasses.asdict(DEFAULT_BUDGET), **budget}
+    for method in methods:
+        cls = agents.METHODS[method]
+        from_tier = ("env_steps", "expert_queries") if tiered and uses_tiers(cls.needs) else ()
+        for resource in cls.spends:
+            if resource not in from_tier and limits.get(resource) is None:
+                v.problem(f"budget.{resource}", f"{method} trains until its {resource} are "
+                                                "spent: give a number, not null")
 
 
 def _spaces(cfg: dict[str, Any]) -> dict[str, Any]:

@@ -28,10 +28,17 @@ from roadmimic.data import datasets
 
 SCHEMA_VERSION = 1
 EVALUATION_KIND = "roadmimic.evaluation"
-# What ``roadmimic train`` allows when no ``--budget`` is given (closing note of issue 3).
+# What ``roadmimic train`` allows when no ``--budget`` is given.
 DEFAULT_BUDGET = Budget(demo_transitions=None, env_steps=200_000, expert_queries=50_000)
+# The most of a resource one run may be given: 1000x the standard board's largest tier (10^6
+# env agent-steps), and about three days of one core's sampling at the ~4,350 agent-steps/s
+# measured for GAIL on ring (README), so a run the sandbox's longest wall-clock limit (7 days)
+# could finish. An expert query labels one visited agent-state and a demonstration row is one
+# recorded agent-step, so the same cap bounds them.
+MAX_BUDGET = 10**9
 # A budget's resources: a whole number, or null for no limit
-BUDGET: dict[str, Field] = {f.name: Field(int, "resource limit (null: none)", min=0, max=10**12)
+BUDGET: dict[str, Field] = {f.name: Field(int, "resource limit (null: none)", min=0,
+                                          max=MAX_BUDGET)
                             for f in dataclasses.fields(Budget)}
 
 
@@ -68,6 +75,16 @@ def make_budget(values: dict[str, Any]) -> Budget:
     return dataclasses.replace(DEFAULT_BUDGET, **values)
 
 
+def check_spent(agent_cls: type[Agent], budget: dict[str, Any], field: str = "budget") -> None:
+    """A method that trains until a resource is spent (``Agent.spends``) needs a limit on it;
+    ``TrainingError`` names ``field.resource`` before any work starts."""
+    for resource in agent_cls.spends:
+        if budget.get(resource) is None:
+            raise TrainingError(Problem(f"{agent_cls.name} trains until its {resource} are "
+                                        "spent: give a number, not null",
+                                        f"{field}.{resource}"))
+
+
 def train(method: str | type[Agent], scenario_name: str, *, demos: Path, out: Path, seed: int,
           split: str = "train", settings: dict[str, Any] | None = None,
           budget: Budget | None = None, force: bool = False, progress=None) -> Agent:
@@ -78,6 +95,8 @@ def train(method: str | type[Agent], scenario_name: str, *, demos: Path, out: Pa
         config = method_settings(agent_cls, dict(settings or {}))
     except InputError as err:
         raise TrainingError.of(err, "settings") from None
+    budget = budget or DEFAULT_BUDGET
+    check_spent(agent_cls, dataclasses.asdict(budget))
     out = Path(out)
     outputs.check_output(out, kind="policy", force=force, inputs=[Path(demos)])
     scenario = envs.load_scenario(scenario_name)
@@ -87,7 +106,7 @@ def train(method: str | type[Agent], scenario_name: str, *, demos: Path, out: Pa
                                     f"{meta['scenario']['hash']}, not {scenario.name} "
                                     f"{scenario.hash}", "demos"))
     task = scenario_task(scenario, split=split, demonstrations=datasets.load(Path(demos)),
-                         seed=seed, budget=budget or DEFAULT_BUDGET)
+                         seed=seed, budget=budget)
     agent = agent_cls(config, seed=seed)
     agent.train(task, progress=progress)
     agent.extra.setdefault("trained_on", {"scenario": scenario.name, "hash": scenario.hash,
