@@ -16,6 +16,8 @@ import torch
 from roadmimic.agents.adversarial import AdversarialConfig, AdversarialImitation
 from roadmimic.agents.api import Task
 from roadmimic.agents.nets import Discriminator
+from roadmimic.agents.settings import SettingsError
+from roadmimic.core.userinput import Problem
 from roadmimic.data.transitions import Transitions
 
 
@@ -24,8 +26,9 @@ class GAIfOConfig(AdversarialConfig):
     def __post_init__(self):
         super().__post_init__()
         if self.bc_epochs:
-            raise ValueError("bc_epochs must be 0: GAIfO imitates from observations alone, and "
-                             "a behavioural-cloning warm start would use the expert's actions")
+            raise SettingsError(Problem(
+                "bc_epochs must be 0: GAIfO imitates from observations alone, and a "
+                "behavioural-cloning warm start would use the expert's actions", "bc_epochs"))
 
 
 class GAIfO(AdversarialImitation):
