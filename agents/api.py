@@ -52,6 +52,7 @@ class AgentFileError(InputError):
 
 
 _COUNT = Field(int, min=0, max=2**62)
+MAX_WALL_SECONDS = 30 * 24 * 3600  # a month: past any training a budget allows on one core
 # config.json of a policy directory (docs/architecture.md#file-formats); ``config`` is checked
 # against the method's own settings (agents.settings)
 POLICY_FILE: dict[str, Field] = {
@@ -62,7 +63,7 @@ POLICY_FILE: dict[str, Field] = {
     "action_space": Field(dict, "action space", required=True, schema=SPACE),
     "usage": Field(dict, "resources used in training", schema={
         "demo_transitions": _COUNT, "env_steps": _COUNT, "expert_queries": _COUNT,
-        "wall_seconds": Field((int, float), min=0)}),
+        "wall_seconds": Field((int, float), min=0, max=MAX_WALL_SECONDS)}),
     "curve": Field(list, "training curve", items=Field(dict, values=Field((int, float)))),
     "extra": Field(dict, "method-specific results"),
 }

@@ -8,6 +8,13 @@ setting a list of integers), and its bounds come, in this order, from the datacl
 ``batch_size`` means the same in BC and in PPO), or from generous limits by type (``GENERIC``)
 that still stop a 10^12-wide layer or a 10^18-sample batch.
 
+The maxima are of what a run can hold, not of what is sensible: a layer at most 4096 wide and 8
+deep (and every network at most ``agents.nets.MAX_PARAMETERS``, counted before it is allocated),
+a batch at most 65,536 rows, passes, rounds and epochs at most 10^4-10^5, a rollout at most 10^7
+agent-steps (inside ``bench.runs.training.MAX_BUDGET``). Time is not capped here: settings inside
+these bounds can still take days, which is what the sandbox's wall-clock limit stops in ``submit``
+and ``verify`` (bench/grid/sandbox.py).
+
 This module is the one home of every bound: a built-in ``Config`` declares fields and defaults
 only, and its ``__post_init__`` calls ``check_config`` (the same schema ``make_config`` and
 ``--set`` use), adding only what needs more than one field. So a value is accepted or refused

@@ -295,6 +295,8 @@ def _config(change):
 POLICY_CASES = [
     ("100 GB network", _config(_huge_network), "config.json",
      "config.hidden: the network (6400000 -> 4096) would have 2.62e+10 parameters"),
+    ("training seconds 1e308", _config(lambda c: c["usage"].update(wall_seconds=1e308)),
+     "config.json", "usage.wall_seconds: must be <= 2592000"),
     ("all-NaN weights", _weights(lambda t: t["policy.trunk.0.weight"].fill_(math.nan)),
      "weights.safetensors", "policy.trunk.0.weight: has values that are not finite"),
     ("an infinite bias", _weights(lambda t: t["policy.out.bias"].__setitem__(0, math.inf)),

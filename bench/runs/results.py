@@ -19,6 +19,7 @@ from typing import Any
 
 from roadmimic import agents
 from roadmimic.agents import settings as method_settings
+from roadmimic.agents.api import MAX_WALL_SECONDS
 from roadmimic.bench.runs.suites import TRANSFER_PREFIX
 from roadmimic.bench.runs.training import BUDGET, MAX_BUDGET, check_spent
 from roadmimic.bench.scoring import metrics as realism_metrics
@@ -40,7 +41,7 @@ RUN_ID = re.compile(rf"{NAME.pattern}__{NAME.pattern}(__{NAME.pattern})?__s\d{{1
 MAX_RESULT_BYTES = 20_000_000
 # The longest a run's training or evaluation can take: 30 days, four times the sandbox's longest
 # wall-clock limit (7 days), and past any run MAX_BUDGET's env steps allow on one core.
-MAX_SECONDS = 30 * 24 * 3600
+MAX_SECONDS = MAX_WALL_SECONDS
 # Physical limits the metrics' ranges are derived from (not from the figures boards show).
 MAX_SPEED = 1000.0  # m/s: past any road vehicle; a speed error cannot exceed it
 MAX_DISTANCE = MAX_SPEED * 3600  # m: at MAX_SPEED for the longest horizon (3600 s)
