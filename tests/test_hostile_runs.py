@@ -376,6 +376,21 @@ def test_a_submission_without_a_method_is_one_line(tmp_path, capsys, monkeypatch
     assert not (tmp_path / "out").exists()
 
 
+def test_a_submission_that_would_train_without_end_is_refused(tmp_path, capsys, monkeypatch):
+    from roadmimic.bench.runs import suites
+
+    monkeypatch.setattr(suites, "SUITES_DIR", tmp_path)
+    (tmp_path / "open.yaml").write_text(SMOKE.replace("name: smoke", "name: open").replace(
+        "budget: {env_steps: 2000, ", "budget: {env_steps: null, "))
+    monkeypatch.chdir(tmp_path)
+    sub = tmp_path / "sub.yaml"
+    sub.write_text(SUBMISSION.replace("method: bc", "method: gail").replace(
+        "{epochs: 3, hidden: [16, 16]}", "{}").replace("suite: smoke", "suite: open"))
+    _refused(["submit", str(sub), "--out", str(tmp_path / "out")], capsys, str(sub),
+             "agent.method: gail trains until its env_steps are spent")
+    assert not (tmp_path / "out").exists()
+
+
 # --- settings: one home for every bound --------------------------------------------------------
 
 def _bounded_fields() -> list[tuple[str, str, method_settings.Field]]:

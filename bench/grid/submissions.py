@@ -118,6 +118,13 @@ def load_submission(path: str | Path) -> Submission:
     except SuiteError as err:
         v.problem("suite", err.entries[0].render())
         suite = None
+    if suite is not None and agent.get("method") is not None:
+        # a submission runs at every tier (runner.plan), else at the suite's budget
+        budget = suite.budget_at(suite.tiers[0]) if suite.tiers else suite.budget
+        for resource in agents.METHODS[agent["method"]].spends:
+            if getattr(budget, resource) is None:
+                v.problem("agent.method", f"{agent['method']} trains until its {resource} are "
+                                          f"spent, and suite {suite.name} sets no limit on them")
     v.raise_problems(SubmissionError)
     return Submission(name=data["name"], authors=tuple(data["authors"]),
                       agent=agent.get("method") or agent["entry_point"], settings=dict(settings),
