@@ -6,7 +6,10 @@ against ``RUN_RESULT`` before anything reads it: the schema version, the type of
 board or ``verify`` reads, names that are plain identifiers, and metrics that are finite numbers —
 a metric that is undefined for a run (a power-law fit of J(t) when there are no mistakes) is
 ``null``, never ``NaN`` or ``Infinity``, which are not JSON and would rank a method by accident.
-Fields it does not know are kept but not read.
+Every metric and resource lies in the range its definition allows (``METRIC_RANGES``: a rate in
+[0, 1], not 1e308), the curves have the shapes the board's plots read, and the spec's settings and
+budget are ones a run can be made with (``verify`` makes it again). Fields it does not know are
+kept but not read.
 """
 
 from __future__ import annotations
