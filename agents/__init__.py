@@ -18,14 +18,17 @@ import importlib
 import pkgutil
 from typing import Any
 
+from roadmimic.agents.catalogue import LEARNERS
+
 # each public name -> the module of this package that defines it
 _HOMES = {
     **dict.fromkeys(("CONFIG_FILE", "POLICY_FILE", "WEIGHTS_FILE", "Agent", "AgentFileError",
                      "Budget", "BudgetExceeded", "NeedNotDeclared", "Task", "Usage"), "api"),
     **dict.fromkeys(("ENTRY_POINT", "METHODS", "is_entry_point", "load_agent", "make_agent",
                      "resolve_method"), "registry"),
-    "AIRL": "airl", "Apprenticeship": "apprenticeship", "BC": "bc", "DAgger": "dagger",
-    "GAIL": "gail", "GAIfO": "gaifo", "MaxEntIRL": "maxent", "SettingsError": "settings",
+    "SettingsError": "settings",
+    # each built-in learner's class, from its module (agents/catalogue.py)
+    **{home.split(":")[1]: home.split(":")[0] for home in LEARNERS.values()},
 }
 
 _MODULES = {m.name for m in pkgutil.iter_modules(__path__)}  # agents.nets, agents.spaces...

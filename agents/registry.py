@@ -12,7 +12,6 @@ import re
 import sys
 from pathlib import Path
 
-from roadmimic.agents.airl import AIRL
 from roadmimic.agents.api import (
     CONFIG_FILE,
     POLICY_FILE,
@@ -20,19 +19,20 @@ from roadmimic.agents.api import (
     Agent,
     AgentFileError,
 )
-from roadmimic.agents.apprenticeship import Apprenticeship
 from roadmimic.agents.baselines import BASELINE_AGENTS
-from roadmimic.agents.bc import BC
-from roadmimic.agents.dagger import DAgger
-from roadmimic.agents.gaifo import GAIfO
-from roadmimic.agents.gail import GAIL
-from roadmimic.agents.maxent import MaxEntIRL
+from roadmimic.agents.catalogue import LEARNERS
 from roadmimic.agents.settings import SettingsError
 from roadmimic.core.userinput import InputError, Problem, Validator, read_json
 
-METHODS: dict[str, type[Agent]] = {
-    cls.name: cls for cls in (BC, DAgger, Apprenticeship, MaxEntIRL, AIRL, GAIL, GAIfO)}
+
+def _learner(home: str) -> type[Agent]:
+    module, cls = home.split(":")
+    return getattr(importlib.import_module(f"roadmimic.agents.{module}"), cls)
+
+
+METHODS: dict[str, type[Agent]] = {name: _learner(home) for name, home in LEARNERS.items()}
 METHODS.update(BASELINE_AGENTS)
+assert all(cls.name == name for name, cls in METHODS.items()), "a method listed by another name"
 
 ENTRY_POINT = re.compile(r"[A-Za-z_][\w]*(\.[A-Za-z_]\w*)*:[A-Za-z_]\w*")
 
