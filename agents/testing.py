@@ -19,16 +19,14 @@ step of its runs: an answer for the wrong agents, a NaN or an action outside the
 
 from __future__ import annotations
 
-import tempfile
 from collections.abc import Callable
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
 
 from roadmimic.agents.api import Agent, Task
-from roadmimic.core import seeding
+from roadmimic.core import outputs, seeding
 
 
 class AgentFault(AssertionError):
@@ -126,14 +124,19 @@ def check_agent(make_agent: Callable[[], Agent], make_task: Callable[[], Task], 
         if not _same_actions([acts for _, acts in _episode(second, env, seed, max_steps)],
                              actions):
             raise AssertionError(f"{first.name}: same seed, different actions")
-        with tempfile.TemporaryDirectory() as tmp:
+        # in the swept scratch (its owner's pid in its name): a check killed midway leaves
+        # nothing that the next command, or the sandbox around it, does not remove
+        tmp = outputs.scratch_dir("check-agent")
+        try:
             from roadmimic.agents import load_agent
 
-            first.save(Path(tmp) / "policy")
-            reloaded = load_agent(Path(tmp) / "policy", type(first))
+            first.save(tmp / "policy")
+            reloaded = load_agent(tmp / "policy", type(first))
             again = [acts for _, acts in _episode(reloaded, env, seed, max_steps)]
             if not _same_actions(again, actions):
                 raise AssertionError(f"{first.name}: the reloaded policy acts differently")
+        finally:
+            outputs.release_scratch(tmp)
     finally:
         env.close()
     return {"method": first.name, "needs": sorted(first.needs), "steps_checked": len(steps),
