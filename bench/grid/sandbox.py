@@ -1,25 +1,42 @@
-"""Submitted agents run here: in a separate process, with a wall-clock and a memory limit.
+"""Submitted agents run here: in a separate process tree, contained, with a wall-clock and a
+memory limit.
 
 A submission names its agent by entry point (``module:Class``), and importing it runs its code;
 a built-in method can be given settings that take hours. So nothing of a submission runs in the
 process that builds the board: ``run(job, payload, limits)`` starts a fresh Python
-(``python -m roadmimic.bench.grid.sandbox``) that
+(``python -m roadmimic.bench.grid.sandbox``), the *keeper*, which forks the *job* process. The
+keeper dies with its parent (taking the job with it), is the job's child subreaper, and stays
+outside everything below; the job, before it runs anything of the agent's,
 
-- dies with its parent (``core.outputs.die_with_parent``) and runs in its own process group, all
-  of which is killed when the job ends or its time is up;
+- joins a cgroup of its own (``core.containment.Group``: every process it starts, however it
+  forks, ``setsid`` and double fork included, stays in it), capped at ``MAX_TASKS`` processes and
+  threads (a fork bomb's ``fork`` fails);
 - caps its address space at ``Limits.memory`` bytes (``RLIMIT_AS``: an allocation past it fails
   with ``MemoryError``);
+- gives up writing anywhere but its private scratch directory (Landlock,
+  ``core.containment.restrict``: the answer, SUMO's working files, temporaries, a run's policy;
+  the policy is moved to the run's ``policy_dir`` by ``run`` once the job answered), using TCP,
+  and signalling the keeper or anything else outside it;
 - does one job of ``JOBS`` — the conformance check (``agents.testing.check_agent``) or one run
   of the grid, every action of a submitted agent checked (``agents.testing.CheckedAgent``) — and
   writes its answer as JSON to a file.
 
-The parent waits at most ``Limits.seconds``. A job that runs out of time or memory, raises,
-exits (``sys.exit`` at import included) or answers with something that is not a valid answer
-fails with ``AgentFailure``, one line saying why, and nothing of it is used. What the job answers
-is data from a stranger and is checked like any other file (a run's answer is a RunResult,
-bench/runs/results.py). The limits are not a security boundary against code written to attack the
-machine (it runs as the same user); they stop the faults a board must survive: hangs, crashes,
-exits, runaway memory, invalid actions. Defaults: ``DEFAULT_LIMITS`` (docs/architecture.md#limits).
+When the job process ends, nothing it started may still run: the keeper kills the whole tree
+(the cgroup's ``cgroup.kill``, and every process re-parented to the keeper), and a job that left
+any running fails, "left N processes running after it answered". The parent waits at most
+``Limits.seconds``, then kills the whole tree the same way. A job that runs out of time or
+memory, raises, exits (``sys.exit`` at import included), writes outside its scratch or answers
+with something that is not a valid answer fails with ``AgentFailure``, one line saying why, and
+nothing of it is used. What the job answers is data from a stranger and is checked like any
+other file (a run's answer is a RunResult, bench/runs/results.py).
+
+Where the platform lacks a mechanism, the sandbox does without it (``containment()`` says which
+are in force): without a writable cgroup v2 (not root, Linux before 5.14) the tree is found
+through the subreaper and ``/proc`` and the process cap is ``RLIMIT_NPROC``, per user and not
+binding on root; without Landlock (Linux before 5.13) the job may write wherever its user may.
+The sandbox runs the agent as the calling user, so it contains faults and the obvious escapes,
+not a kernel exploit; ``verify`` and review remain the defence against forged numbers. Defaults:
+``DEFAULT_LIMITS`` (docs/architecture.md#limits).
 """
 
 from __future__ import annotations
@@ -28,16 +45,21 @@ import contextlib
 import dataclasses
 import os
 import resource
+import shutil
 import signal
+import stat
 import subprocess
 import sys
 from pathlib import Path
 from typing import Any
 
+from roadmimic.core import containment as contain
 from roadmimic.core import outputs
 from roadmimic.core.userinput import Field, InputError, Validator, read_json, to_json
 
 _INSIDE = "ROADMIMIC_SANDBOX"  # set in the sandbox's environment
+MAX_TASKS = contain.MAX_TASKS  # processes and threads of one job (its cgroup's pids.max)
+_POLICY = "policy"  # where, in its scratch, a run job saves the policy run() moves into place
 
 
 LIMITS: dict[str, Field] = {
@@ -72,18 +94,30 @@ def inside() -> bool:
     return os.environ.get(_INSIDE) == "1"
 
 
+def containment() -> dict[str, bool]:
+    """Which of the sandbox's mechanisms this machine has (module docstring)."""
+    return contain.available()
+
+
 def run(job: str, payload: dict[str, Any], *, limits: Limits = DEFAULT_LIMITS) -> Any:
     """Do ``job`` (a name in ``JOBS``) on ``payload`` in a sandbox (module docstring) and return
     its answer; ``AgentFailure`` says why when it failed."""
     if job not in JOBS:
         raise ValueError(f"unknown sandbox job {job!r}")
     scratch = outputs.scratch_dir("sandbox")
+    group = contain.Group.create(MAX_TASKS)
+    proc = None
     try:
         request, answer, log = scratch / "request.json", scratch / "answer.json", scratch / "log"
-        request.write_text(to_json({"payload": payload, "memory": limits.memory}))
+        work = scratch / "work"  # the one place the job may write
+        work.mkdir()
+        request.write_text(to_json({"payload": payload, "memory": limits.memory,
+                                    "work": str(work), "cgroups": group.paths if group else [],
+                                    "cgroup": str(group.v2) if group else None}))
         cmd = [sys.executable, "-m", "roadmimic.bench.grid.sandbox", job, str(request), str(answer),
                str(os.getpid())]
-        env = {**os.environ, _INSIDE: "1", outputs.SCRATCH_ENV: str(scratch)}
+        env = {**os.environ, _INSIDE: "1", outputs.SCRATCH_ENV: str(work), "TMPDIR": str(work),
+               "PYTHONDONTWRITEBYTECODE": "1"}
         with open(log, "wb") as out:
             proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=out,
                                     stderr=subprocess.STDOUT, start_new_session=True, env=env)
@@ -92,13 +126,55 @@ def run(job: str, payload: dict[str, Any], *, limits: Limits = DEFAULT_LIMITS) -
         except subprocess.TimeoutExpired:
             raise AgentFailure(f"{job}: exceeded the wall-clock limit of {limits.seconds:g} s"
                                ) from None
-        finally:
-            with contextlib.suppress(ProcessLookupError):
-                os.killpg(proc.pid, signal.SIGKILL)  # the job's own children too
-            proc.wait()
-        return _answer(job, answer, code, log, limits)
+        result = _answer(job, answer, code, log, limits)
+        if job == "run":
+            _place_policy(work / _POLICY, Path(payload["policy_dir"]))
+        return result
     finally:
+        _end(proc, group)
         outputs.release_scratch(scratch)
+
+
+def _end(proc: subprocess.Popen | None, group: contain.Group | None) -> None:
+    """Kill whatever is left of a sandbox: the job's cgroup, then the keeper, which (without a
+    cgroup) kills the processes re-parented to it when told to stop."""
+    if group is not None:
+        group.kill()
+    if proc is not None and proc.poll() is None:
+        with contextlib.suppress(ProcessLookupError):
+            os.kill(proc.pid, signal.SIGTERM)
+        try:
+            proc.wait(timeout=15)
+        except subprocess.TimeoutExpired:
+            pass
+    if proc is not None:
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(proc.pid, signal.SIGKILL)  # the keeper's own process group too
+        proc.wait()
+    if group is not None:
+        group.close()
+
+
+def _place_policy(made: Path, target: Path) -> None:
+    """Move the policy a run job saved in its scratch to the run's ``policy_dir`` (atomically, as
+    ``bench.runs.training.train`` writes it); only directories and regular files are taken."""
+    if not made.is_dir() or made.is_symlink():
+        raise AgentFailure(f"run: no policy directory was saved at {target}")
+    for path in made.rglob("*"):
+        mode = os.lstat(path).st_mode
+        if not (stat.S_ISDIR(mode) or stat.S_ISREG(mode)):
+            raise AgentFailure(f"run: the policy holds {path.relative_to(made)}, which is neither "
+                               "a file nor a directory")
+    try:
+        outputs.check_output(target, kind="policy", force=True)
+    except InputError as err:
+        raise AgentFailure(f"run: {err.entries[0].what}") from None
+    with outputs.replacing(target, directory=True) as tmp:
+        os.rmdir(tmp)
+        try:
+            os.rename(made, tmp)
+        except OSError:  # another file system
+            shutil.copytree(made, tmp)
 
 
 def _answer(job: str, answer: Path, code: int, log: Path, limits: Limits) -> Any:
@@ -168,22 +244,86 @@ def conformance(payload: dict[str, Any]) -> dict[str, Any]:
 
 
 def grid_run(payload: dict[str, Any]) -> dict[str, Any]:
-    """One run of the grid (``bench.grid.runner.run_one``) for a submitted agent."""
+    """One run of the grid (``bench.grid.runner.run_one``) for a submitted agent. The policy is
+    saved in the job's scratch, the one place it may write, and ``run`` moves it to the run's
+    ``policy_dir``; the answer names that ``policy_dir``, as ``run_one`` outside would."""
     from roadmimic.bench.grid import runner
 
-    return runner.run_one(payload)
+    here = str(Path(os.environ[outputs.SCRATCH_ENV]) / _POLICY)
+    result = runner.run_one({**payload, "policy_dir": here})
+    if isinstance(result, dict) and isinstance(result.get("spec"), dict):
+        result["spec"]["policy_dir"] = payload["policy_dir"]
+    return result
 
 
 JOBS = {"conformance": conformance, "run": grid_run}
 
 
 def main(argv: list[str]) -> int:
+    """The keeper (module docstring): start the job, then kill and reap all it left."""
     job, request, answer, parent = argv
-    outputs.die_with_parent(int(parent))
+    contain.parent_death_signal(signal.SIGTERM)  # to kill the tree on the way out
+    if os.getppid() != int(parent):
+        return 1
+    signal.signal(signal.SIGTERM, _stop)
+    contain.become_subreaper()
+    data = read_json(Path(request))
+    group = Path(data["cgroup"]) if data["cgroup"] else None
+    pid = os.fork()
+    if pid == 0:
+        try:
+            _job(job, data, Path(answer), Path(request).parent)
+        finally:
+            os._exit(0)
+    _, status = os.waitpid(pid, 0)
+    left = _kill_all(group)
+    if left:
+        plural = "es" if left > 1 else ""
+        how = "answered" if Path(answer).is_file() else "ended"
+        try:
+            failed = "error" in read_json(Path(answer))
+        except InputError:
+            failed = False
+        if not failed:  # a job that failed already keeps its own reason
+            outputs.write_text(Path(answer), to_json({
+                "error": f"left {left} process{plural} running after it {how} (killed)"}))
+    if os.WIFSIGNALED(status):  # the parent reports the job's signal as its own
+        sig = os.WTERMSIG(status)
+        if sig not in (signal.SIGKILL, signal.SIGSTOP):
+            signal.signal(sig, signal.SIG_DFL)
+        os.kill(os.getpid(), sig)
+    return os.waitstatus_to_exitcode(status) if os.WIFEXITED(status) else 1
+
+
+def _kill_all(group: Path | None) -> int:
+    """Kill every process the job left (its cgroup, and what re-parented to the keeper) and reap
+    them; how many were running."""
+    found = set(contain.descendants(os.getpid()))
+    if group is not None:
+        cgroup = contain.Group(group, None, False)
+        found.update(cgroup.members())
+        cgroup.kill()
+    contain.kill_tree()
+    return len(found)
+
+
+def _stop(signum: int, frame: Any) -> None:
+    contain.kill_tree()
+    os._exit(1)
+
+
+def _job(job: str, data: dict[str, Any], answer: Path, scratch: Path) -> None:
+    """The job process: contained (module docstring) before anything of the agent's runs."""
     out: dict[str, Any]
     try:
-        data = read_json(request)
+        outputs.die_with_parent(os.getppid())
+        signal.signal(signal.SIGTERM, signal.SIG_DFL)
+        contain.Group.join(data["cgroups"])
+        if not data["cgroups"]:  # the per-user cap, where there is no cgroup to hold one
+            contain.cap_user_processes(MAX_TASKS)
+        _overlay_network_cache(Path(data["work"]))
         resource.setrlimit(resource.RLIMIT_AS, (data["memory"], data["memory"]))
+        contain.restrict([scratch], files=[Path(os.devnull)])
         out = {"result": JOBS[job](data["payload"])}
     except MemoryError:
         out = {"error": "MemoryError"}
@@ -194,14 +334,29 @@ def main(argv: list[str]) -> int:
         known = isinstance(exc, (InputError, AssertionError)) and what  # says what is wrong
         out = {"error": what if known else f"{type(exc).__name__}: {what}".rstrip(": ")}
     try:
-        outputs.write_text(Path(answer), to_json(out))
+        outputs.write_text(answer, to_json(out))
     except (TypeError, ValueError) as exc:  # an answer that is not JSON
-        outputs.write_text(Path(answer), to_json({"error": f"unwritable answer: {exc}"}))
-    return 0
+        outputs.write_text(answer, to_json({"error": f"unwritable answer: {exc}"}))
+    sys.stdout.flush()
+    sys.stderr.flush()
+
+
+def _overlay_network_cache(work: Path) -> None:
+    """The SUMO networks already built, readable through links in the job's own cache, where a
+    network not built yet is built: the shared cache is not the job's to write."""
+    from roadmimic.envs.sumo.network import cache_root
+
+    real, mine = cache_root(), work / "cache"
+    (mine / "sumo").mkdir(parents=True)
+    with contextlib.suppress(OSError):
+        for entry in real.iterdir():
+            if not entry.name.startswith("."):
+                (mine / "sumo" / entry.name).symlink_to(entry)
+    os.environ["ROADMIMIC_CACHE"] = str(mine)
 
 
 if __name__ == "__main__":
     status = main(sys.argv[1:])
     sys.stdout.flush()
     sys.stderr.flush()
-    os._exit(status)  # not waiting for threads the agent may have left running
+    os._exit(status)
