@@ -57,6 +57,9 @@ if MODE == "double fork":
     linger(False)
 if MODE == "ignores SIGTERM":
     linger(True)
+if MODE == "hangs after a double fork":
+    linger(True)
+    time.sleep(3600)
 if MODE == "fork bomb":
     forks = 0
     try:
@@ -177,6 +180,13 @@ def test_a_grandchild_ignoring_sigterm_is_killed_all_the_same(agent):
     assert _marked(agent.mark) == []
 
 
+def test_a_job_out_of_time_is_killed_with_its_grandchildren(agent, mechanism):
+    with pytest.raises(sandbox.AgentFailure, match="exceeded the wall-clock limit of 20 s"):
+        sandbox.run("conformance", agent("hangs after a double fork"),
+                    limits=sandbox.Limits(seconds=20))
+    assert _marked(agent.mark) == []
+
+
 def test_a_fork_bomb_is_capped_and_its_processes_killed(agent, monkeypatch):
     if not containment.available()["pids limit"]:
         pytest.skip("no pids controller here: root is not held by RLIMIT_NPROC")
@@ -280,3 +290,21 @@ def test_the_keeper_kills_the_tree_when_its_parent_dies(agent, mechanism, tmp_pa
     while _marked(agent.mark) and time.monotonic() < deadline:
         time.sleep(0.1)
     assert _marked(agent.mark) == []
+
+
+def test_the_job_sees_the_shared_network_cache_through_its_own(monkeypatch, tmp_path):
+    """The networks already built are read through links; the shared cache is never written."""
+    from roadmimic.envs.sumo import network
+
+    for cache in (tmp_path / "cache", None):
+        if cache is None:
+            monkeypatch.delenv("ROADMIMIC_CACHE")
+        else:
+            monkeypatch.setenv("ROADMIMIC_CACHE", str(cache))
+        assert sandbox._network_cache() == network.cache_root()
+    monkeypatch.setenv("ROADMIMIC_CACHE", str(tmp_path / "cache"))
+    (tmp_path / "cache" / "sumo" / "abc").mkdir(parents=True)
+    (tmp_path / "work").mkdir()
+    sandbox._overlay_network_cache(tmp_path / "work")
+    assert network.cache_root() == tmp_path / "work" / "cache" / "sumo"
+    assert (network.cache_root() / "abc").resolve() == tmp_path / "cache" / "sumo" / "abc"

@@ -126,6 +126,7 @@ def run(job: str, payload: dict[str, Any], *, limits: Limits = DEFAULT_LIMITS) -
         except subprocess.TimeoutExpired:
             raise AgentFailure(f"{job}: exceeded the wall-clock limit of {limits.seconds:g} s"
                                ) from None
+        _end(proc, group)  # nothing of the job may still run while its answer is read
         result = _answer(job, answer, code, log, limits)
         if job == "run":
             _place_policy(work / _POLICY, Path(payload["policy_dir"]))
@@ -137,7 +138,7 @@ def run(job: str, payload: dict[str, Any], *, limits: Limits = DEFAULT_LIMITS) -
 
 def _end(proc: subprocess.Popen | None, group: contain.Group | None) -> None:
     """Kill whatever is left of a sandbox: the job's cgroup, then the keeper, which (without a
-    cgroup) kills the processes re-parented to it when told to stop."""
+    cgroup) kills the processes re-parented to it when told to stop. Idempotent."""
     if group is not None:
         group.kill()
     if proc is not None and proc.poll() is None:
@@ -344,15 +345,19 @@ def _job(job: str, data: dict[str, Any], answer: Path, scratch: Path) -> None:
 def _overlay_network_cache(work: Path) -> None:
     """The SUMO networks already built, readable through links in the job's own cache, where a
     network not built yet is built: the shared cache is not the job's to write."""
-    from roadmimic.envs.sumo.network import cache_root
-
-    real, mine = cache_root(), work / "cache"
+    real, mine = _network_cache(), work / "cache"
     (mine / "sumo").mkdir(parents=True)
     with contextlib.suppress(OSError):
         for entry in real.iterdir():
             if not entry.name.startswith("."):
                 (mine / "sumo" / entry.name).symlink_to(entry)
     os.environ["ROADMIMIC_CACHE"] = str(mine)
+
+
+def _network_cache() -> Path:
+    """``envs.sumo.network.cache_root()``, without importing the envs (seconds) into a job that
+    may not need them."""
+    return Path(os.environ.get("ROADMIMIC_CACHE", Path.home() / ".cache" / "roadmimic")) / "sumo"
 
 
 if __name__ == "__main__":
