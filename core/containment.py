@@ -16,6 +16,8 @@ Three mechanisms, each used where the platform has it (``available()`` says whic
   (Landlock ABI 4+), and may not signal processes outside it (ABI 6+: the keeper is safe from
   it). Unprivileged, Linux 5.13+; where the kernel lacks it the job writes wherever its user
   may, as before.
+- **A network namespace** (``isolate_network``) for the job where it may make one (root): not
+  even UDP or a Unix socket bound in the file system's abstract namespace reaches out.
 
 Without any of them (not Linux), a job is contained only by its process group.
 """
@@ -142,6 +144,18 @@ def cap_user_processes(more: int) -> None:
     soft, hard = resource.getrlimit(resource.RLIMIT_NPROC)
     cap = mine + more if hard == resource.RLIM_INFINITY else min(hard, mine + more)
     resource.setrlimit(resource.RLIMIT_NPROC, (cap, hard))
+
+
+_CLONE_NEWNET = 0x40000000
+
+
+def isolate_network() -> bool:
+    """Move this process into a network namespace of its own, with no interface up: no
+    connection of any protocol leaves it. Needs ``CAP_SYS_ADMIN`` (root); False without."""
+    try:
+        return _libc().unshare(_CLONE_NEWNET) == 0
+    except (OSError, AttributeError):
+        return False
 
 
 # --- cgroups ---------------------------------------------------------------------------------
@@ -380,7 +394,8 @@ def available() -> dict[str, bool]:
     try:
         return {"cgroup": group is not None, "pids limit": bool(group and group.limited),
                 "subreaper": os.name == "posix" and os.uname().sysname == "Linux",
-                "landlock": landlock_abi() >= 1}
+                "landlock": landlock_abi() >= 1,
+                "network namespace": os.path.exists("/proc/self/ns/net") and os.geteuid() == 0}
     finally:
         if group is not None:
             group.close()

@@ -87,6 +87,8 @@ if MODE == "escapes":
     attempt("delete", lambda: os.unlink(ARGS["delete"]))
     attempt("rename", lambda: os.rename(ARGS["delete"], ARGS["delete"] + ".moved"))
     attempt("connect", lambda: socket.create_connection(("127.0.0.1", ARGS["port"]), 5))
+    attempt("send UDP", lambda: socket.socket(socket.AF_INET, socket.SOCK_DGRAM).sendto(
+        b"escaped", ("127.0.0.1", ARGS["port"])))
     attempt("leave the cgroup", lambda: Path(ARGS["cgroup"]).write_text("0"))
     attempt("signal the keeper", lambda: os.kill(os.getppid(), signal.SIGKILL))
     raise RuntimeError(f"allowed: {{allowed}} refused: {{len(refused)}}")
@@ -205,13 +207,17 @@ def test_an_agent_may_write_only_inside_its_sandbox(agent, tmp_path):
                Path(__file__).resolve().parent / probe]
     keep = tmp_path / "keep.txt"
     keep.write_text("mine")
-    with socket.socket() as server:
+    with socket.socket() as server, socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as udp:
         server.bind(("127.0.0.1", 0))
         server.listen()
+        udp.bind(("127.0.0.1", server.getsockname()[1]))
         payload = agent("escapes", write=[str(t) for t in targets], delete=str(keep),
                         port=server.getsockname()[1],
                         cgroup="/sys/fs/cgroup/unified/cgroup.procs")
-        message = _fails(payload, "allowed: [] refused: 13")
+        message = _fails(payload, "allowed: [] refused: 14")
+        udp.setblocking(False)
+        with pytest.raises(BlockingIOError):  # nothing arrived
+            udp.recv(100)
     assert not [t for t in targets if t.exists() or Path(f"{t}.d").exists()], message
     assert keep.read_text() == "mine"
     assert _marked(agent.mark) == []  # the keeper was not killed before it cleaned up
@@ -265,7 +271,8 @@ def test_containment_is_in_force_on_this_machine():
     have = containment.available()
     if os.getuid() != 0 or not Path("/sys/fs/cgroup").exists():
         pytest.skip("not root on a Linux machine with cgroups")
-    assert have == {"cgroup": True, "pids limit": True, "subreaper": True, "landlock": True}
+    assert have == {"cgroup": True, "pids limit": True, "subreaper": True, "landlock": True,
+                    "network namespace": True}
 
 
 def test_the_keeper_kills_the_tree_when_its_parent_dies(agent, mechanism, tmp_path):

@@ -16,7 +16,8 @@ outside everything below; the job, before it runs anything of the agent's,
 - gives up writing anywhere but its private scratch directory (Landlock,
   ``core.containment.restrict``: the answer, SUMO's working files, temporaries, a run's policy;
   the policy is moved to the run's ``policy_dir`` by ``run`` once the job answered), using TCP,
-  and signalling the keeper or anything else outside it;
+  and signalling the keeper or anything else outside it; and (as root) leaves the network in a
+  namespace of its own;
 - does one job of ``JOBS`` — the conformance check (``agents.testing.check_agent``) or one run
   of the grid, every action of a submitted agent checked (``agents.testing.CheckedAgent``) — and
   writes its answer as JSON to a file.
@@ -109,7 +110,7 @@ def run(job: str, payload: dict[str, Any], *, limits: Limits = DEFAULT_LIMITS) -
     proc = None
     try:
         request, answer, log = scratch / "request.json", scratch / "answer.json", scratch / "log"
-        work = scratch / "work"  # the one place the job may write
+        work = scratch / "work"  # its working files: SCRATCH_ENV, TMPDIR, a run's policy
         work.mkdir()
         request.write_text(to_json({"payload": payload, "memory": limits.memory,
                                     "work": str(work), "cgroups": group.paths if group else [],
@@ -324,6 +325,7 @@ def _job(job: str, data: dict[str, Any], answer: Path, scratch: Path) -> None:
             contain.cap_user_processes(MAX_TASKS)
         _overlay_network_cache(Path(data["work"]))
         resource.setrlimit(resource.RLIMIT_AS, (data["memory"], data["memory"]))
+        contain.isolate_network()  # where it cannot, Landlock still forbids TCP
         contain.restrict([scratch], files=[Path(os.devnull)])
         out = {"result": JOBS[job](data["payload"])}
     except MemoryError:
