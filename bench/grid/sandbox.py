@@ -271,10 +271,11 @@ def main(argv: list[str]) -> int:
     contain.become_subreaper()
     data = read_json(Path(request))
     group = Path(data["cgroup"]) if data["cgroup"] else None
+    keeper = os.getpid()
     pid = os.fork()
     if pid == 0:
         try:
-            _job(job, data, Path(answer), Path(request).parent)
+            _job(job, data, Path(answer), Path(request).parent, keeper)
         finally:
             os._exit(0)
     _, status = os.waitpid(pid, 0)
@@ -314,11 +315,11 @@ def _stop(signum: int, frame: Any) -> None:
     os._exit(1)
 
 
-def _job(job: str, data: dict[str, Any], answer: Path, scratch: Path) -> None:
+def _job(job: str, data: dict[str, Any], answer: Path, scratch: Path, keeper: int) -> None:
     """The job process: contained (module docstring) before anything of the agent's runs."""
     out: dict[str, Any]
     try:
-        outputs.die_with_parent(os.getppid())
+        outputs.die_with_parent(keeper)
         signal.signal(signal.SIGTERM, signal.SIG_DFL)
         contain.Group.join(data["cgroups"])
         if not data["cgroups"]:  # the per-user cap, where there is no cgroup to hold one
