@@ -22,6 +22,7 @@ from roadmimic.bench.grid import sandbox
 from roadmimic.core import containment, outputs
 from roadmimic.data import datasets
 
+real_create = containment.Group.create
 MARK = "ROADMIMIC_TEST_SANDBOX_MARK"  # in the environment of every process of a test's sandbox
 
 AGENT = '''
@@ -275,7 +276,7 @@ def test_containment_is_in_force_on_this_machine():
                     "network namespace": True}
 
 
-def test_the_keeper_kills_the_tree_when_its_parent_dies(agent, mechanism, tmp_path):
+def test_the_keeper_kills_the_tree_when_its_parent_dies(agent, mechanism, tmp_path, monkeypatch):
     """``kill -9`` of the command running a sandbox: the keeper is told (SIGTERM, its parent's
     death signal) and kills the job and its grandchildren before it goes."""
     payload = agent("double fork")
@@ -285,8 +286,12 @@ def test_the_keeper_kills_the_tree_when_its_parent_dies(agent, mechanism, tmp_pa
     if mechanism == "subreaper":
         script = ("from roadmimic.core import containment\n"
                   "containment.Group.create = classmethod(lambda cls, *a: None)\n" + script)
+    tmp = tmp_path / "tmp"
+    tmp.mkdir()
+    env = {k: v for k, v in os.environ.items() if k != outputs.SCRATCH_ENV}
     proc = subprocess.Popen([sys.executable, "-c", script, json.dumps(payload)],
-                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                            env={**env, "TMPDIR": str(tmp)})
     deadline = time.monotonic() + 300
     while len(_marked(agent.mark)) < 5 and time.monotonic() < deadline:  # the two lingering
         time.sleep(0.2)
@@ -297,6 +302,18 @@ def test_the_keeper_kills_the_tree_when_its_parent_dies(agent, mechanism, tmp_pa
     while _marked(agent.mark) and time.monotonic() < deadline:
         time.sleep(0.1)
     assert _marked(agent.mark) == []
+    # what the killed command left, its cgroups and scratch, the next sandbox sweeps
+    bases = [b for b in (containment._v2_base(), containment._v1_pids_base()) if b is not None]
+    left = [p for b in bases for p in b.glob(f"roadmimic-job-{proc.pid}-*")]
+    assert bool(left) == (mechanism == "cgroup")
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp))
+    monkeypatch.setattr(containment.Group, "create", real_create)
+    group = containment.Group.create()
+    if group is not None:
+        group.close()
+    outputs.sweep_scratch()
+    assert not [p for p in left if p.exists()]
+    assert list(tmp.iterdir()) == []
 
 
 def test_the_job_sees_the_shared_network_cache_through_its_own(monkeypatch, tmp_path):
