@@ -332,3 +332,35 @@ def test_the_job_sees_the_shared_network_cache_through_its_own(monkeypatch, tmp_
     sandbox._overlay_network_cache(tmp_path / "work")
     assert network.cache_root() == tmp_path / "work" / "cache" / "sumo"
     assert (network.cache_root() / "abc").resolve() == tmp_path / "cache" / "sumo" / "abc"
+
+
+def test_a_run_jobs_policy_is_moved_into_place_only_if_it_is_plain_files(tmp_path):
+    """A run job saves its policy in its scratch (the one place it may write); ``run`` moves it
+    to the run's ``policy_dir``: never a link or a special file, never over what is not a
+    policy."""
+    made, target = tmp_path / "made", tmp_path / "out" / "policies" / "ring__x__s0"
+    (made / "sub").mkdir(parents=True)
+    (made / "config.json").write_text('{"method": "x", "observation_space": 1, '
+                                      '"action_space": 1}')
+    (made / "sub" / "w.safetensors").write_bytes(b"w")
+    os.symlink("/etc/passwd", made / "sub" / "link")
+    with pytest.raises(sandbox.AgentFailure, match="sub/link, which is neither a file nor"):
+        sandbox._place_policy(made, target)
+    assert not target.exists()
+    (made / "sub" / "link").unlink()
+    os.mkfifo(made / "fifo")
+    with pytest.raises(sandbox.AgentFailure, match="fifo, which is neither"):
+        sandbox._place_policy(made, target)
+    (made / "fifo").unlink()
+    target.mkdir(parents=True)
+    (target / "notes.txt").write_text("mine")
+    with pytest.raises(sandbox.AgentFailure, match="is not a policy directory"):
+        sandbox._place_policy(made, target)
+    assert (target / "notes.txt").read_text() == "mine"
+    (target / "notes.txt").unlink()
+    target.rmdir()
+    sandbox._place_policy(made, target)
+    assert (target / "sub" / "w.safetensors").read_bytes() == b"w" and not made.exists()
+    assert sorted(p.name for p in target.parent.iterdir()) == ["ring__x__s0"]  # no temporary
+    with pytest.raises(sandbox.AgentFailure, match="no policy directory was saved"):
+        sandbox._place_policy(made, target)
