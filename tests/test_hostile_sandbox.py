@@ -100,6 +100,12 @@ class Bad(BC):
 
     name = "bad"
 
+    def act(self, observations, deterministic=True):
+        self.calls = getattr(self, "calls", 0) + 1
+        if MODE == "lingers in its run" and self.calls == 61:  # past the conformance check
+            linger(True)
+        return super().act(observations, deterministic)
+
     def save(self, path):
         super().save(path)
         if MODE == "killed in save":  # midway through the check: its policy just saved
@@ -364,3 +370,45 @@ def test_a_run_jobs_policy_is_moved_into_place_only_if_it_is_plain_files(tmp_pat
     assert sorted(p.name for p in target.parent.iterdir()) == ["ring__x__s0"]  # no temporary
     with pytest.raises(sandbox.AgentFailure, match="no policy directory was saved"):
         sandbox._place_policy(made, target)
+
+
+SUBMISSION = """name: bad-agent
+authors: [Mallory]
+agent:
+  entry_point: bad_agent:Bad
+  settings: {epochs: 2, hidden: [16]}
+suite: smoke
+seeds: 1
+"""
+
+
+@pytest.fixture(scope="module")
+def board(tmp_path_factory):
+    """A smoke board holding the references (so a submission runs only its own run)."""
+    from roadmimic.bench.cli import main
+
+    root = tmp_path_factory.mktemp("sandbox_board")
+    assert main(["run", "--suite", "smoke", "--methods", "expert,random", "--seeds", "1",
+                 "--out", str(root / "out"), "--board", str(root / "board")]) == 0
+    return root / "board"
+
+
+def test_a_submission_whose_run_leaves_a_grandchild_is_refused_and_not_ranked(
+        agent, board, tmp_path, capsys):
+    """The attack on ``submit``: the agent passes the check, then its run double-forks a
+    grandchild that ignores SIGTERM."""
+    import shutil
+
+    from roadmimic.bench.cli import main
+
+    agent("lingers in its run")
+    (tmp_path / "sub.yaml").write_text(SUBMISSION)
+    live = tmp_path / "leaderboards" / "smoke"
+    shutil.copytree(board, live)
+    before = {p: p.read_bytes() for p in live.rglob("*") if p.is_file()}
+    code = main(["submit", "sub.yaml", "--out", str(tmp_path / "out")])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1, err
+    assert "run: left 1 process running after it answered (killed)" in err[0], err
+    assert _marked(agent.mark) == []
+    assert {p: p.read_bytes() for p in live.rglob("*") if p.is_file()} == before
