@@ -114,7 +114,8 @@ def run(job: str, payload: dict[str, Any], *, limits: Limits = DEFAULT_LIMITS) -
         work.mkdir()
         request.write_text(to_json({"payload": payload, "memory": limits.memory,
                                     "work": str(work), "cgroups": group.paths if group else [],
-                                    "cgroup": str(group.v2) if group else None}))
+                                    "cgroup": str(group.v2) if group else None,
+                                    "capped": bool(group and group.limited)}))
         cmd = [sys.executable, "-m", "roadmimic.bench.grid.sandbox", job, str(request), str(answer),
                str(os.getpid())]
         env = {**os.environ, _INSIDE: "1", outputs.SCRATCH_ENV: str(work), "TMPDIR": str(work),
@@ -322,7 +323,7 @@ def _job(job: str, data: dict[str, Any], answer: Path, scratch: Path, keeper: in
         outputs.die_with_parent(keeper)
         signal.signal(signal.SIGTERM, signal.SIG_DFL)
         contain.Group.join(data["cgroups"])
-        if not data["cgroups"]:  # the per-user cap, where there is no cgroup to hold one
+        if not data["capped"]:  # the per-user cap, where no cgroup holds one
             contain.cap_user_processes(MAX_TASKS)
         _overlay_network_cache(Path(data["work"]))
         resource.setrlimit(resource.RLIMIT_AS, (data["memory"], data["memory"]))
