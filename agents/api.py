@@ -37,6 +37,9 @@ from roadmimic.data.transitions import Transitions
 NEEDS = ("demonstrations", "env_access", "expert_queries")
 CONFIG_FILE = "config.json"
 WEIGHTS_FILE = "weights.safetensors"
+# the marker core.outputs knows a policy directory by
+outputs.register_kind("policy", CONFIG_FILE,
+                      {"method": None, "observation_space": None, "action_space": None})
 
 
 class NeedNotDeclared(PermissionError):

@@ -59,6 +59,8 @@ from roadmimic.envs.records import KINEMATIC_FIELDS
 SCHEMA_VERSION = 1
 DATA_FILE = "transitions.parquet"
 META_FILE = "metadata.json"
+# the marker core.outputs knows a dataset by, so --force replaces only a dataset
+outputs.register_kind("dataset", META_FILE, {"kind": "roadmimic.demonstrations"})
 PACKAGES = ("roadmimic", "highway-env", "libsumo", "eclipse-sumo", "pettingzoo", "gymnasium",
             "numpy", "pyarrow")
 _RECORD_TYPES = {"lane_index": pa.int32(), "leader_id": pa.string(), "collided": pa.bool_(),

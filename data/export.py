@@ -41,6 +41,8 @@ from roadmimic.data.transitions import Transitions
 
 FORMATS = ("minari", "imitation", "highd")
 MARKER = "roadmimic-export.json"
+# any format's marker (highD's too, data/tracks.py): --force replaces only an export
+outputs.register_kind("export", MARKER, {"kind": None})
 
 
 class Trajectory(NamedTuple):

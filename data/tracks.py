@@ -51,6 +51,7 @@ TRACK_COLUMNS = ("frame", "id", "x", "y", "width", "height", "xVelocity", "yVelo
                  "xAcceleration", "yAcceleration", "laneId")
 META_COLUMNS = ("id", "frameRate", "lowerLaneMarkings")
 MARKER = "roadmimic-export.json"
+outputs.register_kind("export", MARKER, {"kind": None})  # as data/export.py's
 ON_LANE_MARGIN = 1.0  # [m] highway-env's Road.neighbour_vehicles: on a lane within 1 m of it
 LATERAL_START = 0.1  # [m/s] lateral speed at which a lane change counts as begun
 MAX_RECORDINGS = 1000
