@@ -14,7 +14,9 @@ one board update of ``roadmimic run`` and ``roadmimic submit``.
 
 from __future__ import annotations
 
+import os
 import shutil
+import stat
 from pathlib import Path
 from typing import Any
 
@@ -32,6 +34,8 @@ from roadmimic.core import outputs
 from roadmimic.core.userinput import InputError, Problem, read_yaml, to_json
 
 BOARD_SCHEMA = 1
+# the marker core.outputs knows a board by: a build replaces only a board
+outputs.register_kind("board", "results.json", {"suite": None, "ranks": None, "methods": None})
 
 
 def load_runs(directories: list[Path]) -> list[dict[str, Any]]:
@@ -39,9 +43,11 @@ def load_runs(directories: list[Path]) -> list[dict[str, Any]]:
     earlier one with the same run id."""
     runs: dict[str, dict[str, Any]] = {}
     for directory in directories:
+        _not_linked(Path(directory), "runs")
         if not Path(directory).is_dir():
             raise LeaderboardError(Problem(f"{directory}: no such directory", "runs"))
         for path in sorted(Path(directory).glob("*.json")):
+            _not_linked(path, "runs")
             data = results.load_run(path)
             data["_file"] = str(path)
             runs[data["run_id"]] = data
@@ -49,6 +55,69 @@ def load_runs(directories: list[Path]) -> list[dict[str, Any]]:
         raise LeaderboardError(Problem(f"no RunResult files in "
                                        f"{', '.join(map(str, directories))}", "runs"))
     return list(runs.values())
+
+
+def _not_linked(path: Path, field: str) -> None:
+    """Refuse a symbolic link among a board's inputs: it would read, and copy into the board,
+    whatever file or tree it points to."""
+    if path.is_symlink():
+        raise LeaderboardError(Problem(f"{path}: is a symbolic link; refusing to follow it "
+                                       "(a board takes only the files themselves)", field))
+
+
+def _submission_files(directory: Path) -> list[Path]:
+    """The files of a board's ``submissions/``: regular files only, no link, no subdirectory
+    (``LeaderboardError`` naming the first other entry)."""
+    if not os.path.lexists(directory):
+        return []
+    _not_linked(directory, "submissions")
+    if not directory.is_dir():
+        raise LeaderboardError(Problem(f"{directory}: is not a directory", "submissions"))
+    files = []
+    for entry in sorted(directory.iterdir()):
+        _not_linked(entry, "submissions")
+        if not stat.S_ISREG(entry.lstat().st_mode):
+            raise LeaderboardError(Problem(f"{entry}: is not a regular file; a board's "
+                                           "submissions are files", "submissions"))
+        files.append(entry)
+    return files
+
+
+# What a run's spec records of its suite's definition, and the runs that must agree on it: all of
+# a board's, those of one scenario, of one budget tier, of one method.
+_DEFINITION = (
+    (("eval_episodes", "horizons", "demo_episodes", "demo_seed"), lambda s: ()),
+    (("splits", "eval_seeds", "transfers"), lambda s: ("scenario", s["scenario"])),
+    (("budget",), lambda s: ("tier", s.get("tier"))),
+    (("settings",), lambda s: ("method", s["method"])),
+)
+
+
+def _one_definition(runs: list[dict[str, Any]], suite: str) -> None:
+    """A board ranks the runs of one definition of its suite: runs whose specs record two
+    (another split list, other evaluation seeds, episodes, horizons, budget or method settings:
+    a suite file edited, or another file with the same name) are refused, naming the field."""
+    first: dict[tuple[str, object], tuple[dict[str, Any], object]] = {}
+    for r in sorted(runs, key=lambda r: r["_file"]):
+        spec = r["spec"]
+        for fields, group in _DEFINITION:
+            for field in fields:
+                value = spec.get(field)
+                if field == "splits":
+                    value = sorted(value)
+                key = (field, group(spec))
+                seen, recorded = first.setdefault(key, (r, value))
+                if recorded != value:
+                    raise LeaderboardError(Problem(
+                        f"{r['_file']} and {seen['_file']} were made by two definitions of "
+                        f"suite {suite} ({field}: {_short(value)} and {_short(recorded)}); a "
+                        "board holds one: re-run the older runs, or give the other suite file "
+                        "its own name", f"spec.{field}"))
+
+
+def _short(value: object) -> str:
+    text = repr(value)
+    return text if len(text) <= 80 else text[:77] + "..."
 
 
 def _one_version_per_scenario(runs: list[dict[str, Any]]) -> None:
@@ -108,7 +177,8 @@ def build(suite: str, run_dirs: list[Path], out: Path, *, reps: int = 2000,
     """Write the board for ``suite`` from the RunResults in ``run_dirs`` into ``out`` (which may
     replace only a board), with ``submission`` (name, file) added to its submissions; only the
     runs on ``scenarios`` if given (a suite run in parts: the scenarios that are complete)."""
-    outputs.check_output(Path(out), kind="board", force=True)
+    out = Path(out)
+    outputs.check_output(out, kind="board", force=True)
     runs = load_runs([Path(d) for d in run_dirs])
     left_out: list[str] = []
     if scenarios is not None:
@@ -123,17 +193,20 @@ def build(suite: str, run_dirs: list[Path], out: Path, *, reps: int = 2000,
                                        f"this board is {suite}", "runs"))
     _one_version_per_scenario(runs)
     _one_evaluation(runs)
+    _one_definition(runs, suite)
+    kept = _submission_files(out / "submissions")
     references = score_runs(runs)
     board, shown = by_tier(runs, reps)
     board["cost"] = cost(runs)
     board["left_out"] = left_out
-    out = Path(out)
     with outputs.replacing(out, directory=True) as tmp:
         (tmp / "runs").mkdir()
-        for r in runs:
-            shutil.copyfile(r["_file"], tmp / "runs" / Path(r["_file"]).name)
-        if (out / "submissions").is_dir():
-            shutil.copytree(out / "submissions", tmp / "submissions")
+        for r in runs:  # never through a link (one swapped in since load_runs looked)
+            outputs.copy_regular(Path(r["_file"]), tmp / "runs" / Path(r["_file"]).name)
+        if kept:
+            (tmp / "submissions").mkdir()
+        for file in kept:
+            outputs.copy_regular(file, tmp / "submissions" / file.name)
         if submission is not None:
             name, file = submission
             (tmp / "submissions").mkdir(exist_ok=True)
