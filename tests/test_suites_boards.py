@@ -183,7 +183,8 @@ def test_runs_and_demos_of_another_scenario_version_are_made_again(tmp_path, sho
     from roadmimic.data import datasets
 
     text = (Path(__file__).parent.parent / "bench" / "suites" / "smoke.yaml").read_text()
-    text = (text.replace("splits: [train, crowded]", "splits: [train]")
+    text = (text.replace("name: smoke", "name: mine")
+            .replace("splits: [train, crowded]", "splits: [train]")
             .replace("methods: [expert, random, constant_velocity, bc, dagger]",
                      "methods: [expert, random]").replace("seeds: 2", "seeds: 1"))
     text = "\n".join(line for line in text.splitlines() if ": {epochs" not in line)
@@ -205,8 +206,8 @@ def test_runs_and_demos_of_another_scenario_version_are_made_again(tmp_path, sho
     assert json.loads((out / "demos" / "ring" / "metadata.json").read_text()
                       )["scenario"]["hash"] == current
     expert.unlink()  # the board: the old version's expert beside the current random
-    assert main(["leaderboard", "build", "--suite", "smoke", "--runs", str(old_runs), "--runs",
-                 str(out / "runs"), "--out", str(tmp_path / "board")]) == 2
+    assert main(["leaderboard", "build", "--suite", str(suite), "--runs", str(old_runs),
+                 "--runs", str(out / "runs"), "--out", str(tmp_path / "board")]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "scenario.hash" in err[0] and "the scenario changed" in err[0], err
     assert not (tmp_path / "board").exists()
@@ -757,7 +758,8 @@ def test_a_transfer_split_drives_the_other_simulator_and_shows_on_the_board(tmp_
     from roadmimic.bench.runs.suites import transfer_scenario
 
     text = (Path(__file__).parent.parent / "bench" / "suites" / "smoke.yaml").read_text()
-    text = (text.replace("splits: [train, crowded]", "splits: [train], transfer: [highway]")
+    text = (text.replace("name: smoke", "name: transfer")
+            .replace("splits: [train, crowded]", "splits: [train], transfer: [highway]")
             .replace("methods: [expert, random, constant_velocity, bc, dagger]",
                      "methods: [expert, random, bc]").replace("seeds: 2", "seeds: 1")
             .replace("episodes: 2, seed: 0", "episodes: 1, seed: 0"))
@@ -826,7 +828,8 @@ def test_tiers_run_env_methods_per_tier_and_rank_within_each(tmp_path, capsys):
     """DAgger (it uses the env) runs at each tier, BC and the baselines once; the board ranks
     each tier with the untiered runs counted in it, and shows DAgger's sample efficiency."""
     text = (Path(__file__).parent.parent / "bench" / "suites" / "smoke.yaml").read_text()
-    text = (text.replace("splits: [train, crowded]", "splits: [train]")
+    text = (text.replace("name: smoke", "name: tiers")
+            .replace("splits: [train, crowded]", "splits: [train]")
             .replace("seeds: 2", "seeds: 1")
             + "tiers:\n  - {name: t300, env_steps: 300, expert_queries: 300}\n"
               "  - {name: t1k, env_steps: 1000, expert_queries: 1000}\n")
@@ -858,7 +861,7 @@ def test_tiers_run_env_methods_per_tier_and_rank_within_each(tmp_path, capsys):
         if set(rule) <= set("|-"):
             assert len(re.findall(r"(?<!\\)\|", head)) == rule.count("|"), head
     # resuming a tiered grid reruns nothing; --tiers picks tiers (the untiered always run)
-    # (--no-board: without it the board of suite "smoke" would go to ./leaderboards/smoke)
+    # (--no-board: without it the board of suite "tiers" would go to ./leaderboards/tiers)
     made = {p: p.stat().st_mtime_ns for p in (tmp_path / "out" / "runs").glob("*.json")}
     capsys.readouterr()
     assert main(["run", "--suite", str(suite), "--out", str(tmp_path / "out"),

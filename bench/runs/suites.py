@@ -177,6 +177,23 @@ def available() -> list[str]:
     return sorted(p.stem for p in SUITES_DIR.glob("*.yaml"))
 
 
+def _own_name(path: Path, data: Any, v: Validator) -> None:
+    """A suite file's name is its runs' and board's (``out/suites/NAME``, ``leaderboards/NAME``,
+    every RunResult's ``suite``): a file of one's own named like a built-in suite would mix its
+    runs with the built-in's, or replace them, so only the built-in file itself has that name."""
+    name = data.get("name") if isinstance(data, dict) else None
+    if not isinstance(name, str) or name not in available():
+        return
+    builtin = SUITES_DIR / f"{name}.yaml"
+    try:
+        same = path.resolve() == builtin.resolve()
+    except OSError:
+        same = False
+    if not same:
+        v.problem("name", f"{name!r} is the name of the built-in suite {builtin}; a suite "
+                          "file of your own needs a name of its own (its runs and board go by it)")
+
+
 def load_suite(name_or_path: str | Path) -> Suite:
     """Read and check a suite; raises ``SuiteError`` naming the file, line and field of every
     problem."""
@@ -189,6 +206,7 @@ def load_suite(name_or_path: str | Path) -> Suite:
     data, lines = read_yaml(path, error=SuiteError)
     v = Validator(str(path), lines)
     v.mapping(data, SUITE)
+    _own_name(path, data, v)
     v.raise_problems(SuiteError)
 
     scenarios = []
