@@ -184,7 +184,10 @@ def _write_error(target: Path, exc: OSError) -> OutputError:
 def read_marker(directory: Path, name: str) -> Any:
     """The JSON value of file ``name`` in ``directory``, or ``None`` when either is a symbolic
     link, not a regular file or directory, too large, or not strict JSON."""
-    dfd = _open_dir(Path(directory), follow=False) if not os.path.islink(directory) else None
+    try:
+        dfd = _open_dir(Path(directory), follow=False)
+    except OutputError:
+        return None
     if dfd is None:
         return None
     try:
@@ -210,12 +213,9 @@ def is_kind(path: Path, kind: str) -> bool:
     """Is ``path`` a directory of ``kind`` (its marker file, ``register_kind``)? Neither the
     directory nor its marker may be a symbolic link."""
     marker, wanted = _marker(kind)
-    with contextlib.suppress(OutputError):
-        data = read_marker(Path(path), marker)
-        return isinstance(data, dict) and all(
-            key in data and (value is None or data[key] == value)
-            for key, value in wanted.items())
-    return False
+    data = read_marker(Path(path), marker)
+    return isinstance(data, dict) and all(
+        key in data and (value is None or data[key] == value) for key, value in wanted.items())
 
 
 # What check_output approved for each target (by absolute path), which the swap of
@@ -580,10 +580,13 @@ def scratch_dir(prefix: str, *, short: bool = False) -> Path:
             while True:  # a fresh name: one process may hold several (two SUMO envs, say)
                 path = temporary_name(base / f"{prefix}-{next(_SCRATCH_NUMBERS)}")
                 try:
-                    os.mkdir(path.name, 0o700, dir_fd=fd)  # in the directory checked
-                    return path
+                    path.mkdir(0o700)
                 except FileExistsError:
                     continue
+                made = os.lstat(path.name, dir_fd=fd)
+                if (made.st_dev, made.st_ino) != _identity(path)[:2]:  # type: ignore[index]
+                    raise _linked(base)  # the base became a link after it was checked
+                return path
         except FileNotFoundError:  # released meanwhile
             continue
         finally:

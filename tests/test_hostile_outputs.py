@@ -247,13 +247,14 @@ def test_generate_force_refuses_a_dataset_whose_marker_is_a_link(ring_demos, tmp
 # --- locks, scratch and sweeps -------------------------------------------------------------------
 
 
-def test_a_planted_lock_link_is_refused_and_its_target_untouched(tmp_path, capsys):
+def test_a_planted_lock_link_is_refused_and_its_target_untouched(tmp_path, capsys, monkeypatch):
+    monkeypatch.chdir(tmp_path)  # where the board would go, were the grid not refused
     out, victim = tmp_path / "out", tmp_path / "victim.txt"
     out.mkdir()
     victim.write_text("years of work")
     (out / outputs.LOCK_FILE).symlink_to(victim)
-    _refused(["run", "--suite", "smoke", "--out", str(out)], capsys,
-             f"{out / outputs.LOCK_FILE}: is a symbolic link")
+    _refused(["run", "--suite", "smoke", "--methods", "expert,random", "--seeds", "1", "--out",
+              str(out)], capsys, f"{out / outputs.LOCK_FILE}: is a symbolic link")
     assert victim.read_text() == "years of work"
     assert sorted(p.name for p in out.iterdir()) == [outputs.LOCK_FILE]  # nothing else written
 
@@ -287,7 +288,9 @@ def test_a_linked_output_directory_is_not_locked_through(tmp_path):
 
 
 @pytest.mark.parametrize("sub", [".scratch", "runs", "demos"])
-def test_a_planted_link_in_a_grid_output_sweeps_nothing_outside(tmp_path, capsys, sub):
+def test_a_planted_link_in_a_grid_output_sweeps_nothing_outside(tmp_path, capsys, monkeypatch,
+                                                                sub):
+    monkeypatch.chdir(tmp_path)
     out, elsewhere = tmp_path / "out", tmp_path / "elsewhere"
     out.mkdir()
     elsewhere.mkdir()

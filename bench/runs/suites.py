@@ -206,7 +206,6 @@ def load_suite(name_or_path: str | Path) -> Suite:
     data, lines = read_yaml(path, error=SuiteError)
     v = Validator(str(path), lines)
     v.mapping(data, SUITE)
-    _own_name(path, data, v)
     v.raise_problems(SuiteError)
 
     scenarios = []
@@ -245,6 +244,7 @@ def load_suite(name_or_path: str | Path) -> Suite:
             v.problem(f"tiers[{i}].name", f"{tier.name!r} appears twice")
         elif i and tier.env_steps <= tiers[i - 1].env_steps:
             v.problem(f"tiers[{i}].env_steps", "tiers are listed from the smallest budget up")
+    _own_name(path, data, v)  # after the others: an edited copy hears of its other problems too
     v.raise_problems(SuiteError)
 
     ev = data["evaluation"]
