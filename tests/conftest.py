@@ -12,6 +12,9 @@ import torch
 
 from tests.helpers import short_copy
 
+# the session fails when the run changed the working tree or littered the temporary directory
+from tests.hygiene import pytest_sessionfinish, pytest_sessionstart  # noqa: F401
+
 os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
 os.environ.setdefault("MPLBACKEND", "Agg")
 # Small MLPs: one thread per worker is fastest, and two xdist workers must not fight over cores.
@@ -48,3 +51,4 @@ def pytest_collection_modifyitems(items):
         if info and any(defs and defs[-1].scope == "module"
                         for defs in info.name2fixturedefs.values()):
             item.add_marker(pytest.mark.xdist_group(item.nodeid.split("::")[0]))
+
