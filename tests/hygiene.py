@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import hashlib
 import os
+import re
 import subprocess
 import sys
 import tempfile
@@ -42,7 +43,7 @@ def _cache(part: str) -> bool:
 def tree_state(root: Path, temp: Path) -> dict[str, str]:
     """Everything ``git status --porcelain --ignored`` lists in ``root`` but the caches, each
     with a digest of its content (a file changed twice shows the same status line), and the
-    ``TEMP_PREFIXES`` entries of the temporary directory ``temp``."""
+    ``TEMP_PREFIXES`` entries of the temporary directory ``temp`` but live processes' work."""
     done = subprocess.run(["git", "status", "--porcelain", "--ignored=matching", "-z"],
                           cwd=root, capture_output=True, text=True, check=True)
     state = {}
@@ -57,9 +58,32 @@ def tree_state(root: Path, temp: Path) -> dict[str, str]:
             continue
         state[f"tree {name}"] = f"{status} {_digest(root / name)}"
     for entry in sorted(temp.iterdir()) if temp.is_dir() else []:
-        if entry.name.startswith(TEMP_PREFIXES):
-            state[f"temp {entry}"] = "present"
+        if not entry.name.startswith(TEMP_PREFIXES):
+            continue
+        if entry.name.startswith("roadmimic-") and entry.is_dir():
+            # the scratch base is shared by every process of the user: a live process's
+            # working folder (``.NAME.tmp-PID``) is another command's work in progress
+            inside = sorted(entry.iterdir())
+            for child in inside:
+                if not _live_owner(child.name):
+                    state[f"temp {child}"] = "present"
+            if inside:
+                continue
+        state[f"temp {entry}"] = "present"
     return state
+
+
+def _live_owner(name: str) -> bool:
+    found = re.search(r"\.tmp-(\d+)$", name)
+    if not found:
+        return False
+    try:
+        os.kill(int(found.group(1)), 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # another user's, alive
+        return True
+    return True
 
 
 def tree_changes(before: dict[str, str], after: dict[str, str]) -> list[str]:

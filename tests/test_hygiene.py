@@ -24,6 +24,12 @@ def _repo(path: Path) -> Path:
     return path
 
 
+def _dead_pid() -> int:
+    done = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"],
+                          capture_output=True, text=True, check=True)
+    return int(done.stdout)
+
+
 def test_the_comparison_names_what_a_session_added_changed_or_removed(tmp_path):
     repo, temp = _repo(tmp_path / "repo"), tmp_path / "temp"
     temp.mkdir()
@@ -45,8 +51,12 @@ def test_the_comparison_names_what_a_session_added_changed_or_removed(tmp_path):
     (repo / "litter.json").write_text("{}")
     (temp / "SB3-2026-01-01").mkdir()
     (temp / "roadmimic-0").rmdir()  # another user's going is not the run's doing
+    (temp / "roadmimic-1" / f".sumo-0.tmp-{os.getpid()}").mkdir(parents=True)  # a live one's
+    dead = temp / "roadmimic-1" / f".verify-0.tmp-{_dead_pid()}"
+    dead.mkdir()  # left by a dead one
     assert tree_changes(before, tree_state(repo, temp)) == [
         f"{temp / 'SB3-2026-01-01'}: new in the temporary directory",
+        f"{dead}: new in the temporary directory",
         "kept.txt: now ' M' in git status", "litter.json: now '??' in git status",
         "notes.txt: its content changed", "out/: now '!!' in git status"]
     (repo / "notes.txt").unlink()  # an untracked file the run deleted
