@@ -59,18 +59,23 @@ def test_every_method_passes_the_conformance_check(method):
     assert report["steps_checked"] > 5
 
 
-@pytest.mark.parametrize("method", ["expert", "constant_velocity", "bc"])
-def test_conformance_on_the_sumo_ring(method, short_scenario):
-    path = short_scenario("ring", horizon=8)
+@pytest.fixture(scope="module")
+def ring_demos(tmp_path_factory, scenario_copy):
+    """A short ring and its demonstrations, made once for the module."""
     from roadmimic.data import datasets
+
+    path = scenario_copy(tmp_path_factory.mktemp("ring"), "ring", 8)
+    datasets.generate(path, split="train", episodes=2, seed=0, out=path.parent / "demos")
+    return path, datasets.load(path.parent / "demos")
+
+
+@pytest.mark.parametrize("method", ["expert", "constant_velocity", "bc"])
+def test_conformance_on_the_sumo_ring(method, ring_demos):
+    path, demos = ring_demos
 
     def task():
         return scenario_task(path, demonstrations=demos, seed=0)
 
-    demos_dir = path.parent / "demos"
-    if not demos_dir.exists():
-        datasets.generate(path, split="train", episodes=2, seed=0, out=demos_dir)
-    demos = datasets.load(demos_dir)
     report = check_agent(lambda: make_agent(method, seed=1, **TINY.get(method, {})), task)
     assert 5 < report["steps_checked"] <= 16  # 8 s at 0.5 s per policy step
 
