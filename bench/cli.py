@@ -568,7 +568,7 @@ PEER_METHODS = ("bc", "dagger", "gail")
 
 
 def cmd_perf_peer(args: argparse.Namespace) -> Output:
-    from roadmimic.bench.harness.perf import measure_peer
+    from roadmimic.bench.harness.perf import PEER_SCRIPT, measure_peer
 
     methods = tuple(m.strip() for m in args.methods.split(","))
     bad = [m for m in methods if m not in PEER_METHODS]
@@ -578,7 +578,11 @@ def cmd_perf_peer(args: argparse.Namespace) -> Output:
     if not Path(args.python).is_file():
         raise UsageError(Problem("no such interpreter (scripts/peer-imitation makes one)",
                                  where=f"--python {args.python}"))
-    results = measure_peer(args.python, seed=args.seed, methods=methods,
+    script = Path(args.script) if args.script else PEER_SCRIPT
+    if not script.is_file():
+        raise UsageError(Problem("no such file (the peer script is the repository's "
+                                 "scripts/tools/peer_imitation.py)", where=f"--script {script}"))
+    results = measure_peer(args.python, seed=args.seed, methods=methods, script=script,
                            dagger_steps=args.dagger_steps, gail_max_steps=args.gail_max_steps)
     text = []
     for method in methods:
@@ -1054,6 +1058,9 @@ def _add_perf(top: Any) -> None:
     p = sub.add_parser("peer", help="ours against the imitation library on CartPole, same run")
     p.add_argument("--python", default=".venv-imitation/bin/python",
                    help="an interpreter with imitation 1.0.1 (scripts/peer-imitation)")
+    p.add_argument("--script", default=None,
+                   help="the peer's script (default: the repository's "
+                        "scripts/tools/peer_imitation.py)")
     p.add_argument("--methods", default=",".join(PEER_METHODS), metavar="A,B")
     p.add_argument("--dagger-steps", type=_whole("--dagger-steps", 1, 10**7), default=8_000)
     p.add_argument("--gail-max-steps", type=_whole("--gail-max-steps", 1, 10**8),

@@ -13,6 +13,7 @@ import dataclasses
 import json
 import struct
 import time
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -351,7 +352,9 @@ def measure_train(method: str, name: str, *, workers: list[int] = (1,), envs_per
 
 # --- against a peer library -------------------------------------------------------------------
 
-PEER_SCRIPT = "peer_imitation.py"  # beside this file; run by the peer environment's Python
+# The peer environment's script: a tool of the repository (it imports nothing of roadmimic), not
+# part of the product; ``measure_peer(script=...)`` / ``perf peer --script`` run another copy.
+PEER_SCRIPT = Path(__file__).resolve().parents[2] / "scripts" / "tools" / "peer_imitation.py"
 # Ours as the peer runs its own: DAgger with imitation's BC defaults (FeedForward32Policy's two
 # hidden layers of 32, batch_size 32, DAggerTrainer.DEFAULT_N_EPOCHS = 4 per round; our defaults
 # are a 256x256 net and 30 epochs a round, sized for traffic); GAIL sampling 8 CartPoles a worker.
@@ -367,16 +370,17 @@ class _Reached(Exception):
 
 def measure_peer(python: str, *, seed: int = 0, demo_episodes: int = 10,
                  dagger_steps: int = 8_000, gail_max_steps: int = 400_000,
-                 methods: tuple[str, ...] = ("bc", "dagger", "gail")) -> dict[str, Any]:
+                 methods: tuple[str, ...] = ("bc", "dagger", "gail"),
+                 script: Path = PEER_SCRIPT) -> dict[str, Any]:
     """Ours against the ``imitation`` library on CartPole-v1 with the same scripted expert, one
     method at a time, ours then theirs (same machine, same run). BC: training seconds and
     return on ``demo_episodes`` expert episodes; DAgger: seconds and return at ``dagger_steps``
     env steps; GAIL: training seconds until the deterministic policy's mean return over 10
     episodes is 500 (checked after every round, evaluation time excluded). ``python`` is an
-    interpreter with imitation 1.0.1 installed (``scripts/peer-imitation`` makes one)."""
+    interpreter with imitation 1.0.1 installed (``scripts/peer-imitation`` makes one);
+    ``script`` the peer's side (``PEER_SCRIPT``, in the repository)."""
     import subprocess
     import sys
-    from pathlib import Path
 
     import gymnasium as gym
 
@@ -422,7 +426,6 @@ def measure_peer(python: str, *, seed: int = 0, demo_episodes: int = 10,
                 "return": mean_return(agent)}
 
     def theirs(method: str) -> dict[str, Any]:
-        script = Path(__file__).with_name(PEER_SCRIPT)
         done = subprocess.run(
             [python, str(script), "--methods", method, "--seed", str(seed),
              "--demo-episodes", str(demo_episodes), "--dagger-steps", str(dagger_steps),
