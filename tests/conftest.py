@@ -5,6 +5,7 @@ from __future__ import annotations
 # first: the tests run on the pinned numeric platform, as runs do (core/numerics.py)
 from roadmimic.core import numerics  # noqa: F401  # isort: skip
 
+import fcntl
 import os
 
 import pytest
@@ -31,6 +32,26 @@ def _own_network_cache(tmp_path_factory):
         yield
 
 
+@pytest.fixture(scope="session")
+def smoke(tmp_path_factory):
+    """One uninterrupted smoke grid (2 local workers) in ``out/`` and its board in ``board/``,
+    made once per test run: the first xdist worker to need it builds it under a lock in the
+    workers' shared base folder, the others wait and read it. Tests copy what they change."""
+    from roadmimic.bench.cli import main
+
+    base = tmp_path_factory.getbasetemp()
+    if os.environ.get("PYTEST_XDIST_WORKER"):
+        base = base.parent  # shared by this run's workers (each has its own below it)
+    root, done = base / "smoke-grid", base / "smoke-grid.done"
+    with open(base / "smoke-grid.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        if not done.exists():
+            assert main(["run", "--suite", "smoke", "--workers", "2", "--out",
+                         str(root / "out"), "--board", str(root / "board")]) == 0
+            done.touch()
+    return root
+
+
 @pytest.fixture
 def short_scenario(tmp_path):
     return lambda name, horizon=10: short_copy(tmp_path, name, horizon)
@@ -51,4 +72,8 @@ def pytest_collection_modifyitems(items):
         if info and any(defs and defs[-1].scope == "module"
                         for defs in info.name2fixturedefs.values()):
             item.add_marker(pytest.mark.xdist_group(item.nodeid.split("::")[0]))
+    # xdist hands out the groups largest first, then single tests in this order, a few at a
+    # time to whichever worker is free: the long ones first, so the run ends on short ones
+    # with both workers busy (the wall time is the busier worker's)
+    items.sort(key=lambda item: item.get_closest_marker("slow") is None)
 

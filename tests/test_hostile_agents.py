@@ -29,6 +29,7 @@ import numpy as np
 from roadmimic.agents.bc import BC
 
 MODE = {mode!r}
+HUNG = {hung!r}  # written when it starts to hang: the limit cut a hang, not a slow start
 if MODE == "exit at import":
     sys.exit(0)
 if MODE == "memory at import":
@@ -45,6 +46,7 @@ class Bad(BC):
         actions = super().act(observations, deterministic)
         late = self.calls > 60  # past the conformance check's episodes (at most 50 steps)
         if MODE == "hangs" or (MODE == "hangs late" and late):
+            open(HUNG, "w").write(MODE)
             time.sleep(3600)
         if MODE == "raises late" and late:
             raise RuntimeError("boom")
@@ -66,7 +68,9 @@ suite: smoke
 seeds: 1
 """
 
-# (mode, extra options, the one line's needle)
+# (mode, extra options, the one line's needle); the test waits out each hang's limit, so it is
+# what the job needs to reach the hang on a loaded machine (tried at a load of 17 on 2 cores:
+# 15 s did not reach act() at all), with a margin; a hang late must pass conformance within it
 AGENT_CASES = [
     ("exit at import", [], "the agent called sys.exit(0)"),
     ("memory at import", ["--memory-limit", "3"], "exceeded the memory limit of 3 GiB"),
@@ -75,17 +79,14 @@ AGENT_CASES = [
     ("raises late", [], "RuntimeError: boom"),
     ("NaN late", [], "action array([nan,  1.]) for agent_0 is not in MultiDiscrete"),
     ("out of space late", [], "action array([99,  1]) for agent_0 is not in MultiDiscrete"),
-    ("hangs late", ["--time-limit", "60"], "run: exceeded the wall-clock limit of 60 s"),
+    ("hangs late", ["--time-limit", "30"], "run: exceeded the wall-clock limit of 30 s"),
 ]
 
 
-@pytest.fixture(scope="module")
-def board(tmp_path_factory):
-    """A smoke board holding the references (so a submission runs only its own run)."""
-    root = tmp_path_factory.mktemp("hostile_board")
-    assert main(["run", "--suite", "smoke", "--methods", "expert,random", "--seeds", "1",
-                 "--out", str(root / "out"), "--board", str(root / "board")]) == 0
-    return root / "board"
+@pytest.fixture
+def board(smoke):
+    """The smoke board: it holds the references, so a submission runs only its own run."""
+    return smoke / "board"
 
 
 def _files(directory: Path) -> dict[str, bytes]:
@@ -93,11 +94,13 @@ def _files(directory: Path) -> dict[str, bytes]:
             if p.is_file()}
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("mode, options, needle", AGENT_CASES, ids=[c[0] for c in AGENT_CASES])
 def test_a_hostile_submitted_agent_fails_with_one_line_and_the_board_is_unchanged(
         board, tmp_path, capsys, monkeypatch, mode, options, needle):
     monkeypatch.chdir(tmp_path)
-    (tmp_path / "bad_agent.py").write_text(AGENT.format(mode=mode))
+    hung = tmp_path / "hung"
+    (tmp_path / "bad_agent.py").write_text(AGENT.format(mode=mode, hung=str(hung)))
     (tmp_path / "sub.yaml").write_text(SUBMISSION.format())
     live = tmp_path / "leaderboards" / "smoke"
     shutil.copytree(board, live)
@@ -110,6 +113,7 @@ def test_a_hostile_submitted_agent_fails_with_one_line_and_the_board_is_unchange
     assert _files(live) == before  # whole or not at all: not even the submission file
     assert [p.name for p in (tmp_path / "leaderboards").iterdir()] == ["smoke"]  # no temporary
     assert "bad_agent" not in sys.modules  # the agent ran only in the sandbox
+    assert (hung.read_text() if hung.exists() else None) == (mode if "hangs" in mode else None)
     if (tmp_path / "out").exists():  # nothing of it reached the runs either
         assert not list((tmp_path / "out" / "runs").glob("*bad-agent*"))
         assert not [p for p in (tmp_path / "out").rglob("*.tmp-*")]
@@ -167,6 +171,7 @@ def _dead_pid() -> int:
     return int(proc.stdout)
 
 
+@pytest.mark.slow
 def test_the_start_up_sweep_removes_only_temporaries_whose_owner_is_gone(tmp_path):
     out = tmp_path / "out"
     sleeper = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(600)"])

@@ -357,12 +357,17 @@ def test_dataset_files_that_are_not_regular_files(dataset, tmp_path, capsys):
 # --- RunResults ----------------------------------------------------------------------------------
 
 
-@pytest.fixture(scope="module")
-def runs(tmp_path_factory):
-    """The references of the smoke suite, one seed each, and their board."""
-    root = tmp_path_factory.mktemp("hostile_runs")
-    assert main(["run", "--suite", "smoke", "--methods", "expert,random", "--seeds", "1",
-                 "--out", str(root / "out"), "--board", str(root / "board")]) == 0
+@pytest.fixture
+def runs(smoke, tmp_path):
+    """The references of the smoke grid, seed 0 (so that ``verify --sample 2`` reads both
+    files), in ``out/runs``, and the grid's board in ``board``."""
+    import shutil
+
+    root = tmp_path / "references"
+    (root / "out" / "runs").mkdir(parents=True)
+    for run in ("ring__expert__s0", "ring__random__s0"):
+        shutil.copy(smoke / "out" / "runs" / f"{run}.json", root / "out" / "runs")
+    shutil.copytree(smoke / "board", root / "board")
     return root
 
 

@@ -58,6 +58,7 @@ def test_perf_sample_reports_each_worker_count(short_scenario, capsys):
                for r in rows)
 
 
+@pytest.mark.slow
 def test_perf_train_reports_sampling_against_training(short_scenario, capsys):
     """One run per worker count: the env driven by the untrained policy, then training, with
     where the training time went; DAgger (one process) alike."""
@@ -97,6 +98,7 @@ def _weights(agent) -> list:
     return [v.numpy().copy() for v in agent.net.state_dict().values()]
 
 
+@pytest.mark.slow
 def test_dagger_rolls_out_in_two_workers_deterministically_within_budget():
     """DAgger's episodes spread over two processes: it still solves CartPole, counts a query per
     labelled state within the budget, and the same seed trains the same weights."""

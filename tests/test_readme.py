@@ -142,11 +142,13 @@ def test_readme_commands_parse_and_scripts_exist():
     assert seen >= 20
 
 
-@pytest.fixture(scope="module")
-def user_dir(tmp_path_factory):
+@pytest.fixture
+def user_dir(tmp_path):
     """A user's directory with decoy packages and the data the README's snippets load, made by
-    the README's own command."""
-    tmp = tmp_path_factory.mktemp("user")
+    the README's own command. One per test: the two tests that use it take a minute each, so
+    they run on two xdist workers at once (a module's fixture would tie them to one)."""
+    tmp = tmp_path / "user"
+    tmp.mkdir()
     for name in ("envs", "agents", "bench"):
         (tmp / name).mkdir()
         (tmp / name / "__init__.py").write_text(DECOY.format(name=name))

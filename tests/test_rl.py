@@ -78,6 +78,7 @@ def test_a_dead_worker_is_an_error_not_a_hang(short_scenario, tmp_path, monkeypa
     assert not list(scratch.iterdir())
 
 
+@pytest.mark.slow
 def test_workers_die_with_the_learner(tmp_path):
     """kill -9 of the learner: its sampler workers see their pipe close and exit."""
     pids = tmp_path / "pids"
@@ -121,6 +122,7 @@ def _two_rollouts(make, seeds: list[int], workers: int, policy, act_space):
         return collector.collect(policy, 600), collector.collect(policy, 600)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("workers", [1, 2])
 def test_rollouts_follow_each_vehicle(short_scenario, workers):
     """On the on-ramp vehicles arrive and leave: every row is a live vehicle's, a row's
@@ -284,6 +286,7 @@ def test_a_crash_enters_the_absorbing_state_until_the_horizon():
     assert agent.terminal_value(roll)[3] == pytest.approx(2.0 * (1 + g + g**2))
 
 
+@pytest.mark.slow
 def test_overlapped_training_is_deterministic_within_budget_and_weighs_stale_rows(
         short_scenario, tmp_path):
     """With 2 workers the worker samples the next rollout while the learner updates: the rows

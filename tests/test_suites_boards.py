@@ -26,6 +26,7 @@ from roadmimic.core import seeding
 CHROMIUM = "/usr/bin/chromium"
 SMOKE = load_suite("smoke")
 SMOKE_RUNS = len(runner.plan(SMOKE, Path("out")))  # scenarios x methods x seeds
+# the smoke grid itself: the session fixture ``smoke`` (tests/conftest.py)
 
 
 def _results(runs: Path) -> dict[str, dict]:
@@ -35,16 +36,6 @@ def _results(runs: Path) -> dict[str, dict]:
         data = json.loads(f.read_text())
         out[f.name] = {split: s["metrics"] for split, s in data["splits"].items()}
     return out
-
-
-@pytest.fixture(scope="module")
-def smoke(tmp_path_factory):
-    """One uninterrupted smoke grid and its board (2 local workers)."""
-    root = tmp_path_factory.mktemp("smoke")
-    code = main(["run", "--suite", "smoke", "--workers", "2", "--out", str(root / "out"),
-                 "--board", str(root / "board")])
-    assert code == 0
-    return root
 
 
 def test_grid_writes_one_result_per_run_with_provenance(smoke):
@@ -81,7 +72,7 @@ def test_expert_scored_against_itself_is_at_the_ceiling(smoke):
 def test_rerun_skips_finished_runs(smoke, capsys):
     before = {f.name: f.stat().st_mtime_ns for f in (smoke / "out" / "runs").glob("*.json")}
     assert main(["run", "--suite", "smoke", "--out", str(smoke / "out"), "--no-board"]) == 0
-    assert "0 runs done, 10 skipped" in capsys.readouterr().out
+    assert f"0 runs done, {SMOKE_RUNS} skipped" in capsys.readouterr().out
     after = {f.name: f.stat().st_mtime_ns for f in (smoke / "out" / "runs").glob("*.json")}
     assert after == before
 
@@ -92,10 +83,11 @@ def test_runs_moved_from_another_output_directory_are_finished(smoke, tmp_path, 
     shutil.copytree(smoke / "out" / "runs", tmp_path / "out" / "runs")
     before = {f.name: f.read_bytes() for f in (tmp_path / "out" / "runs").glob("*.json")}
     assert main(["run", "--suite", "smoke", "--out", str(tmp_path / "out"), "--no-board"]) == 0
-    assert "0 runs done, 10 skipped" in capsys.readouterr().out
+    assert f"0 runs done, {SMOKE_RUNS} skipped" in capsys.readouterr().out
     assert {f.name: f.read_bytes() for f in (tmp_path / "out" / "runs").glob("*.json")} == before
 
 
+@pytest.mark.slow
 def test_a_grid_given_minutes_starts_only_the_runs_expected_to_end_in_them(smoke, tmp_path,
                                                                           capsys):
     """`run --within` for a grid run in parts: a run whose kind (scenario, method, tier) took
@@ -175,6 +167,7 @@ def test_a_slower_machine_than_the_records_is_expected_to_take_longer_by_its_own
     assert left == [tasks[0]]
 
 
+@pytest.mark.slow
 def test_runs_and_demos_of_another_scenario_version_are_made_again(tmp_path, short_scenario,
                                                                     capsys):
     """A resumed grid re-runs what an older version of a scenario made (another content hash),
@@ -257,6 +250,7 @@ def test_a_run_an_older_evaluation_measured_otherwise_is_not_finished(smoke, tmp
         assert not runner.finished(tmp_path / path.name, spec, envs.load_scenario("ring"))
 
 
+@pytest.mark.slow
 def test_a_run_an_older_evaluation_measured_is_measured_again_from_its_kept_policy(
         smoke, tmp_path, capsys):
     """A new evaluation version need not train again what the same training would make again:
@@ -376,6 +370,7 @@ def _alive(pid: int) -> bool:
     return state != "Z"
 
 
+@pytest.mark.slow
 def test_kill_9_then_resume_loses_and_duplicates_nothing(smoke, tmp_path):
     out, pids = tmp_path / "out", tmp_path / "pids"
     proc = subprocess.run([sys.executable, "-c", KILLED_GRID, str(out), str(pids),
@@ -559,16 +554,22 @@ seeds: 1
 """
 
 
+@pytest.mark.slow
 def test_validity_probes_reproduce_a_runs_own_figures(smoke):
     """scripts/validity-probes re-runs a run's train-split evaluation: its figures are the run's
-    (the board's write-up of why an ordering fails rests on them), and a bad run id is one line."""
-    script = Path(__file__).resolve().parents[1] / "scripts" / "validity-probes"
+    (the board's write-up of why an ordering fails rests on them), and a bad run id is one line.
+    Its Python runs here as the script runs it, without the script's environment set-up (which
+    may install into .venv)."""
+    scripts = Path(__file__).resolve().parents[1] / "scripts"
+    assert (scripts / "validity-probes").read_text().rstrip().endswith(
+        'exec python scripts/tools/validity_probes.py "$@"')
     runs = smoke / "out" / "runs"
     stored = {r: json.loads((runs / f"{r}.json").read_text())["splits"]["train"]["metrics"]
               for r in ("ring__bc__s0", "ring__dagger__s1")}
 
     def probe(*args: str) -> subprocess.CompletedProcess:
-        return subprocess.run([str(script), *args], capture_output=True, text=True, timeout=300)
+        return subprocess.run([sys.executable, "scripts/tools/validity_probes.py", *args],
+                              cwd=scripts.parent, capture_output=True, text=True, timeout=300)
 
     done = probe("growth", str(runs), *stored)
     assert done.returncode == 0, done.stderr
@@ -598,6 +599,7 @@ def test_validity_probes_reproduce_a_runs_own_figures(smoke):
         assert "Traceback" not in done.stderr
 
 
+@pytest.mark.slow
 def test_submission_runs_and_joins_the_board(smoke, tmp_path, monkeypatch, capsys):
     board_root = tmp_path / "leaderboards"
     shutil.copytree(smoke / "board", board_root / "smoke")
@@ -615,6 +617,7 @@ def test_submission_runs_and_joins_the_board(smoke, tmp_path, monkeypatch, capsy
     assert "<td>Test Author</td>" in (board_root / "smoke" / "index.html").read_text()
 
 
+@pytest.mark.slow
 def test_a_first_submission_gets_a_learner_to_compare_against(tmp_path, monkeypatch, capsys):
     """Issue 15: on a board that did not exist, a submission was ranked against the expert and
     random alone."""
@@ -637,6 +640,7 @@ class TinyClone(BC):
 '''
 
 
+@pytest.mark.slow
 def test_entry_point_submission_passes_conformance(tmp_path, monkeypatch):
     from roadmimic.bench.grid import submissions
 
@@ -749,6 +753,7 @@ def test_a_policy_keeps_its_sensors_on_the_transfer_target():
     assert not transfer_scenario(ring, "onramp").config()["observation"]["lane_neighbours"]
 
 
+@pytest.mark.slow
 def test_a_transfer_split_drives_the_other_simulator_and_shows_on_the_board(tmp_path, capsys):
     """Trained on the SUMO ring, driven on highway-env's highway: the transfer split's metrics
     are the highway's (the expert there is the highway expert, so it scores 1). A run whose
@@ -822,6 +827,7 @@ def test_sample_efficiency_says_which_methods_did_not_spend_the_smaller_budget()
     assert "gail 50,000" in note and "DAgger" not in note
 
 
+@pytest.mark.slow
 def test_tiers_run_env_methods_per_tier_and_rank_within_each(tmp_path, capsys):
     """DAgger (it uses the env) runs at each tier, BC and the baselines once; the board ranks
     each tier with the untiered runs counted in it, and shows DAgger's sample efficiency."""
@@ -903,6 +909,7 @@ def test_board_needs_reference_runs(smoke, tmp_path):
         leaderboard.build("smoke", [runs], tmp_path / "board")
 
 
+@pytest.mark.slow
 def test_perf_grid_reports_wall_time_per_worker_count(capsys):
     assert main(["perf", "grid", "--suite", "smoke", "--methods", "expert,random", "--seeds",
                  "1", "--workers", "1,2", "--json"]) == 0
@@ -913,6 +920,7 @@ def test_perf_grid_reports_wall_time_per_worker_count(capsys):
     assert rows[1]["speedup"] == pytest.approx(rows[0]["seconds"] / rows[1]["seconds"])
 
 
+@pytest.mark.slow
 def test_board_files_are_the_same_whatever_the_hash_seed(smoke, tmp_path):
     built = []
     for hash_seed in ("1", "2"):
