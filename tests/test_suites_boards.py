@@ -871,10 +871,16 @@ def test_tiers_run_env_methods_per_tier_and_rank_within_each(tmp_path, capsys):
                  "--no-board"]) == 0
     assert f"0 runs done, {len(made)} skipped" in capsys.readouterr().out
     assert {p: p.stat().st_mtime_ns for p in made} == made
-    assert main(["run", "--suite", str(suite), "--tiers", "t300", "--out", str(tmp_path / "o2"),
+    # (in a directory holding the untiered runs already: they are planned, found finished)
+    o2 = tmp_path / "o2"
+    shutil.copytree(tmp_path / "out" / "demos", o2 / "demos")
+    shutil.copytree(tmp_path / "out" / "runs", o2 / "runs",
+                    ignore=shutil.ignore_patterns("*__dagger__*"))
+    assert main(["run", "--suite", str(suite), "--tiers", "t300", "--out", str(o2),
                  "--no-board"]) == 0
-    assert not list((tmp_path / "o2" / "runs").glob("*__t1k__*"))
-    assert len(list((tmp_path / "o2" / "runs").glob("*.json"))) == 5
+    assert ": 5 runs, 4 already finished, 1 to run" in capsys.readouterr().out
+    assert not list((o2 / "runs").glob("*__t1k__*"))
+    assert len(list((o2 / "runs").glob("*.json"))) == 5
 
 
 def test_cli_refuses_bad_arguments(tmp_path, capsys):
