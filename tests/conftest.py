@@ -10,12 +10,16 @@ import os
 
 import pytest
 import torch
+from hypothesis import configuration
 
 from tests.helpers import short_copy
 
 # the session fails when the run changed the working tree or littered the temporary directory
 from tests.hygiene import pytest_sessionfinish, pytest_sessionstart  # noqa: F401
 
+# hypothesis keeps its examples and unicode tables in ./.hypothesis: in the ignored .cache/ instead
+configuration.set_hypothesis_home_dir(
+    os.path.join(os.path.dirname(os.path.dirname(__file__)), ".cache", "hypothesis"))
 os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
 os.environ.setdefault("MPLBACKEND", "Agg")
 # Small MLPs: one thread per worker is fastest, and two xdist workers must not fight over cores.
