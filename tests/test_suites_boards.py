@@ -97,7 +97,9 @@ def test_a_grid_given_minutes_starts_only_the_runs_expected_to_end_in_them(smoke
     for sub in ("runs", "demos"):
         shutil.copytree(smoke / "out" / sub, out / sub)
     slow = json.loads((out / "runs" / "ring__bc__s0.json").read_text())
-    slow["resources"]["train_seconds"] = 3600.0  # as if BC had trained for an hour on ring
+    # as if BC had trained for days on ring: past 30 minutes at any pace this machine shows
+    # against the records (made by the session's smoke grid, maybe under another load)
+    slow["resources"]["train_seconds"] = 10.0**6
     (out / "runs" / "ring__bc__s0.json").write_text(json.dumps(slow))
     for run in ("ring__bc__s1", "ring__dagger__s1"):
         (out / "runs" / f"{run}.json").unlink()
