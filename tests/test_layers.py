@@ -97,8 +97,7 @@ import importlib, pkgutil, sys
 layer, order = sys.argv[1], sys.argv[2:]
 pkg = importlib.import_module(layer)
 for info in pkgutil.walk_packages(pkg.__path__, layer + "."):
-    if not info.name.endswith("peer_imitation"):  # run by the peer library's own Python
-        importlib.import_module(info.name)
+    importlib.import_module(info.name)
 
 def layer_of(module):
     owners = [x for x in order if module == x or module.startswith(x + ".")]
