@@ -29,7 +29,6 @@ import numpy as np
 from roadmimic.agents.bc import BC
 
 MODE = {mode!r}
-HUNG = {hung!r}  # written when it starts to hang: the limit cut a hang, not a slow start
 if MODE == "exit at import":
     sys.exit(0)
 if MODE == "memory at import":
@@ -46,7 +45,7 @@ class Bad(BC):
         actions = super().act(observations, deterministic)
         late = self.calls > 60  # past the conformance check's episodes (at most 50 steps)
         if MODE == "hangs" or (MODE == "hangs late" and late):
-            open(HUNG, "w").write(MODE)
+            print(f"hanging: {{MODE}}", flush=True)  # the sandbox can be written nowhere else
             time.sleep(3600)
         if MODE == "raises late" and late:
             raise RuntimeError("boom")
@@ -99,8 +98,7 @@ def _files(directory: Path) -> dict[str, bytes]:
 def test_a_hostile_submitted_agent_fails_with_one_line_and_the_board_is_unchanged(
         board, tmp_path, capsys, monkeypatch, mode, options, needle):
     monkeypatch.chdir(tmp_path)
-    hung = tmp_path / "hung"
-    (tmp_path / "bad_agent.py").write_text(AGENT.format(mode=mode, hung=str(hung)))
+    (tmp_path / "bad_agent.py").write_text(AGENT.format(mode=mode))
     (tmp_path / "sub.yaml").write_text(SUBMISSION.format())
     live = tmp_path / "leaderboards" / "smoke"
     shutil.copytree(board, live)
@@ -113,7 +111,8 @@ def test_a_hostile_submitted_agent_fails_with_one_line_and_the_board_is_unchange
     assert _files(live) == before  # whole or not at all: not even the submission file
     assert [p.name for p in (tmp_path / "leaderboards").iterdir()] == ["smoke"]  # no temporary
     assert "bad_agent" not in sys.modules  # the agent ran only in the sandbox
-    assert (hung.read_text() if hung.exists() else None) == (mode if "hangs" in mode else None)
+    # a hang case hung where it was meant to (its last output), no other case hung
+    assert (f"(last output: hanging: {mode})" in err) == ("hangs" in mode) == ("hanging" in err)
     if (tmp_path / "out").exists():  # nothing of it reached the runs either
         assert not list((tmp_path / "out" / "runs").glob("*bad-agent*"))
         assert not [p for p in (tmp_path / "out").rglob("*.tmp-*")]

@@ -25,7 +25,9 @@ from roadmimic.bench.runs import results
 from roadmimic.bench.runs.training import MAX_BUDGET
 
 ROOT = Path(__file__).resolve().parent.parent
-SMOKE = (ROOT / "bench" / "suites" / "smoke.yaml").read_text()
+# the smoke suite under a name of its own (a suite file may not take a built-in suite's name)
+SMOKE = (ROOT / "bench" / "suites" / "smoke.yaml").read_text().replace("name: smoke",
+                                                                       "name: hostile")
 QUICK_RUNS = ROOT / "leaderboards" / "quick" / "runs"
 
 
@@ -380,7 +382,7 @@ def test_a_submission_that_would_train_without_end_is_refused(tmp_path, capsys, 
     from roadmimic.bench.runs import suites
 
     monkeypatch.setattr(suites, "SUITES_DIR", tmp_path)
-    (tmp_path / "open.yaml").write_text(SMOKE.replace("name: smoke", "name: open").replace(
+    (tmp_path / "open.yaml").write_text(SMOKE.replace("name: hostile", "name: open").replace(
         "budget: {env_steps: 2000, ", "budget: {env_steps: null, "))
     monkeypatch.chdir(tmp_path)
     sub = tmp_path / "sub.yaml"

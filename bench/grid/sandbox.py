@@ -127,8 +127,9 @@ def run(job: str, payload: dict[str, Any], *, limits: Limits = DEFAULT_LIMITS) -
         try:
             code = proc.wait(timeout=limits.seconds)
         except subprocess.TimeoutExpired:
+            last = _last_line(log)  # where it was when time ran out
             raise AgentFailure(f"{job}: exceeded the wall-clock limit of {limits.seconds:g} s"
-                               ) from None
+                               + (f" (last output: {last})" if last else "")) from None
         _end(proc, group)  # nothing of the job may still run while its answer is read
         result = _answer(job, answer, code, log, limits)
         if job == "run":
