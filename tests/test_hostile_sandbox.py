@@ -60,6 +60,7 @@ if MODE == "ignores SIGTERM":
     linger(True)
 if MODE == "hangs after a double fork":
     linger(True)
+    print("hanging after the fork", flush=True)
     time.sleep(3600)
 if MODE == "fork bomb":
     forks = 0
@@ -190,9 +191,11 @@ def test_a_grandchild_ignoring_sigterm_is_killed_all_the_same(agent):
 
 
 def test_a_job_out_of_time_is_killed_with_its_grandchildren(agent, mechanism):
-    with pytest.raises(sandbox.AgentFailure, match="exceeded the wall-clock limit of 20 s"):
+    # its last output says the grandchild was made before time ran out
+    with pytest.raises(sandbox.AgentFailure, match=r"exceeded the wall-clock limit of 10 s "
+                                                   r"\(last output: hanging after the fork\)"):
         sandbox.run("conformance", agent("hangs after a double fork"),
-                    limits=sandbox.Limits(seconds=20))
+                    limits=sandbox.Limits(seconds=10))
     assert _marked(agent.mark) == []
 
 
