@@ -73,7 +73,7 @@ seeds: 1
 AGENT_CASES = [
     ("exit at import", [], "the agent called sys.exit(0)"),
     ("memory at import", ["--memory-limit", "3"], "exceeded the memory limit of 3 GiB"),
-    ("hangs", ["--time-limit", "30"], "conformance: exceeded the wall-clock limit of 30 s"),
+    ("hangs", ["--time-limit", "20"], "conformance: exceeded the wall-clock limit of 20 s"),
     ("wrong agents", [], "act() answered for ['ghost']"),
     ("raises late", [], "RuntimeError: boom"),
     ("NaN late", [], "action array([nan,  1.]) for agent_0 is not in MultiDiscrete"),
