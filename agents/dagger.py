@@ -38,9 +38,8 @@ A budget that runs out mid-round ends training: the rounds trained so far are th
 With ``workers > 1`` a round's episodes are rolled out in that many processes at once, one env
 each (``Sampler.episodes``): each gets a copy of pi_hat_i (``MixtureActor``), its share of the
 episodes, of the budget left and a noise stream of its own, and the expert labels the states
-where the env lives. One worker rolls out in this process as before, so its results are those
-of earlier versions. The supervised fits stay in this process, and they are most of DAgger's
-time (``roadmimic perf train dagger``).
+where the env lives. With one worker the rollouts run in this process. The supervised fits
+stay in this process, and they are most of DAgger's time (``roadmimic perf train dagger``).
 """
 
 from __future__ import annotations

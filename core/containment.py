@@ -15,7 +15,7 @@ Three mechanisms, each used where the platform has it (``available()`` says whic
   beneath the given directories (reading stays allowed), may not connect or bind TCP sockets
   (Landlock ABI 4+), and may not signal processes outside it (ABI 6+: the keeper is safe from
   it). Unprivileged, Linux 5.13+; where the kernel lacks it the job writes wherever its user
-  may, as before.
+  may.
 - **A network namespace** (``isolate_network``) for the job where it may make one (root): not
   even UDP or a Unix socket bound in the file system's abstract namespace reaches out.
 

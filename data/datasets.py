@@ -297,7 +297,7 @@ def generate(scenario_name: str | Path, *, split: str, episodes: int, seed: int,
                                     initargs=(os.getpid(), scenario_name, split, policy,
                                               overrides))
                 results = pool.imap(_worker_episode, tasks)
-            # progress wraps the episode numbers, as it did before there were workers
+            # progress wraps the episode numbers, whichever worker made each episode
             numbers = progress(range(episodes)) if progress else range(episodes)
             for _, result in zip(numbers, results):
                 writer.write_table(result.table)

@@ -13,7 +13,7 @@ their lateral speed (a lane change in progress); whether the own lane ends, how 
 which side to leave it; the route's next and final turn; the next traffic light (SUMO); what the
 junction rules see and the leader on the lane driven for (highway-env). Backends fill
 ``Snapshot.extras`` with raw values (metres, m/s, flags) only for options that are on, so with
-every option off the observation is exactly what it was before they existed.
+every option off the observation (and the scenario's hash) is that of the blocks alone.
 """
 
 from __future__ import annotations

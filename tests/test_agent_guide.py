@@ -1,7 +1,7 @@
 """docs/writing-an-agent.md runs as written: its modules are written to a user's directory, its
 commands run there verbatim (train and evaluate of a k-NN agent and of a wrapped SB3 policy, each
 named by entry point), its check script passes the conformance check; and an entry-point policy
-is never evaluated with code the command line did not name (issue 15, bug 5)."""
+is never evaluated with code the command line did not name."""
 
 from __future__ import annotations
 

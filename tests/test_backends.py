@@ -1,8 +1,8 @@
 """The backend registry (``envs.backends``) and the scenario file's hostile cases.
 
 Each simulator owns its piece of the scenario schema and registers itself; the scenario schema is
-the common part plus every registered piece. The built-in scenarios must resolve and hash exactly
-as they did before the schema was split (datasets and RunResults record the hash).
+the common part plus every registered piece. The built-in scenarios resolve and hash to the values
+pinned here (datasets and RunResults record the hash).
 """
 
 from __future__ import annotations

@@ -1,6 +1,6 @@
 """Every user-input error survives pickling whole — each Problem's file, field and message — as
 it must to cross from a worker process (spawned runs, sampler workers, Ray) to the command that
-prints it (issue 15, bug 4: a ScenarioError came out one character per line)."""
+prints it (a ScenarioError must not come out one character per line)."""
 
 from __future__ import annotations
 

@@ -1,5 +1,5 @@
 """Demonstrations out to Minari: one Minari episode per agent trajectory, holding exactly the
-dataset's rows, readable by Minari itself (issue 15, datasets in and out)."""
+dataset's rows, readable by Minari itself."""
 
 from __future__ import annotations
 

@@ -145,7 +145,7 @@ def test_an_unchecked_write_never_replaces_a_directory(tmp_path, swap_calls):
     assert _kept(result) and _no_temporaries(tmp_path)
     file = tmp_path / "s.json"
     file.write_text("old")
-    outputs.write_text(file, "new")  # a file of the command's own, as before
+    outputs.write_text(file, "new")  # a file of the command's own is replaced
     assert file.read_text() == "new" and _no_temporaries(tmp_path)
 
 

@@ -1,5 +1,5 @@
 """The ``accel_steer`` expert keeps its lane at every policy step the schema allows, and
-``roadmimic demos generate`` refuses an expert that crashes or leaves the road (issue 15, bug 1)."""
+``roadmimic demos generate`` refuses an expert that crashes or leaves the road."""
 
 from __future__ import annotations
 

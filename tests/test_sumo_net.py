@@ -1,4 +1,4 @@
-"""Own SUMO networks and vehicle sizes (issue 15): a scenario names a ``.net.xml`` of the user's
+"""Own SUMO networks and vehicle sizes: a scenario names a ``.net.xml`` of the user's
 and routes on it, hashed with the scenario; drivers set their vehicles' length and width, which
 the records, positions and the expert use. One simulation per process: every env is closed."""
 

@@ -1,4 +1,4 @@
-"""Tracks in and out in highD's layout (issue 15, datasets in and out): every vehicle of our own
+"""Tracks in and out in highD's layout: every vehicle of our own
 expert rollouts written as highD recordings and read back gives the dataset's observations and,
 inferred from the kinematics, its actions; a malformed track file is one line naming the column."""
 
