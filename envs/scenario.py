@@ -15,7 +15,7 @@ import copy
 import difflib
 import hashlib
 import json
-from collections.abc import Iterator, Mapping
+from collections.abc import Iterable, Iterator, Mapping
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -506,6 +506,14 @@ def _places(cfg: dict[str, Any], path: str) -> list[tuple[dict[str, Any], str]]:
     return [(d, key) for d in found if isinstance(d, dict) and key in d]
 
 
+def _drop(cfg: dict[str, Any], paths: Iterable[str], *, unset_only: bool = False) -> None:
+    """Remove the fields ``paths`` name from ``cfg`` (``unset_only``: those that are ``None``)."""
+    for path in paths:
+        for d, key in _places(cfg, path):
+            if not unset_only or d[key] is None:
+                del d[key]
+
+
 def _hashed(cfg: dict[str, Any]) -> dict[str, Any]:
     """What a split's content hash is taken over: not what the backend leaves out of it (the
     highway-env ``engine``: speed, not results), no observation option that is off and no field
@@ -515,13 +523,8 @@ def _hashed(cfg: dict[str, Any]) -> dict[str, Any]:
     out = copy.deepcopy(cfg)
     out["observation"] = {k: v for k, v in cfg["observation"].items()
                           if not (k in OBSERVATION_OPTIONS and not v)}
-    for path in (*backend.unhashed, *backend.located):
-        for d, key in _places(out, path):
-            del d[key]
-    for path in backend.unset_unhashed:
-        for d, key in _places(out, path):
-            if d[key] is None:
-                del d[key]
+    _drop(out, (*backend.unhashed, *backend.located))
+    _drop(out, backend.unset_unhashed, unset_only=True)
     return out
 
 
@@ -536,13 +539,8 @@ def applicable(cfg: dict[str, Any]) -> dict[str, Any]:
         if road not in types:
             for d, key in _places(out, path):
                 del d[key]
-    for path in backend.located:
-        for d, key in _places(out, path):
-            del d[key]
-    for path in backend.unset_unhashed:
-        for d, key in _places(out, path):
-            if d[key] is None:
-                del d[key]
+    _drop(out, backend.located)
+    _drop(out, backend.unset_unhashed, unset_only=True)
     return out
 
 
