@@ -54,7 +54,7 @@ from roadmimic.data.drivers import DRIVERS
 from roadmimic.data.space_schema import SPACE, space_from_json, space_to_json
 from roadmimic.envs.actions import ActionCodec
 from roadmimic.envs.observation import ObservationBuilder
-from roadmimic.envs.records import KINEMATIC_FIELDS
+from roadmimic.envs.records import KINEMATIC_FIELDS, RECORD_RANGES
 
 SCHEMA_VERSION = 1
 DATA_FILE = "transitions.parquet"
@@ -490,12 +490,13 @@ def check(path: Path) -> dict[str, Any]:
 
 
 def _check_values(parquet: pq.ParquetFile, meta: dict[str, Any], file: Path) -> None:
-    """Finite observations and rewards, actions inside the action space, episode numbers that
-    match the row groups."""
+    """Finite observations and rewards, actions inside the action space, kinematic records a
+    vehicle can have (``envs.records.RECORD_RANGES``), episode numbers that match the row
+    groups."""
     space = space_from_json(meta["spaces"]["action"], "spaces.action")
     for group in range(parquet.metadata.num_row_groups):
         table = parquet.read_row_group(group, columns=["episode", "obs", "next_obs", "action",
-                                                       "reward"])
+                                                       "reward", *RECORD_RANGES])
         where = f"{file}: episode {group}"
         if not np.all(table.column("episode").to_numpy() == group):
             raise DatasetError(Problem("rows of another episode in its row group", "episode",
@@ -506,6 +507,12 @@ def _check_values(parquet: pq.ParquetFile, meta: dict[str, Any], file: Path) -> 
                 else col.to_numpy(zero_copy_only=False)
             if not np.all(np.isfinite(values)):
                 raise DatasetError(Problem("holds NaN or infinite values", name, where))
+        for name, (low, high) in RECORD_RANGES.items():
+            values = table.column(name).to_numpy(zero_copy_only=False)
+            outside = np.flatnonzero(~((values >= low) & (values <= high)))  # NaN is outside
+            if len(outside):
+                raise DatasetError(Problem(f"{values[outside[0]]!r} is outside [{low:g}, {high:g}]",
+                                           name, f"{where}, row {outside[0]}"))
         actions = np.asarray(table.column("action").combine_chunks().values.to_numpy(
             zero_copy_only=False)).reshape(-1, 2)
         if isinstance(space, gym_spaces.MultiDiscrete):

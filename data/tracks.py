@@ -58,7 +58,7 @@ from roadmimic.core.userinput import MAX_FILE_BYTES, Problem
 from roadmimic.data import datasets
 from roadmimic.envs.actions import ActionCodec
 from roadmimic.envs.observation import ObservationBuilder, Snapshot
-from roadmimic.envs.records import KINEMATIC_FIELDS, KinematicRecord
+from roadmimic.envs.records import KINEMATIC_FIELDS, RECORD_RANGES, KinematicRecord
 
 TRACK_COLUMNS = ("frame", "id", "x", "y", "width", "height", "xVelocity", "yVelocity",
                  "xAcceleration", "yAcceleration", "laneId")
@@ -80,8 +80,8 @@ MAX_RECORDING_SECONDS = 3600.0
 # recorded stretch (highD's are 420 m); speeds: 100 m/s (360 km/h); accelerations: 50 m/s^2
 # (5 g, past any tyre's grip); ids and frames: whole numbers within 10^9, exact as float64
 # and as int64 (highD's ids and frames are below 10^5).
-MAX_POSITION = 100_000.0
-MAX_SPEED = 100.0
+MAX_POSITION = RECORD_RANGES["x"][1]
+MAX_SPEED = RECORD_RANGES["speed"][1]
 MAX_ACCELERATION = 50.0
 MAX_ID = 10**9
 MAX_FRAME = 10**9

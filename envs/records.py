@@ -12,6 +12,12 @@ from __future__ import annotations
 from typing import TypedDict
 
 LANE_WIDTH = 4.0  # [m] highway-env's StraightLane.DEFAULT_WIDTH and SUMO's default lane width
+# What a vehicle's record can hold, (low, high): positions within 100 km of the origin (far past
+# any road a scenario builds), speeds within 100 m/s (360 km/h), a size inside a 50 m by 10 m box.
+# Outside them a record is no vehicle's: a dataset holding one is refused (data.datasets.check).
+RECORD_RANGES: dict[str, tuple[float, float]] = {
+    "x": (-100_000.0, 100_000.0), "y": (-100_000.0, 100_000.0), "speed": (-100.0, 100.0),
+    "length": (0.0, 50.0), "width": (0.0, 10.0)}
 
 
 class KinematicRecord(TypedDict):

@@ -402,3 +402,41 @@ def test_a_network_with_bad_numbers_is_one_line(tmp_path, capsys, monkeypatch, c
     _refused(_generate(scenario, tmp_path / "out"), capsys, "my.net.xml", "road.net_file",
              needle, seconds=120)
     assert not (tmp_path / "out").exists()
+
+
+# --- datasets whose records no vehicle can have ----------------------------------------------
+
+IMPOSSIBLE_RECORDS = [("x", 1e308), ("y", float("nan")), ("speed", -1e6), ("width", -1.0),
+                      ("length", 1e9)]
+
+
+@pytest.mark.parametrize("column, value", IMPOSSIBLE_RECORDS,
+                         ids=[f"{c}={v}" for c, v in IMPOSSIBLE_RECORDS])
+def test_demos_check_refuses_records_no_vehicle_can_have(short_scenario, tmp_path, capsys,
+                                                          column, value):
+    """A dataset made elsewhere (or by hand, checksums recomputed) with a vehicle 10^308 m
+    away or 10^6 m/s fast passed ``demos check``: it names the column and the row."""
+    import hashlib
+    import json
+
+    import numpy as np
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    data = tmp_path / "d"
+    assert main(["demos", "generate", str(short_scenario("ring")), "--episodes", "1", "--seed", "0",
+                 "--out", str(data)]) == 0
+    parquet = data / "transitions.parquet"
+    table = pq.read_table(parquet)
+    values = table.column(column).to_numpy().copy()
+    values[3] = value
+    table = table.set_column(table.schema.get_field_index(column), column, pa.array(values))
+    pq.write_table(table, parquet)
+    meta = json.loads((data / "metadata.json").read_text())
+    meta["files"]["transitions.parquet"] = {
+        "sha256": hashlib.sha256(parquet.read_bytes()).hexdigest(),
+        "bytes": parquet.stat().st_size}
+    (data / "metadata.json").write_text(json.dumps(meta))
+    assert np.isfinite(table.column("obs").combine_chunks().values.to_numpy()).all()
+    _refused(["demos", "check", str(data)], capsys, str(parquet), column, "row 3",
+             "is outside")
