@@ -461,3 +461,30 @@ def test_output_kinds_are_registered_by_the_modules_that_write_them():
         outputs.register_kind("dataset", "other.json", {})
     with pytest.raises(ValueError, match="unknown output kind"):
         outputs.check_output(Path("x"), kind="no-such-kind")
+
+
+def test_train_never_replaces_a_policy_that_appeared_while_it_ran(tmp_path, capsys, monkeypatch,
+                                                                   short_scenario):
+    """Without --force, a policy directory another training wrote at ``--out`` meanwhile is the
+    user's: the final swap refuses it (train's own check, before it trained, saw nothing)."""
+    scenario = str(short_scenario("ring", 5))
+    demos = tmp_path / "demos"
+    assert main(["demos", "generate", scenario, "--episodes", "1", "--seed", "0",
+                 "--out", str(demos)]) == 0
+    argv = ["train", "bc", scenario, "--demos", str(demos), "--seed", "0", "--set", "epochs=1"]
+    theirs = tmp_path / "theirs"
+    assert main([*argv, "--out", str(theirs)]) == 0
+    real = outputs._swap
+
+    def swap(tmp, target, approved):
+        if Path(target).name == "mine":
+            shutil.copytree(theirs, target)
+        return real(tmp, target, approved)
+
+    monkeypatch.setattr(outputs, "_swap", swap)
+    capsys.readouterr()
+    out = tmp_path / "mine"
+    _refused([*argv, "--out", str(out)], capsys, "appeared while this command ran")
+    assert sorted(p.name for p in out.iterdir()) == sorted(p.name for p in theirs.iterdir())
+    assert (out / "config.json").read_bytes() == (theirs / "config.json").read_bytes()
+    assert _no_temporaries(tmp_path)

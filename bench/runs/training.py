@@ -113,8 +113,7 @@ def train(method: str | type[Agent], scenario_name: str, *, demos: Path, out: Pa
                                           "split": split, "demos": str(demos),
                                           "demos_sha256": meta["files"]})
     agent.extra["budget"] = dataclasses.asdict(task.budget)
-    outputs.check_output(out, kind="policy", force=force)  # nothing new appeared meanwhile
-    agent.save(out)
+    agent.save(out, force=force)  # the swap refuses a directory that appeared meanwhile
     return agent
 
 
