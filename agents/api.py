@@ -411,11 +411,11 @@ class Agent(ABC):
         """The modules whose weights ``save`` writes (``name.param`` keys)."""
         return {}
 
-    def save(self, directory: str | Path, *, force: bool = True) -> Path:
+    def save(self, directory: str | Path) -> Path:
         """Write the policy directory: replaced whole and atomically, and only if it is absent or
-        (with ``force``) a policy directory already (``core.outputs``)."""
+        a policy directory already (``core.outputs``)."""
         directory = Path(directory)
-        outputs.check_output(directory, kind="policy", force=force)
+        outputs.check_output(directory, kind="policy", force=True)
         tensors = {f"{m}.{k}": v.detach().contiguous().clone()
                    for m, module in self.modules().items()
                    for k, v in module.state_dict().items()}

@@ -107,12 +107,17 @@ def run(job: str, payload: dict[str, Any], *, limits: Limits = DEFAULT_LIMITS) -
     if job not in JOBS:
         raise ValueError(f"unknown sandbox job {job!r}")
     scratch = outputs.scratch_dir("sandbox")
-    group = contain.Group.create(MAX_TASKS)
-    proc = None
+    group = proc = log = None
     try:
-        request, answer, log = scratch / "request.json", scratch / "answer.json", scratch / "log"
-        work = scratch / "work"  # its working files: SCRATCH_ENV, TMPDIR, a run's policy
+        group = contain.Group.create(MAX_TASKS)
+        # the job may write only in work/ (its answer, temporaries, a run's policy); the
+        # request and the log lie beside it, out of its reach
+        work = scratch / "work"
         work.mkdir()
+        request, answer = scratch / "request.json", work / "answer.json"
+        # the log is read through this descriptor: whatever the job puts at a path, this is
+        # the file its output went to
+        log = open(scratch / "log", "w+b")  # closed in finally
         request.write_text(to_json({"payload": payload, "memory": limits.memory,
                                     "work": str(work), "cgroups": group.paths if group else [],
                                     "cgroup": str(group.v2) if group else None,
@@ -121,9 +126,8 @@ def run(job: str, payload: dict[str, Any], *, limits: Limits = DEFAULT_LIMITS) -
                str(os.getpid())]
         env = {**os.environ, _INSIDE: "1", outputs.SCRATCH_ENV: str(work), "TMPDIR": str(work),
                "PYTHONDONTWRITEBYTECODE": "1"}
-        with open(log, "wb") as out:
-            proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=out,
-                                    stderr=subprocess.STDOUT, start_new_session=True, env=env)
+        proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=log,
+                                stderr=subprocess.STDOUT, start_new_session=True, env=env)
         try:
             code = proc.wait(timeout=limits.seconds)
         except subprocess.TimeoutExpired:
@@ -137,6 +141,8 @@ def run(job: str, payload: dict[str, Any], *, limits: Limits = DEFAULT_LIMITS) -
         return result
     finally:
         _end(proc, group)
+        if log is not None:
+            log.close()
         outputs.release_scratch(scratch)
 
 
@@ -145,17 +151,15 @@ def _end(proc: subprocess.Popen | None, group: contain.Group | None) -> None:
     cgroup) kills the processes re-parented to it when told to stop. Idempotent."""
     if group is not None:
         group.kill()
-    if proc is not None and proc.poll() is None:
+    if proc is not None and proc.returncode is None:  # not reaped: its ids are still its own
         with contextlib.suppress(ProcessLookupError):
             os.kill(proc.pid, signal.SIGTERM)
         try:
             proc.wait(timeout=15)
         except subprocess.TimeoutExpired:
-            pass
-    if proc is not None:
-        with contextlib.suppress(ProcessLookupError):
-            os.killpg(proc.pid, signal.SIGKILL)  # the keeper's own process group too
-        proc.wait()
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(proc.pid, signal.SIGKILL)  # the keeper's own process group too
+            proc.wait()
     if group is not None:
         group.close()
 
@@ -182,10 +186,13 @@ def _place_policy(made: Path, target: Path) -> None:
             shutil.copytree(made, tmp)
 
 
-def _answer(job: str, answer: Path, code: int, log: Path, limits: Limits) -> Any:
-    if not answer.is_file():
+def _answer(job: str, answer: Path, code: int, log: Any, limits: Limits) -> Any:
+    if not answer.is_file() or answer.is_symlink():
         if code < 0:
-            how = f"killed by signal {signal.Signals(-code).name}"
+            try:
+                how = f"killed by signal {signal.Signals(-code).name}"
+            except ValueError:  # a real-time signal has no name
+                how = f"killed by signal {-code}"
         else:
             how = f"exited with code {code}"
         last = _last_line(log)
@@ -205,13 +212,14 @@ def _answer(job: str, answer: Path, code: int, log: Path, limits: Limits) -> Any
     return data["result"]
 
 
-def _last_line(log: Path) -> str:
+def _last_line(log: Any) -> str:
+    """The last line of the job's output, read from the parent's own descriptor of its log."""
     try:
-        with open(log, "rb") as fh:
-            fh.seek(max(0, os.path.getsize(log) - 2000))
-            lines = fh.read().decode("utf-8", "replace").strip().splitlines()
+        size = os.fstat(log.fileno()).st_size
+        tail = os.pread(log.fileno(), 2000, max(0, size - 2000))
     except OSError:
         return ""
+    lines = tail.decode("utf-8", "replace").strip().splitlines()
     return lines[-1][:200] if lines else ""
 
 
@@ -276,7 +284,7 @@ def main(argv: list[str]) -> int:
     pid = os.fork()
     if pid == 0:
         try:
-            _job(job, data, Path(answer), Path(request).parent, keeper)
+            _job(job, data, Path(answer), keeper)
         finally:
             os._exit(0)
     _, status = os.waitpid(pid, 0)
@@ -316,7 +324,7 @@ def _stop(signum: int, frame: Any) -> None:
     os._exit(1)
 
 
-def _job(job: str, data: dict[str, Any], answer: Path, scratch: Path, keeper: int) -> None:
+def _job(job: str, data: dict[str, Any], answer: Path, keeper: int) -> None:
     """The job process: contained (module docstring) before anything of the agent's runs."""
     out: dict[str, Any]
     try:
@@ -328,7 +336,7 @@ def _job(job: str, data: dict[str, Any], answer: Path, scratch: Path, keeper: in
         _overlay_network_cache(Path(data["work"]))
         resource.setrlimit(resource.RLIMIT_AS, (data["memory"], data["memory"]))
         contain.isolate_network()  # where it cannot, Landlock still forbids TCP
-        contain.restrict([scratch], files=[Path(os.devnull)])
+        contain.restrict([Path(data["work"])], files=[Path(os.devnull)])
         out = {"result": JOBS[job](data["payload"])}
     except MemoryError:
         out = {"error": "MemoryError"}

@@ -113,7 +113,8 @@ def train(method: str | type[Agent], scenario_name: str, *, demos: Path, out: Pa
                                           "split": split, "demos": str(demos),
                                           "demos_sha256": meta["files"]})
     agent.extra["budget"] = dataclasses.asdict(task.budget)
-    agent.save(out, force=force)  # the swap refuses a directory that appeared meanwhile
+    outputs.check_output(out, kind="policy", force=force)  # nothing new appeared meanwhile
+    agent.save(out)  # an agent's own save takes the directory alone
     return agent
 
 
