@@ -296,8 +296,11 @@ def open_regular(path: str | Path, *, follow: bool = True,
     flags = os.O_RDONLY | os.O_NONBLOCK | os.O_CLOEXEC | (0 if follow else os.O_NOFOLLOW)
     try:
         # a device is not even opened (opening some has effects); fstat below closes the race
-        if follow and os.path.exists(path) and not stat.S_ISREG(os.stat(path).st_mode):
-            _refuse_kind(os.stat(path).st_mode, path, error)
+        look = os.stat if follow else os.lstat  # a link itself is refused by O_NOFOLLOW
+        if os.path.lexists(path):
+            mode = look(path).st_mode
+            if not (stat.S_ISREG(mode) or stat.S_ISLNK(mode)):
+                _refuse_kind(mode, path, error)
         fd = os.open(path, flags)
     except OSError as exc:
         if exc.errno == errno.ELOOP and not follow:

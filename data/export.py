@@ -40,9 +40,8 @@ from roadmimic.data.space_schema import space_from_json
 from roadmimic.data.transitions import Transitions
 
 FORMATS = ("minari", "imitation", "highd")
-MARKER = "roadmimic-export.json"
-# any format's marker (highD's too, data/tracks.py): --force replaces only an export
-outputs.register_kind("export", MARKER, {"kind": None})
+# every format's marker is tracks.MARKER (registered there): --force replaces only an export
+MARKER = tracks.MARKER
 
 
 class Trajectory(NamedTuple):

@@ -64,7 +64,7 @@ TRACK_COLUMNS = ("frame", "id", "x", "y", "width", "height", "xVelocity", "yVelo
                  "xAcceleration", "yAcceleration", "laneId")
 META_COLUMNS = ("id", "frameRate", "lowerLaneMarkings")
 MARKER = "roadmimic-export.json"
-outputs.register_kind("export", MARKER, {"kind": None})  # as data/export.py's
+outputs.register_kind("export", MARKER, {"kind": None})  # every export format's (data/export.py)
 ON_LANE_MARGIN = 1.0  # [m] highway-env's Road.neighbour_vehicles: on a lane within 1 m of it
 LATERAL_START = 0.1  # [m/s] lateral speed at which a lane change counts as begun
 MAX_RECORDINGS = 1000
@@ -240,7 +240,8 @@ def _read_meta(tracks: Path) -> tuple[float, np.ndarray]:
     if not 0 < rate <= 1000:
         raise TracksError(Problem(f"{rate} Hz is not in (0, 1000]", "frameRate", str(file)))
     try:
-        markings = np.array([float(m) for m in rows[0]["lowerLaneMarkings"].split(";")])
+        # a short row leaves the field None
+        markings = np.array([float(m) for m in (rows[0]["lowerLaneMarkings"] or "").split(";")])
     except ValueError:
         markings = np.array([])
     if (len(markings) < 2 or len(markings) > MAX_MARKINGS or not np.all(np.isfinite(markings))

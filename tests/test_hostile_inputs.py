@@ -198,6 +198,25 @@ def test_a_fifo_a_device_a_directory_or_an_endless_line_is_refused_at_once(highw
     assert not (tmp_path / "out").exists()
 
 
+def test_a_short_meta_row_is_one_line(highway, tmp_path, capsys):
+    """A meta row with fewer fields than its header left ``lowerLaneMarkings`` None
+    (AttributeError)."""
+    file = _recording(tmp_path / "short")
+    (tmp_path / "short" / "01_recordingMeta.csv").write_text(
+        "frameRate,lowerLaneMarkings\n25\n")
+    _refused(_import(file, highway, tmp_path / "out"), capsys, "01_recordingMeta.csv",
+             "lowerLaneMarkings")
+
+
+def test_a_device_is_refused_unopened_even_where_links_are_not_followed(tmp_path):
+    """``open_regular(follow=False)`` refuses a device from ``lstat``: opening some has
+    effects."""
+    from roadmimic.core.userinput import InputError, open_regular
+
+    with pytest.raises(InputError, match="is not a regular file"):
+        open_regular("/dev/zero", follow=False)
+
+
 def test_the_generic_readers_refuse_a_fifo_or_a_device_at_once(tmp_path, capsys):
     scenario = _fifo(tmp_path / "ring.yaml")
     _refused(["scenarios", "validate", str(scenario)], capsys, str(scenario),
@@ -386,6 +405,11 @@ BAD_NETS = [
     ("lane length not a number", dict(length="long"), "edge 'ab': its first lane's length"),
     ("a shape point at -Infinity", dict(shape="400.00,-1.60 -Infinity,-1.60"),
      "shape='400.00,-1.60 -Infinity,-1.60': not a finite number"),
+    ("a junction past a double's range", dict(extra='  <junction id="d" type="dead_end" '
+                                                  'x="1e999" y="0"/>\n'),
+     "x='1e999': not a finite number"),
+    ("a shape point past a double's range", dict(shape="400.00,-1.60 -1E400,-1.60"),
+     "not a finite number"),
     ("a NaN junction", dict(extra='  <junction id="d" type="dead_end" x="NaN" y="0"/>\n'),
      "x='NaN': not a finite number"),
     ("an entity-declaring DTD", dict(head='<?xml version="1.0"?>\n<!DOCTYPE net [<!ENTITY a '

@@ -17,9 +17,7 @@ from xml.sax.saxutils import quoteattr
 
 import numpy as np
 
-from roadmimic.core.userinput import InputError, Problem
 from roadmimic.envs.sumo.network import Network
-from roadmimic.envs.sumo.schema import MAX_TOTAL_FLOW
 
 CONTROLLED_PREFIX = "c."
 EXPERT_TYPE = "expert"
@@ -82,12 +80,6 @@ def generate(net: Network, cfg: dict[str, Any], seed: int, out: Path) -> Demand:
     """Write ``out`` (a route file) for one episode of ``cfg`` and describe it."""
     rng = np.random.default_rng(seed)
     road, traffic, ctl = cfg["road"], cfg["traffic"], cfg["controlled"]
-    if road["type"] == "net":
-        total = sum(float(r["flow"]) for r in road["routes"].values())
-        if not total <= MAX_TOTAL_FLOW:
-            raise InputError(Problem(f"{total:g} veh/h on all routes together, more than "
-                                     f"{MAX_TOTAL_FLOW:g}", "road.routes",
-                                     f"scenario {cfg['name']}"))
     drivers = traffic["drivers"]
     shares = np.array([d["share"] for d in drivers], dtype=float)
     shares /= shares.sum()

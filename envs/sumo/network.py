@@ -43,7 +43,14 @@ NAME_ATTRIBUTES = frozenset({
     "type", "allow", "disallow", "bidi", "lanes", "origId", "key", "value", "fringe",
     "projParameter",
 })
-_NOT_FINITE = re.compile(r"(?i)(?:^|[\s,])[+-]?(?:nan|inf(?:inity)?)(?=$|[\s,])")
+_NUMBER = re.compile(r"[+-]?(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?|(?i:[+-]?(?:nan|inf(?:inity)?))")
+
+
+def _not_finite(value: str) -> bool:
+    """Whether a value (a number, or a list of them: a shape) holds a number that is not
+    finite: ``nan``, ``inf``, or a literal too large for a double (``1e999``)."""
+    return any(_NUMBER.fullmatch(token) and not math.isfinite(float(token))
+               for token in re.split(r"[\s,]+", value.strip()) if token)
 
 
 class NetworkError(InputError):
@@ -156,7 +163,7 @@ def check_net(data: bytes, where: str | Path) -> ElementTree.Element:
         if element.tag == "param":  # free key and value
             continue
         for attribute, value in element.attrib.items():
-            if attribute not in NAME_ATTRIBUTES and _NOT_FINITE.search(value):
+            if attribute not in NAME_ATTRIBUTES and _not_finite(value):
                 raise refuse(f"<{element.tag} id={element.get('id')!r}> {attribute}="
                              f"{value[:40]!r}: not a finite number")
     edge_lengths(root, where)
