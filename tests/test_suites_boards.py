@@ -19,13 +19,13 @@ import pytest
 
 from roadmimic.bench.boards import leaderboard, pages, scores
 from roadmimic.bench.cli import main
-from roadmimic.bench.grid import provenance, resume, runner, specs, time_budget
+from roadmimic.bench.grid import provenance, resume, specs, time_budget
 from roadmimic.bench.runs.suites import SuiteError, load_suite
 from roadmimic.core import seeding
 
 CHROMIUM = "/usr/bin/chromium"
 SMOKE = load_suite("smoke")
-SMOKE_RUNS = len(runner.plan(SMOKE, Path("out")))  # scenarios x methods x seeds
+SMOKE_RUNS = len(specs.plan(SMOKE, Path("out")))  # scenarios x methods x seeds
 # the smoke grid itself: the session fixture ``smoke`` (tests/conftest.py)
 
 
@@ -348,7 +348,7 @@ KILL_AFTER = 3
 KILLED_GRID = """
 import os, signal, sys
 from pathlib import Path
-from roadmimic.bench.grid import runner
+from roadmimic.bench.grid import runner, specs
 from roadmimic.bench.runs.suites import load_suite
 
 out, pids = Path(sys.argv[1]), Path(sys.argv[2])
@@ -361,7 +361,7 @@ def log(line):
         pids.write_text(" ".join(children))
         os.kill(me, signal.SIGKILL)
 
-runner.run_grid(suite, runner.plan(suite, out), out, workers=2, log=log)
+runner.run_grid(suite, specs.plan(suite, out), out, workers=2, log=log)
 """
 
 

@@ -98,7 +98,8 @@ def add_identity(sub: Any) -> None:
 
 
 def cmd_identity(args: argparse.Namespace) -> Output:
-    from roadmimic.bench.harness.perf import HIGHWAY_POLICIES, identity
+    from roadmimic.envs.highway.identity import POLICIES as HIGHWAY_POLICIES
+    from roadmimic.envs.highway.identity import identity
 
     names = args.names or [s.name for s in envs.iter_scenarios() if s.backend == "highway"]
     policies = args.policy.split(",")

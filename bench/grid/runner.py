@@ -36,10 +36,7 @@ from roadmimic.bench.grid import sandbox
 from roadmimic.bench.grid.executors import executor_for
 from roadmimic.bench.grid.resume import current_demos, finished, kept_training
 from roadmimic.bench.grid.run import make_demos, run_one
-
-# ``plan`` is not used here: it stays importable as bench.grid.runner.plan, the name the docs give
-# the grid's two steps (plan, then run_grid)
-from roadmimic.bench.grid.specs import RunSpec, plan, result_path, sandboxed  # noqa: F401
+from roadmimic.bench.grid.specs import RunSpec, result_path, sandboxed
 from roadmimic.bench.grid.time_budget import Estimates, feed
 from roadmimic.bench.runs import results, suites
 from roadmimic.bench.runs.suites import Suite

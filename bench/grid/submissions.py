@@ -120,7 +120,7 @@ def load_submission(path: str | Path) -> Submission:
         v.problem("suite", err.entries[0].render())
         suite = None
     if suite is not None and agent.get("method") is not None:
-        # a submission runs at every tier (runner.plan), else at the suite's budget
+        # a submission runs at every tier (specs.plan), else at the suite's budget
         budget = suite.budget_at(suite.tiers[0]) if suite.tiers else suite.budget
         for resource in agents.METHODS[agent["method"]].spends:
             if getattr(budget, resource) is None:
@@ -217,7 +217,7 @@ def _close(a: Any, b: Any, path: str = "") -> str | None:
     return None if a == b else path.rstrip(".")
 
 
-def _rerun(spec: runner.RunSpec, limits: sandbox.Limits) -> dict[str, Any]:
+def _rerun(spec: RunSpec, limits: sandbox.Limits) -> dict[str, Any]:
     """One run made again in the sandbox, with ``limits``, whoever's code it runs: the spec is
     a stranger's, and a built-in method's settings inside their bounds can still take days.
     The answer is checked as a RunResult, and must be of this spec."""

@@ -145,16 +145,6 @@ def measure_sampling(name: str, *, split: str = "train", episodes: int = 4, seed
 # --- fast engine against stock ----------------------------------------------------------------
 
 
-def __getattr__(name: str) -> Any:
-    """``identity`` and ``HIGHWAY_POLICIES``: the fast engine's identity check, which lives with
-    the engine (``envs.highway.identity``), loaded on first use since it loads highway-env."""
-    if name in ("identity", "HIGHWAY_POLICIES"):
-        from roadmimic.envs.highway import identity
-
-        return identity.identity if name == "identity" else identity.POLICIES
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-
-
 def measure_grid(suite_name: str, *, executor: str = "local", workers: list[int] = (1, 2),
                  methods: list[str] | None = None, seeds: int | None = None) -> list[dict]:
     """Wall time of the same grid (``roadmimic run``) per worker count, from the same

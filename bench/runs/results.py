@@ -109,7 +109,7 @@ _SPLIT_KEY = Field(str, "split", required=True, pattern=re.compile(
 _HEX16 = Field(str, pattern=re.compile(r"[0-9a-f]{16}"), rule="16 hexadecimal digits")
 _HEX64 = Field(str, pattern=re.compile(r"[0-9a-f]{64}"), rule="64 hexadecimal digits")
 
-# the spec a run was made from (bench.grid.runner.RunSpec)
+# the spec a run was made from (bench.grid.specs.RunSpec)
 RUN_SPEC: dict[str, Field] = {
     "suite": name_field("suite", required=True),
     "scenario": name_field("scenario", required=True),
