@@ -42,8 +42,8 @@ from roadmimic.core.userinput import (
 RESULT_SCHEMA = 1
 RUN_ID = re.compile(rf"{NAME.pattern}__{NAME.pattern}(__{NAME.pattern})?__s\d{{1,6}}")
 MAX_RESULT_BYTES = 20_000_000
-# The longest a run's training or evaluation can take: 30 days, four times the sandbox's longest
-# wall-clock limit (7 days), and past any run MAX_BUDGET's env steps allow on one core.
+# The longest a run's training or evaluation can take: 30 days, past the sandbox's longest
+# wall-clock limit (7 days) and past any run MAX_BUDGET's env steps allow on one core.
 MAX_SECONDS = MAX_WALL_SECONDS
 # Physical limits the metrics' ranges are derived from (not from the figures boards show).
 MAX_SPEED = 1000.0  # m/s: past any road vehicle; a speed error cannot exceed it
