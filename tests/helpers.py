@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import json
 import re
+from collections.abc import Callable
 from pathlib import Path
 
 import gymnasium as gym
@@ -39,3 +41,24 @@ def mean_return(agent, episodes: int = 10) -> float:
     roll = collect(env, lambda obs, labels: agent.act(obs), episodes=episodes, seed=777,
                    on_reset=agent.reset)
     return float(np.mean(roll.returns))
+
+
+# a small BC submission to the smoke suite, the one the submission tests start from
+SUBMISSION = """name: bc-small
+authors: [Test Author]
+agent:
+  method: bc
+  settings: {epochs: 3, hidden: [16, 16]}
+suite: smoke
+seeds: 1
+"""
+
+
+def edit_config(change: Callable[[dict], None]) -> Callable[[Path], None]:
+    """A change to a policy directory's ``config.json``: ``change`` edits its data in place."""
+    def apply(target: Path) -> None:
+        file = target / "config.json"
+        data = json.loads(file.read_text())
+        change(data)
+        file.write_text(json.dumps(data))
+    return apply

@@ -23,6 +23,7 @@ from roadmimic.core.userinput import InputError
 from roadmimic.data import datasets
 from roadmimic.envs import ScenarioError, load_scenario
 from roadmimic.envs.scenario import SCENARIO_DIR
+from tests.helpers import SUBMISSION, edit_config
 
 ROOT = Path(__file__).resolve().parent.parent
 SMOKE = (ROOT / "bench" / "suites" / "smoke.yaml").read_text()
@@ -145,14 +146,6 @@ def test_suite_that_is_not_utf8_or_not_a_file(tmp_path, capsys):
 
 # --- submissions ---------------------------------------------------------------------------------
 
-SUBMISSION = """name: bc-small
-authors: [Test Author]
-agent:
-  method: bc
-  settings: {epochs: 3, hidden: [16, 16]}
-suite: smoke
-seeds: 1
-"""
 
 SUBMISSION_CASES = [
     ("duplicate key", lambda t: t + "name: other\n", "name: duplicate key"),
@@ -475,37 +468,28 @@ def policy(tmp_path_factory):
     return root / "policy"
 
 
-def _config(change):
-    def apply(target: Path) -> None:
-        file = target / "config.json"
-        data = json.loads(file.read_text())
-        change(data)
-        file.write_text(json.dumps(data))
-    return apply
-
-
 POLICY_CASES = [
-    ("hidden: [10^12]", _config(lambda c: c["config"].update(hidden=[10**12])), "config.hidden[0]: must be <= 4096"),
-    ("history: 10^9", _config(lambda c: c["config"].update(history=10**9)), "config.history: must be <= 64"),
-    ("nvec: [10^12, 3]", _config(lambda c: c["action_space"].update(nvec=[10**12, 3])),
+    ("hidden: [10^12]", edit_config(lambda c: c["config"].update(hidden=[10**12])), "config.hidden[0]: must be <= 4096"),
+    ("history: 10^9", edit_config(lambda c: c["config"].update(history=10**9)), "config.history: must be <= 64"),
+    ("nvec: [10^12, 3]", edit_config(lambda c: c["action_space"].update(nvec=[10**12, 3])),
      "action_space.nvec[0]: must be <= 10000"),
-    ("Discrete of 10^9", _config(lambda c: c.update(action_space={"type": "Discrete", "n": 10**9})),
+    ("Discrete of 10^9", edit_config(lambda c: c.update(action_space={"type": "Discrete", "n": 10**9})),
      "action_space.n: must be <= 10000"),
-    ("Box of 10^9 elements", _config(lambda c: c["observation_space"].update(shape=[10**9])),
+    ("Box of 10^9 elements", edit_config(lambda c: c["observation_space"].update(shape=[10**9])),
      "observation_space.shape[0]: must be <= 100000"),
-    ("Box bounds that do not fit the shape", _config(lambda c: c["observation_space"].update(shape=[7])),
+    ("Box bounds that do not fit the shape", edit_config(lambda c: c["observation_space"].update(shape=[7])),
      "observation_space: a Box of shape [7] needs 7 low and high bounds"),
-    ("space of an unknown type", _config(lambda c: c["observation_space"].update(type="Tuple")),
+    ("space of an unknown type", edit_config(lambda c: c["observation_space"].update(type="Tuple")),
      "observation_space.type: 'Tuple' is not one of"),
-    ("method that is a list", _config(lambda c: c.update(method=["bc"])), "method: expected a string"),
-    ("unknown method", _config(lambda c: c.update(method="sac")), "method: unknown method 'sac'"),
-    ("negative seed", _config(lambda c: c.update(seed=-1)), "seed: must be >= 0"),
-    ("unknown field", _config(lambda c: c.update(run="rm -rf /")), "run: unknown field"),
-    ("usage of the wrong type", _config(lambda c: c["usage"].update(env_steps="many")), "usage.env_steps: expected an integer"),
-    ("curve that is not a list", _config(lambda c: c.update(curve={"loss": 1})), "curve: expected a list"),
-    ("config that is not a mapping", _config(lambda c: c.update(config=[1])), "config: expected a mapping"),
-    ("setting the method refuses", _config(lambda c: c["config"].update(head="bogus")), "head must be one of"),
-    ("nested thousands deep", _config(lambda c: c["extra"].update(deep=json.loads("[" * 100 + "]" * 100))),
+    ("method that is a list", edit_config(lambda c: c.update(method=["bc"])), "method: expected a string"),
+    ("unknown method", edit_config(lambda c: c.update(method="sac")), "method: unknown method 'sac'"),
+    ("negative seed", edit_config(lambda c: c.update(seed=-1)), "seed: must be >= 0"),
+    ("unknown field", edit_config(lambda c: c.update(run="rm -rf /")), "run: unknown field"),
+    ("usage of the wrong type", edit_config(lambda c: c["usage"].update(env_steps="many")), "usage.env_steps: expected an integer"),
+    ("curve that is not a list", edit_config(lambda c: c.update(curve={"loss": 1})), "curve: expected a list"),
+    ("config that is not a mapping", edit_config(lambda c: c.update(config=[1])), "config: expected a mapping"),
+    ("setting the method refuses", edit_config(lambda c: c["config"].update(head="bogus")), "head must be one of"),
+    ("nested thousands deep", edit_config(lambda c: c["extra"].update(deep=json.loads("[" * 100 + "]" * 100))),
      "nested more than"),
     ("NaN token", lambda t: (t / "config.json").write_text((t / "config.json").read_text().replace('"seed": 0', '"seed": NaN')),
      "not valid JSON (NaN"),

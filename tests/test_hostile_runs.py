@@ -23,6 +23,7 @@ from roadmimic.agents import settings as method_settings
 from roadmimic.bench.cli import main
 from roadmimic.bench.runs import results
 from roadmimic.bench.runs.training import MAX_BUDGET
+from tests.helpers import SUBMISSION, edit_config
 
 ROOT = Path(__file__).resolve().parent.parent
 # the smoke suite under a name of its own (a suite file may not take a built-in suite's name)
@@ -285,19 +286,10 @@ def _weights(change):
     return apply
 
 
-def _config(change):
-    def apply(target: Path) -> None:
-        file = target / "config.json"
-        data = json.loads(file.read_text())
-        change(data)
-        file.write_text(json.dumps(data))
-    return apply
-
-
 POLICY_CASES = [
-    ("100 GB network", _config(_huge_network), "config.json",
+    ("100 GB network", edit_config(_huge_network), "config.json",
      "config.hidden: the network (6400000 -> 4096) would have 2.62e+10 parameters"),
-    ("training seconds 1e308", _config(lambda c: c["usage"].update(wall_seconds=1e308)),
+    ("training seconds 1e308", edit_config(lambda c: c["usage"].update(wall_seconds=1e308)),
      "config.json", "usage.wall_seconds: must be <= 2592000"),
     ("all-NaN weights", _weights(lambda t: t["policy.trunk.0.weight"].fill_(math.nan)),
      "weights.safetensors", "policy.trunk.0.weight: has values that are not finite"),
@@ -354,14 +346,6 @@ def test_the_parameter_count_is_the_networks_own():
 
 # --- submissions ------------------------------------------------------------------------------
 
-SUBMISSION = """name: bc-small
-authors: [Test Author]
-agent:
-  method: bc
-  settings: {epochs: 3, hidden: [16, 16]}
-suite: smoke
-seeds: 1
-"""
 
 
 @pytest.mark.parametrize("agent, needle", [

@@ -16,6 +16,7 @@ from roadmimic.bench.boards import pages
 from roadmimic.bench.cli import main
 from roadmimic.bench.runs.suites import SuiteError, load_suite
 from roadmimic.core import seeding
+from tests.helpers import SUBMISSION
 
 
 def _write(path: Path, text: str) -> Path:
@@ -23,14 +24,6 @@ def _write(path: Path, text: str) -> Path:
     return path
 
 
-SUBMISSION = """name: bc-small
-authors: [Test Author]
-agent:
-  method: bc
-  settings: {epochs: 3, hidden: [16, 16]}
-suite: smoke
-seeds: 1
-"""
 
 
 @pytest.mark.slow
